@@ -1,0 +1,160 @@
+"""Positive normal form, discretisation and name checks.
+
+PNF: negation only directly over propositions, via De Morgan and the dualities
+``!G[I] a = F[I] !a`` and ``!F[I] a = G[I] !a``; ``a -> b`` becomes ``!a | b``.
+``!(a U b)`` has no form in this grammar and is an error.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+from spec.errors import FormulaError, FormulaSyntaxError, UnknownNameError
+from spec.mtl.ast import (
+    Always, And, Const, Eventually, Formula, Implies, Interval, Not, Or, Prop, Until, children, to_text,
+)
+from spec.mtl.parser import parse
+
+
+def pnf(node: Formula) -> Formula:
+    """Positive normal form of ``node``, with constants folded and nested ``&``/``|`` flattened."""
+    return _pnf(node, negate=False)
+
+
+def _pnf(node: Formula, negate: bool) -> Formula:
+    if isinstance(node, Const):
+        return Const(node.value != negate, node.span)
+    if isinstance(node, Prop):
+        return Not(node, node.span) if negate else node
+    if isinstance(node, Not):
+        return _pnf(node.arg, not negate)
+    if isinstance(node, Implies):
+        return _pnf(Or((Not(node.lhs), node.rhs), node.span), negate)
+    if isinstance(node, (And, Or)):
+        conjunctive = isinstance(node, And) != negate
+        return _junction([_pnf(a, negate) for a in node.args], conjunctive, node.span)
+    if isinstance(node, (Always, Eventually)):
+        arg = _pnf(node.arg, negate)
+        if isinstance(arg, Const):
+            return arg
+        universal = isinstance(node, Always) != negate
+        return (Always if universal else Eventually)(arg, node.interval, node.span)
+    if isinstance(node, Until):
+        if negate:
+            raise FormulaError(
+                f"'!({to_text(node)})': the negation of an Until has no positive normal form in this grammar"
+            )
+        return Until(_pnf(node.lhs, False), _pnf(node.rhs, False), node.interval, node.span)
+    raise TypeError(f"not an MTL node: {node!r}")
+
+
+def _junction(args: list[Formula], conjunctive: bool, span: tuple[int, int]) -> Formula:
+    """Flatten, drop neutral constants, short-circuit absorbing ones."""
+    kind = And if conjunctive else Or
+    flat: list[Formula] = []
+    for arg in args:
+        if isinstance(arg, Const):
+            if arg.value != conjunctive:  # false in &, true in |
+                return Const(arg.value, span)
+            continue
+        flat.extend(arg.args if isinstance(arg, kind) else [arg])
+    if not flat:
+        return Const(conjunctive, span)
+    return flat[0] if len(flat) == 1 else kind(tuple(flat), span)
+
+
+def _to_steps(seconds: float, dt: float, node: Formula) -> float:
+    if seconds == math.inf:
+        return math.inf
+    steps = seconds / dt
+    if abs(steps - round(steps)) > 1e-9 * max(1.0, abs(steps)):
+        raise FormulaError(
+            f"interval end {seconds:g} s in '{to_text(node)}' is not a multiple of dt = {dt:g} s"
+        )
+    return int(round(steps))
+
+
+def discretize(node: Formula, dt: float) -> Formula:
+    """The same tree with every interval in integer steps of ``dt`` (``inf`` stays ``inf``)."""
+    if dt <= 0:
+        raise FormulaError(f"dt must be positive, got {dt}")
+    if isinstance(node, (Const, Prop)):
+        return node
+    if isinstance(node, Not):
+        return Not(discretize(node.arg, dt), node.span)
+    if isinstance(node, (And, Or)):
+        return type(node)(tuple(discretize(a, dt) for a in node.args), node.span)
+    if isinstance(node, Implies):
+        return Implies(discretize(node.lhs, dt), discretize(node.rhs, dt), node.span)
+    steps = Interval(_to_steps(node.interval.lo, dt, node), _to_steps(node.interval.hi, dt, node))
+    if isinstance(node, (Always, Eventually)):
+        return type(node)(discretize(node.arg, dt), steps, node.span)
+    if isinstance(node, Until):
+        return Until(discretize(node.lhs, dt), discretize(node.rhs, dt), steps, node.span)
+    raise TypeError(f"not an MTL node: {node!r}")
+
+
+def horizon_steps(node: Formula) -> int:
+    """Steps the formula looks ahead: the largest sum of nested (finite) interval bounds."""
+    inner = max((horizon_steps(c) for c in children(node)), default=0)
+    if isinstance(node, (Always, Eventually, Until)):
+        bound = node.interval.hi if node.interval.bounded else node.interval.lo
+        return int(bound) + inner
+    return inner
+
+
+def check_names(
+    node: Formula,
+    regions: Iterable[str],
+    agents: Iterable[str] | None = None,
+    text: str | None = None,
+    source: str = "<formula>",
+) -> None:
+    """Raise if a proposition names an unknown region or agent.
+
+    ``agents=None`` means an agent's own spec, where ``p@a`` is not allowed.
+    With ``text`` the message carries the column of the offending name.
+    """
+    region_set, agent_set = set(regions), None if agents is None else {str(a) for a in agents}
+
+    def where(prop: Prop) -> str:
+        if text is None:
+            return source
+        line = text.count("\n", 0, prop.span[0]) + 1
+        column = prop.span[0] - (text.rfind("\n", 0, prop.span[0]) + 1) + 1
+        return f"{source}:{line}:{column}"
+
+    stack = [node]
+    while stack:
+        current = stack.pop()
+        stack.extend(children(current))
+        if not isinstance(current, Prop):
+            continue
+        if current.name not in region_set:
+            raise UnknownNameError("region", current.name, region_set, where(current))
+        if current.agent is not None:
+            if agent_set is None:
+                raise FormulaError(
+                    f"{where(current)}: '{current.name}@{current.agent}' names an agent, but an agent's own "
+                    f"spec always speaks of itself; write '{current.name}'"
+                )
+            if current.agent not in agent_set:
+                raise UnknownNameError("agent", current.agent, agent_set, where(current))
+
+
+def compile_spec(
+    text: str,
+    dt: float,
+    regions: Iterable[str],
+    agents: Iterable[str] | None = None,
+    source: str = "<formula>",
+) -> Formula:
+    """Parse, check names, convert to PNF and discretise: what every planner consumes."""
+    tree = parse(text, source)
+    check_names(tree, regions, agents, text, source)
+    try:
+        return discretize(pnf(tree), dt)
+    except FormulaError as err:
+        if isinstance(err, FormulaSyntaxError):
+            raise
+        raise FormulaError(f"{source}: {err}") from None

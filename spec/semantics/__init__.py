@@ -1,0 +1,10 @@
+"""Semantics of MTL on sampled trajectories: robust (with critical pair), valuation with memory, boolean."""
+from spec.semantics.boolean import holds
+from spec.semantics.robustness import (
+    Critical, Leaf, critical, robustness, robustness_signal, step_gaps, trajectory_leaves, valuation,
+)
+
+__all__ = [
+    "Critical", "Leaf", "critical", "holds", "robustness", "robustness_signal", "step_gaps",
+    "trajectory_leaves", "valuation",
+]

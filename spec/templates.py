@@ -1,0 +1,181 @@
+"""Recognise the shape of a group specification (DESIGN.md §3).
+
+Type I: every proposition names its agent (``p@a``); the hub plans it as is.
+Type II: no proposition names an agent, and the formula is one of these
+templates (M propositions ``p1..pM``, intervals in steps) or an ``&``/``|``
+combination of them:
+
+- reachability  ``F[I1] G[I2] (p1 & ... & pM)``  (``G[I2]`` may be absent),
+- reach-avoid   ``(!p1 & ... & !pM) U[I1] G[I2] (p1 & ... & pM)``,
+- sequencing    ``F[I1] (p1 & F[I2] (p2 & ... F[IM] pM))``.
+
+The hub assigns one distinct agent per proposition and rewrites the template
+as Type I (eq. 6.8, 6.13, 6.18).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Union
+
+from spec.errors import FormulaError
+from spec.mtl.ast import (
+    Always, And, Const, Eventually, Formula, Interval, Not, Or, Prop, Until, props, to_text,
+)
+
+TEMPLATE_NAMES = (
+    "reachability F[I1] G[I2] (p1 & ... & pM)",
+    "reach-avoid (!p1 & ... & !pM) U[I1] G[I2] (p1 & ... & pM)",
+    "sequencing F[I1] (p1 & F[I2] (p2 & ...))",
+    "and '&'/'|' combinations of these",
+)
+_POINT = Interval(0, 0)
+
+
+@dataclass(frozen=True)
+class Reachability:
+    """All of ``props`` occupied at once, within ``reach``, held for ``hold``."""
+
+    props: tuple[str, ...]
+    reach: Interval
+    hold: Interval
+
+
+@dataclass(frozen=True)
+class ReachAvoid:
+    """Nobody in any of ``props`` until all are entered at the same time (within ``reach``), held for ``hold``."""
+
+    props: tuple[str, ...]
+    reach: Interval
+    hold: Interval
+
+
+@dataclass(frozen=True)
+class Sequencing:
+    """``props[i]`` visited within ``windows[i]`` after the visit of ``props[i-1]``."""
+
+    props: tuple[str, ...]
+    windows: tuple[Interval, ...]
+
+
+@dataclass(frozen=True)
+class Combination:
+    """``&`` (``conjunctive``) or ``|`` of templates."""
+
+    conjunctive: bool
+    parts: tuple["Template", ...]
+
+
+Template = Union[Reachability, ReachAvoid, Sequencing, Combination]
+
+
+@dataclass(frozen=True)
+class TypeI:
+    """A group spec whose propositions all name agents."""
+
+    agents: tuple[str, ...]
+
+
+GroupTask = Union[TypeI, Template]
+
+
+def _all_bare(node: Formula) -> tuple[str, ...] | None:
+    """``p1 & ... & pM`` of distinct bare propositions, else None."""
+    parts = node.args if isinstance(node, And) else (node,)
+    if all(isinstance(p, Prop) and p.agent is None for p in parts):
+        names = tuple(p.name for p in parts)
+        return names if len(set(names)) == len(names) else None
+    return None
+
+
+def _held(node: Formula) -> tuple[tuple[str, ...], Interval] | None:
+    """``G[I2] (p1 & ... & pM)`` or a bare conjunction (held for ``[0,0]``)."""
+    if isinstance(node, Always):
+        names = _all_bare(node.arg)
+        return None if names is None else (names, node.interval)
+    names = _all_bare(node)
+    return None if names is None else (names, _POINT)
+
+
+def _sequence(node: Formula) -> Sequencing | None:
+    if not isinstance(node, Eventually):
+        return None
+    inner = node.arg
+    if isinstance(inner, Prop) and inner.agent is None:
+        return Sequencing((inner.name,), (node.interval,))
+    if isinstance(inner, And) and len(inner.args) == 2:
+        head, rest = inner.args
+        if isinstance(rest, Prop):
+            head, rest = rest, head
+        if isinstance(head, Prop) and head.agent is None:
+            tail = _sequence(rest)
+            if tail is not None and head.name not in tail.props:
+                return Sequencing((head.name, *tail.props), (node.interval, *tail.windows))
+    return None
+
+
+def match_template(node: Formula) -> Template | None:
+    """The template ``node`` is an instance of, or None."""
+    if isinstance(node, Eventually):
+        held = _held(node.arg)
+        if held is not None:
+            return Reachability(held[0], node.interval, held[1])
+        return _sequence(node)
+    if isinstance(node, Until):
+        held = _held(node.rhs)
+        avoid = node.lhs.args if isinstance(node.lhs, And) else (node.lhs,)
+        if held is not None and all(isinstance(a, Not) and isinstance(a.arg, Prop) and a.arg.agent is None for a in avoid):
+            if sorted(a.arg.name for a in avoid) == sorted(held[0]):
+                return ReachAvoid(held[0], node.interval, held[1])
+        return None
+    if isinstance(node, (And, Or)):
+        parts = [match_template(a) for a in node.args]
+        if all(p is not None for p in parts):
+            return Combination(isinstance(node, And), tuple(parts))
+    return None
+
+
+def classify_group(formula: Formula) -> GroupTask:
+    """Type I or the Type II template of a (PNF) group formula; a clear error otherwise."""
+    if isinstance(formula, Const):
+        raise FormulaError("the group spec is a constant; write a formula over regions")
+    occurrences = props(formula)
+    named = [p for p in occurrences if p.agent is not None]
+    if named and len(named) == len(occurrences):
+        return TypeI(tuple(sorted({p.agent for p in named}, key=_agent_order)))
+    if named:
+        bare = sorted({p.name for p in occurrences if p.agent is None})
+        raise FormulaError(
+            f"group spec '{to_text(formula)}' mixes propositions with agents (p@a) and without "
+            f"({', '.join(bare)}); name an agent for every proposition (Type I) or for none (Type II)"
+        )
+    template = match_template(formula)
+    if template is None:
+        raise FormulaError(
+            f"group spec '{to_text(formula)}' names no agents but fits no Type II template; the templates are: "
+            + "; ".join(TEMPLATE_NAMES)
+        )
+    return template
+
+
+def _agent_order(agent: str) -> tuple[int, str]:
+    return (0, f"{int(agent):012d}") if agent.isdigit() else (1, agent)
+
+
+def describe(task: GroupTask) -> str:
+    """One line naming the task's type and template."""
+    if isinstance(task, TypeI):
+        return f"Type I (agents {', '.join(task.agents)})"
+    if isinstance(task, Reachability):
+        return f"reachability of {' & '.join(task.props)} within {task.reach}, held {task.hold} (steps)"
+    if isinstance(task, ReachAvoid):
+        return f"reach-avoid of {' & '.join(task.props)} within {task.reach}, held {task.hold} (steps)"
+    if isinstance(task, Sequencing):
+        return "sequencing " + " then ".join(f"{p} in {w}" for p, w in zip(task.props, task.windows)) + " (steps)"
+    joiner = " and " if task.conjunctive else " or "
+    return "(" + joiner.join(describe(p) for p in task.parts) + ")"
+
+
+def describe_group(formula: Formula) -> str:
+    """``describe(classify_group(formula))`` with the Type II prefix."""
+    task = classify_group(formula)
+    return describe(task) if isinstance(task, TypeI) else f"Type II {describe(task)}"

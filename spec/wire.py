@@ -1,0 +1,417 @@
+"""The msgpack wire codec: ``{"v": 1, "type": NAME, "body": {...}}`` for every message.
+
+A message class has ``to_dict() -> dict`` and ``from_dict(d) -> cls`` (raising
+:class:`WireError`); :func:`encode` / :func:`decode` wrap them in the envelope.
+Decoding rejects, with a :class:`WireError` naming the problem, anything that is
+not msgpack, another protocol version, an unknown or unexpected type, payloads
+or containers over the size limits, and NaN or infinite numbers anywhere
+(senders encode "no value" as ``None``).
+
+Besides the hub<->agent messages of :mod:`spec.messages` this module defines the
+environment's own messages: :class:`RegionsUpdate`, :class:`AgentState`,
+:class:`Control`, :class:`InjectCommand`, and the hub's per-step :class:`HubStatus`.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, TypeVar
+
+import msgpack
+import numpy as np
+
+from spec.errors import WireError
+
+PROTOCOL_VERSION = 1
+MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
+MAX_ITEMS = 200_000
+MAX_DEPTH = 32
+
+
+class WireMessage(Protocol):
+    def to_dict(self) -> dict[str, Any]: ...
+
+
+M = TypeVar("M")
+
+
+# ---------------------------------------------------------------------------
+# field helpers (also used by spec.messages' from_dict implementations)
+
+
+def get(d: Mapping[str, Any], key: str, where: str) -> Any:
+    """``d[key]`` or a :class:`WireError` saying which field of which message is missing."""
+    if not isinstance(d, Mapping):
+        raise WireError(f"{where}: expected a map, got {type(d).__name__}")
+    if key not in d:
+        raise WireError(f"{where}: missing field {key!r}")
+    return d[key]
+
+
+def as_str(value: Any, where: str) -> str:
+    if not isinstance(value, str):
+        raise WireError(f"{where}: expected a string, got {type(value).__name__}")
+    return value
+
+
+def as_int(value: Any, where: str, lo: int | None = None, hi: int | None = None) -> int:
+    """An integer (bool excluded) within ``[lo, hi]``."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise WireError(f"{where}: expected an integer, got {type(value).__name__}")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise WireError(f"{where}: {value} outside [{lo}, {hi}]")
+    return value
+
+
+def as_float(value: Any, where: str) -> float:
+    """A finite real number (ints accepted)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise WireError(f"{where}: expected a number, got {type(value).__name__}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise WireError(f"{where}: number {out} is not finite")
+    return out
+
+
+def as_optional_float(value: Any, where: str) -> float | None:
+    return None if value is None else as_float(value, where)
+
+
+def as_array(value: Any, where: str, ndim: int, shape: Sequence[int | None] | None = None) -> np.ndarray:
+    """A finite float array of ``ndim`` dimensions; ``shape`` entries of ``None`` are free."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise WireError(f"{where}: not a numeric array ({exc})") from None
+    if ndim == 2 and arr.size == 0 and arr.ndim == 1:
+        arr = arr.reshape(0, shape[1] if shape and shape[1] is not None else 0)
+    if arr.ndim != ndim:
+        raise WireError(f"{where}: expected {ndim}-D array, got {arr.ndim}-D")
+    if shape is not None:
+        for axis, want in enumerate(shape):
+            if want is not None and arr.shape[axis] != want:
+                raise WireError(f"{where}: expected shape {tuple(shape)}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise WireError(f"{where}: array holds NaN or infinite numbers")
+    return arr
+
+
+def array_out(arr: np.ndarray) -> list:
+    """A numpy array as nested lists of Python floats (msgpack-ready)."""
+    return np.asarray(arr, dtype=float).tolist()
+
+
+def polytope_out(poly: Any) -> dict[str, Any]:
+    return {"A": array_out(poly.A), "b": array_out(poly.b)}
+
+
+def as_polytope(value: Any, where: str) -> Any:
+    """A :class:`spec.geometry.Polytope` from ``{"A", "b"}``; geometry errors become WireError."""
+    from spec.errors import GeometryError
+    from spec.geometry import Polytope
+
+    A = as_array(get(value, "A", where), f"{where}.A", 2)
+    b = as_array(get(value, "b", where), f"{where}.b", 1, (A.shape[0],))
+    try:
+        return Polytope(A, b)
+    except (GeometryError, ValueError) as exc:
+        raise WireError(f"{where}: bad polytope ({exc})") from None
+
+
+def as_regions(value: Any, where: str) -> dict[str, Any]:
+    if not isinstance(value, Mapping):
+        raise WireError(f"{where}: expected a map of regions, got {type(value).__name__}")
+    return {as_str(name, f"{where} key"): as_polytope(poly, f"{where}[{name}]") for name, poly in value.items()}
+
+
+# ---------------------------------------------------------------------------
+# environment and hub-status messages
+
+
+@dataclass(frozen=True)
+class RegionsUpdate:
+    """The environment's current regions (original sets, no margin), sent whenever they change.
+
+    ``revision`` grows by one per change; ``cause`` says why ("initial",
+    "scripted move wp1", "inject add box").
+    """
+
+    step: int
+    time: float
+    revision: int
+    regions: Mapping[str, Any]
+    cause: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "time": self.time,
+            "revision": self.revision,
+            "regions": {name: polytope_out(p) for name, p in self.regions.items()},
+            "cause": self.cause,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> RegionsUpdate:
+        w = "RegionsUpdate"
+        return cls(
+            step=as_int(get(d, "step", w), f"{w}.step", 0),
+            time=as_float(get(d, "time", w), f"{w}.time"),
+            revision=as_int(get(d, "revision", w), f"{w}.revision", 0),
+            regions=as_regions(get(d, "regions", w), f"{w}.regions"),
+            cause=as_str(get(d, "cause", w), f"{w}.cause"),
+        )
+
+
+@dataclass(frozen=True)
+class AgentState:
+    """Measured unicycle state of one robot at the start of ``step``.
+
+    ``pose = (x, y, theta)``, ``speed`` = signed forward speed v; the flat state
+    is ``(x, y, v cos theta, v sin theta)``.
+    """
+
+    agent: str
+    step: int
+    time: float
+    pose: tuple[float, float, float]
+    speed: float
+
+    @property
+    def flat(self) -> np.ndarray:
+        x, y, th = self.pose
+        return np.array([x, y, self.speed * math.cos(th), self.speed * math.sin(th)])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"agent": self.agent, "step": self.step, "time": self.time,
+                "pose": [float(p) for p in self.pose], "speed": float(self.speed)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> AgentState:
+        w = "AgentState"
+        pose = as_array(get(d, "pose", w), f"{w}.pose", 1, (3,))
+        return cls(
+            agent=as_str(get(d, "agent", w), f"{w}.agent"),
+            step=as_int(get(d, "step", w), f"{w}.step", 0),
+            time=as_float(get(d, "time", w), f"{w}.time"),
+            pose=(float(pose[0]), float(pose[1]), float(pose[2])),
+            speed=as_float(get(d, "speed", w), f"{w}.speed"),
+        )
+
+
+@dataclass(frozen=True)
+class Control:
+    """An agent's wheel commands for one control step.
+
+    ``wheels`` holds one ``(v_right, v_left)`` pair per physics sub-step of
+    ``dt / len(wheels)`` seconds; ``accel`` is the tracked flat acceleration
+    ``u = v + K (x - x_nom)`` it came from; ``plan_step`` is the step whose plan
+    was used (``< step`` when the re-plan missed its deadline); ``tube`` is
+    ``psi(x, x_nom)``; ``replan_s`` the wall time of this step's re-planning.
+    """
+
+    agent: str
+    step: int
+    plan_step: int
+    accel: tuple[float, float]
+    wheels: tuple[tuple[float, float], ...]
+    tube: float
+    replan_s: float | None = None
+    status: str = "feasible"
+    robustness: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "agent": self.agent, "step": self.step, "plan_step": self.plan_step,
+            "accel": [float(a) for a in self.accel],
+            "wheels": [[float(r), float(l)] for r, l in self.wheels],
+            "tube": float(self.tube), "replan_s": self.replan_s,
+            "status": self.status, "robustness": self.robustness,
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Control:
+        w = "Control"
+        wheels = as_array(get(d, "wheels", w), f"{w}.wheels", 2, (None, 2))
+        if not 1 <= len(wheels) <= 1000:
+            raise WireError(f"{w}.wheels: {len(wheels)} sub-steps, expected 1..1000")
+        accel = as_array(get(d, "accel", w), f"{w}.accel", 1, (2,))
+        return cls(
+            agent=as_str(get(d, "agent", w), f"{w}.agent"),
+            step=as_int(get(d, "step", w), f"{w}.step", 0),
+            plan_step=as_int(get(d, "plan_step", w), f"{w}.plan_step", 0),
+            accel=(float(accel[0]), float(accel[1])),
+            wheels=tuple((float(r), float(l)) for r, l in wheels),
+            tube=as_float(get(d, "tube", w), f"{w}.tube"),
+            replan_s=as_optional_float(d.get("replan_s"), f"{w}.replan_s"),
+            status=as_str(d.get("status", "feasible"), f"{w}.status"),
+            robustness=as_optional_float(d.get("robustness"), f"{w}.robustness"),
+        )
+
+
+INJECT_KINDS = ("move", "add", "remove")
+
+
+@dataclass(frozen=True)
+class InjectCommand:
+    """A live region change for the environment: move/add carry the new set, remove none."""
+
+    kind: str
+    region: str
+    polytope: Any | None
+    source: str = "inject"
+
+    def __post_init__(self) -> None:
+        if self.kind not in INJECT_KINDS:
+            raise WireError(f"InjectCommand.kind: {self.kind!r} is not one of {', '.join(INJECT_KINDS)}")
+        if (self.polytope is None) != (self.kind == "remove"):
+            raise WireError(f"InjectCommand: {self.kind} {'takes no' if self.kind == 'remove' else 'needs a'} polytope")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "region": self.region, "source": self.source,
+                "polytope": None if self.polytope is None else polytope_out(self.polytope)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> InjectCommand:
+        w = "InjectCommand"
+        poly = get(d, "polytope", w)
+        return cls(
+            kind=as_str(get(d, "kind", w), f"{w}.kind"),
+            region=as_str(get(d, "region", w), f"{w}.region"),
+            polytope=None if poly is None else as_polytope(poly, f"{w}.polytope"),
+            source=as_str(d.get("source", "inject"), f"{w}.source"),
+        )
+
+
+@dataclass(frozen=True)
+class HubStatus:
+    """The hub's verdict after coordinating ``step``: group robustness (None without a group
+    spec), the Type II assignment, hub rounds used, and whether every agent may execute."""
+
+    step: int
+    robustness: float | None
+    assignment: Mapping[str, str] = field(default_factory=dict)
+    rounds: int = 0
+    released: bool = True
+    note: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"step": self.step, "robustness": self.robustness, "assignment": dict(self.assignment),
+                "rounds": self.rounds, "released": self.released, "note": self.note}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> HubStatus:
+        w = "HubStatus"
+        assignment = get(d, "assignment", w)
+        if not isinstance(assignment, Mapping):
+            raise WireError(f"{w}.assignment: expected a map")
+        released = get(d, "released", w)
+        if not isinstance(released, bool):
+            raise WireError(f"{w}.released: expected true/false")
+        return cls(
+            step=as_int(get(d, "step", w), f"{w}.step", 0),
+            robustness=as_optional_float(get(d, "robustness", w), f"{w}.robustness"),
+            assignment={as_str(k, f"{w}.assignment key"): as_str(v, f"{w}.assignment[{k}]")
+                        for k, v in assignment.items()},
+            rounds=as_int(get(d, "rounds", w), f"{w}.rounds", 0),
+            released=released,
+            note=as_str(d.get("note", ""), f"{w}.note"),
+        )
+
+
+_OWN_TYPES: tuple[type, ...] = (RegionsUpdate, AgentState, Control, InjectCommand, HubStatus)
+
+
+def _registry() -> dict[str, type]:
+    """Type name -> class: the messages above plus every to_dict/from_dict class of spec.messages."""
+    import spec.messages as hub_messages
+
+    types: dict[str, type] = {cls.__name__: cls for cls in _OWN_TYPES}
+    for name in getattr(hub_messages, "__all__", dir(hub_messages)):
+        cls = getattr(hub_messages, name)
+        if isinstance(cls, type) and hasattr(cls, "to_dict") and hasattr(cls, "from_dict") \
+                and cls.__module__ == hub_messages.__name__:
+            types[cls.__name__] = cls
+    return types
+
+
+_TYPES: dict[str, type] | None = None
+
+
+def message_types() -> dict[str, type]:
+    global _TYPES
+    if _TYPES is None:
+        _TYPES = _registry()
+    return _TYPES
+
+
+# ---------------------------------------------------------------------------
+# envelope
+
+
+def _check_finite(value: Any, where: str, depth: int = 0) -> None:
+    """Reject NaN/inf floats and over-deep nesting anywhere in a decoded or to-be-encoded body."""
+    if depth > MAX_DEPTH:
+        raise WireError(f"{where}: nested deeper than {MAX_DEPTH}")
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise WireError(f"{where}: number {value} is not finite")
+    elif isinstance(value, Mapping):
+        for k, v in value.items():
+            _check_finite(v, f"{where}.{k}", depth + 1)
+    elif isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            _check_finite(v, f"{where}[{i}]", depth + 1)
+
+
+def encode(message: WireMessage) -> bytes:
+    """Message -> msgpack envelope bytes; raises WireError for an unregistered type or NaN/inf."""
+    name = type(message).__name__
+    if message_types().get(name) is not type(message):
+        raise WireError(f"cannot encode {name}: not a registered message type")
+    body = message.to_dict()
+    _check_finite(body, name)
+    data = msgpack.packb({"v": PROTOCOL_VERSION, "type": name, "body": body}, use_bin_type=True)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise WireError(f"{name}: encoded size {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    return data
+
+
+def decode(data: bytes, expected: type[M] | tuple[type, ...] | None = None) -> M:
+    """Envelope bytes -> message (of ``expected`` type(s) if given); any defect -> WireError."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError(f"payload is {type(data).__name__}, not bytes")
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        envelope = msgpack.unpackb(
+            bytes(data), raw=False, strict_map_key=True, use_list=True,
+            max_str_len=MAX_PAYLOAD_BYTES, max_bin_len=MAX_PAYLOAD_BYTES,
+            max_array_len=MAX_ITEMS, max_map_len=MAX_ITEMS, max_ext_len=0,
+        )
+    except Exception as exc:  # msgpack raises several unrelated exception types
+        raise WireError(f"payload is not valid msgpack ({type(exc).__name__}: {exc})"[:300]) from None
+    if not isinstance(envelope, dict) or set(envelope) != {"v", "type", "body"}:
+        raise WireError("payload is not an mtlplan envelope {v, type, body}")
+    version = envelope["v"]
+    if version != PROTOCOL_VERSION or isinstance(version, bool):
+        raise WireError(f"protocol version {version!r}, this is version {PROTOCOL_VERSION}")
+    name = envelope["type"]
+    cls = message_types().get(name) if isinstance(name, str) else None
+    if cls is None:
+        raise WireError(f"unknown message type {name!r}")
+    if expected is not None:
+        allowed = expected if isinstance(expected, tuple) else (expected,)
+        if cls not in allowed:
+            raise WireError(f"got a {name}, expected {' or '.join(c.__name__ for c in allowed)}")
+    body = envelope["body"]
+    _check_finite(body, name)
+    if not isinstance(body, dict):
+        raise WireError(f"{name}: body is not a map")
+    try:
+        return cls.from_dict(body)
+    except WireError:
+        raise
+    except Exception as exc:  # a from_dict that tripped over malformed data
+        raise WireError(f"{name}: malformed body ({type(exc).__name__}: {exc})"[:300]) from None

@@ -1,0 +1,89 @@
+"""The MTL language: parser, errors, positive normal form, discretisation."""
+import math
+
+import pytest
+
+from spec.errors import FormulaError, FormulaSyntaxError, UnknownNameError
+from spec.mtl import (
+    Always, And, Const, Eventually, Interval, Not, Or, Prop, Until, compile_spec, discretize,
+    horizon_steps, parse, pnf, to_text,
+)
+
+
+def test_precedence_and_sugar():
+    f = parse("G !unsafe & G[8.5,10] goal")
+    assert f == And((Always(Not(Prop("unsafe"))), Always(Prop("goal"), Interval(8.5, 10))))
+    assert parse("always not a and eventually b or c") == parse("(G !a & F b) | c")
+    assert parse("□ ¬a ∧ ◇ b ∨ c") == parse("(G !a & F b) | c")
+    assert parse("a U[0,2] b & c") == And((Until(Prop("a"), Prop("b"), Interval(0, 2)), Prop("c")))
+    assert parse("a -> b -> c") == parse("a -> (b -> c)")
+    assert parse("p@3 & q@r2") == And((Prop("p", "3"), Prop("q", "r2")))
+    assert parse("true | false") == Or((Const(True), Const(False)))
+
+
+def test_to_text_round_trips():
+    for text in ["G !unsafe & G[8.5,10] goal", "F[0,10] (wp1 & F[1,4] wp2)",
+                 "(!wp1 & !wp2) U[0,20] G[0,1] (wp1 & wp2)", "a -> (b | c@2)"]:
+        assert parse(to_text(parse(text))) == parse(text)
+
+
+@pytest.mark.parametrize("text, column, words", [
+    ("a &", 4, "expected a proposition"),
+    ("(a | b", 7, "expected ')'"),
+    ("G[0,1 a", 7, "expected ']'"),
+    ("G[1,0] a", 2, "upper bound is below"),
+    ("a $ b", 3, "unexpected character"),
+    ("a b", 3, "expected an operator"),
+    ("p@", 3, "agent id"),
+    ("F[a,2] b", 3, "lower bound"),
+    ("", 1, "empty formula"),
+    ("a U", 4, "expected a proposition"),
+])
+def test_syntax_errors_point_at_the_problem(text, column, words):
+    with pytest.raises(FormulaSyntaxError) as info:
+        parse(text)
+    err = info.value
+    assert err.column == column and err.line == 1
+    assert words in str(err)
+    caret_line = str(err).splitlines()[-1]
+    assert caret_line.index("^") - 2 == column - 1
+
+
+def test_syntax_error_on_second_line():
+    with pytest.raises(FormulaSyntaxError) as info:
+        parse("G !unsafe &\n  F[0,1] )")
+    assert (info.value.line, info.value.column) == (2, 10)
+
+
+def test_pnf_pushes_negation_to_propositions():
+    assert pnf(parse("!(a & G[0,1] b)")) == Or((Not(Prop("a")), Eventually(Not(Prop("b")), Interval(0, 1))))
+    assert pnf(parse("!!a")) == Prop("a")
+    assert pnf(parse("a -> b")) == Or((Not(Prop("a")), Prop("b")))
+    assert pnf(parse("!F (a | !b)")) == Always(And((Not(Prop("a")), Prop("b"))))
+    assert pnf(parse("a & true & (b & c)")) == And((Prop("a"), Prop("b"), Prop("c")))
+    assert pnf(parse("a | true")) == Const(True)
+    assert pnf(parse("G false")) == Const(False)
+
+
+def test_negated_until_has_no_pnf():
+    with pytest.raises(FormulaError, match="negation of an Until"):
+        pnf(parse("!(a U b)"))
+
+
+def test_discretize_and_horizon():
+    f = discretize(pnf(parse("F[0,10] (wp1 & F[1,4] wp2)")), 0.5)
+    assert f.interval == Interval(0, 20) and f.arg.args[1].interval == Interval(2, 8)
+    assert horizon_steps(f) == 28
+    assert discretize(parse("G a"), 0.5).interval.hi == math.inf
+    with pytest.raises(FormulaError, match="not a multiple of dt = 0.5 s"):
+        discretize(parse("F[0,0.3] goal"), 0.5)
+
+
+def test_unknown_names_suggest_the_closest():
+    with pytest.raises(UnknownNameError, match="did you mean 'goal'") as info:
+        compile_spec("G !unsafe & F gaol", 0.5, ["unsafe", "goal"], source="s.toml")
+    assert "s.toml:1:15" in str(info.value)
+    with pytest.raises(UnknownNameError, match="unknown agent '7'"):
+        compile_spec("F wp1@7", 0.5, ["wp1"], agents=["1", "2"])
+    with pytest.raises(FormulaError, match="own spec always speaks of itself"):
+        compile_spec("F wp1@1", 0.5, ["wp1"])
