@@ -62,6 +62,7 @@ def _normalised(A: ArrayLike, b: ArrayLike) -> tuple[FloatArray, FloatArray]:
     if zero.any():
         i = int(np.flatnonzero(zero)[0])
         raise GeometryError(f"row {i} of A is zero {_fmt(A[i])}: a halfspace needs a non-zero normal")
+    norms[np.abs(norms - 1.0) <= 4 * np.finfo(float).eps] = 1.0  # unit rows stay bit-exact (round trips)
     A /= norms[:, None]
     b /= norms
     single = np.count_nonzero(A, axis=1) == 1
@@ -155,15 +156,15 @@ def _polygon_edges(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray
     return base + t_lo[order, None] * tangent[order], base + t_hi[order, None] * tangent[order]
 
 
-def _nearest_on_segments(points: FloatArray, starts: FloatArray, ends: FloatArray) -> FloatArray:
-    """For every point the nearest point of the union of segments ``[s_e, e_e]`` (clamped projection)."""
-    span = ends - starts
-    rel = points[:, None, :] - starts[None, :, :]
-    t = np.clip(np.einsum("pek,ek->pe", rel, span) / np.einsum("ek,ek->e", span, span), 0.0, 1.0)
-    gap = rel - t[..., None] * span
-    nearest = np.einsum("pek,pek->pe", gap, gap).argmin(axis=1)
-    rows = np.arange(len(points))
-    return starts[nearest] + t[rows, nearest, None] * span[nearest]
+def _segment_gaps(points: FloatArray, segments: tuple[FloatArray, FloatArray, FloatArray]) -> tuple[FloatArray, FloatArray]:
+    """``y - q_e`` (x and y parts, shape ``(N, E)``) from each 2-D point to the nearest point ``q_e`` of
+    each segment ``s_e + t d_e``, ``t = clip((y - s_e) . d_e / |d_e|^2, 0, 1)``; ``segments = (s, d, 1/|d|^2)``."""
+    starts, span, inv_len2 = segments
+    dx, dy = span.T
+    rx = points[:, :1] - starts[:, 0]
+    ry = points[:, 1:] - starts[:, 1]
+    t = np.minimum(np.maximum((rx * dx + ry * dy) * inv_len2, 0.0), 1.0)
+    return rx - t * dx, ry - t * dy
 
 
 def _least_distance_projection(A: FloatArray, b: FloatArray, points: FloatArray) -> FloatArray:
@@ -212,6 +213,12 @@ class Polytope:
             array.flags.writeable = False
         for name, value in (("A", A), ("b", b), ("_center", center), ("_radius", radius), ("_blocks", blocks)):
             object.__setattr__(self, name, value)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Unpickling: restore the attributes and make the arrays read-only again."""
+        self.__dict__.update(state)
+        for array in (self.A, self.b, self._center):
+            array.flags.writeable = False
 
     @classmethod
     def _trusted(cls, A: FloatArray, b: FloatArray, center: FloatArray, radius: float,
@@ -335,8 +342,7 @@ class Polytope:
         o = np.asarray(offset, dtype=float)
         if o.shape != (self.dim,) or not np.isfinite(o).all():
             raise GeometryError(f"offset must be a finite vector of length {self.dim}; got {np.asarray(offset).tolist()}")
-        splits = np.cumsum([p.dim for p in self._blocks])[:-1]
-        blocks = tuple(p.translate(part) for p, part in zip(self._blocks, np.split(o, splits)))
+        blocks = tuple(p.translate(part) for p, part in zip(self._blocks, np.split(o, self._splits)))
         return Polytope._trusted(self.A, self.b + self.A @ o, self._center + o, self._radius, blocks)
 
     # ----------------------------------------------------------------- properties
@@ -365,16 +371,28 @@ class Polytope:
         return _box_bounds(self.A, self.b)
 
     @cached_property
-    def _edges(self) -> tuple[FloatArray, FloatArray]:
-        return _polygon_edges(self.A, self.b)
+    def _segments(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """2-D facets as ``(starts, spans, 1 / |span|^2)``, counter-clockwise."""
+        starts, ends = _polygon_edges(self.A, self.b)
+        span = ends - starts
+        return starts, span, 1.0 / np.einsum("ek,ek->e", span, span)
+
+    @cached_property
+    def _splits(self) -> list[int]:
+        """Column indices where the blocks of a product start (after the first)."""
+        return np.cumsum([p.dim for p in self._blocks])[:-1].tolist()
 
     def vertices(self) -> FloatArray:
-        """The vertices of a 2-D polytope, counter-clockwise, computed from its halfspaces."""
+        """The vertices of a 2-D polytope (facet ends, from the halfspaces), counter-clockwise,
+        starting at the lowest vertex (the leftmost of those at the lowest y)."""
         if self.dim != 2:
             raise GeometryError(f"vertices() needs a 2-D polytope; this one is {self.dim}-D")
-        starts = self._edges[0]
-        keep = np.linalg.norm(starts - np.roll(starts, 1, axis=0), axis=1) > _tolerance(self.b)
-        return (starts[keep] if keep.any() else starts[:1]) + 0.0
+        starts = self._segments[0]
+        tol = _tolerance(self.b)
+        corners = starts[np.linalg.norm(starts - np.roll(starts, 1, axis=0), axis=1) > tol]
+        lowest = corners[:, 1] <= corners[:, 1].min() + tol
+        first = int(np.flatnonzero(lowest)[corners[lowest, 0].argmin()])
+        return np.roll(corners, -first, axis=0) + 0.0
 
     # ----------------------------------------------------------------- distances
     def _points(self, points: ArrayLike) -> tuple[FloatArray, bool]:
@@ -388,33 +406,56 @@ class Polytope:
             f"points must have shape (N, {self.dim}) or ({self.dim},) for this {self.dim}-D polytope; got shape {y.shape}"
         )
 
+    def _depth(self, y: FloatArray) -> FloatArray:
+        """``min_i (b_i - a_i . y)`` per point: the depth inside, minus the largest violation outside."""
+        return (self.b - y @ self.A.T).min(axis=1)
+
     def _project(self, y: FloatArray) -> FloatArray:
         """Euclidean projection ``argmin_{x in P} ||y - x||`` of every point (the point itself if inside)."""
         box = self._box
         if box is not None:
             return np.minimum(np.maximum(y, box[0]), box[1])
         if self._blocks:
-            splits = np.cumsum([p.dim for p in self._blocks])[:-1]
-            return np.hstack([p._project(part) for p, part in zip(self._blocks, np.split(y, splits, axis=1))])
-        inside = (self.b - y @ self.A.T).min(axis=1) >= 0
+            parts = np.split(y, self._splits, axis=1)
+            return np.hstack([p._project(part) for p, part in zip(self._blocks, parts)])
+        inside = self._depth(y) >= 0
         if self.dim == 2:
-            return np.where(inside[:, None], y, _nearest_on_segments(y, *self._edges))
+            gx, gy = _segment_gaps(y, self._segments)
+            nearest = (gx * gx + gy * gy).argmin(axis=1)[:, None]
+            gap = np.hstack([np.take_along_axis(gx, nearest, 1), np.take_along_axis(gy, nearest, 1)])
+            return np.where(inside[:, None], y, y - gap)
         projected = y.copy()
         projected[~inside] = _least_distance_projection(self.A, self.b, y[~inside])
         return projected
+
+    def _distance(self, y: FloatArray, depth: FloatArray) -> FloatArray:
+        """Euclidean distance ``min_{x in P} ||y - x||`` per point (0 inside), given ``depth = self._depth(y)``."""
+        box = self._box
+        if box is not None:
+            excess = np.maximum(np.maximum(box[0] - y, y - box[1]), 0.0)
+            return np.sqrt(np.einsum("ik,ik->i", excess, excess))
+        if self._blocks:
+            parts = np.split(y, self._splits, axis=1)
+            block = np.array([p._distance(part, p._depth(part)) for p, part in zip(self._blocks, parts)])
+            return np.sqrt(np.einsum("kn,kn->n", block, block))
+        if self.dim == 2:
+            gx, gy = _segment_gaps(y, self._segments)
+            return np.where(depth < 0, np.sqrt((gx * gx + gy * gy).min(axis=1)), 0.0)
+        gap = y - self._project(y)
+        return np.sqrt(np.einsum("ik,ik->i", gap, gap))
 
     def signed_distance(self, points: ArrayLike) -> FloatArray | float:
         """``Dist(y, P)`` per point: ``min_i (b_i - a_i . y)`` inside, ``-||y - proj_P(y)||`` outside.
 
         ``points`` of shape ``(N, n)`` give shape ``(N,)``; one point ``(n,)`` gives a float.
-        Outside, ``-dist <= -max_i(a_i . y - b_i) < 0`` is enforced against round-off, so the sign
-        always agrees with :meth:`contains`.
+        Product polytopes: the minimum block depth if inside every block, else
+        ``-sqrt(sum_k dist_k^2)``.  Outside, ``-dist <= -max_i(a_i . y - b_i) < 0`` is enforced
+        against round-off, so the sign always agrees with :meth:`contains`.
         """
         y, single = self._points(points)
-        depth = (self.b - y @ self.A.T).min(axis=1)
-        if depth.min() < 0:
-            gap = y - self._project(y)
-            depth = np.where(depth < 0, np.minimum(-np.sqrt(np.einsum("ik,ik->i", gap, gap)), depth), depth)
+        depth = self._depth(y)
+        if (depth < 0).any():
+            depth = np.where(depth < 0, np.minimum(-self._distance(y, depth), depth), depth)
         return float(depth[0]) if single else depth
 
     def closest_boundary_point(self, points: ArrayLike) -> FloatArray:
@@ -433,7 +474,7 @@ class Polytope:
     def contains(self, points: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
         """``A y <= b + tol`` per point (``(N,)`` booleans, or a bool for one point)."""
         y, single = self._points(points)
-        inside = (self.b - y @ self.A.T).min(axis=1) >= -tol
+        inside = self._depth(y) >= -tol
         return bool(inside[0]) if single else inside
 
     def __repr__(self) -> str:

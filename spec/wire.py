@@ -4,12 +4,14 @@ A message class has ``to_dict() -> dict`` and ``from_dict(d) -> cls`` (raising
 :class:`WireError`); :func:`encode` / :func:`decode` wrap them in the envelope.
 Decoding rejects, with a :class:`WireError` naming the problem, anything that is
 not msgpack, another protocol version, an unknown or unexpected type, payloads
-or containers over the size limits, and NaN or infinite numbers anywhere
-(senders encode "no value" as ``None``).
+or containers over the size limits, and NaN or infinite numbers anywhere: a
+value that may be infinite (a robustness) travels as the string ``"inf"`` or
+``"-inf"`` (:func:`extended_out` / :func:`as_extended`).
 
-Besides the hub<->agent messages of :mod:`spec.messages` this module defines the
-environment's own messages: :class:`RegionsUpdate`, :class:`AgentState`,
-:class:`Control`, :class:`InjectCommand`, and the hub's per-step :class:`HubStatus`.
+Besides the hub<->agent messages of :mod:`spec.messages` (``HubCommand``,
+``PlanReport``) this module defines the environment's messages
+:class:`RegionsUpdate`, :class:`AgentState`, :class:`InjectCommand`, the
+agent's :class:`Control` and the hub's per-step :class:`HubStatus`.
 """
 from __future__ import annotations
 
@@ -72,6 +74,23 @@ def as_float(value: Any, where: str) -> float:
     if not math.isfinite(out):
         raise WireError(f"{where}: number {out} is not finite")
     return out
+
+
+def as_extended(value: Any, where: str) -> float:
+    """A number that may be infinite: finite numbers as is, infinities as ``"inf"`` / ``"-inf"``."""
+    if value in ("inf", "-inf"):
+        return float(value)
+    return as_float(value, where)
+
+
+def extended_out(value: float) -> float | str:
+    return float(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
+
+
+def as_list(value: Any, where: str) -> list:
+    if not isinstance(value, list):
+        raise WireError(f"{where}: expected a list, got {type(value).__name__}")
+    return value
 
 
 def as_optional_float(value: Any, where: str) -> float | None:
@@ -169,7 +188,8 @@ class AgentState:
     """Measured unicycle state of one robot at the start of ``step``.
 
     ``pose = (x, y, theta)``, ``speed`` = signed forward speed v; the flat state
-    is ``(x, y, v cos theta, v sin theta)``.
+    is ``(x, y, v cos theta, v sin theta)``.  ``revision`` is the regions
+    revision in force at this step, ``touching`` the regions the body overlaps.
     """
 
     agent: str
@@ -177,6 +197,8 @@ class AgentState:
     time: float
     pose: tuple[float, float, float]
     speed: float
+    revision: int = 0
+    touching: tuple[str, ...] = ()
 
     @property
     def flat(self) -> np.ndarray:
@@ -185,7 +207,8 @@ class AgentState:
 
     def to_dict(self) -> dict[str, Any]:
         return {"agent": self.agent, "step": self.step, "time": self.time,
-                "pose": [float(p) for p in self.pose], "speed": float(self.speed)}
+                "pose": [float(p) for p in self.pose], "speed": float(self.speed),
+                "revision": self.revision, "touching": list(self.touching)}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> AgentState:
@@ -197,6 +220,8 @@ class AgentState:
             time=as_float(get(d, "time", w), f"{w}.time"),
             pose=(float(pose[0]), float(pose[1]), float(pose[2])),
             speed=as_float(get(d, "speed", w), f"{w}.speed"),
+            revision=as_int(get(d, "revision", w), f"{w}.revision", 0),
+            touching=tuple(as_str(t, f"{w}.touching") for t in as_list(get(d, "touching", w), f"{w}.touching")),
         )
 
 
@@ -227,7 +252,8 @@ class Control:
             "accel": [float(a) for a in self.accel],
             "wheels": [[float(r), float(l)] for r, l in self.wheels],
             "tube": float(self.tube), "replan_s": self.replan_s,
-            "status": self.status, "robustness": self.robustness,
+            "status": self.status,
+            "robustness": None if self.robustness is None else extended_out(self.robustness),
         }
 
     @classmethod
@@ -246,7 +272,7 @@ class Control:
             tube=as_float(get(d, "tube", w), f"{w}.tube"),
             replan_s=as_optional_float(d.get("replan_s"), f"{w}.replan_s"),
             status=as_str(d.get("status", "feasible"), f"{w}.status"),
-            robustness=as_optional_float(d.get("robustness"), f"{w}.robustness"),
+            robustness=None if d.get("robustness") is None else as_extended(d["robustness"], f"{w}.robustness"),
         )
 
 
@@ -284,39 +310,54 @@ class InjectCommand:
         )
 
 
+HUB_STATUSES = ("planning", "satisfied", "infeasible", "timeout")
+
+
 @dataclass(frozen=True)
 class HubStatus:
-    """The hub's verdict after coordinating ``step``: group robustness (None without a group
-    spec), the Type II assignment, hub rounds used, and whether every agent may execute."""
+    """The hub's verdict on control step ``step``: once ``status`` is not "planning" the
+    step is settled and agents execute it.  ``robustness`` is the group spec's on
+    past + plans (None without a group spec), ``assignment`` the Type II roles,
+    ``rounds`` the hub rounds spent on this step."""
 
     step: int
+    status: str
     robustness: float | None
     assignment: Mapping[str, str] = field(default_factory=dict)
     rounds: int = 0
-    released: bool = True
-    note: str = ""
+    assignments_tried: int = 0
+    explanation: str | None = None
+
+    @property
+    def settled(self) -> bool:
+        return self.status != "planning"
 
     def to_dict(self) -> dict[str, Any]:
-        return {"step": self.step, "robustness": self.robustness, "assignment": dict(self.assignment),
-                "rounds": self.rounds, "released": self.released, "note": self.note}
+        return {"step": self.step, "status": self.status,
+                "robustness": None if self.robustness is None else extended_out(self.robustness),
+                "assignment": dict(self.assignment), "rounds": self.rounds,
+                "assignments_tried": self.assignments_tried, "explanation": self.explanation}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> HubStatus:
         w = "HubStatus"
+        status = as_str(get(d, "status", w), f"{w}.status")
+        if status not in HUB_STATUSES:
+            raise WireError(f"{w}.status: {status[:40]!r} is not one of {', '.join(HUB_STATUSES)}")
         assignment = get(d, "assignment", w)
         if not isinstance(assignment, Mapping):
             raise WireError(f"{w}.assignment: expected a map")
-        released = get(d, "released", w)
-        if not isinstance(released, bool):
-            raise WireError(f"{w}.released: expected true/false")
+        robustness = get(d, "robustness", w)
+        explanation = get(d, "explanation", w)
         return cls(
             step=as_int(get(d, "step", w), f"{w}.step", 0),
-            robustness=as_optional_float(get(d, "robustness", w), f"{w}.robustness"),
+            status=status,
+            robustness=None if robustness is None else as_extended(robustness, f"{w}.robustness"),
             assignment={as_str(k, f"{w}.assignment key"): as_str(v, f"{w}.assignment[{k}]")
                         for k, v in assignment.items()},
             rounds=as_int(get(d, "rounds", w), f"{w}.rounds", 0),
-            released=released,
-            note=as_str(d.get("note", ""), f"{w}.note"),
+            assignments_tried=as_int(get(d, "assignments_tried", w), f"{w}.assignments_tried", 0),
+            explanation=None if explanation is None else as_str(explanation, f"{w}.explanation"),
         )
 
 
@@ -324,16 +365,10 @@ _OWN_TYPES: tuple[type, ...] = (RegionsUpdate, AgentState, Control, InjectComman
 
 
 def _registry() -> dict[str, type]:
-    """Type name -> class: the messages above plus every to_dict/from_dict class of spec.messages."""
+    """Envelope type (the class name) -> class: the messages above plus spec.messages' top-level ones."""
     import spec.messages as hub_messages
 
-    types: dict[str, type] = {cls.__name__: cls for cls in _OWN_TYPES}
-    for name in getattr(hub_messages, "__all__", dir(hub_messages)):
-        cls = getattr(hub_messages, name)
-        if isinstance(cls, type) and hasattr(cls, "to_dict") and hasattr(cls, "from_dict") \
-                and cls.__module__ == hub_messages.__name__:
-            types[cls.__name__] = cls
-    return types
+    return {cls.__name__: cls for cls in (*_OWN_TYPES, hub_messages.HubCommand, hub_messages.PlanReport)}
 
 
 _TYPES: dict[str, type] | None = None
@@ -350,7 +385,7 @@ def message_types() -> dict[str, type]:
 # envelope
 
 
-def _check_finite(value: Any, where: str, depth: int = 0) -> None:
+def _check_numbers(value: Any, where: str, depth: int = 0) -> None:
     """Reject NaN/inf floats and over-deep nesting anywhere in a decoded or to-be-encoded body."""
     if depth > MAX_DEPTH:
         raise WireError(f"{where}: nested deeper than {MAX_DEPTH}")
@@ -359,10 +394,10 @@ def _check_finite(value: Any, where: str, depth: int = 0) -> None:
             raise WireError(f"{where}: number {value} is not finite")
     elif isinstance(value, Mapping):
         for k, v in value.items():
-            _check_finite(v, f"{where}.{k}", depth + 1)
+            _check_numbers(v, f"{where}.{k}", depth + 1)
     elif isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
-            _check_finite(v, f"{where}[{i}]", depth + 1)
+            _check_numbers(v, f"{where}[{i}]", depth + 1)
 
 
 def encode(message: WireMessage) -> bytes:
@@ -371,7 +406,7 @@ def encode(message: WireMessage) -> bytes:
     if message_types().get(name) is not type(message):
         raise WireError(f"cannot encode {name}: not a registered message type")
     body = message.to_dict()
-    _check_finite(body, name)
+    _check_numbers(body, name)
     data = msgpack.packb({"v": PROTOCOL_VERSION, "type": name, "body": body}, use_bin_type=True)
     if len(data) > MAX_PAYLOAD_BYTES:
         raise WireError(f"{name}: encoded size {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
@@ -406,7 +441,7 @@ def decode(data: bytes, expected: type[M] | tuple[type, ...] | None = None) -> M
         if cls not in allowed:
             raise WireError(f"got a {name}, expected {' or '.join(c.__name__ for c in allowed)}")
     body = envelope["body"]
-    _check_finite(body, name)
+    _check_numbers(body, name)
     if not isinstance(body, dict):
         raise WireError(f"{name}: body is not a map")
     try:

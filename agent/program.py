@@ -1,0 +1,176 @@
+"""The dynamics part of every planning MILP (C_sys of Algorithm 5).
+
+Columns: states ``x_0..x_H`` (``x_0`` fixed to the start), and each input
+split into its positive and negative parts ``u_k = p_k - n_k`` with
+``p, n >= 0``, so the L1 cost ``J = sum_k ||diag(R) u_k||_1 = sum_k R (p_k + n_k)``
+(eq. 4.12-4.14: the parts are the slacks ``s = p + n >= |u|``, exact at the optimum).
+Rows: ``x_{k+1} - A x_k - B (p_k - n_k) = 0`` for ``k = 0..H-1``.
+
+:func:`reachable_boxes` bounds every state by interval arithmetic from the
+start, the input box and the state box; the big-M of every face comes from
+these boxes, per step, never from a magic number.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agent.backend import LinearModel, Rows
+from spec.dynamics import Dynamics
+from spec.errors import MtlplanError
+from spec.geometry import Polytope
+
+
+def interval_map(matrix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tight bounds of ``matrix @ x`` over the box ``lo <= x <= hi`` (``0 * inf = 0``)."""
+    matrix = np.atleast_2d(matrix)
+    with np.errstate(invalid="ignore"):
+        at_lo = np.where(matrix == 0.0, 0.0, matrix * lo)
+        at_hi = np.where(matrix == 0.0, 0.0, matrix * hi)
+    return np.minimum(at_lo, at_hi).sum(axis=1), np.maximum(at_lo, at_hi).sum(axis=1)
+
+
+def state_limits(dynamics: Dynamics, workspace: Polytope | None) -> tuple[np.ndarray, np.ndarray]:
+    """The state box, narrowed by the workspace's bounding box on every state an output row selects."""
+    lo, hi = dynamics.x_min.copy(), dynamics.x_max.copy()
+    if workspace is None:
+        return lo, hi
+    box_lo, box_hi = workspace_box(workspace)
+    for row, (w_lo, w_hi) in zip(dynamics.C, zip(box_lo, box_hi)):
+        picked = np.flatnonzero(row)
+        if len(picked) == 1 and row[picked[0]] == 1.0:
+            lo[picked[0]] = max(lo[picked[0]], w_lo)
+            hi[picked[0]] = min(hi[picked[0]], w_hi)
+    return lo, hi
+
+
+def workspace_box(workspace: Polytope) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box of a polytope given as an axis box (rows ``±e_i``) or any 2-D polygon."""
+    points = workspace.vertices()
+    return points.min(axis=0), points.max(axis=0)
+
+
+def reachable_boxes(dynamics: Dynamics, start: np.ndarray, steps: int,
+                    limits: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes ``lo[k] <= x_k <= hi[k]`` containing every reachable state, ``k = 0..steps``.
+
+    ``X_0 = {start}``, ``X_{k+1} = (A X_k ⊕ B U) ∩ limits`` in interval arithmetic
+    (``limits`` defaults to ``[x_min, x_max]``).
+    """
+    x_min, x_max = (dynamics.x_min, dynamics.x_max) if limits is None else limits
+    nx = dynamics.nx
+    lo = np.empty((steps + 1, nx))
+    hi = np.empty((steps + 1, nx))
+    lo[0] = hi[0] = np.asarray(start, float)
+    u_lo, u_hi = interval_map(dynamics.B, dynamics.u_min, dynamics.u_max)
+    for k in range(steps):
+        x_lo, x_hi = interval_map(dynamics.A, lo[k], hi[k])
+        lo[k + 1] = np.maximum(x_lo + u_lo, x_min)
+        hi[k + 1] = np.minimum(x_hi + u_hi, x_max)
+    return lo, hi
+
+
+class TrajectoryProgram:
+    """min J(u) subject to the dynamics from ``x_0 = start`` (and the workspace), on a model.
+
+    Also the map from "a linear function of y_k (or of x_k)" to model rows.
+    """
+
+    def __init__(self, model: LinearModel, dynamics: Dynamics, start: np.ndarray, horizon: int,
+                 cost_weights: np.ndarray, workspace: Polytope | None = None) -> None:
+        self.model = model
+        self.dynamics = dynamics
+        self.horizon = H = int(horizon)
+        nx, nu = dynamics.nx, dynamics.nu
+        weights = np.asarray(cost_weights, float).reshape(-1)
+        if weights.shape != (nu,) or np.any(weights < 0) or not np.all(np.isfinite(weights)):
+            raise MtlplanError(f"cost weights must be {nu} finite non-negative numbers, got {cost_weights!r}")
+        start = np.asarray(start, float).reshape(-1)
+        if start.shape != (nx,) or not np.all(np.isfinite(start)):
+            raise MtlplanError(f"the start state must be {nx} finite numbers, got {start!r}")
+        self.start = start
+        self.weights = weights
+        self.workspace = workspace
+        self.limits = state_limits(dynamics, workspace)
+        x_lo = np.tile(dynamics.x_min, H + 1)
+        x_hi = np.tile(dynamics.x_max, H + 1)
+        x_lo[:nx] = x_hi[:nx] = start
+        self.x_cols = model.add_columns(x_lo, x_hi, np.zeros(len(x_lo))).reshape(H + 1, nx)
+        pos_lo, pos_hi = np.maximum(dynamics.u_min, 0.0), np.maximum(dynamics.u_max, 0.0)
+        neg_lo, neg_hi = np.maximum(-dynamics.u_max, 0.0), np.maximum(-dynamics.u_min, 0.0)
+        cost = np.tile(weights, H)
+        self.p_cols = model.add_columns(np.tile(pos_lo, H), np.tile(pos_hi, H), cost).reshape(H, nu)
+        self.n_cols = model.add_columns(np.tile(neg_lo, H), np.tile(neg_hi, H), cost).reshape(H, nu)
+        self.cost = np.concatenate([np.zeros(len(x_lo)), cost, cost])
+        self.dynamics_rows = model.add_rows(self._dynamics_rows())
+        self.workspace_rows = np.zeros((0, 0), dtype=np.int32)
+        if workspace is not None:
+            f = len(workspace.b)
+            blocks = [self.rows_on(k, dynamics.C, workspace.A, np.full(f, -math.inf), workspace.b) for k in range(1, H + 1)]
+            self.workspace_rows = model.add_rows(Rows.stack(blocks)).reshape(H, f)
+        self.base_cols = model.num_cols
+        self.base_rows = model.num_rows
+        self.frozen_until = 0
+        self.box_lo, self.box_hi = reachable_boxes(dynamics, start, H, self.limits)
+
+    def _dynamics_rows(self) -> Rows:
+        """``x_{k+1} - A x_k - B p_k + B n_k = 0`` for ``k = 0..H-1``."""
+        d = self.dynamics
+        pattern = np.hstack([np.eye(d.nx), -d.A, -d.B, d.B])
+        blocks = []
+        for k in range(self.horizon):
+            cols = np.concatenate([self.x_cols[k + 1], self.x_cols[k], self.p_cols[k], self.n_cols[k]])
+            blocks.append(Rows.from_dense(pattern, cols, np.zeros(d.nx), np.zeros(d.nx)))
+        return Rows.stack(blocks)
+
+    def freeze(self, step: int, executed: np.ndarray, inputs: np.ndarray) -> None:
+        """Fix the executed past ``x_0..x_step`` and the inputs before it (Alg. 10).
+
+        The transitions and workspace rows inside the past are dropped (the
+        executed states come from the robot, not from the model), the past
+        inputs cost nothing more, and the reachable boxes restart from ``x_step``.
+        """
+        d = self.dynamics
+        executed = np.asarray(executed, float)
+        if executed.shape != (step + 1, d.nx) or not np.all(np.isfinite(executed)):
+            raise MtlplanError(f"executed states must be finite with shape ({step + 1}, {d.nx}), got {executed.shape}")
+        if not 0 <= step <= self.horizon:
+            raise MtlplanError(f"cannot recede to step {step}: the horizon is {self.horizon} steps")
+        past = self.x_cols[: step + 1].reshape(-1)
+        self.model.set_col_bounds(past, executed.reshape(-1), executed.reshape(-1))
+        free = np.concatenate([self.dynamics_rows[: step * d.nx], self.workspace_rows[:step].reshape(-1)])
+        self.model.set_row_bounds(free, np.full(len(free), -math.inf), np.full(len(free), math.inf))
+        p, n = np.maximum(inputs[:step], 0.0), np.maximum(-inputs[:step], 0.0)
+        past_p, past_n = self.p_cols[:step].reshape(-1), self.n_cols[:step].reshape(-1)
+        self.model.set_col_bounds(past_p, p.reshape(-1), p.reshape(-1))
+        self.model.set_col_bounds(past_n, n.reshape(-1), n.reshape(-1))
+        self.cost[past_p] = 0.0
+        self.cost[past_n] = 0.0
+        self.model.set_objective(np.concatenate([self.cost, np.zeros(self.model.num_cols - len(self.cost))]))
+        self.frozen_until = step
+        self.start = executed[-1]
+        lo, hi = reachable_boxes(d, executed[-1], self.horizon - step, self.limits)
+        self.box_lo = np.vstack([executed[:-1], lo])
+        self.box_hi = np.vstack([executed[:-1], hi])
+
+    def rows_on(self, k: int, selector: np.ndarray, normals: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Rows:
+        """Rows ``lower <= normals @ selector @ x_k <= upper``."""
+        return Rows.from_dense(np.asarray(normals) @ selector, self.x_cols[k], lower, upper)
+
+    def range_on(self, k: int, selector: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of ``normals @ selector @ x_k`` over the reachable box of step k."""
+        return interval_map(np.asarray(normals) @ selector, self.box_lo[k], self.box_hi[k])
+
+    def states(self, x: np.ndarray) -> np.ndarray:
+        return x[self.x_cols]
+
+    def inputs(self, x: np.ndarray) -> np.ndarray:
+        return x[self.p_cols] - x[self.n_cols]
+
+    def outputs(self, x: np.ndarray) -> np.ndarray:
+        return self.states(x) @ self.dynamics.C.T
+
+    def input_cost(self, x: np.ndarray) -> float:
+        """``J`` of the whole horizon, past inputs included."""
+        return float(np.sum(np.abs(self.inputs(x)) * self.weights))

@@ -1,0 +1,168 @@
+"""Executing a flat-output plan on a unicycle (DESIGN.md §4): flatness and a tracking tube.
+
+The planner's model is the double integrator of the flat outputs ``(x, y)``:
+state ``X = [x, y, vx, vy]``, input ``a = [ax, ay]``.  The robot is a unicycle
+``x' = v cos th, y' = v sin th, th' = w, v' = u_v`` with wheel speeds
+``v_r = v + d w``, ``v_l = v - d w`` (``d`` = half the axle).
+
+Flatness: ``th = atan2(vy, vx)``, ``v = |(vx, vy)|`` and
+``(u_v, w) = Q^-1 (ax, ay)``, ``Q = [[cos th, -v sin th], [sin th, v cos th]]``,
+i.e. ``u_v = ax cos th + ay sin th``, ``w = (ay cos th - ax sin th) / v``.
+``Q`` is singular at ``v = 0``; there the heading of the coming motion is
+``atan2(ay, ax)`` and the robot turns towards it (forwards or backwards,
+whichever is nearer) instead of dividing by ``v``.
+
+Tube: the plan's nominal ``(X_k, v_k)`` is tracked with ``u_k = v_k + K (X_k - X_nom_k)``
+(the ``u = K x + v`` of eq. 2.39 with ``v = v_k - K X_nom_k``).  With
+``A_cl = A + B K`` stable and ``P`` solving ``A_cl^T P A_cl <= P``, scaled so
+``P >= C^T C``, the function ``psi(e) = sqrt(e^T P e)`` never grows along the
+closed loop and bounds the output error: ``|C e| <= psi(e)``.  A plan with
+robustness ``r`` is therefore certified for the real robot while
+``psi(X - X_nom) <= r`` (the tube radius).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+# DESIGN.md §4: the printed gain, stabilising for the flat unicycle model at dt = 0.5.
+PRINTED_K = np.array([[-1.25, 0.0, -2.39, 0.0], [0.0, -1.25, 0.0, -2.39]])
+# Below this speed (m/s) the heading is taken from the commanded acceleration, not the velocity.
+STANDSTILL_SPEED = 1e-3
+# Heading error (rad) -> turn rate (rad/s): how fast the robot aligns with the flat heading.
+HEADING_GAIN = 8.0
+
+
+def wrap_angle(a: float) -> float:
+    """Angle in ``(-pi, pi]``."""
+    return math.pi - (math.pi - a) % (2.0 * math.pi)
+
+
+def flat_to_unicycle(velocity: np.ndarray, accel: np.ndarray, theta: float) -> tuple[float, float]:
+    """Flat ``(vx, vy), (ax, ay)`` -> unicycle ``(v, w)`` for a robot whose heading is ``theta``.
+
+    The target heading is ``atan2(vy, vx)`` or its opposite (driving backwards),
+    whichever is nearer ``theta``; at standstill (``|vel| < STANDSTILL_SPEED``,
+    where ``Q`` is singular) it is the heading of the coming motion,
+    ``atan2(ay, ax)`` up to ``pi``.  ``v`` is the projection of the flat velocity
+    on the heading, ``w = (Q^-1 a)_2 = (ay cos th - ax sin th) / v`` (omitted at
+    standstill) plus ``HEADING_GAIN * (target - theta)``.
+    """
+    vx, vy = float(velocity[0]), float(velocity[1])
+    ax, ay = float(accel[0]), float(accel[1])
+    speed = math.hypot(vx, vy)
+    v = vx * math.cos(theta) + vy * math.sin(theta)
+    if speed < STANDSTILL_SPEED:
+        if math.hypot(ax, ay) < STANDSTILL_SPEED:
+            return v, 0.0
+        target, _ = _nearest_heading(math.atan2(ay, ax), theta)
+        return v, HEADING_GAIN * wrap_angle(target - theta)
+    target, sign = _nearest_heading(math.atan2(vy, vx), theta)
+    w_ff = (ay * math.cos(target) - ax * math.sin(target)) / (sign * speed)
+    return v, w_ff + HEADING_GAIN * wrap_angle(target - theta)
+
+
+def _nearest_heading(direction: float, theta: float) -> tuple[float, float]:
+    """``direction`` or ``direction + pi``, whichever is nearer ``theta``; sign +1 forwards, -1 backwards."""
+    if abs(wrap_angle(direction - theta)) <= math.pi / 2:
+        return direction, 1.0
+    return wrap_angle(direction + math.pi), -1.0
+
+
+def wheel_speeds(v: float, w: float, half_axle: float) -> tuple[float, float]:
+    """``(v_r, v_l) = (v + d w, v - d w)``."""
+    return v + half_axle * w, v - half_axle * w
+
+
+def unicycle_from_wheels(v_r: float, v_l: float, half_axle: float) -> tuple[float, float]:
+    """Inverse of :func:`wheel_speeds`: ``v = (v_r + v_l)/2``, ``w = (v_r - v_l)/(2d)``."""
+    return 0.5 * (v_r + v_l), (v_r - v_l) / (2.0 * half_axle)
+
+
+@dataclass(frozen=True)
+class Tube:
+    """Tracking gain ``K``, metric ``P`` (``psi(e) = sqrt(e^T P e)``) and closed loop ``A + B K``."""
+
+    K: np.ndarray
+    P: np.ndarray
+    A_cl: np.ndarray
+
+    def psi(self, error: np.ndarray) -> float:
+        e = np.asarray(error, dtype=float)
+        return float(math.sqrt(max(0.0, e @ self.P @ e)))
+
+
+def design_tube(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> Tube:
+    """The tube of DESIGN.md §4 for ``x+ = A x + B u``, ``y = C x``.
+
+    ``K`` = the printed gain if it stabilises this model, else the discrete LQR
+    gain for ``Q = I, R = I``.  ``P`` solves ``A_cl^T P A_cl - P = -I`` (so
+    ``A_cl^T P A_cl < P``) scaled by ``lambda_max(C P^-1 C^T)`` so that
+    ``P >= C^T C``.
+    """
+    A, B, C = (np.asarray(m, dtype=float) for m in (A, B, C))
+    K = PRINTED_K if PRINTED_K.shape == (B.shape[1], A.shape[0]) else None
+    if K is None or max(abs(np.linalg.eigvals(A + B @ K))) >= 1.0:
+        S = scipy.linalg.solve_discrete_are(A, B, np.eye(A.shape[0]), np.eye(B.shape[1]))
+        K = -np.linalg.solve(B.T @ S @ B + np.eye(B.shape[1]), B.T @ S @ A)
+    A_cl = A + B @ K
+    P = scipy.linalg.solve_discrete_lyapunov(A_cl.T, np.eye(A.shape[0]))
+    P = 0.5 * (P + P.T)
+    scale = float(max(np.linalg.eigvalsh(C @ np.linalg.solve(P, C.T))))
+    return Tube(K=K, P=P * scale, A_cl=A_cl)
+
+
+@dataclass(frozen=True)
+class StepCommand:
+    """What the robot does during one control step: the tracked flat input and wheel speeds."""
+
+    accel: np.ndarray
+    wheels: tuple[tuple[float, float], ...]
+    tube: float
+
+
+class Tracker:
+    """Turns a nominal flat plan into wheel commands, step by step, with the tube feedback.
+
+    ``states`` (H+1, 4) and ``inputs`` (H, 2) are the plan; ``first_step`` the
+    absolute step of ``states[0]``.  Past the plan's end the robot brakes.
+    """
+
+    def __init__(self, tube: Tube, dt: float, u_min: np.ndarray, u_max: np.ndarray,
+                 half_axle: float, substeps: int = 10) -> None:
+        self.tube = tube
+        self.dt = dt
+        self.u_min = np.asarray(u_min, dtype=float)
+        self.u_max = np.asarray(u_max, dtype=float)
+        self.half_axle = half_axle
+        self.substeps = substeps
+
+    def command(self, step: int, X: np.ndarray, theta: float,
+                plan_states: np.ndarray, plan_inputs: np.ndarray) -> StepCommand:
+        """``u = v_k + K (X - X_nom_k)`` clipped to the input box, then flatness per sub-step.
+
+        ``X`` is the measured flat state ``[x, y, v cos th, v sin th]``, ``theta`` the heading.
+        Within the step the flat model moves as ``vel(t) = vel_k + u t``; each
+        sub-step's ``(v, w)`` comes from :func:`flat_to_unicycle` at its midpoint
+        along the unicycle's own predicted heading.
+        """
+        X = np.asarray(X, dtype=float)
+        if step < len(plan_inputs):
+            error = X - plan_states[step]
+            u = plan_inputs[step] + self.tube.K @ error
+            psi = self.tube.psi(error)
+        else:
+            u = -X[2:] / self.dt
+            psi = self.tube.psi(X - plan_states[-1]) if len(plan_states) else 0.0
+        u = np.clip(u, self.u_min, self.u_max)
+        h = self.dt / self.substeps
+        wheels = []
+        for j in range(self.substeps):
+            velocity = X[2:] + u * (j + 0.5) * h
+            v, w = flat_to_unicycle(velocity, u, theta)
+            wheels.append(wheel_speeds(v, w, self.half_axle))
+            theta = wrap_angle(theta + w * h)
+        return StepCommand(accel=u, wheels=tuple(wheels), tube=psi)

@@ -1,0 +1,55 @@
+"""The ``mtlplan`` command: one argparse parser, one module per sub-command.
+
+Every module listed in :data:`COMMANDS` exposes ``register(subparsers)``, which
+adds its sub-parser and sets ``func=run(args) -> int``.  Any
+:class:`~spec.errors.MtlplanError` is printed as one message and exits 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from spec.errors import MtlplanError
+
+COMMANDS = (
+    "deploy.cmd_check",
+    "deploy.cmd_generate",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mtlplan",
+        description="Plan motion for teams of robots that provably meet Metric Temporal Logic tasks.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        importlib.import_module(name).register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``mtlplan`` with ``argv`` (default: the process arguments); returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # --help, or a usage error argparse has already reported
+        return int(done.code or 0)
+    try:
+        return int(args.func(args))
+    except MtlplanError as err:
+        print(f"mtlplan: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        where = f": {err.filename}" if err.filename else ""
+        print(f"mtlplan: error: {err.strerror or err}{where}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mtlplan: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,210 @@
+"""The environment process: owns the simulated world and its clock.
+
+Zenoh callbacks only decode and enqueue.  The main loop, per control step k:
+apply the scripted events and injected changes due now and publish the
+regions if they changed; publish every robot's state; collect the agents'
+:class:`Control` for step k -- in ``lockstep`` until every live agent has sent
+one, in ``realtime`` until ``k+1`` steps of ``dt`` have passed since the start
+(a robot without a command coasts straight at its speed; that is counted);
+then advance the pure :func:`env.world.step_world`.  After the state of step H
+the process ends.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import time
+from dataclasses import dataclass, field
+
+from env.world import WorldState, apply_events, initial_world, set_regions, step_world
+from spec.errors import MtlplanError, WireError
+from spec.keys import Keys
+from spec.scenario import Scenario
+from spec.transport import Transport
+from spec.wire import AgentState, Control, InjectCommand, RegionsUpdate, decode, encode
+
+log = logging.getLogger("mtlplan.env")
+
+CLOCKS = ("lockstep", "realtime")
+
+
+@dataclass
+class EnvCounters:
+    """What the environment counts while running (reported on exit)."""
+
+    malformed: int = 0
+    controls_missed: int = 0
+    injects_applied: int = 0
+    injects_rejected: int = 0
+    step_wall_s: list[float] = field(default_factory=list)
+
+
+class EnvProcess:
+    """Runs one scenario's world over a transport; :meth:`run` returns when step H is published."""
+
+    def __init__(self, transport: Transport, run: str, scenario: Scenario, clock: str = "lockstep",
+                 slip: float = 0.0, seed: int = 0, start_timeout_s: float = 120.0,
+                 step_timeout_s: float = 120.0) -> None:
+        if clock not in CLOCKS:
+            raise MtlplanError(f"clock {clock!r} is not one of {', '.join(CLOCKS)}")
+        self.transport = transport
+        self.keys = Keys(run)
+        self.scenario = scenario
+        self.clock = clock
+        self.start_timeout_s = start_timeout_s
+        self.step_timeout_s = step_timeout_s
+        self.world: WorldState = initial_world(scenario, slip=slip, seed=seed)
+        self.counters = EnvCounters()
+        self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
+        self.alive_agents: set[str] = set()
+        self.hub_alive = False
+        self.pending_injects: list[InjectCommand] = []
+        self._last_regions: bytes = b""
+
+    # -- callbacks: decode and enqueue only
+
+    def _on_control(self, key: str, payload: bytes) -> None:
+        try:
+            control = decode(payload, Control)
+            if self.keys.parse(key).ident != control.agent:
+                raise WireError(f"control from {control.agent!r} arrived on {key}")
+        except WireError as err:
+            self._drop(key, err)
+            return
+        self.inbox.put(("control", control))
+
+    def _on_inject(self, key: str, payload: bytes) -> None:
+        try:
+            command = decode(payload, InjectCommand)
+        except WireError as err:
+            self._drop(key, err)
+            return
+        self.inbox.put(("inject", command))
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        try:
+            parsed = self.keys.parse(key)
+        except WireError as err:
+            self._drop(key, err)
+            return
+        self.inbox.put(("alive", (parsed.role, parsed.ident, alive)))
+
+    def _drop(self, key: str, err: Exception) -> None:
+        self.counters.malformed += 1
+        log.warning("dropped message on %s: %s", key, err)
+
+    def _regions_reply(self, _key: str) -> bytes | None:
+        return self._last_regions or None
+
+    # -- main loop
+
+    def run(self) -> EnvCounters:
+        t = self.transport
+        t.subscribe(self.keys.all_controls, self._on_control)
+        t.subscribe(self.keys.env_cmd, self._on_inject)
+        t.subscribe_liveliness(self.keys.all_alive(), self._on_alive, history=True)
+        t.queryable(self.keys.regions, self._regions_reply)
+        t.declare_token(self.keys.alive("env", "env"))
+        self._wait_for_team()
+        self._publish_regions("initial")
+        t0 = time.monotonic()
+        for k in range(self.scenario.horizon + 1):
+            self._apply_due_changes()
+            self._publish_states()
+            if k == self.scenario.horizon:
+                break
+            started = time.monotonic()
+            wheels = self._collect_controls(k, t0)
+            self.world = step_world(self.world, wheels)
+            self.counters.step_wall_s.append(time.monotonic() - started)
+        return self.counters
+
+    def _wait_for_team(self) -> None:
+        """Block until every scenario agent and the hub are alive and subscribed to their states."""
+        wanted = set(self.scenario.agent_ids)
+        deadline = time.monotonic() + self.start_timeout_s
+        while not (wanted <= self.alive_agents and self.hub_alive):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                missing = sorted(wanted - self.alive_agents) + ([] if self.hub_alive else ["hub"])
+                raise MtlplanError(f"env: gave up after {self.start_timeout_s:.0f} s waiting for {', '.join(missing)}")
+            self._handle(timeout=min(remaining, 0.2))
+        for agent_id in wanted:
+            if not self.transport.wait_matching(self.keys.state(agent_id), max(0.0, deadline - time.monotonic())):
+                raise MtlplanError(f"env: agent {agent_id} is alive but not subscribed to its state")
+
+    def _handle(self, timeout: float) -> Control | None:
+        """Take one inbox item; liveliness and injects are booked here, a control is returned."""
+        try:
+            kind, item = self.inbox.get(timeout=timeout)
+        except queue.Empty:
+            return None
+        if kind == "alive":
+            role, ident, alive = item  # type: ignore[misc]
+            if role == "agent":
+                (self.alive_agents.add if alive else self.alive_agents.discard)(ident)
+            elif role == "hub":
+                self.hub_alive = alive
+        elif kind == "inject":
+            self.pending_injects.append(item)  # type: ignore[arg-type]
+        elif kind == "control":
+            return item  # type: ignore[return-value]
+        return None
+
+    def _apply_due_changes(self) -> None:
+        while not self.inbox.empty():
+            self._handle(timeout=0)  # controls of a finished step are stale now
+        self.world, due = apply_events(self.world, self.scenario.events)
+        causes = [f"scripted {e.kind} {e.region}" for e in due]
+        for command in self.pending_injects:
+            cause = self._inject(command)
+            if cause:
+                causes.append(cause)
+        self.pending_injects.clear()
+        if causes:
+            self._publish_regions("; ".join(causes))
+
+    def _inject(self, command: InjectCommand) -> str | None:
+        regions = dict(self.world.regions)
+        if command.kind in ("move", "remove") and command.region not in regions:
+            self.counters.injects_rejected += 1
+            log.warning("inject %s %s ignored: no such region", command.kind, command.region)
+            return None
+        if command.kind == "remove":
+            del regions[command.region]
+        else:
+            regions[command.region] = command.polytope
+        self.world = set_regions(self.world, regions)
+        self.counters.injects_applied += 1
+        return f"{command.source} {command.kind} {command.region}"
+
+    def _publish_regions(self, cause: str) -> None:
+        w = self.world
+        self._last_regions = encode(RegionsUpdate(w.step, w.time, w.revision, w.regions, cause))
+        self.transport.publish(self.keys.regions, self._last_regions)
+
+    def _publish_states(self) -> None:
+        w = self.world
+        for agent_id, robot in w.robots.items():
+            state = AgentState(agent_id, w.step, w.time, robot.pose, robot.speed, w.revision, robot.touching)
+            self.transport.publish(self.keys.state(agent_id), encode(state))
+
+    def _collect_controls(self, k: int, t0: float) -> dict[str, tuple[tuple[float, float], ...]]:
+        """Wheel commands for step k, per the clock; commands for other steps are ignored."""
+        controls: dict[str, tuple[tuple[float, float], ...]] = {}
+        if self.clock == "realtime":
+            deadline = t0 + (k + 1) * self.scenario.dt
+        else:
+            deadline = time.monotonic() + self.step_timeout_s
+        while not (self.clock == "lockstep" and self.alive_agents <= set(controls)):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            control = self._handle(timeout=min(remaining, 0.2))
+            if control is not None and control.step == k:
+                controls[control.agent] = control.wheels
+        missing = sorted(set(self.world.robots) - set(controls))
+        if missing:
+            self.counters.controls_missed += len(missing)
+            log.info("step %d: no control from %s; those robots coast", k, ", ".join(missing))
+        return controls

@@ -1,0 +1,119 @@
+"""k-best linear assignments (Murty's method) and their products.
+
+An assignment of ``M`` propositions (rows) to ``L >= M`` agents (columns)
+picks one distinct column per row; its cost is ``sum_j Phi[j, h(j)]``.
+:func:`k_best_assignments` yields all of them in non-decreasing cost, lazily:
+the best one from ``scipy.optimize.linear_sum_assignment`` (rectangular), then
+Murty's partition of the remaining solution space — for the best solution's
+pairs ``(j_1, l_1) .. (j_M, l_M)`` the i-th sub-problem forces pairs
+``1..i-1`` and forbids pair ``i`` — each solved the same way, best first from a
+heap. Forbidden entries are ``+inf``; a sub-problem without a full assignment
+is dropped.
+
+:func:`k_best_product` combines several independent such streams (one per
+template of an ``&``/``|`` group spec) into tuples in non-decreasing total cost.
+"""
+from __future__ import annotations
+
+import heapq
+import itertools
+from collections.abc import Iterator, Sequence
+from typing import TypeVar
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+T = TypeVar("T")
+
+
+def _solve(cost: np.ndarray) -> tuple[float, tuple[int, ...]] | None:
+    """Best assignment of every row to a distinct column, or None if ``+inf`` entries leave none."""
+    try:
+        rows, cols = linear_sum_assignment(cost)
+    except ValueError:  # "cost matrix is infeasible"
+        return None
+    total = float(cost[rows, cols].sum())
+    if not np.isfinite(total):
+        return None
+    assignment = np.empty(cost.shape[0], dtype=int)
+    assignment[rows] = cols
+    return total, tuple(int(c) for c in assignment)
+
+
+def _restricted(cost: np.ndarray, forced: Sequence[tuple[int, int]], forbidden: Sequence[tuple[int, int]]) -> np.ndarray:
+    out = cost.copy()
+    for row, col in forbidden:
+        out[row, col] = np.inf
+    for row, col in forced:
+        keep = out[row, col]
+        out[row, :] = np.inf
+        out[:, col] = np.inf
+        out[row, col] = keep
+    return out
+
+
+def k_best_assignments(cost: np.ndarray) -> Iterator[tuple[float, tuple[int, ...]]]:
+    """``(total cost, assignment)`` in non-decreasing cost; ``assignment[j]`` is row j's column.
+
+    ``cost`` is (M, L) with ``M <= L``, finite except ``+inf`` for forbidden pairs.
+    """
+    cost = np.asarray(cost, dtype=float)
+    if cost.ndim != 2 or cost.shape[0] > cost.shape[1]:
+        raise ValueError(f"cost matrix must be (M, L) with M <= L, got shape {cost.shape}")
+    if np.isnan(cost).any() or np.isneginf(cost).any():
+        raise ValueError("cost matrix must not hold NaN or -inf")
+    if cost.shape[0] == 0:
+        yield 0.0, ()
+        return
+    counter = itertools.count()
+    first = _solve(cost)
+    if first is None:
+        return
+    heap = [(first[0], next(counter), first[1], (), ())]
+    while heap:
+        total, _, assignment, forced, forbidden = heapq.heappop(heap)
+        yield total, assignment
+        fixed = {row for row, _ in forced}
+        free = [(row, col) for row, col in enumerate(assignment) if row not in fixed]
+        for i, pair in enumerate(free):
+            sub_forced = forced + tuple(free[:i])
+            sub_forbidden = forbidden + (pair,)
+            solved = _solve(_restricted(cost, sub_forced, sub_forbidden))
+            if solved is not None:
+                heapq.heappush(heap, (solved[0], next(counter), solved[1], sub_forced, sub_forbidden))
+
+
+def k_best_product(streams: Sequence[Iterator[tuple[float, T]]]) -> Iterator[tuple[float, tuple[T, ...]]]:
+    """Tuples ``(item_1, .., item_n)``, one from each sorted stream, in non-decreasing summed cost.
+
+    Streams are read lazily; index vectors are expanded from the best one by
+    incrementing one coordinate at a time (a heap with a visited set).
+    """
+    seen_items: list[list[tuple[float, T]]] = [[] for _ in streams]
+
+    def item(i: int, k: int) -> tuple[float, T] | None:
+        while len(seen_items[i]) <= k:
+            nxt = next(streams[i], None)
+            if nxt is None:
+                return None
+            seen_items[i].append(nxt)
+        return seen_items[i][k]
+
+    start = tuple(0 for _ in streams)
+    firsts = [item(i, 0) for i in range(len(streams))]
+    if any(f is None for f in firsts):
+        return
+    heap = [(sum(f[0] for f in firsts), start)]
+    visited = {start}
+    while heap:
+        total, index = heapq.heappop(heap)
+        yield total, tuple(item(i, k)[1] for i, k in enumerate(index))
+        for i in range(len(index)):
+            nxt = index[:i] + (index[i] + 1,) + index[i + 1:]
+            if nxt in visited:
+                continue
+            candidate = item(i, nxt[i])
+            if candidate is None:
+                continue
+            visited.add(nxt)
+            heapq.heappush(heap, (total - item(i, index[i])[0] + candidate[0], nxt))

@@ -1,0 +1,146 @@
+"""Group atomic propositions (Algorithm 14, eq. 6.5) over the joint output space.
+
+In a Type I formula every conjunction ``p_1@l_1 & ... & p_M@l_M`` (of positive
+propositions of distinct agents, which must hold at the same step) becomes one
+*joint* proposition ``pi' = O(p_1) x ... x O(p_M)`` in the space of the stacked
+outputs ``(y^{l_1}, .., y^{l_M})``: block-diagonal ``A``, stacked ``b``, so its
+robustness is the exact signed distance in the joint space (depth = the
+smallest block depth; outside: the root of the summed squared block distances).
+Every other proposition occurrence (``!p@l``, a lone ``p@l``) is a joint
+proposition with one member.
+
+The rewritten formula names each joint proposition ``pi`` as both region and
+"agent" of :mod:`spec.semantics`' group semantics: the joint trajectory of
+``pi`` is the stacked outputs of its members and its region is the product
+polytope. The critical leaf then carries the step and the joint proposition
+whose members each get "be in my block of ``pi`` at step k" (or "stay out of
+p" for a negated one).
+"""
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from spec.geometry import Polytope
+from spec.messages import HubConstraint
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, to_text
+from spec.semantics import Leaf
+
+
+@dataclass(frozen=True)
+class JointProp:
+    """A joint proposition: ``members`` are ``(agent, region)`` pairs that must hold at the same step."""
+
+    name: str
+    members: tuple[tuple[str, str], ...]
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        return tuple(agent for agent, _ in self.members)
+
+
+@dataclass(frozen=True)
+class GroupView:
+    """A Type I formula rewritten over joint propositions, with their member lists."""
+
+    formula: Formula
+    joints: Mapping[str, JointProp]
+
+    def trajectories(self, outputs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Each joint proposition's trajectory: its members' outputs side by side, (N, sum ny)."""
+        return {name: np.hstack([outputs[a] for a in joint.agents]) for name, joint in self.joints.items()}
+
+    def regions(self, regions: Mapping[str, Polytope]) -> dict[str, Polytope]:
+        """Each joint proposition's set ``O(p_1) x ... x O(p_M)``; a missing region drops the joint set
+        (the semantics then read it as empty: robustness ``-inf``)."""
+        out = {}
+        for name, joint in self.joints.items():
+            if all(region in regions for _, region in joint.members):
+                out[name] = Polytope.product([regions[region] for _, region in joint.members])
+        return out
+
+    def frozen_leaves(self, last_step: int) -> set[Leaf]:
+        """Every leaf at steps ``0..last_step`` (the executed past: no constraint can change it)."""
+        occurrences = _leaf_kinds(self.formula)
+        return {Leaf(step, name, negated, name) for name, negated in occurrences for step in range(last_step + 1)}
+
+    def constraints(self, leaf: Leaf, regions: Mapping[str, Polytope], dt: float, tag: str) -> dict[str, HubConstraint]:
+        """The constraint each member of ``leaf``'s joint proposition gets: its own block at ``leaf.step``."""
+        joint = self.joints[leaf.prop]
+        t = leaf.step * dt
+        names = ", ".join(joint.agents)
+        out = {}
+        for agent, region in joint.members:
+            if leaf.negated:
+                label = f"stay out of {region} at {t:.1f} s (group)"
+            elif len(joint.members) > 1:
+                label = f"be in {region} with agents {names} at {t:.1f} s (group)"
+            else:
+                label = f"be in {region} at {t:.1f} s (group)"
+            out[agent] = HubConstraint("avoid" if leaf.negated else "reach", leaf.step, regions[region], tag, label)
+        return out
+
+    def describe(self, leaf: Leaf, dt: float) -> str:
+        """Human text of a group leaf, e.g. ``wp1@1 & wp2@3 at 5.0 s``."""
+        return f"{'!' if leaf.negated else ''}({leaf.prop}) at {leaf.step * dt:.1f} s"
+
+
+def _leaf_kinds(node: Formula) -> set[tuple[str, bool]]:
+    if isinstance(node, Prop):
+        return {(node.name, False)}
+    if isinstance(node, Not):
+        return {(node.arg.name, True)}
+    if isinstance(node, (And, Or)):
+        return set().union(*(_leaf_kinds(a) for a in node.args))
+    if isinstance(node, (Always, Eventually)):
+        return _leaf_kinds(node.arg)
+    if isinstance(node, Until):
+        return _leaf_kinds(node.lhs) | _leaf_kinds(node.rhs)
+    return set()
+
+
+def group_view(formula: Formula) -> GroupView:
+    """Rewrite a Type I (PNF, discretized) formula over joint propositions (Alg. 14)."""
+    joints: dict[str, JointProp] = {}
+
+    def joint(members: list[tuple[str, str]]) -> Prop:
+        name = " & ".join(f"{region}@{agent}" for agent, region in members)
+        joints.setdefault(name, JointProp(name, tuple(members)))
+        return Prop(name, name)
+
+    def single(prop: Prop) -> Prop:
+        if prop.agent is None:
+            raise ValueError(f"proposition {prop.name!r} names no agent; rewrite Type II templates first")
+        return joint([(prop.agent, prop.name)])
+
+    def visit(node: Formula) -> Formula:
+        if isinstance(node, Const):
+            return node
+        if isinstance(node, Prop):
+            return single(node)
+        if isinstance(node, Not):
+            return Not(single(node.arg))
+        if isinstance(node, And):
+            members: list[tuple[str, str]] = []
+            rest: list[Formula] = []
+            for arg in node.args:
+                if isinstance(arg, Prop) and arg.agent is not None and arg.agent not in {a for a, _ in members}:
+                    members.append((arg.agent, arg.name))
+                else:
+                    rest.append(visit(arg))
+            merged = [joint(members)] if members else []
+            args = tuple(merged + rest)
+            return args[0] if len(args) == 1 else And(args)
+        if isinstance(node, Or):
+            return Or(tuple(visit(a) for a in node.args))
+        if isinstance(node, Always):
+            return Always(visit(node.arg), node.interval)
+        if isinstance(node, Eventually):
+            return Eventually(visit(node.arg), node.interval)
+        if isinstance(node, Until):
+            return Until(visit(node.lhs), visit(node.rhs), node.interval)
+        raise TypeError(f"not a PNF MTL node: {to_text(node)}")
+
+    return GroupView(visit(formula), joints)

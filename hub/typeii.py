@@ -1,0 +1,140 @@
+"""Type II group specs: assign agents to the propositions of each template, rewrite as Type I (§6.4.2).
+
+For template proposition ``p_j`` and agent ``l`` the cost is
+``Phi[j, l] = -valuation(phi_lj, y^l)`` with
+
+- reachability / reach-avoid: ``phi_lj = F[I1] G[I2] p_j`` (eq. 6.7),
+- sequencing: ``phi_lj = F[W_j] p_j``, ``W_j`` the accumulated window
+  ``[sum lo_i, sum hi_i]`` over the first j windows,
+
+evaluated on agent l's current trajectory with its constrained steps (Def. 4.5).
+A ``-inf`` valuation (no way to get there) forbids the pair; ``+inf`` is
+clipped below the finite costs. Each template instance of an ``&``/``|``
+combination is assigned on its own (one distinct agent per proposition), and
+the combinations are enumerated best-first (:func:`hub.assignment.k_best_product`).
+
+Rewrites (with assignment ``h``): reachability ``F[I1] G[I2] (p_1@h_1 & ..)``
+(eq. 6.8); reach-avoid ``(& of !p_j@a over EVERY agent a) U[I1] G[I2] (p_1@h_1 & ..)``
+— eq. 6.13 keeps only the assigned agents out, but a bare ``!p`` says no agent
+is in ``p``, so all are kept out; sequencing ``F[I1] (p_1@h_1 & F[I2] (..))``
+(eq. 6.18).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping, Sequence
+
+import numpy as np
+
+from hub.assignment import k_best_assignments, k_best_product
+from spec.geometry import Polytope
+from spec.mtl.ast import Always, And, Eventually, Formula, Interval, Not, Or, Prop, Until
+from spec.semantics import valuation
+from spec.templates import Combination, ReachAvoid, Reachability, Sequencing, Template
+
+_POINT = Interval(0, 0)
+Instance = Reachability | ReachAvoid | Sequencing
+#: one tuple of agents per template instance (in :func:`instances` order), one agent per proposition
+Assignment = tuple[tuple[str, ...], ...]
+
+
+def instances(template: Template) -> list[Instance]:
+    """The template instances of a (possibly nested) combination, left to right."""
+    if isinstance(template, Combination):
+        return [leaf for part in template.parts for leaf in instances(part)]
+    return [template]
+
+
+def _held(props: Sequence[Formula], hold: Interval) -> Formula:
+    body = props[0] if len(props) == 1 else And(tuple(props))
+    return body if hold == _POINT else Always(body, hold)
+
+
+def _probe(instance: Instance, j: int) -> Formula:
+    """The single-agent formula whose valuation prices assigning an agent to ``instance.props[j]``."""
+    prop = Prop(instance.props[j])
+    if isinstance(instance, Sequencing):
+        windows = instance.windows[: j + 1]
+        window = Interval(sum(w.lo for w in windows), sum(w.hi for w in windows))
+        return Eventually(prop, window)
+    return Eventually(_held([prop], instance.hold), instance.reach)
+
+
+def cost_matrix(instance: Instance, agents: Sequence[str], outputs: Mapping[str, np.ndarray],
+                constrained_steps: Mapping[str, Sequence[int]], regions: Mapping[str, Polytope]) -> np.ndarray:
+    """``Phi[j, l] = -valuation`` (rows: the instance's propositions, columns: agents)."""
+    values = np.empty((len(instance.props), len(agents)))
+    for j in range(len(instance.props)):
+        probe = _probe(instance, j)
+        for col, agent in enumerate(agents):
+            values[j, col] = valuation(probe, outputs[agent], regions, constrained_steps.get(agent, ())).value
+    cost = -values
+    finite = cost[np.isfinite(cost)]
+    floor = (finite.min() - 1.0 - np.ptp(finite)) if finite.size else 0.0
+    cost[np.isneginf(cost)] = floor
+    return cost
+
+
+def ranked_assignments(template: Template, agents: Sequence[str], outputs: Mapping[str, np.ndarray],
+                       constrained_steps: Mapping[str, Sequence[int]],
+                       regions: Mapping[str, Polytope]) -> Iterator[tuple[float, Assignment]]:
+    """Every assignment for ``template`` in non-decreasing total cost (Murty per instance, then products)."""
+    streams = []
+    for instance in instances(template):
+        cost = cost_matrix(instance, agents, outputs, constrained_steps, regions)
+        streams.append(((total, tuple(agents[c] for c in cols)) for total, cols in k_best_assignments(cost)))
+    return k_best_product(streams)
+
+
+def assignment_cost(template: Template, assignment: Assignment, agents: Sequence[str],
+                    outputs: Mapping[str, np.ndarray], constrained_steps: Mapping[str, Sequence[int]],
+                    regions: Mapping[str, Polytope]) -> float:
+    """Total cost of a given assignment on the current trajectories (``inf`` if a pair is forbidden)."""
+    total = 0.0
+    for instance, chosen in zip(instances(template), assignment):
+        cost = cost_matrix(instance, agents, outputs, constrained_steps, regions)
+        total += float(sum(cost[j, agents.index(a)] for j, a in enumerate(chosen)))
+    return total
+
+
+def rewrite(template: Template, assignment: Assignment, agents: Sequence[str]) -> Formula:
+    """The Type I formula of ``template`` under ``assignment`` (eq. 6.8, 6.13 with every agent kept out, 6.18)."""
+    chosen = iter(assignment)
+
+    def visit(node: Template) -> Formula:
+        if isinstance(node, Combination):
+            parts = tuple(visit(p) for p in node.parts)
+            return (And if node.conjunctive else Or)(parts)
+        who = next(chosen)
+        props = [Prop(p, a) for p, a in zip(node.props, who)]
+        if isinstance(node, Reachability):
+            return Eventually(_held(props, node.hold), node.reach)
+        if isinstance(node, ReachAvoid):
+            outside = tuple(Not(Prop(p, a)) for p in node.props for a in agents)
+            lhs = outside[0] if len(outside) == 1 else And(outside)
+            return Until(lhs, _held(props, node.hold), node.reach)
+        tail: Formula | None = None
+        for prop, window in reversed(list(zip(props, node.windows))):
+            tail = Eventually(prop if tail is None else And((prop, tail)), window)
+        return tail
+
+    return visit(template)
+
+
+def assignment_map(template: Template, assignment: Assignment) -> dict[str, str]:
+    """``{proposition: agent}`` for the run record; a proposition in several instances gets ``name#i``."""
+    out: dict[str, str] = {}
+    for i, (instance, chosen) in enumerate(zip(instances(template), assignment)):
+        for prop, agent in zip(instance.props, chosen):
+            out[prop if prop not in out else f"{prop}#{i + 1}"] = agent
+    return out
+
+
+def describe_failure(template: Template, tried: int) -> str:
+    """The sentence naming the group requirement when no assignment worked."""
+    props = sorted({p for inst in instances(template) for p in inst.props})
+    return f"no assignment of agents to {', '.join(props)} met the group spec ({tried} tried)"
+
+
+def is_finite(value: float) -> bool:
+    return math.isfinite(value)
