@@ -16,6 +16,7 @@ from spec.errors import MtlplanError
 COMMANDS = (
     "deploy.cmd_check",
     "deploy.cmd_generate",
+    "deploy.cmd_certs",
 )
 
 

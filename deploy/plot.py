@@ -102,12 +102,13 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
     fig = plt.figure(figsize=(13, 6.5))
     grid = fig.add_gridspec(2, 2, width_ratios=(1.6, 1), height_ratios=(1, 1) if latencies else (1, 0.01))
     ax = fig.add_subplot(grid[:, 0])
-    for step, regions in history[:-1]:
+    for j, (_, regions) in enumerate(history[:-1]):
+        until = history[j + 1][0] * dt
         for name, poly in regions.items():
-            if name not in final_regions or not np.allclose(final_regions[name].b, poly.b) \
-                    or not np.allclose(final_regions[name].A, poly.A):
-                _draw_region(ax, f"{name} (until {history[[s for s, _ in history].index(step) + 1][0] * dt:g} s)",
-                             poly, rho, faded=True)
+            final = final_regions.get(name)
+            if final is None or final.A.shape != poly.A.shape or not np.allclose(final.b, poly.b) \
+                    or not np.allclose(final.A, poly.A):
+                _draw_region(ax, f"{name} (until {until:g} s)", poly, rho, faded=True)
     for name, poly in final_regions.items():
         _draw_region(ax, name, poly, rho)
     workspace = record.get("workspace")

@@ -58,6 +58,7 @@ class Fleet:
     router_dir: Path
     host_dirs: dict[str, Path]
     passwords: dict[str, str]
+    router_issued: bool  # False when an existing router certificate and config were kept
 
 
 # ---------------------------------------------------------------------------
@@ -143,7 +144,7 @@ def issue_certificate(ca: Credential, directory: Path, name: str, hosts: Sequenc
     request = _run_openssl(["req", "-new", "-key", str(leaf.private_key), "-subj", f"/CN={name}"])
     extensions = "\n".join([
         "basicConstraints=critical,CA:FALSE",
-        "keyUsage=critical,digitalSignature,keyEncipherment",
+        "keyUsage=critical,digitalSignature",
         "extendedKeyUsage=serverAuth,clientAuth",
         f"subjectAltName={_subject_alt_names([name, *hosts])}",
     ])
@@ -282,8 +283,9 @@ def create_fleet(directory: Path, hosts: Sequence[str], routers: Sequence[str] =
         raise SecurityError("give at least one name or address of the router")
     if not 0 < port < 65536:
         raise SecurityError(f"port {port} is not in 1..65535")
-    for name in [*hosts, *routers]:
-        _subject_alt_names([name])
+    for host in hosts:
+        check_host(host)
+    _subject_alt_names(routers)
     duplicates = sorted({h for h in hosts if list(hosts).count(h) > 1})
     if duplicates:
         raise SecurityError(f"host {duplicates[0]!r} is given more than once")
@@ -310,7 +312,8 @@ def create_fleet(directory: Path, hosts: Sequence[str], routers: Sequence[str] =
 
     dictionary = router_dir / "users.txt"
     passwords = {host: new_password() for host in hosts}
-    if force or not (router_dir / "cert.pem").exists():
+    router_issued = force or not (router_dir / "cert.pem").exists()
+    if router_issued:
         issue_certificate(ca, router_dir, "router", [*routers, "localhost", "127.0.0.1"], days)
         shutil.copyfile(ca.certificate, router_dir / "ca.pem")
         write_config(
@@ -332,4 +335,4 @@ def create_fleet(directory: Path, hosts: Sequence[str], routers: Sequence[str] =
             f"mtlplan host {host}: client of the router over mutual TLS + user/password "
             "(written by `mtlplan certs`).\nUse it with: mtlplan agent|hub|env ... --config zenoh.json5",
         )
-    return Fleet(directory, ca, router_dir, host_dirs, passwords)
+    return Fleet(directory, ca, router_dir, host_dirs, passwords, router_issued)

@@ -21,7 +21,6 @@ is in ``p``, so all are kept out; sequencing ``F[I1] (p_1@h_1 & F[I2] (..))``
 """
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator, Mapping, Sequence
 
 import numpy as np
@@ -134,7 +133,3 @@ def describe_failure(template: Template, tried: int) -> str:
     """The sentence naming the group requirement when no assignment worked."""
     props = sorted({p for inst in instances(template) for p in inst.props})
     return f"no assignment of agents to {', '.join(props)} met the group spec ({tried} tried)"
-
-
-def is_finite(value: float) -> bool:
-    return math.isfinite(value)

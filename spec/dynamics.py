@@ -70,10 +70,6 @@ class Dynamics:
     def ny(self) -> int:
         return self.C.shape[0]
 
-    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """One sampling period: ``A x + B u``."""
-        return self.A @ x + self.B @ u
-
 
 def double_integrator(dt: float, dim: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold sampling of ``p'' = a`` in ``dim`` axes.

@@ -214,7 +214,8 @@ class _Loader:
         if value is _MISSING:
             return None
         if not isinstance(value, list):
-            self.fail(_key(path, key), f"must be an array, got {_kind_of(value)}")
+            hint = f"; write one [[{key}]] table per entry" if isinstance(value, dict) else ""
+            self.fail(_key(path, key), f"must be an array, got {_kind_of(value)}{hint}")
         return value
 
     def string(self, table: Mapping[str, Any], key: str, path: str, required: bool = True) -> str | None:

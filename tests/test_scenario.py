@@ -147,7 +147,8 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize(("old", "new", "key", "problem"), BAD, ids=[f"{b[2] or 'toml'}-{i}" for i, b in enumerate(BAD)])
+@pytest.mark.parametrize(("old", "new", "key", "problem"), BAD,
+                         ids=[f"{b[2] or 'toml'}-{i}" for i, b in enumerate(BAD)])
 def test_bad_scenario_names_key_and_problem(old: str, new: str, key: str, problem: str) -> None:
     with pytest.raises(ScenarioError) as caught:
         parse_scenario(_reach3_with(old, new), "bad.toml")
@@ -197,7 +198,8 @@ def test_specs_may_name_regions_that_an_event_adds_later() -> None:
     text = _reach3_with("G !unsafe &", "G !unsafe & G !later &")
     with pytest.raises(ScenarioError, match="unknown region 'later'"):
         parse_scenario(text, "later.toml")
-    text = text.replace("[group]", EVENT.format(body='kind = "add"\nregion = "later"\nbox = { x = [0, 1], y = [3, 4] }'))
+    added = EVENT.format(body='kind = "add"\nregion = "later"\nbox = { x = [0, 1], y = [3, 4] }')
+    text = text.replace("[group]", added)
     scenario = parse_scenario(text, "later.toml")
     assert "later" not in scenario.regions and scenario.events[0].region == "later"
 

@@ -1,0 +1,230 @@
+"""The whole critical path of a valuation, not just its end (fast mode's lookahead).
+
+``spec.semantics.valuation`` returns the root value and the critical leaf.
+The fast planner also wants to know *how* the min/max chain got there:
+
+* the **obligations** of the chosen branch: every leaf that the sub-formula
+  right below the deepest disjunction on the path (``|``, ``F``, ``U``; the root
+  if there is none) requires through ``&`` and ``G`` alone. Any trajectory
+  that satisfies that branch meets them all, so adding the violated ones
+  together cuts off nothing that branch allows;
+* the **alternatives**: at every disjunction on the path, the critical leaf of
+  each branch not taken, with its value, so both sides of a critical
+  disjunction can be weighed instead of committing blindly.
+
+The values are the same numbers as the valuation's (same leaf function from
+``spec.semantics``), combined by the same recursion and the same tie rules
+(earliest step, then leftmost sub-formula); a test checks root value and leaf
+against ``spec.semantics.valuation``.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until
+from spec.semantics import Leaf
+
+#: values (N,) of the leaf (proposition, negated)
+LeafFunction = Callable[[Prop, bool], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Alternative:
+    """The best leaf of a branch not taken at a disjunction, and that branch's value."""
+
+    value: float
+    leaf: Leaf
+
+
+@dataclass
+class CriticalPath:
+    value: float
+    leaf: Leaf | None
+    obligations: list[Leaf] = field(default_factory=list)
+    alternatives: list[Alternative] = field(default_factory=list)
+
+
+# a branch: (node, step) or, for Until, (node, step, k') = "rhs at k' and lhs on [step, k')"
+Branch = tuple
+
+
+class _Values:
+    def __init__(self, n: int, leaves: LeafFunction) -> None:
+        self.n = n
+        self.leaves = leaves
+        self.memo: dict[int, np.ndarray] = {}
+
+    def __call__(self, node: Formula) -> np.ndarray:
+        key = id(node)
+        if key not in self.memo:
+            self.memo[key] = self._compute(node)
+        return self.memo[key]
+
+    def window(self, lo: float, hi: float) -> tuple[int, int]:
+        return int(lo), int(min(hi, self.n - 1))
+
+    def _compute(self, node: Formula) -> np.ndarray:
+        n = self.n
+        if isinstance(node, Const):
+            return np.full(n, math.inf if node.value else -math.inf)
+        if isinstance(node, (Prop, Not)):
+            prop, negated = (node.arg, True) if isinstance(node, Not) else (node, False)
+            return np.asarray(self.leaves(prop, negated), dtype=float)
+        if isinstance(node, (And, Or)):
+            stacked = np.stack([self(a) for a in node.args])
+            return stacked.min(axis=0) if isinstance(node, And) else stacked.max(axis=0)
+        if isinstance(node, (Always, Eventually)):
+            values = self(node.arg)
+            lo, hi = self.window(node.interval.lo, node.interval.hi)
+            minimum = isinstance(node, Always)
+            out = np.full(n, math.inf if minimum else -math.inf)
+            for j in range(lo, hi + 1):
+                shifted = np.full(n, math.inf if minimum else -math.inf)
+                shifted[: n - j] = values[j:]
+                out = np.minimum(out, shifted) if minimum else np.maximum(out, shifted)
+            return out
+        if isinstance(node, Until):
+            lhs, rhs = self(node.lhs), self(node.rhs)
+            lo, hi = self.window(node.interval.lo, node.interval.hi)
+            best = np.full(n, -math.inf)
+            prefix = np.full(n, math.inf)
+            for j in range(0, hi + 1):
+                inside = np.arange(n) + j <= n - 1
+                if j >= lo:
+                    cand = np.full(n, -math.inf)
+                    cand[inside] = np.minimum(rhs[j:], prefix[inside])
+                    best = np.maximum(best, cand)
+                step_in = np.full(n, math.inf)
+                step_in[: n - j] = lhs[j:]
+                prefix = np.minimum(prefix, step_in)
+            return best
+        raise TypeError(f"not an MTL node: {node!r}")
+
+
+def _leaf_of(node: Formula, step: int) -> Leaf:
+    prop, negated = (node.arg, True) if isinstance(node, Not) else (node, False)
+    return Leaf(step, prop.name, negated, prop.agent)
+
+
+class _Walker:
+    def __init__(self, values: _Values) -> None:
+        self.v = values
+
+    def branch_value(self, branch: Branch) -> float:
+        if len(branch) == 2:
+            node, t = branch
+            return float(self.v(node)[t])
+        node, t, k = branch
+        lhs = self.v(node.lhs)[t:k]
+        return float(min(self.v(node.rhs)[k], lhs.min() if len(lhs) else math.inf))
+
+    def options(self, node: Formula, t: int) -> list[Branch]:
+        """The branches of a disjunctive node at step t, in tie order."""
+        if isinstance(node, Or):
+            return [(a, t) for a in node.args]
+        lo, hi = self.v.window(node.interval.lo, node.interval.hi)
+        if isinstance(node, Eventually):
+            return [(node.arg, k) for k in range(t + lo, min(t + hi, self.v.n - 1) + 1)]
+        return [(node, t, k) for k in range(t + lo, min(t + hi, self.v.n - 1) + 1)]
+
+    def conjuncts(self, branch: Branch) -> list[tuple[Formula, int]]:
+        """The (node, step) pairs a branch requires together."""
+        if len(branch) == 2:
+            node, t = branch
+            if isinstance(node, And):
+                return [(a, t) for a in node.args]
+            if isinstance(node, Always):
+                lo, hi = self.v.window(node.interval.lo, node.interval.hi)
+                return [(node.arg, k) for k in range(t + lo, min(t + hi, self.v.n - 1) + 1)]
+            return [branch]
+        node, t, k = branch
+        return [(node.rhs, k)] + [(node.lhs, j) for j in range(t, k)]
+
+    def descend(self, branch: Branch, decisions: list[tuple[list[Branch], int]]) -> Leaf | None:
+        """Follow the min/max chain from ``branch`` to its leaf, noting each disjunction passed."""
+        while True:
+            parts = self.conjuncts(branch)
+            if len(parts) > 1 or len(branch) == 3:
+                if not parts:
+                    return None
+                # the minimum; ties: Until prefers the rhs unless the lhs prefix is strictly smaller
+                if len(branch) == 3:
+                    rhs_value = float(self.v(parts[0][0])[parts[0][1]])
+                    lhs = parts[1:]
+                    lhs_values = [float(self.v(nd)[k]) for nd, k in lhs]
+                    if lhs_values and min(lhs_values) < rhs_value:
+                        branch = lhs[int(np.argmin(lhs_values))]
+                    else:
+                        branch = parts[0]
+                else:
+                    values = [float(self.v(nd)[k]) for nd, k in parts]
+                    branch = parts[int(np.argmin(values))]
+                continue
+            node, t = parts[0] if parts else branch
+            if isinstance(node, (Prop, Not)):
+                return _leaf_of(node, t)
+            if isinstance(node, Const):
+                return None
+            if isinstance(node, (And, Always)):
+                if not self.conjuncts((node, t)):
+                    return None
+                branch = (node, t)
+                parts = self.conjuncts(branch)
+                values = [float(self.v(nd)[k]) for nd, k in parts]
+                branch = parts[int(np.argmin(values))]
+                continue
+            opts = self.options(node, t)
+            if not opts:
+                return None
+            values = [self.branch_value(b) for b in opts]
+            chosen = int(np.argmax(values))
+            decisions.append((opts, chosen))
+            branch = opts[chosen]
+
+    def obligations(self, branch: Branch) -> list[Leaf]:
+        """Every leaf ``branch`` requires through ``&`` and ``G`` alone."""
+        out: list[Leaf] = []
+        stack = [branch]
+        while stack:
+            current = stack.pop()
+            if len(current) == 2:
+                node, t = current
+                if isinstance(node, (Prop, Not)):
+                    out.append(_leaf_of(node, t))
+                    continue
+                if not isinstance(node, (And, Always)):
+                    continue
+            stack.extend(self.conjuncts(current))
+        return out
+
+
+def critical_path(formula: Formula, n: int, leaves: LeafFunction) -> CriticalPath:
+    """Root value at step 0, the critical leaf, the obligations of its branch and the alternatives."""
+    values = _Values(n, leaves)
+    walker = _Walker(values)
+    root_value = float(values(formula)[0])
+    decisions: list[tuple[list[Branch], int]] = []
+    leaf = walker.descend((formula, 0), decisions)
+    path = CriticalPath(root_value, leaf)
+    if leaf is None:
+        return path
+    if decisions:
+        opts, chosen = decisions[-1]
+        path.obligations = walker.obligations(opts[chosen])
+    else:
+        path.obligations = walker.obligations((formula, 0))
+    for opts, chosen in decisions:
+        for i, branch in enumerate(opts):
+            if i == chosen:
+                continue
+            value = walker.branch_value(branch)
+            if value == -math.inf:
+                continue
+            alt_leaf = walker.descend(branch, [])
+            if alt_leaf is not None:
+                path.alternatives.append(Alternative(value, alt_leaf))
+    return path
