@@ -53,6 +53,8 @@ Branch = tuple
 
 
 class _Values:
+    """Value arrays (N,) of every node, computed once."""
+
     def __init__(self, n: int, leaves: LeafFunction) -> None:
         self.n = n
         self.leaves = leaves
@@ -64,8 +66,9 @@ class _Values:
             self.memo[key] = self._compute(node)
         return self.memo[key]
 
-    def window(self, lo: float, hi: float) -> tuple[int, int]:
-        return int(lo), int(min(hi, self.n - 1))
+    def steps(self, node: Formula, t: int) -> range:
+        """``t + I`` cut at the last step."""
+        return range(t + int(node.interval.lo), int(min(t + node.interval.hi, self.n - 1)) + 1)
 
     def _compute(self, node: Formula) -> np.ndarray:
         n = self.n
@@ -77,26 +80,25 @@ class _Values:
         if isinstance(node, (And, Or)):
             stacked = np.stack([self(a) for a in node.args])
             return stacked.min(axis=0) if isinstance(node, And) else stacked.max(axis=0)
+        lo, hi = int(node.interval.lo), int(min(node.interval.hi, n - 1))
         if isinstance(node, (Always, Eventually)):
             values = self(node.arg)
-            lo, hi = self.window(node.interval.lo, node.interval.hi)
             minimum = isinstance(node, Always)
-            out = np.full(n, math.inf if minimum else -math.inf)
+            identity = math.inf if minimum else -math.inf
+            out = np.full(n, identity)
             for j in range(lo, hi + 1):
-                shifted = np.full(n, math.inf if minimum else -math.inf)
+                shifted = np.full(n, identity)
                 shifted[: n - j] = values[j:]
                 out = np.minimum(out, shifted) if minimum else np.maximum(out, shifted)
             return out
         if isinstance(node, Until):
             lhs, rhs = self(node.lhs), self(node.rhs)
-            lo, hi = self.window(node.interval.lo, node.interval.hi)
             best = np.full(n, -math.inf)
-            prefix = np.full(n, math.inf)
+            prefix = np.full(n, math.inf)  # min of lhs over [k, k + j)
             for j in range(0, hi + 1):
-                inside = np.arange(n) + j <= n - 1
                 if j >= lo:
                     cand = np.full(n, -math.inf)
-                    cand[inside] = np.minimum(rhs[j:], prefix[inside])
+                    cand[: n - j] = np.minimum(rhs[j:], prefix[: n - j])
                     best = np.maximum(best, cand)
                 step_in = np.full(n, math.inf)
                 step_in[: n - j] = lhs[j:]
@@ -114,7 +116,7 @@ class _Walker:
     def __init__(self, values: _Values) -> None:
         self.v = values
 
-    def branch_value(self, branch: Branch) -> float:
+    def value(self, branch: Branch) -> float:
         if len(branch) == 2:
             node, t = branch
             return float(self.v(node)[t])
@@ -122,71 +124,56 @@ class _Walker:
         lhs = self.v(node.lhs)[t:k]
         return float(min(self.v(node.rhs)[k], lhs.min() if len(lhs) else math.inf))
 
+    def conjuncts(self, branch: Branch) -> list[Branch]:
+        """What a conjunctive branch requires together (And, G, an Until branch)."""
+        if len(branch) == 3:
+            node, t, k = branch
+            return [(node.rhs, k)] + [(node.lhs, j) for j in range(t, k)]
+        node, t = branch
+        if isinstance(node, And):
+            return [(a, t) for a in node.args]
+        return [(node.arg, k) for k in self.v.steps(node, t)]
+
     def options(self, node: Formula, t: int) -> list[Branch]:
-        """The branches of a disjunctive node at step t, in tie order."""
+        """The branches of a disjunctive node (Or, F, U) at step t, in tie order."""
         if isinstance(node, Or):
             return [(a, t) for a in node.args]
-        lo, hi = self.v.window(node.interval.lo, node.interval.hi)
         if isinstance(node, Eventually):
-            return [(node.arg, k) for k in range(t + lo, min(t + hi, self.v.n - 1) + 1)]
-        return [(node, t, k) for k in range(t + lo, min(t + hi, self.v.n - 1) + 1)]
-
-    def conjuncts(self, branch: Branch) -> list[tuple[Formula, int]]:
-        """The (node, step) pairs a branch requires together."""
-        if len(branch) == 2:
-            node, t = branch
-            if isinstance(node, And):
-                return [(a, t) for a in node.args]
-            if isinstance(node, Always):
-                lo, hi = self.v.window(node.interval.lo, node.interval.hi)
-                return [(node.arg, k) for k in range(t + lo, min(t + hi, self.v.n - 1) + 1)]
-            return [branch]
-        node, t, k = branch
-        return [(node.rhs, k)] + [(node.lhs, j) for j in range(t, k)]
+            return [(node.arg, k) for k in self.v.steps(node, t)]
+        return [(node, t, k) for k in self.v.steps(node, t)]
 
     def descend(self, branch: Branch, decisions: list[tuple[list[Branch], int]]) -> Leaf | None:
         """Follow the min/max chain from ``branch`` to its leaf, noting each disjunction passed."""
         while True:
-            parts = self.conjuncts(branch)
-            if len(parts) > 1 or len(branch) == 3:
-                if not parts:
-                    return None
-                # the minimum; ties: Until prefers the rhs unless the lhs prefix is strictly smaller
-                if len(branch) == 3:
-                    rhs_value = float(self.v(parts[0][0])[parts[0][1]])
-                    lhs = parts[1:]
-                    lhs_values = [float(self.v(nd)[k]) for nd, k in lhs]
-                    if lhs_values and min(lhs_values) < rhs_value:
-                        branch = lhs[int(np.argmin(lhs_values))]
-                    else:
-                        branch = parts[0]
+            if len(branch) == 3:
+                parts = self.conjuncts(branch)
+                lhs = [float(self.v(nd)[k]) for nd, k in parts[1:]]
+                # the rhs is the witness unless the lhs prefix is strictly smaller
+                if lhs and min(lhs) < float(self.v(parts[0][0])[parts[0][1]]):
+                    branch = parts[1 + int(np.argmin(lhs))]
                 else:
-                    values = [float(self.v(nd)[k]) for nd, k in parts]
-                    branch = parts[int(np.argmin(values))]
+                    branch = parts[0]
                 continue
-            node, t = parts[0] if parts else branch
+            node, t = branch
             if isinstance(node, (Prop, Not)):
                 return _leaf_of(node, t)
             if isinstance(node, Const):
                 return None
             if isinstance(node, (And, Always)):
-                if not self.conjuncts((node, t)):
-                    return None
-                branch = (node, t)
                 parts = self.conjuncts(branch)
-                values = [float(self.v(nd)[k]) for nd, k in parts]
-                branch = parts[int(np.argmin(values))]
+                if not parts:
+                    return None
+                branch = parts[int(np.argmin([self.value(b) for b in parts]))]
                 continue
             opts = self.options(node, t)
             if not opts:
                 return None
-            values = [self.branch_value(b) for b in opts]
-            chosen = int(np.argmax(values))
+            chosen = int(np.argmax([self.value(b) for b in opts]))
             decisions.append((opts, chosen))
             branch = opts[chosen]
 
     def obligations(self, branch: Branch) -> list[Leaf]:
-        """Every leaf ``branch`` requires through ``&`` and ``G`` alone."""
+        """Every leaf ``branch`` requires through ``&``, ``G`` (and its own Until split) alone."""
         out: list[Leaf] = []
         stack = [branch]
         while stack:
@@ -206,23 +193,17 @@ def critical_path(formula: Formula, n: int, leaves: LeafFunction) -> CriticalPat
     """Root value at step 0, the critical leaf, the obligations of its branch and the alternatives."""
     values = _Values(n, leaves)
     walker = _Walker(values)
-    root_value = float(values(formula)[0])
     decisions: list[tuple[list[Branch], int]] = []
     leaf = walker.descend((formula, 0), decisions)
-    path = CriticalPath(root_value, leaf)
+    path = CriticalPath(float(values(formula)[0]), leaf)
     if leaf is None:
         return path
-    if decisions:
-        opts, chosen = decisions[-1]
-        path.obligations = walker.obligations(opts[chosen])
-    else:
-        path.obligations = walker.obligations((formula, 0))
+    opts, chosen = decisions[-1] if decisions else ([(formula, 0)], 0)
+    path.obligations = walker.obligations(opts[chosen])
     for opts, chosen in decisions:
         for i, branch in enumerate(opts):
-            if i == chosen:
-                continue
-            value = walker.branch_value(branch)
-            if value == -math.inf:
+            value = walker.value(branch)
+            if i == chosen or value == -math.inf:
                 continue
             alt_leaf = walker.descend(branch, [])
             if alt_leaf is not None:

@@ -71,6 +71,17 @@ def reachable_boxes(dynamics: Dynamics, start: np.ndarray, steps: int,
     return lo, hi
 
 
+def check_start_and_weights(dynamics: Dynamics, start: np.ndarray, cost_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The start state (nx finite numbers) and cost weights (nu finite numbers >= 0), or a clear error."""
+    weights = np.asarray(cost_weights, float).reshape(-1)
+    if weights.shape != (dynamics.nu,) or np.any(weights < 0) or not np.all(np.isfinite(weights)):
+        raise MtlplanError(f"cost weights must be {dynamics.nu} finite non-negative numbers, got {cost_weights!r}")
+    start = np.asarray(start, float).reshape(-1)
+    if start.shape != (dynamics.nx,) or not np.all(np.isfinite(start)):
+        raise MtlplanError(f"the start state must be {dynamics.nx} finite numbers, got {start!r}")
+    return start, weights
+
+
 class TrajectoryProgram:
     """min J(u) subject to the dynamics from ``x_0 = start`` (and the workspace), on a model.
 
@@ -83,12 +94,7 @@ class TrajectoryProgram:
         self.dynamics = dynamics
         self.horizon = H = int(horizon)
         nx, nu = dynamics.nx, dynamics.nu
-        weights = np.asarray(cost_weights, float).reshape(-1)
-        if weights.shape != (nu,) or np.any(weights < 0) or not np.all(np.isfinite(weights)):
-            raise MtlplanError(f"cost weights must be {nu} finite non-negative numbers, got {cost_weights!r}")
-        start = np.asarray(start, float).reshape(-1)
-        if start.shape != (nx,) or not np.all(np.isfinite(start)):
-            raise MtlplanError(f"the start state must be {nx} finite numbers, got {start!r}")
+        start, weights = check_start_and_weights(dynamics, start, cost_weights)
         self.start = start
         self.weights = weights
         self.workspace = workspace

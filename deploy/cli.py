@@ -17,6 +17,13 @@ COMMANDS = (
     "deploy.cmd_check",
     "deploy.cmd_generate",
     "deploy.cmd_certs",
+    "deploy.cmd_run",
+    "deploy.cmd_agent",
+    "deploy.cmd_hub",
+    "deploy.cmd_env",
+    "deploy.cmd_router",
+    "deploy.cmd_inject",
+    "deploy.cmd_plot",
 )
 
 

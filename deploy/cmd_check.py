@@ -81,5 +81,5 @@ def summary(scenario: Scenario) -> str:
         lines.append("group     (none)")
     else:
         lines.append(f"group     {' '.join(scenario.group_spec.split())}")
-        lines.append(f"template  {describe_group(scenario.group_formula)}")
+        lines.append(f"template  {describe_group(scenario.group_formula, scenario.dt)}")
     return "\n".join(lines)

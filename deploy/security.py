@@ -57,7 +57,6 @@ class Fleet:
     ca: Credential
     router_dir: Path
     host_dirs: dict[str, Path]
-    passwords: dict[str, str]
     router_issued: bool  # False when an existing router certificate and config were kept
 
 
@@ -257,12 +256,16 @@ def new_password() -> str:
 # a whole fleet
 
 
-def _endpoint(host: str, port: int) -> str:
+def _check_router_address(host: str) -> str:
+    """A router name or IPv4 address; zenoh 1.x TLS cannot check an IPv6 literal against a certificate."""
     try:
         address = ipaddress.ip_address(host)
     except ValueError:
-        return f"tls/{host}:{port}"
-    return f"tls/[{address}]:{port}" if address.version == 6 else f"tls/{address}:{port}"
+        return check_host(host)
+    if address.version == 6:
+        raise SecurityError(f"router address {host!r}: zenoh's TLS cannot verify a router dialled by an IPv6 "
+                            "literal; give a host name for it (DNS or /etc/hosts) instead")
+    return str(address)
 
 
 def create_fleet(directory: Path, hosts: Sequence[str], routers: Sequence[str] = ("localhost",),
@@ -285,7 +288,8 @@ def create_fleet(directory: Path, hosts: Sequence[str], routers: Sequence[str] =
         raise SecurityError(f"port {port} is not in 1..65535")
     for host in hosts:
         check_host(host)
-    _subject_alt_names(routers)
+    for router in routers:
+        _check_router_address(router)
     duplicates = sorted({h for h in hosts if list(hosts).count(h) > 1})
     if duplicates:
         raise SecurityError(f"host {duplicates[0]!r} is given more than once")
@@ -330,9 +334,9 @@ def create_fleet(directory: Path, hosts: Sequence[str], routers: Sequence[str] =
         shutil.copyfile(ca.certificate, folder / "ca.pem")
         write_config(
             client_config(placed(folder, "ca.pem"), placed(folder, "cert.pem"), placed(folder, "key.pem"),
-                          [_endpoint(routers[0], port)], host, passwords[host]),
+                          [f"tls/{routers[0]}:{port}"], host, passwords[host]),
             folder / "zenoh.json5",
             f"mtlplan host {host}: client of the router over mutual TLS + user/password "
             "(written by `mtlplan certs`).\nUse it with: mtlplan agent|hub|env ... --config zenoh.json5",
         )
-    return Fleet(directory, ca, router_dir, host_dirs, passwords, router_issued)
+    return Fleet(directory, ca, router_dir, host_dirs, router_issued)

@@ -320,7 +320,10 @@ class PlanReport:
             raise WireError(f"{w}.outputs: {len(outputs)} samples do not reach from_step {self.from_step}")
         for name, value in (("outputs", outputs), ("states", states), ("inputs", inputs)):
             object.__setattr__(self, name, value)
-        object.__setattr__(self, "robustness", _extended(self.robustness, f"{w}.robustness"))
+        value = self.robustness
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or math.isnan(value):
+            raise WireError(f"{w}.robustness: expected a number (infinite allowed, not NaN), got {value!r:.40}")
+        object.__setattr__(self, "robustness", float(value))
         for name in ("cost", "solve_s"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not math.isfinite(value):

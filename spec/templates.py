@@ -161,21 +161,26 @@ def _agent_order(agent: str) -> tuple[int, str]:
     return (0, f"{int(agent):012d}") if agent.isdigit() else (1, agent)
 
 
-def describe(task: GroupTask) -> str:
-    """One line naming the task's type and template."""
+def describe(task: GroupTask, dt: float | None = None) -> str:
+    """One line naming the task's type and template; intervals in seconds when ``dt`` is given."""
+    def iv(interval: Interval) -> str:
+        if dt is None:
+            return f"{interval} steps"
+        return f"{Interval(interval.lo * dt, interval.hi * dt)} s"
+
     if isinstance(task, TypeI):
         return f"Type I (agents {', '.join(task.agents)})"
     if isinstance(task, Reachability):
-        return f"reachability of {' & '.join(task.props)} within {task.reach}, held {task.hold} (steps)"
+        return f"reachability of {' & '.join(task.props)} within {iv(task.reach)}, held {iv(task.hold)}"
     if isinstance(task, ReachAvoid):
-        return f"reach-avoid of {' & '.join(task.props)} within {task.reach}, held {task.hold} (steps)"
+        return f"reach-avoid of {' & '.join(task.props)} within {iv(task.reach)}, held {iv(task.hold)}"
     if isinstance(task, Sequencing):
-        return "sequencing " + " then ".join(f"{p} in {w}" for p, w in zip(task.props, task.windows)) + " (steps)"
+        return "sequencing " + " then ".join(f"{p} in {iv(w)}" for p, w in zip(task.props, task.windows))
     joiner = " and " if task.conjunctive else " or "
-    return "(" + joiner.join(describe(p) for p in task.parts) + ")"
+    return "(" + joiner.join(describe(p, dt) for p in task.parts) + ")"
 
 
-def describe_group(formula: Formula) -> str:
-    """``describe(classify_group(formula))`` with the Type II prefix."""
+def describe_group(formula: Formula, dt: float | None = None) -> str:
+    """``describe(classify_group(formula), dt)`` with the Type II prefix."""
     task = classify_group(formula)
-    return describe(task) if isinstance(task, TypeI) else f"Type II {describe(task)}"
+    return describe(task, dt) if isinstance(task, TypeI) else f"Type II {describe(task, dt)}"

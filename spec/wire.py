@@ -87,6 +87,12 @@ def extended_out(value: float) -> float | str:
     return float(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
 
 
+def as_bool(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise WireError(f"{where}: expected true/false, got {type(value).__name__}")
+    return value
+
+
 def as_list(value: Any, where: str) -> list:
     if not isinstance(value, list):
         raise WireError(f"{where}: expected a list, got {type(value).__name__}")
@@ -233,7 +239,10 @@ class Control:
     ``dt / len(wheels)`` seconds; ``accel`` is the tracked flat acceleration
     ``u = v + K (x - x_nom)`` it came from; ``plan_step`` is the step whose plan
     was used (``< step`` when the re-plan missed its deadline); ``tube`` is
-    ``psi(x, x_nom)``; ``replan_s`` the wall time of this step's re-planning.
+    ``psi(x, x_nom)``; ``replan_s`` the planner's wall time spent on this step,
+    ``step_s`` the time from the state's arrival to this command (hub rounds
+    included); ``late`` marks a command computed from a plan older than the
+    clock allows (a missed re-planning deadline).
     """
 
     agent: str
@@ -243,6 +252,8 @@ class Control:
     wheels: tuple[tuple[float, float], ...]
     tube: float
     replan_s: float | None = None
+    step_s: float | None = None
+    late: bool = False
     status: str = "feasible"
     robustness: float | None = None
 
@@ -251,7 +262,7 @@ class Control:
             "agent": self.agent, "step": self.step, "plan_step": self.plan_step,
             "accel": [float(a) for a in self.accel],
             "wheels": [[float(r), float(l)] for r, l in self.wheels],
-            "tube": float(self.tube), "replan_s": self.replan_s,
+            "tube": float(self.tube), "replan_s": self.replan_s, "step_s": self.step_s, "late": self.late,
             "status": self.status,
             "robustness": None if self.robustness is None else extended_out(self.robustness),
         }
@@ -270,9 +281,11 @@ class Control:
             accel=(float(accel[0]), float(accel[1])),
             wheels=tuple((float(r), float(l)) for r, l in wheels),
             tube=as_float(get(d, "tube", w), f"{w}.tube"),
-            replan_s=as_optional_float(d.get("replan_s"), f"{w}.replan_s"),
-            status=as_str(d.get("status", "feasible"), f"{w}.status"),
-            robustness=None if d.get("robustness") is None else as_extended(d["robustness"], f"{w}.robustness"),
+            replan_s=as_optional_float(get(d, "replan_s", w), f"{w}.replan_s"),
+            step_s=as_optional_float(get(d, "step_s", w), f"{w}.step_s"),
+            late=as_bool(get(d, "late", w), f"{w}.late"),
+            status=as_str(get(d, "status", w), f"{w}.status"),
+            robustness=None if get(d, "robustness", w) is None else as_extended(d["robustness"], f"{w}.robustness"),
         )
 
 
@@ -306,58 +319,44 @@ class InjectCommand:
             kind=as_str(get(d, "kind", w), f"{w}.kind"),
             region=as_str(get(d, "region", w), f"{w}.region"),
             polytope=None if poly is None else as_polytope(poly, f"{w}.polytope"),
-            source=as_str(d.get("source", "inject"), f"{w}.source"),
+            source=as_str(get(d, "source", w), f"{w}.source"),
         )
-
-
-HUB_STATUSES = ("planning", "satisfied", "infeasible", "timeout")
 
 
 @dataclass(frozen=True)
 class HubStatus:
-    """The hub's verdict on control step ``step``: once ``status`` is not "planning" the
-    step is settled and agents execute it.  ``robustness`` is the group spec's on
-    past + plans (None without a group spec), ``assignment`` the Type II roles,
-    ``rounds`` the hub rounds spent on this step."""
+    """The hub's verdict after coordinating ``step``: group robustness on past + plans
+    (None without a group spec or while unknown), the Type II assignment, hub
+    rounds spent on the step, ``released`` when the group plan is satisfied, and a
+    note ("planning", "satisfied", "infeasible: <why>", ...).  Agents execute step
+    ``step`` once its status has arrived."""
 
     step: int
-    status: str
     robustness: float | None
     assignment: Mapping[str, str] = field(default_factory=dict)
     rounds: int = 0
-    assignments_tried: int = 0
-    explanation: str | None = None
-
-    @property
-    def settled(self) -> bool:
-        return self.status != "planning"
+    released: bool = True
+    note: str = ""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"step": self.step, "status": self.status,
-                "robustness": None if self.robustness is None else extended_out(self.robustness),
-                "assignment": dict(self.assignment), "rounds": self.rounds,
-                "assignments_tried": self.assignments_tried, "explanation": self.explanation}
+        return {"step": self.step, "robustness": self.robustness, "assignment": dict(self.assignment),
+                "rounds": self.rounds, "released": self.released, "note": self.note}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> HubStatus:
         w = "HubStatus"
-        status = as_str(get(d, "status", w), f"{w}.status")
-        if status not in HUB_STATUSES:
-            raise WireError(f"{w}.status: {status[:40]!r} is not one of {', '.join(HUB_STATUSES)}")
         assignment = get(d, "assignment", w)
         if not isinstance(assignment, Mapping):
             raise WireError(f"{w}.assignment: expected a map")
-        robustness = get(d, "robustness", w)
-        explanation = get(d, "explanation", w)
+        released = as_bool(get(d, "released", w), f"{w}.released")
         return cls(
             step=as_int(get(d, "step", w), f"{w}.step", 0),
-            status=status,
-            robustness=None if robustness is None else as_extended(robustness, f"{w}.robustness"),
+            robustness=as_optional_float(get(d, "robustness", w), f"{w}.robustness"),
             assignment={as_str(k, f"{w}.assignment key"): as_str(v, f"{w}.assignment[{k}]")
                         for k, v in assignment.items()},
             rounds=as_int(get(d, "rounds", w), f"{w}.rounds", 0),
-            assignments_tried=as_int(get(d, "assignments_tried", w), f"{w}.assignments_tried", 0),
-            explanation=None if explanation is None else as_str(explanation, f"{w}.explanation"),
+            released=released,
+            note=as_str(get(d, "note", w), f"{w}.note"),
         )
 
 

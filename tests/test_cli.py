@@ -44,7 +44,7 @@ def test_check_every_shipped_scenario(path: Path, capsys: pytest.CaptureFixture[
     for agent in scenario.agents:
         assert f"  start ({', '.join(f'{v:g}' for v in agent.start)})" in out
     if scenario.group_formula is not None:
-        assert f"template  {describe_group(scenario.group_formula)}" in out
+        assert f"template  {describe_group(scenario.group_formula, scenario.dt)}" in out
 
 
 def test_check_broken_file_exits_2_with_one_message(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

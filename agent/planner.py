@@ -1,0 +1,311 @@
+"""The single-agent planner API (contract: AgentPlanner, PlannerOptions, PlanResult).
+
+``AgentPlanner`` holds one agent's problem and its lazy search state across
+calls: the hub adds and drops constraints, the runtime recedes the horizon
+and changes regions, and each ``plan()`` continues from the constraints
+already found (warm start), within a time budget.
+
+Solver options (HiGHS), chosen by measurement with ``mtlplan bench single``
+on this 2-core machine -- see :data:`LAZY_HIGHS_OPTIONS`, :data:`FULL_HIGHS_OPTIONS`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agent.backend import HIGHS, SolverSettings, check_solver, new_model
+from agent.full import FullEncoder
+from agent.program import TrajectoryProgram, check_start_and_weights
+from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach
+from agent.search import Counters, LazySearch, Outcome, Problem, guard_requirement, hub_requirement, spec_requirement
+from spec.dynamics import Dynamics
+from spec.errors import MtlplanError, ScenarioError, UnknownNameError
+from spec.geometry import Polytope
+from spec.scenario import Scenario
+from spec.mtl.ast import Formula, Prop
+from spec.semantics import Leaf, robustness, trajectory_leaves
+
+ENCODINGS = ("lazy", "full")
+MODES = ("fast", "exact")
+
+#: the lazy loop's MILPs are small and re-solved often: the sub-MIP heuristics
+#: (RINS, RENS) cost more than they find there (measured: see the closing notes)
+LAZY_HIGHS_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
+    ("mip_heuristic_run_rins", False),
+    ("mip_heuristic_run_rens", False),
+)
+#: the full encoding's one large MILP needs the primal heuristics: HiGHS defaults
+FULL_HIGHS_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = ()
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """How to plan: encoding, mode, solver and budget."""
+
+    encoding: str = "lazy"
+    mode: str = "fast"
+    solver: str = HIGHS
+    threads: int = 1
+    time_limit_s: float | None = None
+    seed: int = 0
+    nonholonomic_guard: float | None = None
+
+    def check(self) -> None:
+        """Raise a clear error for any option that makes no sense."""
+        where = "planner options"
+        if self.encoding not in ENCODINGS:
+            raise UnknownNameError("encoding", str(self.encoding), ENCODINGS, where)
+        if self.mode not in MODES:
+            raise UnknownNameError("mode", str(self.mode), MODES, where)
+        check_solver(self.solver)
+        if not (isinstance(self.threads, int) and self.threads >= 1):
+            raise ScenarioError(where, "threads", f"must be a whole number >= 1, got {self.threads!r}")
+        if self.time_limit_s is not None and not self.time_limit_s > 0:
+            raise ScenarioError(where, "time_limit_s", f"must be positive, got {self.time_limit_s!r}")
+        if self.nonholonomic_guard is not None and not self.nonholonomic_guard > 0:
+            raise ScenarioError(where, "nonholonomic_guard", f"must be a positive speed, got {self.nonholonomic_guard!r}")
+
+
+@dataclass
+class PlanResult:
+    """One planning call's answer (arrays over the whole horizon, the executed past included).
+
+    ``status`` "feasible" (meets the local spec with margin rho and every hub
+    constraint), "infeasible" (with ``explanation``) or "timeout" (the best
+    iterate so far, not yet feasible). ``robustness`` is the local spec's, from
+    ``spec.semantics`` on the original sets. ``binaries``: face binaries the
+    lazy MILP holds (fast mode resolves most of them by LPs: see
+    ``lp_solves``/``milp_solves``), or every binary of the full encoding.
+    """
+
+    status: str
+    states: np.ndarray
+    inputs: np.ndarray
+    outputs: np.ndarray
+    cost: float
+    robustness: float
+    iterations: int
+    binaries: int
+    solve_s: float
+    explanation: str | None = None
+    constraints: list[str] = field(default_factory=list)
+    lp_solves: int = 0
+    milp_solves: int = 0
+
+
+class AgentPlanner:
+    """One agent's MTL planner: lazy (Algorithm 5, fast or exact) or the full encoding."""
+
+    def __init__(self, agent_id: str, dynamics: Dynamics, x0: np.ndarray, formula: Formula | None,
+                 regions: Mapping[str, Polytope], horizon: int, rho: float, cost_weights: np.ndarray,
+                 options: PlannerOptions = PlannerOptions(), *, workspace: Polytope | None = None) -> None:
+        options.check()
+        if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
+            raise ScenarioError(f"agent {agent_id}", "horizon", f"must be a whole number of steps >= 1, got {horizon!r}")
+        if not (rho >= 0 and math.isfinite(rho)):
+            raise ScenarioError(f"agent {agent_id}", "rho", f"must be a finite number >= 0, got {rho!r}")
+        if options.nonholonomic_guard is not None and dynamics.nx != 2 * dynamics.ny:
+            raise MtlplanError(f"agent {agent_id}: the non-holonomic guard needs a [position, velocity] state; "
+                               f"this model has {dynamics.nx} states for {dynamics.ny} outputs")
+        self.agent_id = str(agent_id)
+        self.options = options
+        lazy = options.encoding == "lazy"
+        settings = SolverSettings(options.solver, options.threads, options.seed,
+                                  LAZY_HIGHS_OPTIONS if lazy else FULL_HIGHS_OPTIONS)
+        start, weights = check_start_and_weights(dynamics, x0, cost_weights)
+        self._problem = Problem(dynamics, start, formula, dict(regions), int(horizon), float(rho), weights,
+                                settings, workspace, options.nonholonomic_guard)
+        self._hub: list[tuple[object, int]] = []
+        self._hub_count = 0
+        self._search: LazySearch | None = None
+        self._last_inputs = np.zeros((int(horizon), dynamics.nu))
+
+    # ------------------------------------------------------------------ hub and runtime hooks
+    def add_constraints(self, cs: Iterable) -> None:
+        """Enforce extra hub constraints (HubConstraint-like: kind, step, polytope, tag, label)."""
+        for c in cs:
+            if c.kind not in ("reach", "avoid"):
+                raise UnknownNameError("constraint kind", str(c.kind), ("reach", "avoid"), f"hub constraint {c.tag!r}")
+            if not 0 <= int(c.step) <= self._problem.horizon:
+                raise MtlplanError(f"hub constraint {c.label!r}: step {c.step} is outside 0..{self._problem.horizon}")
+            if c.polytope.dim != self._problem.dynamics.ny:
+                raise MtlplanError(f"hub constraint {c.label!r}: a {c.polytope.dim}-D set for "
+                                   f"{self._problem.dynamics.ny} outputs")
+            self._hub.append((c, self._hub_count))
+            self._hub_count += 1
+            if self._search is not None and self._enforceable(int(c.step)):
+                self._search.add(hub_requirement(self._problem, c, self._hub[-1][1]))
+
+    def drop_constraints(self, tag_prefix: str) -> None:
+        """Forget every hub constraint whose tag starts with ``tag_prefix``."""
+        dropped = {index for c, index in self._hub if c.tag.startswith(tag_prefix)}
+        self._hub = [(c, index) for c, index in self._hub if index not in dropped]
+        if self._search is not None:
+            for e in [e for e in self._search.entries if e.req.source == HUB and e.req.key[2] in dropped]:
+                self._search.remove(e.req.key)
+
+    def update_regions(self, regions: Mapping[str, Polytope]) -> None:
+        """New region sets (moved, added, removed): constraints are rebuilt, NF forgotten."""
+        self._problem.regions = dict(regions)
+        search = self._search
+        if search is None:
+            return
+        for e in search.entries:
+            if isinstance(e.req.key, Leaf):
+                new = spec_requirement(self._problem, e.req.key)
+                e.face = e.face if (e.face is not None and new.faces == e.req.faces) else None
+                e.req = new
+        search.nf.clear()
+        search.conflicts.clear()
+        search.rebuild()
+
+    def recede(self, step: int, executed_states: np.ndarray) -> None:
+        """Freeze ``x_0..x_step`` as executed and re-plan the rest from ``x_step`` (Algorithm 10).
+
+        Constraints at executed steps are dropped (they are decided); the others
+        stay as the warm start of the next ``plan()``.
+        """
+        executed = np.asarray(executed_states, float)
+        p = self._problem
+        if not (isinstance(step, (int, np.integer)) and 0 <= step <= p.horizon):
+            raise MtlplanError(f"agent {self.agent_id}: cannot recede to step {step!r} (horizon {p.horizon})")
+        if executed.shape != (step + 1, p.dynamics.nx):
+            raise MtlplanError(f"agent {self.agent_id}: executed states must have shape ({step + 1}, "
+                               f"{p.dynamics.nx}), got {executed.shape}")
+        p.frozen = (int(step), executed, self._last_inputs[:step].copy())
+        search = self._search
+        if search is None:
+            return
+        keep = [e for e in search.entries if e.req.step > step]
+        search.entries = keep
+        search.nf.clear()
+        search.conflicts.clear()
+        search.rebuild()
+
+    @property
+    def constrained_steps(self) -> list[int]:
+        """T: the start (or current) step and every step with an enforced constraint."""
+        if self._search is None:
+            anchor = 0 if self._problem.frozen is None else self._problem.frozen[0]
+            return sorted({anchor} | {int(c.step) for c, _ in self._hub if self._enforceable(int(c.step))})
+        return self._search.constrained_steps
+
+    def _enforceable(self, step: int) -> bool:
+        frozen = self._problem.frozen
+        return frozen is None or step > frozen[0]
+
+    def _hub_requirements(self) -> list:
+        return [hub_requirement(self._problem, c, i) for c, i in self._hub if self._enforceable(int(c.step))]
+
+    # ------------------------------------------------------------------ planning
+    def plan(self, deadline_s: float | None = None) -> PlanResult:
+        """Plan (or continue planning) within ``deadline_s`` seconds from now (and the options' limit)."""
+        t0 = time.monotonic()
+        budgets = [b for b in (deadline_s, self.options.time_limit_s) if b is not None]
+        deadline = t0 + min(budgets) if budgets else None
+        if self.options.encoding == "full":
+            return self._plan_full(t0, deadline)
+        if self._search is None:
+            self._search = LazySearch(self._problem, self.options.mode)
+            for req in self._hub_requirements():
+                self._search.add(req)
+        search = self._search
+        search.counters = Counters()
+        outcome = search.run(deadline)
+        return self._result(outcome, search.program, search.counters, search.binaries,
+                            [e.req.label for e in search.entries], t0, search.best)
+
+    def _plan_full(self, t0: float, deadline: float | None) -> PlanResult:
+        p = self._problem
+        model = new_model(p.settings)
+        program = TrajectoryProgram(model, p.dynamics, p.start, p.horizon, p.cost_weights, p.workspace)
+        if p.frozen is not None:
+            program.freeze(*p.frozen)
+        first = 0 if p.frozen is None else p.frozen[0] + 1
+        decided = _decided_leaves(p, first)
+        if p.formula is not None:
+            FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided).encode(p.formula, 0)
+        labels = []
+        for req in self._hub_requirements():
+            (add_reach if req.kind != AVOID else add_avoid_binaries)(program, req)
+            labels.append(req.label)
+        if p.guard is not None:
+            for k in range(max(first, 1), p.horizon + 1):
+                add_avoid_binaries(program, guard_requirement(p, k))
+        sol = model.solve(None if deadline is None else deadline - time.monotonic())
+        counters = Counters(iterations=1, milp_solves=1 if sol.integer else 0,
+                            lp_solves=0 if sol.integer else 1, solver_s=sol.seconds)
+        if sol.status == "infeasible":
+            outcome = Outcome("infeasible", None, -math.inf,
+                              "infeasible: no trajectory satisfies the specification (the full MILP encoding is infeasible)")
+        elif sol.status == "timeout":
+            outcome = Outcome("timeout", sol.x, -math.inf, "the time budget ran out before the full MILP was solved")
+        else:
+            outcome = Outcome("feasible", sol.x, math.nan)
+        return self._result(outcome, program, counters, model.num_integer, labels, t0, None)
+
+    def _result(self, outcome: Outcome, program: TrajectoryProgram, counters: Counters, binaries: int,
+                labels: list[str], t0: float, best: Outcome | None) -> PlanResult:
+        p = self._problem
+        x = outcome.x if outcome.x is not None else (best.x if best is not None else None)
+        if x is None:
+            states = _coast(p.dynamics, program.start, p.horizon, p.frozen)
+            inputs = np.zeros((p.horizon, p.dynamics.nu))
+            if p.frozen is not None:
+                inputs[: p.frozen[0]] = p.frozen[2]
+            cost = float(np.sum(np.abs(inputs) * p.cost_weights))
+        else:
+            states, inputs, cost = program.states(x), program.inputs(x), program.input_cost(x)
+        outputs = states @ p.dynamics.C.T
+        if outcome.status == "feasible":
+            self._last_inputs = inputs.copy()
+        rob = math.inf if p.formula is None else float(robustness(p.formula, outputs, p.regions))
+        return PlanResult(
+            status=outcome.status, states=states, inputs=inputs, outputs=outputs, cost=cost, robustness=rob,
+            iterations=counters.iterations, binaries=int(binaries), solve_s=time.monotonic() - t0,
+            explanation=outcome.explanation, constraints=labels,
+            lp_solves=counters.lp_solves, milp_solves=counters.milp_solves,
+        )
+
+
+def _coast(dynamics: Dynamics, start: np.ndarray, horizon: int, frozen) -> np.ndarray:
+    """The trajectory with zero input from the start (or the current state after the executed past)."""
+    first = 0 if frozen is None else frozen[0]
+    states = np.zeros((horizon + 1, dynamics.nx))
+    if frozen is not None:
+        states[: first + 1] = frozen[1]
+    else:
+        states[0] = start
+    for k in range(first, horizon):
+        states[k + 1] = dynamics.A @ states[k]
+    return states
+
+
+def _decided_leaves(problem: Problem, first: int) -> Callable[[Leaf], bool | None]:
+    """Receding horizon, full encoding: a leaf at an executed step is a constant (held without margin)."""
+    if problem.frozen is None:
+        return lambda leaf: None
+    executed = problem.frozen[1] @ problem.dynamics.C.T
+    _, base, _ = trajectory_leaves(executed, problem.regions, 0.0)
+
+    def decided(leaf: Leaf) -> bool | None:
+        if leaf.step >= first:
+            return None
+        values, _ = base(Prop(leaf.prop, leaf.agent), leaf.negated)
+        return bool(values[leaf.step] >= 0)
+
+    return decided
+
+
+def plan_agent(scenario: Scenario, agent_id: str, options: PlannerOptions = PlannerOptions()) -> PlanResult:
+    """Plan one agent of a scenario alone (its own spec, the scenario's regions and workspace)."""
+    agent = next((a for a in scenario.agents if a.id == str(agent_id)), None)
+    if agent is None:
+        raise UnknownNameError("agent", str(agent_id), scenario.agent_ids, scenario.source)
+    planner = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions,
+                           scenario.horizon, scenario.rho, agent.cost_weights, options, workspace=scenario.workspace)
+    return planner.plan()

@@ -1,0 +1,138 @@
+"""The agent process: a thin shell around :class:`agent.core.AgentCore` and a :class:`Tracker`.
+
+Zenoh callbacks only decode and enqueue.  The main thread:
+
+- hub command -> ``core.handle`` (the planning happens here, outside every
+  callback) -> the :class:`PlanReport` goes out on ``agent/<id>/plan`` and
+  becomes the plan the robot tracks;
+- measured state of step k -> ``core.observe``; the wheel commands for step k
+  (:class:`Control`) are computed from the plan by the tube feedback
+  ``u = v_k + K (x - x_nom_k)`` and flatness.  In ``lockstep`` they are sent
+  once the hub's :class:`HubStatus` for k has arrived (the step's
+  coordination is over); in ``realtime`` at once, from the newest plan (the
+  one of step k-1's cycle; anything older is a missed deadline);
+- after the state of step H the process ends.
+
+The latest report also answers queries on ``agent/<id>/plan``.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import time
+
+import numpy as np
+
+from agent.core import AgentCore
+from agent.tracking import Tracker, design_tube
+from spec.errors import WireError
+from spec.keys import Keys
+from spec.messages import HubCommand, PlanReport
+from spec.scenario import Scenario
+from spec.transport import Transport
+from spec.wire import AgentState, Control, HubStatus, decode, encode
+
+log = logging.getLogger("mtlplan.agent")
+
+SUBSTEPS = 10
+
+
+class AgentProcess:
+    """One agent over a transport; :meth:`run` returns after the last step's state."""
+
+    def __init__(self, transport: Transport, run: str, scenario: Scenario, agent_id: str,
+                 core: AgentCore, clock: str = "lockstep") -> None:
+        self.transport = transport
+        self.keys = Keys(run)
+        self.scenario = scenario
+        self.agent_id = agent_id
+        self.core = core
+        self.clock = clock
+        d = scenario.dynamics
+        self.tracker = Tracker(design_tube(d.A, d.B, d.C), scenario.dt, d.u_min, d.u_max,
+                               scenario.robot.axle, SUBSTEPS)
+        self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
+        self.malformed = 0
+        self.plan: PlanReport | None = None
+        self._plan_payload: bytes | None = None
+        self.state: AgentState | None = None
+        self.state_arrived = 0.0
+        self.settled_steps: set[int] = set()
+        self.sent_steps: set[int] = set()
+        self.replan_s: dict[int, float] = {}
+
+    # -- callbacks: decode and enqueue only
+
+    def _on(self, kind: str, cls: type) -> object:
+        def callback(key: str, payload: bytes) -> None:
+            try:
+                message = decode(payload, cls)
+                self.keys.parse(key)
+                self._check_addressed(message)
+            except WireError as err:
+                self.malformed += 1
+                log.warning("dropped message on %s: %s", key, err)
+                return
+            self.inbox.put((kind, message))
+        return callback
+
+    def _check_addressed(self, message: object) -> None:
+        if isinstance(message, HubCommand) and (message.run != self.keys.run or message.agent != self.agent_id):
+            raise WireError(f"command for agent {message.agent!r} of run {message.run!r}")
+        if isinstance(message, AgentState) and message.agent != self.agent_id:
+            raise WireError(f"state of agent {message.agent!r}")
+
+    def _plan_reply(self, _key: str) -> bytes | None:
+        return self._plan_payload
+
+    # -- main loop
+
+    def run(self) -> None:
+        t = self.transport
+        t.subscribe(self.keys.hub_cmd(self.agent_id), self._on("command", HubCommand))
+        t.subscribe(self.keys.state(self.agent_id), self._on("state", AgentState))
+        t.subscribe(self.keys.hub_status, self._on("status", HubStatus))
+        t.queryable(self.keys.plan(self.agent_id), self._plan_reply)
+        t.declare_token(self.keys.alive("agent", self.agent_id))
+        while True:
+            kind, item = self.inbox.get()
+            if kind == "command":
+                self._command(item)  # type: ignore[arg-type]
+            elif kind == "status":
+                self.settled_steps.add(item.step)  # type: ignore[attr-defined]
+            elif kind == "state":
+                state: AgentState = item  # type: ignore[assignment]
+                self.state, self.state_arrived = state, time.monotonic()
+                self.core.observe(state.step, state.flat)
+                if state.step >= self.scenario.horizon:
+                    return
+            self._maybe_control()
+
+    def _command(self, command: HubCommand) -> None:
+        started = time.monotonic()
+        report = self.core.handle(command)
+        step = command.replan.from_step if command.replan is not None else 0
+        self.replan_s[step] = self.replan_s.get(step, 0.0) + time.monotonic() - started
+        if report is not None:
+            self.plan = report
+            self._plan_payload = encode(report)
+            self.transport.publish(self.keys.plan(self.agent_id), self._plan_payload)
+
+    def _maybe_control(self) -> None:
+        state = self.state
+        if state is None or state.step in self.sent_steps or self.plan is None:
+            return
+        k = state.step
+        if self.clock == "lockstep" and k not in self.settled_steps:
+            return
+        plan = self.plan
+        command = self.tracker.command(k, state.flat, state.pose[2], plan.states, plan.inputs)
+        fresh = k if self.clock == "lockstep" else k - 1
+        control = Control(
+            agent=self.agent_id, step=k, plan_step=plan.from_step, accel=(float(command.accel[0]), float(command.accel[1])),
+            wheels=command.wheels, tube=command.tube, replan_s=self.replan_s.get(k),
+            step_s=time.monotonic() - self.state_arrived, late=plan.from_step < fresh or plan.status == "timeout",
+            status=plan.status, robustness=plan.robustness,
+        )
+        self.transport.publish(self.keys.control(self.agent_id), encode(control))
+        self.sent_steps.add(k)

@@ -1,0 +1,78 @@
+"""``mtlplan run [SCENARIO] [--out DIR] [--agents N] [--lockstep|--realtime]``: a whole run on this machine."""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from deploy.generate import generate_scenario
+from deploy.launcher import Launcher
+from deploy.shell import add_clock_arguments
+from spec.errors import MtlplanError
+from spec.scenario import default_scenario_path, load_scenario, parse_scenario
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"needs at least 1 agent, got {value}")
+    return value
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "run", help="plan and execute a scenario with env, hub and one process per agent",
+        description="Start the environment, the hub and one OS process per agent on this machine, wired "
+                    "over zenoh on loopback; print progress; write DIR/record.json and DIR/paths.png.",
+    )
+    parser.add_argument("scenario", nargs="?", help=f"scenario TOML file (default: {default_scenario_path()})")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="output folder (default: a new folder under runs/)")
+    parser.add_argument("--agents", type=_positive, default=None, metavar="N",
+                        help="run a generated N-agent scenario instead (see `mtlplan generate`)")
+    add_clock_arguments(parser)
+    parser.add_argument("--timeout", type=float, default=900.0, metavar="S",
+                        help="give up after S seconds (default 900)")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = args.out or Path("runs") / f"{stamp}-{args.agents or Path(args.scenario or 'default').stem}"
+    out.mkdir(parents=True, exist_ok=True)
+    if args.agents is not None:
+        if args.scenario:
+            raise MtlplanError("run: give either SCENARIO or --agents N, not both")
+        path = out / "scenario.toml"
+        path.write_text(generate_scenario(args.agents), encoding="utf-8")
+        scenario = parse_scenario(path.read_text(encoding="utf-8"), str(path))
+    else:
+        path = Path(args.scenario) if args.scenario else default_scenario_path()
+        scenario = load_scenario(path)
+    record = Launcher(scenario, path.resolve(), out, clock=args.clock, timeout_s=args.timeout,
+                      quiet=args.quiet).run()
+    ok = summarize(record)
+    print(f"wrote {out / 'record.json'} and {out / 'paths.png'}")
+    return 0 if ok else 1
+
+
+def summarize(record: dict) -> bool:
+    """Print one line per agent and the group; True when every spec holds on the executed run."""
+    ok = bool(record["runtime"].get("complete"))
+    for agent_id, data in record["agents"].items():
+        print(f"agent {agent_id}: {data['status']} (robustness {data['robustness']}), {data['replans']} plans")
+        ok = ok and data["status"] in ("satisfied", "no spec")
+    group = record.get("group")
+    if group:
+        print(f"group: {'satisfied' if group['satisfied'] else 'violated'} (robustness {group['robustness']}), "
+              f"assignment {group['assignment'] or '-'}, {group['rounds']} hub rounds")
+        ok = ok and group["satisfied"]
+    sep = record.get("min_separation")
+    if sep is not None:
+        print(f"closest approach between agents: {float(sep):.3f} m (safety radius {record['safety_radius']:g} m)")
+    print(f"wall time {record['runtime']['wall_s']:.1f} s ({record['runtime']['clock']})")
+    return ok

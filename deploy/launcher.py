@@ -1,0 +1,443 @@
+"""``mtlplan run``'s machinery: start env, hub and one OS process per agent, watch, record.
+
+The launcher opens a zenoh session in router mode on a free loopback port;
+every child joins it as a client (``--connect tcp/127.0.0.1:PORT``).  The
+:class:`Recorder` subscribes to the whole run and keeps what the record needs:
+executed states, applied inputs, plan reports, per-step re-planning
+latencies, the regions history, the hub's verdicts and an event log.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import queue
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from spec.errors import MtlplanError, WireError
+from spec.geometry import Polytope
+from spec.keys import Keys, parse_key
+from spec.messages import PlanReport
+from spec.mtl import Formula
+from spec.scenario import Scenario
+from spec.semantics.robustness import _root, trajectory_leaves
+from spec.transport import Transport, ZenohTransport, build_config, connection_argv
+from spec.wire import AgentState, Control, HubStatus, RegionsUpdate, decode
+
+log = logging.getLogger("mtlplan.launcher")
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def timed_robustness(formula: Formula, traj: np.ndarray | Mapping[str, np.ndarray],
+                     history: Sequence[tuple[int, Mapping[str, Polytope]]]) -> float:
+    """Robustness at 0 with the propositions in force at each step.
+
+    ``history`` lists ``(first step, regions)`` in step order; leaf ``(k, p)`` is
+    ``Dist(y_k, O_k(p))`` with ``O_k`` the regions of the last entry at or before
+    k (a region that does not exist at k is the empty set).
+    """
+    n = len(next(iter(traj.values()))) if isinstance(traj, Mapping) else len(traj)
+    segments = []
+    for j, (start, regions) in enumerate(history):
+        end = history[j + 1][0] if j + 1 < len(history) else n
+        if start < n and end > start:
+            segments.append((start, min(end, n), trajectory_leaves(traj, regions)[1]))
+    _, _, agents = trajectory_leaves(traj, history[0][1])
+
+    def leaf_values(prop: Any, negated: bool) -> tuple[np.ndarray, np.ndarray]:
+        values, who = np.empty(n), np.empty(n, dtype=int)
+        for start, end, leaves in segments:
+            v, w = leaves(prop, negated)
+            values[start:end], who[start:end] = v[start:end], w[start:end]
+        return values, who
+
+    return _root(formula, n, leaf_values, agents).value
+
+
+@dataclass
+class AgentLog:
+    """What the recorder keeps per agent."""
+
+    states: dict[int, np.ndarray] = field(default_factory=dict)
+    inputs: dict[int, np.ndarray] = field(default_factory=dict)
+    latencies: dict[int, float] = field(default_factory=dict)
+    tube: dict[int, float] = field(default_factory=dict)
+    plan: PlanReport | None = None
+    replans: int = 0
+    feasible: bool | None = None
+    status_by_step: dict[int, str] = field(default_factory=dict)
+
+
+class Recorder:
+    """Collects the run from the network (callbacks only take a lock and append)."""
+
+    def __init__(self, keys: Keys, scenario: Scenario) -> None:
+        self.keys = keys
+        self.scenario = scenario
+        self.lock = threading.Lock()
+        self.agents: dict[str, AgentLog] = {a: AgentLog() for a in scenario.agent_ids}
+        self.regions_history: list[tuple[int, dict[str, Polytope]]] = []
+        self.hub: dict[int, HubStatus] = {}
+        self.events: list[dict[str, Any]] = []
+        self.malformed = 0
+        self.progress: queue.Queue[int] = queue.Queue()
+        self.alive: set[tuple[str, str]] = set()
+        self._assignment: dict[str, str] = {}
+
+    def attach(self, transport: Transport) -> None:
+        transport.subscribe(self.keys.everything, self._on_sample)
+        transport.subscribe_liveliness(self.keys.all_alive(), self._on_alive, history=True)
+
+    def _event(self, step: int, kind: str, **details: Any) -> None:
+        self.events.append({"step": step, "kind": kind, **details})
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        parsed = parse_key(key)
+        with self.lock:
+            (self.alive.add if alive else self.alive.discard)((parsed.role or "", parsed.ident or ""))
+
+    def _on_sample(self, key: str, payload: bytes) -> None:
+        try:
+            kind = self.keys.parse(key).kind
+            if kind == "state":
+                self._state(decode(payload, AgentState))
+            elif kind == "regions":
+                self._regions(decode(payload, RegionsUpdate))
+            elif kind == "control":
+                self._control(decode(payload, Control))
+            elif kind == "plan":
+                self._plan(decode(payload, PlanReport))
+            elif kind == "hub_status":
+                self._hub_status(decode(payload, HubStatus))
+        except WireError as err:
+            with self.lock:
+                self.malformed += 1
+            log.warning("recorder dropped a message on %s: %s", key, err)
+
+    def _state(self, state: AgentState) -> None:
+        if state.agent not in self.agents:
+            raise WireError(f"state of unknown agent {state.agent!r}")
+        with self.lock:
+            self.agents[state.agent].states[state.step] = state.flat
+            complete = all(state.step in log_.states for log_ in self.agents.values())
+        if complete and state.step == self.scenario.horizon:
+            self.progress.put(state.step)
+
+    def _regions(self, update: RegionsUpdate) -> None:
+        with self.lock:
+            self.regions_history.append((update.step, dict(update.regions)))
+            if update.revision > 0:
+                self._event(update.step, "regions_changed", cause=update.cause, revision=update.revision,
+                            regions=sorted(update.regions))
+
+    def _control(self, control: Control) -> None:
+        if control.agent not in self.agents:
+            raise WireError(f"control of unknown agent {control.agent!r}")
+        with self.lock:
+            agent = self.agents[control.agent]
+            agent.inputs[control.step] = np.array(control.accel)
+            agent.tube[control.step] = control.tube
+            if control.replan_s is not None:
+                agent.latencies[control.step] = control.replan_s
+            if control.plan_step < control.step:
+                self._event(control.step, "deadline_missed", agent=control.agent, plan_step=control.plan_step)
+
+    def _plan(self, report: PlanReport) -> None:
+        if report.agent not in self.agents:
+            raise WireError(f"plan of unknown agent {report.agent!r}")
+        with self.lock:
+            agent = self.agents[report.agent]
+            agent.plan = report
+            agent.replans += 1
+            agent.status_by_step[report.from_step] = report.status
+            if agent.feasible is not None and agent.feasible != report.feasible:
+                self._event(report.from_step, "feasible_again" if report.feasible else "not_feasible",
+                            agent=report.agent, status=report.status, explanation=report.explanation)
+            agent.feasible = report.feasible
+
+    def _hub_status(self, status: HubStatus) -> None:
+        with self.lock:
+            self.hub[status.step] = status
+            if status.assignment and status.assignment != self._assignment:
+                if self._assignment:
+                    self._event(status.step, "reassigned", assignment=dict(status.assignment),
+                                previous=dict(self._assignment))
+                self._assignment = dict(status.assignment)
+        self.progress.put(status.step)
+
+    # -- results
+
+    def _recovered(self, step: int) -> int | None:
+        """First step >= ``step`` whose final plans were all feasible and released by the hub."""
+        for k in range(step, self.scenario.horizon):
+            if _settled_ok(self, k):
+                return k
+        return None
+
+    def latest_step(self) -> int:
+        with self.lock:
+            return min((max(a.states) if a.states else -1) for a in self.agents.values())
+
+    def progress_line(self, step: int) -> str:
+        """``step k/H  t=..  local robustness ..  group ..  replans ..  latency p50``."""
+        with self.lock:
+            plans = [a.plan for a in self.agents.values() if a.plan is not None]
+            local = min((p.robustness for p in plans), default=math.nan)
+            replans = sum(a.replans for a in self.agents.values())
+            lat = [a.latencies[step] for a in self.agents.values() if step in a.latencies]
+            hub = self.hub.get(step)
+            events = [e for e in self.events if e["step"] == step and e["kind"] == "regions_changed"]
+        text = f"step {step:3d}/{self.scenario.horizon}  t={step * self.scenario.dt:5.1f}s  local rob {local:7.3f}"
+        if hub is not None and hub.robustness is not None:
+            text += f"  group {hub.robustness:7.3f} ({hub.note.split(':')[0]})"
+        text += f"  replans {replans:4d}"
+        if lat:
+            text += f"  latency p50 {1000 * float(np.median(lat)):6.1f} ms"
+        for event in events:
+            text += f"  [{event['cause']}]"
+        return text
+
+    def build(self, processes: Sequence[Mapping[str, Any]], runtime: Mapping[str, Any]) -> dict[str, Any]:
+        """The run record: the planner issue's format plus regions_history, latencies, processes, events."""
+        sc = self.scenario
+        with self.lock:
+            history = list(self.regions_history) or [(0, dict(sc.regions))]
+            executed = {a: np.array([log_.states[k] for k in sorted(log_.states)]) for a, log_ in self.agents.items()}
+            complete = all(len(v) == sc.horizon + 1 for v in executed.values())
+            agents_out: dict[str, Any] = {}
+            outputs = {a: (s @ sc.dynamics.C.T if len(s) else s) for a, s in executed.items()}
+            for cfg in sc.agents:
+                log_ = self.agents[cfg.id]
+                inputs = np.array([log_.inputs[k] for k in sorted(log_.inputs)]).reshape(-1, sc.dynamics.B.shape[1])
+                rob = (timed_robustness(cfg.formula, outputs[cfg.id], history)
+                       if cfg.formula is not None and complete else None)
+                plan = log_.plan
+                agents_out[cfg.id] = {
+                    "spec": cfg.spec_text,
+                    "outputs": outputs[cfg.id].tolist(),
+                    "states": executed[cfg.id].tolist(),
+                    "inputs": inputs.tolist(),
+                    "cost": float(np.abs(inputs * cfg.cost_weights).sum()),
+                    "robustness": _json_number(rob),
+                    "status": "satisfied" if rob is not None and rob >= 0 else
+                              ("violated" if rob is not None else ("incomplete" if not complete else "no spec")),
+                    "plan_status": plan.status if plan else None,
+                    "iterations": plan.iterations if plan else 0,
+                    "binaries": plan.binaries if plan else 0,
+                    "solve_s": plan.solve_s if plan else 0.0,
+                    "replans": log_.replans,
+                    "tube": [log_.tube[k] for k in sorted(log_.tube)],
+                    "planned_outputs": plan.outputs.tolist() if plan else None,
+                }
+            group = None
+            if sc.group_formula is not None:
+                g_rob = timed_robustness(sc.group_formula, outputs, history) if complete else None
+                last = self.hub[max(self.hub)] if self.hub else None
+                group = {
+                    "spec": sc.group_spec,
+                    "robustness": _json_number(g_rob),
+                    "satisfied": g_rob is not None and g_rob >= 0,
+                    "assignment": dict(last.assignment) if last else {},
+                    "rounds": sum(h.rounds for h in self.hub.values()),
+                    "hub_notes": sorted({h.note for h in self.hub.values()}),
+                }
+            closest = _closest_approach(outputs) if complete else None
+            events = sorted(self.events, key=lambda e: e["step"])
+            for event in events:
+                if event["kind"] == "regions_changed":
+                    event["feasible_again_step"] = self._recovered(event["step"])
+                    event["steps_to_feasible"] = (None if event["feasible_again_step"] is None
+                                                  else event["feasible_again_step"] - event["step"])
+            record = {
+                "name": sc.name,
+                "scenario": sc.source,
+                "dt": sc.dt,
+                "rho": sc.rho,
+                "safety_radius": sc.safety_radius,
+                "workspace": sc.workspace.to_dict(),
+                "regions": {n: p.to_dict() for n, p in history[0][1].items()},
+                "dynamics": {"A": sc.dynamics.A.tolist(), "B": sc.dynamics.B.tolist(), "C": sc.dynamics.C.tolist(),
+                             "u_min": sc.dynamics.u_min.tolist(), "u_max": sc.dynamics.u_max.tolist()},
+                "agents": agents_out,
+                "group": group,
+                "min_separation": _json_number(closest),
+                "regions_history": [{"step": s, "regions": {n: p.to_dict() for n, p in r.items()}}
+                                    for s, r in history],
+                "latencies": {a: [log_.latencies.get(k) for k in range(sc.horizon)] for a, log_ in self.agents.items()},
+                "hub": [{"step": k, "released": h.released, "robustness": _json_number(h.robustness),
+                         "rounds": h.rounds, "note": h.note} for k, h in sorted(self.hub.items())],
+                "processes": list(processes),
+                "events": events,
+                "runtime": {**runtime, "malformed_dropped": self.malformed, "complete": complete},
+            }
+        return record
+
+
+def _settled_ok(recorder: "Recorder", step: int) -> bool:
+    hub = recorder.hub.get(step)
+    return hub is not None and hub.released and all(
+        a.status_by_step.get(step) == "feasible" for a in recorder.agents.values())
+
+
+def _json_number(value: float | None) -> float | str | None:
+    if value is None:
+        return None
+    return float(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
+
+
+def _closest_approach(outputs: Mapping[str, np.ndarray]) -> float | None:
+    ids = list(outputs)
+    best = None
+    for i in range(len(ids)):
+        for j in range(i + 1, len(ids)):
+            d = float(np.min(np.linalg.norm(outputs[ids[i]][:, :2] - outputs[ids[j]][:, :2], axis=1)))
+            best = d if best is None else min(best, d)
+    return best
+
+
+@dataclass
+class Child:
+    """One spawned process and where its output goes."""
+
+    role: str
+    ident: str
+    proc: subprocess.Popen
+    log_path: Path
+    log_file: TextIO
+
+    def describe(self) -> dict[str, Any]:
+        return {"role": self.role, "id": self.ident, "pid": self.proc.pid, "host": socket.gethostname(),
+                "returncode": self.proc.poll(), "log": str(self.log_path)}
+
+    def tail(self, lines: int = 5) -> str:
+        self.log_file.flush()
+        text = self.log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+        return "\n    ".join(text[-lines:]) or "(no output)"
+
+
+class Launcher:
+    """Runs one scenario end to end on this machine and writes the record."""
+
+    def __init__(self, scenario: Scenario, scenario_path: Path, out_dir: Path, clock: str = "lockstep",
+                 run_name: str | None = None, timeout_s: float = 900.0, quiet: bool = False,
+                 extra_agent_args: Sequence[str] = ()) -> None:
+        self.scenario = scenario
+        self.scenario_path = scenario_path
+        self.out_dir = out_dir
+        self.clock = clock
+        self.keys = Keys(run_name or f"run-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}")
+        self.timeout_s = timeout_s
+        self.quiet = quiet
+        self.extra_agent_args = list(extra_agent_args)
+        self.children: list[Child] = []
+
+    def say(self, text: str) -> None:
+        if not self.quiet:
+            print(text, flush=True)
+
+    def _spawn(self, role: str, ident: str, argv: list[str], endpoint: str) -> Child:
+        log_dir = self.out_dir / "logs"
+        log_dir.mkdir(parents=True, exist_ok=True)
+        log_path = log_dir / f"{role}-{ident}.log"
+        log_file = open(log_path, "w", encoding="utf-8")
+        cmd = [sys.executable, "-m", "deploy.cli", role, str(self.scenario_path), "--run", self.keys.run,
+               f"--{self.clock}", *argv, *connection_argv([endpoint])]
+        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        child = Child(role, ident, proc, log_path, log_file)
+        self.children.append(child)
+        return child
+
+    def run(self) -> dict[str, Any]:
+        """Start everything, print progress, wait for the end; returns the record (also written)."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        port = free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        config = build_config(listen=[endpoint], mode="router", multicast_scouting=False)
+        recorder = Recorder(self.keys, self.scenario)
+        started = time.monotonic()
+        with ZenohTransport(config) as transport:
+            recorder.attach(transport)
+            self.say(f"run {self.keys.run}: {len(self.scenario.agents)} agents, H={self.scenario.horizon}, "
+                     f"dt={self.scenario.dt:g}s, {self.clock}, zenoh router on {endpoint}")
+            try:
+                self._spawn("hub", "hub", [], endpoint)
+                for agent in self.scenario.agents:
+                    self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args], endpoint)
+                env = self._spawn("env", "env", [], endpoint)
+                failure = self._watch(recorder, env, started)
+                self._finish(grace_s=10.0)
+            finally:
+                self._stop_all()
+            time.sleep(0.1)
+        wall = time.monotonic() - started
+        record = recorder.build(
+            [c.describe() for c in self.children],
+            {"clock": self.clock, "run": self.keys.run, "wall_s": wall, "steps": self.scenario.horizon,
+             "agents": len(self.scenario.agents), "failure": failure},
+        )
+        (self.out_dir / "record.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
+        from deploy.plot import plot_record
+
+        plot_record(record, self.out_dir / "paths.png")
+        if failure:
+            raise MtlplanError(failure)
+        return record
+
+    def _watch(self, recorder: Recorder, env: Child, started: float) -> str | None:
+        """Print progress until the env ends; a crashed child or the timeout ends the run early."""
+        while True:
+            try:
+                step = recorder.progress.get(timeout=0.1)
+                self.say(recorder.progress_line(step))
+            except queue.Empty:
+                pass
+            for child in self.children:
+                rc = child.proc.poll()
+                if rc not in (None, 0):
+                    return f"{child.role} {child.ident} (pid {child.proc.pid}) exited with code {rc}:\n    {child.tail()}"
+            if env.proc.poll() == 0:
+                while not recorder.progress.empty():
+                    self.say(recorder.progress_line(recorder.progress.get()))
+                return None
+            if time.monotonic() - started > self.timeout_s:
+                return f"run did not finish within {self.timeout_s:.0f} s (last complete step {recorder.latest_step()})"
+
+    def _finish(self, grace_s: float) -> None:
+        deadline = time.monotonic() + grace_s
+        for child in self.children:
+            try:
+                child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+
+    def _stop_all(self) -> None:
+        """Terminate what still runs (SIGTERM, then SIGKILL after 3 s) and close the logs."""
+        for child in self.children:
+            if child.proc.poll() is None:
+                child.proc.terminate()
+        deadline = time.monotonic() + 3.0
+        for child in self.children:
+            try:
+                child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.proc.kill()
+                child.proc.wait()
+            child.log_file.close()

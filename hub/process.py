@@ -1,0 +1,171 @@
+"""The hub process: a thin shell around :class:`hub.core.HubCore`.
+
+Zenoh callbacks only decode and enqueue.  The main thread feeds the core:
+``start()`` once every agent is alive and listening, then each
+:class:`PlanReport` to ``on_report``; the commands it returns go out on
+``hub/cmd/<id>``.  When the states of step k have arrived from the env (with
+the regions revision they were measured under), ``begin_step(k, regions,
+executed past)`` starts Algorithm 15's cycle for k; once the core is settled a
+:class:`HubStatus` for k is published, which releases the agents (lockstep).
+In realtime the cycle of a step that is not settled when the next states
+arrive is abandoned for the new one.  The process ends after step H.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import time
+from collections.abc import Mapping
+
+import numpy as np
+
+from hub.core import HubConfig, HubCore, HubOptions
+from spec.errors import MtlplanError, WireError
+from spec.geometry import Polytope
+from spec.keys import Keys
+from spec.messages import HubCommand, PlanReport
+from spec.scenario import Scenario
+from spec.transport import Transport
+from spec.wire import AgentState, HubStatus, RegionsUpdate, decode, encode
+
+log = logging.getLogger("mtlplan.hub")
+
+#: share of dt an agent's re-plan may take in realtime (the rest is messaging and control)
+REALTIME_PLAN_SHARE = 0.6
+
+
+class HubProcess:
+    """Coordinates one run; :meth:`run` returns after the states of the last step."""
+
+    def __init__(self, transport: Transport, run: str, scenario: Scenario, clock: str = "lockstep",
+                 start_timeout_s: float = 120.0) -> None:
+        self.transport = transport
+        self.keys = Keys(run)
+        self.scenario = scenario
+        self.clock = clock
+        self.start_timeout_s = start_timeout_s
+        deadline = REALTIME_PLAN_SHARE * scenario.dt if clock == "realtime" else None
+        self.core = HubCore(HubConfig.from_scenario(scenario, run=run), HubOptions(deadline_s=deadline))
+        self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
+        self.alive_agents: set[str] = set()
+        self.regions: dict[int, Mapping[str, Polytope]] = {}
+        self.states: dict[int, dict[str, AgentState]] = {}
+        self.executed: dict[str, dict[int, np.ndarray]] = {a: {} for a in scenario.agent_ids}
+        self.malformed = 0
+        self._status_sent: set[int] = set()
+
+    # -- callbacks: decode and enqueue only
+
+    def _enqueue(self, kind: str, cls: type, own_run: bool = False) -> object:
+        def callback(key: str, payload: bytes) -> None:
+            try:
+                message = decode(payload, cls)
+                self.keys.parse(key)
+                if own_run and message.run != self.keys.run:  # type: ignore[attr-defined]
+                    raise WireError(f"{cls.__name__} of run {message.run!r}")  # type: ignore[attr-defined]
+            except WireError as err:
+                self.malformed += 1
+                log.warning("dropped message on %s: %s", key, err)
+                return
+            self.inbox.put((kind, message))
+        return callback
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        try:
+            parsed = self.keys.parse(key)
+        except WireError as err:
+            self.malformed += 1
+            log.warning("dropped liveliness %s: %s", key, err)
+            return
+        if parsed.role == "agent":
+            self.inbox.put(("alive", (parsed.ident, alive)))
+
+    # -- main loop
+
+    def run(self) -> None:
+        t = self.transport
+        t.subscribe(self.keys.all_plans, self._enqueue("report", PlanReport, own_run=True))
+        t.subscribe(self.keys.all_states, self._enqueue("state", AgentState))
+        t.subscribe(self.keys.regions, self._enqueue("regions", RegionsUpdate))
+        t.subscribe_liveliness(self.keys.all_alive("agent"), self._on_alive, history=True)
+        t.declare_token(self.keys.alive("hub", "hub"))
+        deferred = self._wait_for_agents()
+        self._send(self.core.start())
+        next_step = 0
+        while True:
+            kind, item = deferred.pop(0) if deferred else self.inbox.get()
+            self._handle(kind, item)
+            while True:
+                if self.core.settled and self.core.step not in self._status_sent:
+                    self._publish_status()
+                if not self._step_ready(next_step):
+                    break
+                if next_step == self.scenario.horizon:
+                    return
+                if next_step > 0:
+                    self._begin(next_step)
+                next_step += 1
+
+    def _handle(self, kind: str, item: object) -> None:
+        if kind == "report":
+            self._send(self.core.on_report(item))  # type: ignore[arg-type]
+        elif kind == "state":
+            state: AgentState = item  # type: ignore[assignment]
+            self.states.setdefault(state.step, {})[state.agent] = state
+            self.executed.setdefault(state.agent, {})[state.step] = state.flat
+        elif kind == "regions":
+            update: RegionsUpdate = item  # type: ignore[assignment]
+            self.regions[update.revision] = update.regions
+        elif kind == "alive":
+            ident, alive = item  # type: ignore[misc]
+            (self.alive_agents.add if alive else self.alive_agents.discard)(ident)
+
+    def _step_ready(self, step: int) -> bool:
+        """All states of ``step`` and their regions revision are in; in lockstep also the previous step settled."""
+        states = self.states.get(step, {})
+        if not set(self.scenario.agent_ids) <= set(states):
+            return False
+        revision = max(s.revision for s in states.values())
+        if revision not in self.regions:
+            return False
+        if self.clock == "lockstep" and step > 0 and (step - 1) not in self._status_sent:
+            return False
+        return True
+
+    def _begin(self, step: int) -> None:
+        revision = max(s.revision for s in self.states[step].values())
+        executed = {a: np.array([past[k] for k in range(step + 1)]) for a, past in self.executed.items()
+                    if all(k in past for k in range(step + 1))}
+        self._send(self.core.begin_step(step, dict(self.regions[revision]), executed))
+
+    def _publish_status(self) -> None:
+        status: HubStatus = self.core.status()
+        self._status_sent.add(status.step)
+        self.transport.publish(self.keys.hub_status, encode(status))
+
+    def _send(self, commands: list[HubCommand]) -> None:
+        for command in commands:
+            self.transport.publish(self.keys.hub_cmd(command.agent), encode(command))
+
+    def _wait_for_agents(self) -> list[tuple[str, object]]:
+        """Block until every agent is alive and listens to its commands; returns what arrived meanwhile."""
+        deadline = time.monotonic() + self.start_timeout_s
+        wanted = set(self.scenario.agent_ids)
+        deferred: list[tuple[str, object]] = []
+        while not wanted <= self.alive_agents:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise MtlplanError(f"hub: gave up after {self.start_timeout_s:.0f} s waiting for agents "
+                                   f"{', '.join(sorted(wanted - self.alive_agents))}")
+            try:
+                kind, item = self.inbox.get(timeout=min(remaining, 0.2))
+            except queue.Empty:
+                continue
+            if kind == "alive":
+                self._handle(kind, item)
+            else:
+                deferred.append((kind, item))
+        for agent in wanted:
+            if not self.transport.wait_matching(self.keys.hub_cmd(agent), max(0.0, deadline - time.monotonic())):
+                raise MtlplanError(f"hub: agent {agent} is alive but does not listen to {self.keys.hub_cmd(agent)}")
+        return deferred

@@ -1,0 +1,96 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.tracking import PRINTED_K, Tracker, design_tube, flat_to_unicycle, wheel_speeds, unicycle_from_wheels
+from env.world import initial_world, step_world
+from spec.dynamics import flat_unicycle
+from spec.scenario import load_scenario, default_scenario_path
+from spec.wire import AgentState
+
+DYN = flat_unicycle(0.5, 2.0, 3.0)
+
+
+def test_tube_uses_printed_gain_and_is_a_valid_metric():
+    tube = design_tube(DYN.A, DYN.B, DYN.C)
+    assert np.allclose(tube.K, PRINTED_K)
+    # A_cl^T P A_cl <= P  and  P >= C^T C
+    assert np.linalg.eigvalsh(tube.P - tube.A_cl.T @ tube.P @ tube.A_cl).min() >= -1e-9
+    assert np.linalg.eigvalsh(tube.P - DYN.C.T @ DYN.C).min() >= -1e-9
+
+
+def test_printed_recipe_satisfies_the_same_inequalities():
+    printed = np.array([[5.34, 0, -2.78, 0], [0, 5.34, 0, -2.78], [-2.78, 0, 4.66, 0], [0, -2.78, 0, 4.66]])
+    P = 5.34 * np.linalg.inv(printed)
+    A_cl = DYN.A + DYN.B @ PRINTED_K
+    assert np.linalg.eigvalsh(P - A_cl.T @ P @ A_cl).min() >= -1e-9
+    assert np.linalg.eigvalsh(P - DYN.C.T @ DYN.C).min() >= -1e-9
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-3, 3), min_size=4, max_size=4))
+def test_psi_never_grows_on_the_closed_loop_and_bounds_the_output_error(e):
+    tube = design_tube(DYN.A, DYN.B, DYN.C)
+    e = np.array(e)
+    assert tube.psi(tube.A_cl @ e) <= tube.psi(e) + 1e-9
+    assert np.linalg.norm(DYN.C @ e) <= tube.psi(e) + 1e-9
+
+
+def test_lqr_fallback_for_a_model_the_printed_gain_does_not_fit():
+    dyn = flat_unicycle(2.0, 2.0, 3.0)
+    tube = design_tube(dyn.A, dyn.B, dyn.C)
+    assert max(abs(np.linalg.eigvals(tube.A_cl))) < 1
+    assert np.linalg.eigvalsh(tube.P - tube.A_cl.T @ tube.P @ tube.A_cl).min() >= -1e-9
+
+
+def test_flatness_matches_q_inverse_when_moving():
+    th, v = 0.3, 1.2
+    velocity = v * np.array([math.cos(th), math.sin(th)])
+    accel = np.array([0.4, -0.7])
+    speed, w = flat_to_unicycle(velocity, accel, th)
+    Q = np.array([[math.cos(th), -v * math.sin(th)], [math.sin(th), v * math.cos(th)]])
+    u_v, w_expected = np.linalg.solve(Q, accel)
+    assert speed == pytest.approx(v)
+    assert w == pytest.approx(w_expected)
+
+
+def test_standstill_turns_towards_the_coming_motion_without_dividing_by_zero():
+    speed, w = flat_to_unicycle(np.zeros(2), np.array([0.0, 1.0]), 0.0)
+    assert speed == 0.0 and w > 0  # turn left towards +y
+    speed, w = flat_to_unicycle(np.zeros(2), np.array([-1.0, 1e-9]), 0.0)
+    assert w == pytest.approx(0.0, abs=1e-6)  # straight behind: reverse, no turn
+    assert flat_to_unicycle(np.zeros(2), np.zeros(2), 1.0) == (0.0, 0.0)
+
+
+def test_reversing_keeps_the_heading_and_drives_backwards():
+    speed, w = flat_to_unicycle(np.array([-1.0, 0.0]), np.zeros(2), 0.0)
+    assert speed == pytest.approx(-1.0) and w == pytest.approx(0.0)
+
+
+def test_wheel_speeds_invert():
+    v_r, v_l = wheel_speeds(1.0, 2.0, 0.05)
+    assert unicycle_from_wheels(v_r, v_l, 0.05) == pytest.approx((1.0, 2.0))
+
+
+def test_tracking_in_the_pymunk_world_stays_inside_a_small_tube():
+    scenario = load_scenario(default_scenario_path())
+    world = initial_world(scenario)
+    d = scenario.dynamics
+    tube = design_tube(d.A, d.B, d.C)
+    inputs = np.array([[1.0, 0.5]] * 4 + [[0.0, -0.8]] * 4 + [[-1.0, 0.3]] * 4)
+    states = [np.array(scenario.agents[0].start, dtype=float)]
+    for u in inputs:
+        states.append(d.A @ states[-1] + d.B @ u)
+    states = np.array(states)
+    tracker = Tracker(tube, scenario.dt, d.u_min, d.u_max, scenario.robot.axle)
+    for k in range(len(inputs)):
+        robot = world.robots["1"]
+        state = AgentState("1", k, world.time, robot.pose, robot.speed)
+        command = tracker.command(k, state.flat, robot.pose[2], states, inputs)
+        assert command.tube < 0.15
+        world = step_world(world, {"1": command.wheels})
+    final = world.robots["1"]
+    assert np.linalg.norm(np.array(final.pose[:2]) - states[-1, :2]) < 0.1
