@@ -41,7 +41,8 @@ class Rows:
 
     @staticmethod
     def from_dense(matrix: np.ndarray, columns: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> "Rows":
-        """Rows ``lower <= matrix @ x[columns] <= upper``, zero coefficients dropped."""
+        """Rows ``lower <= matrix @ x[columns] <= upper``, zero coefficients dropped
+        (``columns``: one index vector for all rows, or one per row)."""
         matrix = np.atleast_2d(np.asarray(matrix, dtype=float))
         keep = matrix != 0.0
         counts = keep.sum(axis=1)
@@ -73,6 +74,8 @@ class Solution:
     objective: float
     seconds: float
     integer: bool
+    #: LP only: the row duals (None for a MILP or when the back end gives none)
+    duals: np.ndarray | None = None
 
 
 class LinearModel(Protocol):
@@ -95,6 +98,8 @@ class LinearModel(Protocol):
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None: ...
 
+    def change_row(self, row: int, old_index: np.ndarray, new: Rows) -> None: ...
+
     def truncate(self, num_cols: int, num_rows: int) -> None: ...
 
     def set_objective(self, cost: np.ndarray) -> None: ...
@@ -109,8 +114,9 @@ class SolverSettings:
     solver: str = HIGHS
     threads: int = 1
     seed: int = 0
-    #: extra HiGHS options (name, value), chosen per encoding by measurement
-    highs_options: tuple[tuple[str, bool | int | float | str], ...] = ()
+    #: extra HiGHS options (name, value) for pure LPs and for MILPs, chosen by measurement
+    highs_lp_options: tuple[tuple[str, bool | int | float | str], ...] = ()
+    highs_mip_options: tuple[tuple[str, bool | int | float | str], ...] = ()
 
 
 def check_solver(name: str) -> None:
@@ -150,10 +156,22 @@ class HighsModel:
         h.setOptionValue("output_flag", False)
         h.setOptionValue("threads", int(settings.threads))
         h.setOptionValue("random_seed", int(settings.seed))
-        for name, value in settings.highs_options:
+        self._options = {False: settings.highs_lp_options, True: settings.highs_mip_options}
+        self._defaults = {name: h.getOptionValue(name)[1] for opts in self._options.values() for name, _ in opts}
+        self._current: bool | None = None
+        self._integer: list[int] = []
+
+    def _use_options(self, integer: bool) -> None:
+        """The option set of the problem kind about to be solved (LP or MILP)."""
+        if self._current == integer:
+            return
+        h = self._h
+        chosen = dict(self._options[integer])
+        for name, default in self._defaults.items():
+            value = chosen.get(name, default)
             if h.setOptionValue(name, value).name != "kOk":
                 raise MtlplanError(f"HiGHS rejected option {name} = {value!r}")
-        self._integer: list[int] = []
+        self._current = integer
 
     @property
     def num_cols(self) -> int:
@@ -193,6 +211,15 @@ class HighsModel:
         rows = np.asarray(rows, dtype=np.int32)
         self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, float), np.asarray(upper, float))
 
+    def change_row(self, row: int, old_index: np.ndarray, new: Rows) -> None:
+        """Replace row ``row`` (whose nonzeros sit in ``old_index``) by the one row of ``new``."""
+        h = self._h
+        for col in set(old_index.tolist()) - set(new.index.tolist()):
+            h.changeCoeff(row, col, 0.0)
+        for col, value in zip(new.index.tolist(), new.value.tolist()):
+            h.changeCoeff(row, col, value)
+        h.changeRowBounds(row, float(new.lower[0]), float(new.upper[0]))
+
     def set_objective(self, cost: np.ndarray) -> None:
         n = self.num_cols
         self._h.changeColsCost(n, np.arange(n, dtype=np.int32), np.asarray(cost, float))
@@ -208,6 +235,7 @@ class HighsModel:
 
     def solve(self, time_limit_s: float | None = None, start: np.ndarray | None = None) -> Solution:
         h = self._h
+        self._use_options(bool(self._integer))
         h.setOptionValue("time_limit", math.inf if time_limit_s is None else max(float(time_limit_s), 1e-3))
         if start is not None and self._integer:
             h.setSolution(len(start), np.arange(len(start), dtype=np.int32), np.asarray(start, float))
@@ -225,9 +253,14 @@ class HighsModel:
             kind = "timeout"
         else:
             raise MtlplanError(f"HiGHS stopped with status {status} on a {self.num_rows}-row model")
-        x = np.array(h.getSolution().col_value) if has_point and kind != "infeasible" else None
+        x = duals = None
+        if has_point and kind != "infeasible":
+            solution = h.getSolution()
+            x = np.array(solution.col_value)
+            if not self._integer and solution.dual_valid:
+                duals = np.array(solution.row_dual)
         objective = info.objective_function_value if x is not None else math.inf
-        return Solution(kind, x, objective, seconds, bool(self._integer))
+        return Solution(kind, x, objective, seconds, bool(self._integer), duals)
 
 
 class PulpModel:
@@ -277,6 +310,9 @@ class PulpModel:
         for r, lo, hi in zip(np.asarray(rows).tolist(), np.asarray(lower, float).tolist(), np.asarray(upper, float).tolist()):
             _, _, index, value = self._rows[r]
             self._rows[r] = (lo, hi, index, value)
+
+    def change_row(self, row: int, old_index: np.ndarray, new: Rows) -> None:
+        self._rows[row] = (float(new.lower[0]), float(new.upper[0]), new.index.copy(), new.value.copy())
 
     def set_objective(self, cost: np.ndarray) -> None:
         self._cost = np.asarray(cost, float).tolist()

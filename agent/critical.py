@@ -3,9 +3,10 @@
 ``spec.semantics.valuation`` returns the root value and the critical leaf.
 The fast planner also wants to know *how* the min/max chain got there:
 
-* the **obligations** of the chosen branch: every leaf that the sub-formula
-  right below the deepest disjunction on the path (``|``, ``F``, ``U``; the root
-  if there is none) requires through ``&`` and ``G`` alone. Any trajectory
+* the **obligations** of the chosen branch: every leaf on the critical leaf's
+  proposition that the sub-formula right below the deepest disjunction on the
+  path (``|``, ``F``, ``U``; the root if there is none) requires through ``&``
+  and ``G`` alone. Any trajectory
   that satisfies that branch meets them all, so adding the violated ones
   together cuts off nothing that branch allows;
 * the **alternatives**: at every disjunction on the path, the critical leaf of
@@ -85,11 +86,14 @@ class _Values:
             values = self(node.arg)
             minimum = isinstance(node, Always)
             identity = math.inf if minimum else -math.inf
+            pick = np.minimum if minimum else np.maximum
             out = np.full(n, identity)
+            if node.interval.hi >= n - 1 and lo < n:  # [k+lo, end]: a running extremum from the end
+                tail = pick.accumulate(values[::-1])[::-1]
+                out[: n - lo] = tail[lo:]
+                return out
             for j in range(lo, hi + 1):
-                shifted = np.full(n, identity)
-                shifted[: n - j] = values[j:]
-                out = np.minimum(out, shifted) if minimum else np.maximum(out, shifted)
+                out[: n - j] = pick(out[: n - j], values[j:])
             return out
         if isinstance(node, Until):
             lhs, rhs = self(node.lhs), self(node.rhs)
@@ -172,8 +176,9 @@ class _Walker:
             decisions.append((opts, chosen))
             branch = opts[chosen]
 
-    def obligations(self, branch: Branch) -> list[Leaf]:
-        """Every leaf ``branch`` requires through ``&``, ``G`` (and its own Until split) alone."""
+    def obligations(self, branch: Branch, like: Leaf) -> list[Leaf]:
+        """Every leaf on ``like``'s proposition (and sign) that ``branch`` requires through ``&``,
+        ``G`` (and its own Until split) alone."""
         out: list[Leaf] = []
         stack = [branch]
         while stack:
@@ -181,7 +186,9 @@ class _Walker:
             if len(current) == 2:
                 node, t = current
                 if isinstance(node, (Prop, Not)):
-                    out.append(_leaf_of(node, t))
+                    leaf = _leaf_of(node, t)
+                    if (leaf.prop, leaf.negated, leaf.agent) == (like.prop, like.negated, like.agent):
+                        out.append(leaf)
                     continue
                 if not isinstance(node, (And, Always)):
                     continue
@@ -199,7 +206,7 @@ def critical_path(formula: Formula, n: int, leaves: LeafFunction) -> CriticalPat
     if leaf is None:
         return path
     opts, chosen = decisions[-1] if decisions else ([(formula, 0)], 0)
-    path.obligations = walker.obligations(opts[chosen])
+    path.obligations = walker.obligations(opts[chosen], leaf)
     for opts, chosen in decisions:
         for i, branch in enumerate(opts):
             value = walker.value(branch)

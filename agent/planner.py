@@ -32,14 +32,25 @@ from spec.semantics import Leaf, robustness, trajectory_leaves
 ENCODINGS = ("lazy", "full")
 MODES = ("fast", "exact")
 
-#: the lazy loop's MILPs are small and re-solved often: the sub-MIP heuristics
-#: (RINS, RENS) cost more than they find there (measured: see the closing notes)
-LAZY_HIGHS_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
+#: HiGHS options, chosen with ``mtlplan bench single`` on this 2-core machine (see the report):
+#: the lazy loop's LPs are re-solved after a row or two changed, from the last
+#: basis: presolve would only redo work on these tiny models (saves ~10 % per LP),
+LAZY_LP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
+    ("presolve", "off"),
+    ("solver", "simplex"),
+    ("simplex_dual_edge_weight_strategy", 1),  # devex: steepest-edge set-up dominates these re-solves
+)
+#: its MILPs (fallbacks, exact mode, IIS) are small: the sub-MIP heuristics
+#: (RINS, RENS) cost more than they find there (1.4-2.6x faster without)
+LAZY_MIP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
     ("mip_heuristic_run_rins", False),
     ("mip_heuristic_run_rens", False),
 )
-#: the full encoding's one large MILP needs the primal heuristics: HiGHS defaults
-FULL_HIGHS_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = ()
+#: the full encoding's one large MILP
+FULL_MIP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
+    ("mip_heuristic_run_rins", False),
+    ("mip_heuristic_run_rens", False),
+)
 
 
 @dataclass(frozen=True)
@@ -114,8 +125,8 @@ class AgentPlanner:
         self.agent_id = str(agent_id)
         self.options = options
         lazy = options.encoding == "lazy"
-        settings = SolverSettings(options.solver, options.threads, options.seed,
-                                  LAZY_HIGHS_OPTIONS if lazy else FULL_HIGHS_OPTIONS)
+        settings = SolverSettings(options.solver, options.threads, options.seed, LAZY_LP_OPTIONS,
+                                  LAZY_MIP_OPTIONS if lazy else FULL_MIP_OPTIONS)
         start, weights = check_start_and_weights(dynamics, x0, cost_weights)
         self._problem = Problem(dynamics, start, formula, dict(regions), int(horizon), float(rho), weights,
                                 settings, workspace, options.nonholonomic_guard)

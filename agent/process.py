@@ -9,8 +9,9 @@ Zenoh callbacks only decode and enqueue.  The main thread:
   (:class:`Control`) are computed from the plan by the tube feedback
   ``u = v_k + K (x - x_nom_k)`` and flatness.  In ``lockstep`` they are sent
   once the hub's :class:`HubStatus` for k has arrived (the step's
-  coordination is over); in ``realtime`` at once, from the newest plan (the
-  one of step k-1's cycle; anything older is a missed deadline);
+  coordination is over); in ``realtime`` at once, from the newest plan
+  (re-plans are shifted one step ahead, see :meth:`_delay_compensated`; a
+  plan that does not start at k is a missed deadline);
 - after the state of step H the process ends.
 
 The latest report also answers queries on ``agent/<id>/plan``.
@@ -27,7 +28,7 @@ from agent.core import AgentCore
 from agent.tracking import Tracker, design_tube
 from spec.errors import WireError
 from spec.keys import Keys
-from spec.messages import HubCommand, PlanReport
+from spec.messages import HubCommand, PlanReport, Replan
 from spec.scenario import Scenario
 from spec.transport import Transport
 from spec.wire import AgentState, Control, HubStatus, decode, encode
@@ -60,6 +61,7 @@ class AgentProcess:
         self.settled_steps: set[int] = set()
         self.sent_steps: set[int] = set()
         self.replan_s: dict[int, float] = {}
+        self.applied: dict[int, np.ndarray] = {}
 
     # -- callbacks: decode and enqueue only
 
@@ -94,10 +96,15 @@ class AgentProcess:
         t.subscribe(self.keys.hub_status, self._on("status", HubStatus))
         t.queryable(self.keys.plan(self.agent_id), self._plan_reply)
         t.declare_token(self.keys.alive("agent", self.agent_id))
+        deferred: list[HubCommand] = []
         while True:
             kind, item = self.inbox.get()
             if kind == "command":
-                self._command(item)  # type: ignore[arg-type]
+                command: HubCommand = item  # type: ignore[assignment]
+                if self._ahead_of_state(command):
+                    deferred.append(command)
+                else:
+                    self._command(command)
             elif kind == "status":
                 self.settled_steps.add(item.step)  # type: ignore[attr-defined]
             elif kind == "state":
@@ -106,10 +113,41 @@ class AgentProcess:
                 self.core.observe(state.step, state.flat)
                 if state.step >= self.scenario.horizon:
                     return
+                self._maybe_control()
+                while deferred and not self._ahead_of_state(deferred[0]):
+                    self._command(deferred.pop(0))
             self._maybe_control()
+
+    def _ahead_of_state(self, command: HubCommand) -> bool:
+        """Realtime, clock running: a re-plan from a step whose state has not arrived waits for it.
+
+        (It must follow that step's control.  Before the first state the clock
+        has not started: the open-loop rounds go through.)
+        """
+        replan = command.replan
+        return (self.clock == "realtime" and replan is not None and self.state is not None
+                and replan.from_step > self.state.step)
+
+    def _delay_compensated(self, command: HubCommand) -> HubCommand:
+        """In realtime, a re-plan from step k whose control already went out plans from k+1 instead.
+
+        The input of step k is being executed, so the plan starts at the
+        predicted ``x_{k+1} = A x_k + B u_k`` (``u_k`` the tracked input sent);
+        the tube then only has to absorb the physics' drift over one step.
+        """
+        replan = command.replan
+        if (self.clock != "realtime" or replan is None or replan.executed_states is None
+                or replan.from_step not in self.applied or replan.from_step >= self.scenario.horizon):
+            return command
+        d = self.scenario.dynamics
+        past = replan.executed_states
+        predicted = d.A @ past[-1] + d.B @ self.applied[replan.from_step]
+        shifted = Replan(replan.from_step + 1, np.vstack([past, predicted]), replan.deadline_s)
+        return HubCommand(command.run, command.agent, command.round, command.actions[:-1] + (shifted,))
 
     def _command(self, command: HubCommand) -> None:
         started = time.monotonic()
+        command = self._delay_compensated(command)
         report = self.core.handle(command)
         step = command.replan.from_step if command.replan is not None else 0
         self.replan_s[step] = self.replan_s.get(step, 0.0) + time.monotonic() - started
@@ -127,11 +165,11 @@ class AgentProcess:
             return
         plan = self.plan
         command = self.tracker.command(k, state.flat, state.pose[2], plan.states, plan.inputs)
-        fresh = k if self.clock == "lockstep" else k - 1
+        self.applied[k] = command.accel
         control = Control(
             agent=self.agent_id, step=k, plan_step=plan.from_step, accel=(float(command.accel[0]), float(command.accel[1])),
             wheels=command.wheels, tube=command.tube, replan_s=self.replan_s.get(k),
-            step_s=time.monotonic() - self.state_arrived, late=plan.from_step < fresh or plan.status == "timeout",
+            step_s=time.monotonic() - self.state_arrived, late=plan.from_step < k or plan.status == "timeout",
             status=plan.status, robustness=plan.robustness,
         )
         self.transport.publish(self.keys.control(self.agent_id), encode(control))

@@ -25,6 +25,9 @@ from spec.geometry import Polytope
 def interval_map(matrix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Tight bounds of ``matrix @ x`` over the box ``lo <= x <= hi`` (``0 * inf = 0``)."""
     matrix = np.atleast_2d(matrix)
+    if np.isfinite(lo).all() and np.isfinite(hi).all():
+        positive, negative = np.maximum(matrix, 0.0), np.minimum(matrix, 0.0)
+        return positive @ lo + negative @ hi, positive @ hi + negative @ lo
     with np.errstate(invalid="ignore"):
         at_lo = np.where(matrix == 0.0, 0.0, matrix * lo)
         at_hi = np.where(matrix == 0.0, 0.0, matrix * hi)
@@ -43,6 +46,13 @@ def state_limits(dynamics: Dynamics, workspace: Polytope | None) -> tuple[np.nda
             lo[picked[0]] = max(lo[picked[0]], w_lo)
             hi[picked[0]] = min(hi[picked[0]], w_hi)
     return lo, hi
+
+
+def _is_box_on_states(workspace: Polytope, C: np.ndarray) -> bool:
+    """True when the workspace is an axis box and every output is one state: then it is column bounds."""
+    unit_rows = all(np.count_nonzero(row) == 1 and abs(row[np.flatnonzero(row)[0]]) == 1.0 for row in workspace.A)
+    selectors = all(np.count_nonzero(row) == 1 and row[np.flatnonzero(row)[0]] == 1.0 for row in C)
+    return unit_rows and selectors and len(workspace.b) == 2 * C.shape[0]
 
 
 def workspace_box(workspace: Polytope) -> tuple[np.ndarray, np.ndarray]:
@@ -99,8 +109,9 @@ class TrajectoryProgram:
         self.weights = weights
         self.workspace = workspace
         self.limits = state_limits(dynamics, workspace)
-        x_lo = np.tile(dynamics.x_min, H + 1)
-        x_hi = np.tile(dynamics.x_max, H + 1)
+        as_bounds = workspace is not None and _is_box_on_states(workspace, dynamics.C)
+        x_lo = np.tile(self.limits[0] if as_bounds else dynamics.x_min, H + 1)
+        x_hi = np.tile(self.limits[1] if as_bounds else dynamics.x_max, H + 1)
         x_lo[:nx] = x_hi[:nx] = start
         self.x_cols = model.add_columns(x_lo, x_hi, np.zeros(len(x_lo))).reshape(H + 1, nx)
         pos_lo, pos_hi = np.maximum(dynamics.u_min, 0.0), np.maximum(dynamics.u_max, 0.0)
@@ -111,7 +122,7 @@ class TrajectoryProgram:
         self.cost = np.concatenate([np.zeros(len(x_lo)), cost, cost])
         self.dynamics_rows = model.add_rows(self._dynamics_rows())
         self.workspace_rows = np.zeros((0, 0), dtype=np.int32)
-        if workspace is not None:
+        if workspace is not None and not as_bounds:
             f = len(workspace.b)
             blocks = [self.rows_on(k, dynamics.C, workspace.A, np.full(f, -math.inf), workspace.b) for k in range(1, H + 1)]
             self.workspace_rows = model.add_rows(Rows.stack(blocks)).reshape(H, f)
@@ -122,13 +133,12 @@ class TrajectoryProgram:
 
     def _dynamics_rows(self) -> Rows:
         """``x_{k+1} - A x_k - B p_k + B n_k = 0`` for ``k = 0..H-1``."""
-        d = self.dynamics
+        d, H = self.dynamics, self.horizon
         pattern = np.hstack([np.eye(d.nx), -d.A, -d.B, d.B])
-        blocks = []
-        for k in range(self.horizon):
-            cols = np.concatenate([self.x_cols[k + 1], self.x_cols[k], self.p_cols[k], self.n_cols[k]])
-            blocks.append(Rows.from_dense(pattern, cols, np.zeros(d.nx), np.zeros(d.nx)))
-        return Rows.stack(blocks)
+        cols = np.hstack([self.x_cols[1:], self.x_cols[:-1], self.p_cols, self.n_cols])  # (H, width)
+        matrix = np.tile(pattern, (H, 1))
+        columns = np.repeat(cols, d.nx, axis=0)
+        return Rows.from_dense(matrix, columns, np.zeros(H * d.nx), np.zeros(H * d.nx))
 
     def freeze(self, step: int, executed: np.ndarray, inputs: np.ndarray) -> None:
         """Fix the executed past ``x_0..x_step`` and the inputs before it (Alg. 10).
@@ -167,6 +177,25 @@ class TrajectoryProgram:
     def range_on(self, k: int, selector: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of ``normals @ selector @ x_k`` over the reachable box of step k."""
         return interval_map(np.asarray(normals) @ selector, self.box_lo[k], self.box_hi[k])
+
+    def coast(self) -> np.ndarray | None:
+        """The model's column vector for zero input from the current state, if that stays in bounds."""
+        d = self.dynamics
+        if self.frozen_until > 0:
+            return None
+        states = np.empty((self.horizon + 1, d.nx))
+        states[0] = self.start
+        for k in range(self.horizon):
+            states[k + 1] = d.A @ states[k]
+        lo, hi = self.limits
+        inside = np.all(states[1:] >= lo - 1e-9) and np.all(states[1:] <= hi + 1e-9)
+        if not inside or np.any(d.u_min > 0) or np.any(d.u_max < 0):
+            return None
+        if self.workspace is not None and not np.all(self.workspace.contains(states[1:] @ d.C.T, tol=1e-9)):
+            return None
+        x = np.zeros(self.model.num_cols)
+        x[self.x_cols] = states
+        return x
 
     def states(self, x: np.ndarray) -> np.ndarray:
         return x[self.x_cols]

@@ -90,10 +90,19 @@ def add_reach(program: TrajectoryProgram, req: Requirement) -> None:
                                            np.full(req.faces, -math.inf), req.offsets))
 
 
-def add_face(program: TrajectoryProgram, req: Requirement, face: int) -> None:
+def face_row(program: TrajectoryProgram, req: Requirement, face: int) -> Rows:
     """``n_i S x_k >= c_i``: outside through face i."""
-    program.model.add_rows(program.rows_on(req.step, req.selector, req.normals[face:face + 1],
-                                           req.offsets[face:face + 1], np.array([math.inf])))
+    return program.rows_on(req.step, req.selector, req.normals[face:face + 1],
+                           req.offsets[face:face + 1], np.array([math.inf]))
+
+
+def add_face(program: TrajectoryProgram, req: Requirement, face: int) -> None:
+    program.model.add_rows(face_row(program, req, face))
+
+
+def change_face(program: TrajectoryProgram, req: Requirement, row: int, old: int, new: int) -> None:
+    """Turn the face row of ``req`` at model row ``row`` from face ``old`` to face ``new``, in place."""
+    program.model.change_row(row, face_row(program, req, old).index, face_row(program, req, new))
 
 
 def add_avoid_binaries(program: TrajectoryProgram, req: Requirement, indicator: int | None = None,

@@ -32,17 +32,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.backend import LinearModel, Solution, SolverSettings, new_model
-from agent.critical import critical_path
+from agent.critical import CriticalPath, critical_path
 from agent.explain import explain_conflict, explain_exhausted
 from agent.program import TrajectoryProgram
 from agent.requirements import (
     AVOID, GUARD, HUB, REACH, SPEC, Requirement, add_avoid_binaries, add_elastic_reach, add_face, add_reach,
-    possible_faces, seconds,
+    change_face, possible_faces, seconds,
 )
 from spec.dynamics import Dynamics
 from spec.geometry import Polytope
 from spec.mtl.ast import Formula, Prop
-from spec.semantics import Leaf, critical, robustness, step_gaps, trajectory_leaves
+from spec.semantics import Leaf, robustness, step_gaps, trajectory_leaves
 
 #: robustness counts as reached within this (LP/MIP feasibility tolerances are 1e-7 / 1e-6)
 ROBUSTNESS_TOL = 1e-5
@@ -50,6 +50,7 @@ ROBUSTNESS_TOL = 1e-5
 ELASTIC_TOL = 1e-6
 #: how many nested critical disjunctions fast mode weighs by complete sub-plans
 BRANCH_DEPTH = 1
+EXP = {"runs": True, "nearest": False}
 
 
 @dataclass
@@ -95,6 +96,20 @@ class Problem:
     workspace: Polytope | None = None
     guard: float | None = None
     frozen: tuple[int, np.ndarray, np.ndarray] | None = None  # (step, executed states, past inputs)
+
+
+def _set_key(req: Requirement) -> tuple:
+    """Which set a requirement keeps out of (or in): same rows, same set."""
+    return (req.kind, req.normals.tobytes(), req.offsets.tobytes(), req.selector.tobytes())
+
+
+def _same_set(a: Requirement, b: Requirement) -> bool:
+    return _set_key(a) == _set_key(b)
+
+
+def _face_at(req: Requirement, states: np.ndarray, step: int) -> int:
+    """The face of ``req``'s set that the sample at ``step`` is farthest outside of."""
+    return int(np.argmin(req.offsets - req.normals @ (req.selector @ states[step])))
 
 
 def spec_requirement(problem: Problem, leaf: Leaf) -> Requirement:
@@ -150,6 +165,7 @@ class LazySearch:
         self.solution: Solution | None = None
         self.best: Outcome | None = None
         self.best_value = -math.inf
+        self._settled = False  # fast: faces at a local optimum since the last change
 
     # ------------------------------------------------------------------ model
     def _new_program(self, model: LinearModel | None = None) -> TrajectoryProgram:
@@ -179,6 +195,7 @@ class LazySearch:
             add_avoid_binaries(program, req)
 
     def add(self, req: Requirement, face: int | None = None) -> None:
+        self._settled = False
         model = self.program.model
         self.entries.append(Entry(req, face, model.num_cols, model.num_rows))
         self._encode(self.program, req, face)
@@ -200,13 +217,25 @@ class LazySearch:
         self._replay(self._rewind(index)[1:])
 
     def set_faces(self, faces: Mapping[Hashable, int | None]) -> None:
-        """Re-encode the avoid entries named in ``faces`` (None = binaries), keeping the order."""
-        index = next((i for i, e in enumerate(self.entries) if e.req.key in faces), None)
+        """Re-encode the avoid entries named in ``faces`` (None = binaries), keeping the order.
+
+        A committed face turned to another is changed in place (one row);
+        anything else re-adds the entries from the first one concerned.
+        """
+        self._settled = False
+        rest = dict(faces)
+        for e in self.entries:
+            new = rest.get(e.req.key, -1)
+            if new is not None and new != -1 and e.face is not None:
+                if new != e.face:
+                    change_face(self.program, e.req, e.rows, e.face, new)
+                    e.face = new
+                del rest[e.req.key]
+        index = next((i for i, e in enumerate(self.entries) if e.req.key in rest), None)
         if index is None:
             return
-        cut = self._rewind(index)
-        for e in cut:
-            self.add(e.req, faces.get(e.req.key, e.face) if e.req.key in faces else e.face)
+        for e in self._rewind(index):
+            self.add(e.req, rest[e.req.key] if e.req.key in rest else e.face)
 
     def rebuild(self) -> None:
         """A fresh model with the same entries (after the problem changed)."""
@@ -243,31 +272,19 @@ class LazySearch:
         self.solution = sol
         return sol
 
-    def _try(self, reqs: Sequence[Requirement], face: int, deadline: float | None) -> Solution:
-        """Solve with ``reqs`` held on ``face``, then take them back."""
-        model = self.program.model
-        cols, rows = model.num_cols, model.num_rows
-        for r in reqs:
-            add_face(self.program, r, face)
-        sol = self.solve(deadline)
-        model.truncate(cols, rows)
-        return sol
+    def _coast(self) -> Solution | None:
+        """MILP(J, C_sys) without a solve: zero input costs nothing, so coasting is optimal if allowed."""
+        program = self.program
+        x = program.coast()
+        if x is None:
+            return None
+        self.solution = Solution("optimal", x, program.input_cost(x), 0.0, False)
+        return self.solution
 
     # ------------------------------------------------------------------ evaluation
-    def evaluate(self, x: np.ndarray) -> float:
-        """``[[phi]](0) - rho`` on the original sets (``>= 0``: done).
-
-        In receding horizon the executed steps are decided: a leaf there counts
-        ``+inf`` if it held (without margin) and ``-inf`` if not.
-        """
-        p = self.problem
-        if p.formula is None:
-            return math.inf
-        outputs = self.program.outputs(x)
-        if p.frozen is None:
-            return robustness(p.formula, outputs, p.regions) - p.rho
-        n, leaves = self._leaves(outputs, scaled=False)
-        return critical_path(p.formula, n, leaves).value
+    def evaluate(self, x: np.ndarray) -> "Evaluation":
+        """The trajectory of ``x`` against the local spec (signed distances computed once)."""
+        return Evaluation(self, self.program.outputs(x))
 
     def blocked(self) -> set[Leaf]:
         """Leaves whose constraint would complete a set in NF (valued ±inf, Def. 4.5)."""
@@ -280,29 +297,6 @@ class LazySearch:
                 if isinstance(key, Leaf):
                     out.add(key)
         return out
-
-    def _leaves(self, outputs: np.ndarray, scaled: bool,
-                blocked: set[Leaf] = frozenset()) -> tuple[int, Callable[[Prop, bool], np.ndarray]]:
-        """Leaf values ``±Dist - rho`` (``/ R(k)`` when ``scaled``), ``±inf`` on blocked leaves
-        (by their sign) and on executed steps (by the sign without margin)."""
-        p = self.problem
-        n, base, _ = trajectory_leaves(outputs, p.regions, p.rho)
-        gaps = step_gaps(n, self.constrained_steps) if scaled else np.ones(n)
-        by_leaf: dict[tuple[str, bool], list[int]] = {}
-        for leaf in blocked:
-            by_leaf.setdefault((leaf.prop, leaf.negated), []).append(leaf.step)
-        decided = self.first_free_step
-
-        def leaves(prop: Prop, negated: bool) -> np.ndarray:
-            values, _ = base(prop, negated)
-            out = values / gaps
-            for k in by_leaf.get((prop.name, negated), ()):
-                if 0 <= k < n:
-                    out[k] = math.inf if values[k] > 0 else -math.inf
-            out[:decided] = np.where(values[:decided] + p.rho >= 0, math.inf, -math.inf)
-            return out
-
-        return n, leaves
 
     def guard_violations(self, x: np.ndarray) -> list[Requirement]:
         p = self.problem
@@ -319,7 +313,9 @@ class LazySearch:
     # ------------------------------------------------------------------ the loop
     def run(self, deadline: float | None) -> Outcome:
         """Algorithm 5 from the current constraint set until feasible, infeasible or the deadline."""
-        sol = self.solve(deadline)
+        sol = self._coast() if not self.entries else None
+        if sol is None:
+            sol = self.solve(deadline)
         while True:
             if sol.status == "timeout" or (deadline is not None and time.monotonic() >= deadline):
                 return self._timeout(sol)
@@ -331,15 +327,19 @@ class LazySearch:
                 continue
             x = sol.x
             self.counters.iterations += 1
-            value = self.evaluate(x)
+            ev = self.evaluate(x)
+            value = ev.value()
             self._remember(x, value)
             if value >= -ROBUSTNESS_TOL:
                 guards = self.guard_violations(x)
                 if not guards:
+                    if self.mode == "fast" and not self._settled and self._improve_faces(deadline):
+                        sol = self.solution
+                        continue
                     return Outcome("feasible", x, value + self.problem.rho)
                 sol = self._add_batch(guards, x, deadline)
                 continue
-            step = self._critical(x)
+            step = self._critical(ev)
             if step is None:  # valuation -inf: every extension is in NF (steps 11-20)
                 verdict = self._backtrack()
                 if verdict is not None:
@@ -360,53 +360,46 @@ class LazySearch:
 
     def _timeout(self, sol: Solution) -> Outcome:
         if sol.x is not None:
-            self._remember(sol.x, self.evaluate(sol.x))
+            self._remember(sol.x, self.evaluate(sol.x).value())
         best = self.best
         return Outcome("timeout", None if best is None else best.x, -math.inf if best is None else best.robustness,
                        "the time budget ran out before the plan met its specification")
 
-    def _critical(self, x: np.ndarray) -> tuple[list[Requirement], list[list[Requirement]]] | None:
+    def _critical(self, ev: "Evaluation") -> tuple[list[Requirement], list[list[Requirement]]] | None:
         """The constraint(s) to add next and (fast) the alternatives worth weighing; None if -inf.
 
         Exact: the critical leaf of the valuation with memory (Prop. 4.6), alone.
         Fast: with the violated obligations of its branch on the same proposition.
         """
         p = self.problem
-        outputs = self.program.outputs(x)
         blocked = self.blocked()
-        n, leaves = self._leaves(outputs, scaled=True, blocked=blocked)
-        path = critical_path(p.formula, n, leaves)
+        path = ev.valuation(blocked)
         if path.value == -math.inf or path.leaf is None:
             return None
         active = self.keys
         leaf = path.leaf
         if leaf in active:  # numerically "violated" by a held constraint: take the worst real violation
-            worst = critical(p.formula, outputs, p.regions, margin=p.rho)
+            worst = ev.path()
             if worst.leaf is None or worst.leaf in active:
                 return None
             leaf = worst.leaf
         if self.mode == "exact":
             return [spec_requirement(p, leaf)], []
-        _, plain = self._leaves(outputs, scaled=False)
-        raw: dict[tuple[str, bool], np.ndarray] = {}
 
         def violated(o: Leaf) -> bool:
-            key = (o.prop, o.negated)
-            if key not in raw:
-                raw[key] = plain(Prop(o.prop, o.agent), o.negated)
-            return raw[key][o.step] < 0
+            return ev.leaf(o.prop, o.agent, o.negated)[o.step] < 0
 
         same = {o.step for o in path.obligations
                 if (o.prop, o.negated, o.agent) == (leaf.prop, leaf.negated, leaf.agent)
                 and o not in active and o not in blocked and violated(o)}
         steps = {leaf.step}
-        if leaf.negated:  # the consecutive run of violating steps around the critical one
+        if leaf.negated and EXP["runs"]:  # the consecutive run of violating steps around the critical one
             for direction in (-1, 1):
                 k = leaf.step + direction
                 while k in same:
                     steps.add(k)
                     k += direction
-        else:
+        elif not leaf.negated:
             steps |= same
         batch = [spec_requirement(p, Leaf(k, leaf.prop, leaf.negated, leaf.agent)) for k in sorted(steps)]
         alternatives: list[list[Requirement]] = []
@@ -431,23 +424,111 @@ class LazySearch:
             for r in batch:
                 self.add(r, r.best_face(states))
             return self.solve(deadline)
-        usable = set.intersection(*(set(possible_faces(self.program, r)) for r in batch))
-        best: tuple[float, int] | None = None
-        for face in sorted(usable):
-            trial = self._try(batch, face, deadline)
-            if trial.status == "optimal" and (best is None or trial.objective < best[0] - 1e-9):
-                best = (trial.objective, face)
-        if best is not None:
-            for r in batch:
-                self.add(r, best[1])
-            return self.solve(deadline)
-        for r in batch:  # no single face works for the run: free its faces only
-            self.add(r)
-        sol = self.solve(deadline)
-        if sol.status == "optimal":
-            self._commit_faces(sol.x, {r.key for r in batch})
-            return self.solve(deadline)
-        return sol
+        return self._add_run(batch, x, deadline)
+
+    def _add_run(self, run: list[Requirement], x: np.ndarray, deadline: float | None) -> Solution:
+        """Fast: hold a run of consecutive avoid steps outside one polytope, on one face.
+
+        The face is the cheapest by LP among the usable ones, except the faces
+        of free samples right before and after the run: holding the whole run
+        on those means waiting or rushing, which only defers the crossing (they
+        are tried if nothing else works). :meth:`_improve_faces` later moves
+        the run's ends to their neighbours' faces where that is cheaper.
+        """
+        states = self.program.states(x)
+        held = {e.req.step for e in self.entries if _same_set(e.req, run[0])}
+        deferring = set()
+        for k in (run[0].step - 1, run[-1].step + 1):
+            if self.first_free_step <= k <= self.problem.horizon and k not in held:
+                deferring.add(_face_at(run[0], states, k))
+        usable = set.intersection(*(set(possible_faces(self.program, r)) for r in run))
+        best: tuple[int, Solution] | None = None
+        # the face needing the smallest push goes last: when it wins, its rows stay in unsolved again
+        push = {f: sum(max(0.0, r.margins(states)[f]) for r in run) for f in usable}
+        for faces in (sorted(usable - deferring, key=lambda f: -push[f]), sorted(usable & deferring, key=lambda f: -push[f])):
+            for i, face in enumerate(faces):
+                start = len(self.entries)
+                for r in run:
+                    self.add(r, face)
+                trial = self.solve(deadline)
+                if trial.status == "optimal" and (best is None or trial.objective < best[1].objective - 1e-9):
+                    best = (face, trial)
+                if i < len(faces) - 1 or best is None or best[0] != face:
+                    self._rewind(start)  # the last trial stays in when it is the best
+            if best is not None:
+                break
+        if best is None:
+            for r in run:  # no single face works for the run: free its faces only
+                self.add(r)
+            sol = self.solve(deadline)
+            if sol.status == "optimal":
+                self._commit_faces(sol.x, {r.key for r in run})
+                return self.solve(deadline)
+            return sol
+        if self.entries[-1].req is run[-1] and self.entries[-1].face == best[0]:
+            self.solution = best[1]
+            return best[1]
+        for r in run:
+            self.add(r, best[0])
+        return self.solve(deadline)
+
+    def _improve_faces(self, deadline: float | None) -> bool:
+        """Local search on the committed faces by LP: move face switches along each chain.
+
+        A chain is the steps held outside one set. Moves: a step next to a face
+        switch takes its neighbour's face; a chain end takes the face its free
+        neighbour sample is outside of. A move is kept when the LP optimum
+        drops. Returns whether anything improved.
+        """
+        sol = self.solution
+        improved = False
+        work = self._face_moves(None)
+        tried: set[tuple[Hashable, int]] = set()
+        while work:
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            key, face = work.pop()
+            entry = next((e for e in self.entries if e.req.key == key), None)
+            if entry is None or entry.face is None or entry.face == face or (key, face) in tried:
+                continue
+            tried.add((key, face))
+            if face not in possible_faces(self.program, entry.req):
+                continue
+            old = entry.face
+            self.set_faces({key: face})
+            trial = self.solve(deadline)
+            if trial.status == "optimal" and trial.objective < sol.objective - 1e-7 * max(1.0, abs(sol.objective)):
+                sol, improved = trial, True
+                tried = {(key, old)}
+                work.extend(self._face_moves(entry.req))
+            else:
+                self.set_faces({key: old})
+                self.solution = sol
+        self._settled = True
+        return improved
+
+    def _face_moves(self, around: Requirement | None) -> list[tuple[Hashable, int]]:
+        """Candidate (entry, face) moves, at every switch and chain end (or only next to ``around``)."""
+        states = self.program.states(self.solution.x)
+        duals = self.solution.duals
+        chains: dict[tuple, dict[int, Entry]] = {}
+        for e in self.entries:
+            if e.face is not None and e.req.source != GUARD:
+                chains.setdefault(_set_key(e.req), {})[e.req.step] = e
+        moves = []
+        for chain in chains.values():
+            for k, e in chain.items():
+                if around is not None and (not _same_set(e.req, around) or abs(k - around.step) > 1):
+                    continue
+                if duals is not None and abs(duals[e.rows]) <= 1e-9:
+                    continue  # a face that does not bind: trading it for another cannot lower the cost
+                for j in (k - 1, k + 1):
+                    if j in chain:
+                        if chain[j].face != e.face:
+                            moves.append((e.req.key, chain[j].face))
+                    elif self.first_free_step <= j <= self.problem.horizon:
+                        moves.append((e.req.key, _face_at(e.req, states, j)))
+        return moves
 
     def _commit_faces(self, x: np.ndarray, keys: set[Hashable] | None = None) -> None:
         """Hold each avoid entry (in ``keys``, or all) on the face the solution ``x`` uses."""
@@ -585,3 +666,56 @@ class LazySearch:
         self.program, self.entries, self.solution = winner.program, winner.entries, winner.solution
         self.conflicts = winner.conflicts
         return outcome
+
+
+class Evaluation:
+    """One trajectory's leaf values ``±Dist - rho`` (signed distances computed once per region).
+
+    In receding horizon the executed steps are decided: a leaf there counts
+    ``+inf`` if it held (without margin) and ``-inf`` if not.
+    """
+
+    def __init__(self, search: LazySearch, outputs: np.ndarray) -> None:
+        p = search.problem
+        self.search = search
+        self.formula = p.formula
+        self.rho = p.rho
+        self.outputs = outputs
+        self.n, self._base, _ = trajectory_leaves(outputs, p.regions, p.rho)
+        self._decided = search.first_free_step
+        self._cache: dict[tuple[str, str | None, bool], np.ndarray] = {}
+
+    def leaf(self, name: str, agent: str | None, negated: bool) -> np.ndarray:
+        key = (name, agent, negated)
+        if key not in self._cache:
+            values, _ = self._base(Prop(name, agent), negated)
+            values = values.copy()
+            d = self._decided
+            values[:d] = np.where(values[:d] + self.rho >= 0, math.inf, -math.inf)
+            self._cache[key] = values
+        return self._cache[key]
+
+    def path(self) -> CriticalPath:
+        """Root ``[[phi]](0) - rho`` and its critical path."""
+        return critical_path(self.formula, self.n, lambda prop, neg: self.leaf(prop.name, prop.agent, neg))
+
+    def value(self) -> float:
+        """``[[phi]](0) - rho`` (``>= 0``: the spec holds with margin rho)."""
+        return math.inf if self.formula is None else self.path().value
+
+    def valuation(self, blocked: set[Leaf]) -> CriticalPath:
+        """The valuation with memory (Def. 4.5): ``/ R(k)``, ``±inf`` on blocked leaves (their sign)."""
+        gaps = step_gaps(self.n, self.search.constrained_steps)
+        by_leaf: dict[tuple[str, bool], list[int]] = {}
+        for b in blocked:
+            by_leaf.setdefault((b.prop, b.negated), []).append(b.step)
+
+        def scaled(prop: Prop, negated: bool) -> np.ndarray:
+            values = self.leaf(prop.name, prop.agent, negated)
+            out = values / gaps
+            for k in by_leaf.get((prop.name, negated), ()):
+                if 0 <= k < self.n:
+                    out[k] = math.inf if values[k] > 0 else -math.inf
+            return out
+
+        return critical_path(self.formula, self.n, scaled)

@@ -78,6 +78,7 @@ class AgentLog:
     states: dict[int, np.ndarray] = field(default_factory=dict)
     inputs: dict[int, np.ndarray] = field(default_factory=dict)
     latencies: dict[int, float] = field(default_factory=dict)
+    step_latencies: dict[int, float] = field(default_factory=dict)
     tube: dict[int, float] = field(default_factory=dict)
     plan: PlanReport | None = None
     replans: int = 0
@@ -156,7 +157,9 @@ class Recorder:
             agent.tube[control.step] = control.tube
             if control.replan_s is not None:
                 agent.latencies[control.step] = control.replan_s
-            if control.plan_step < control.step:
+            if control.step_s is not None:
+                agent.step_latencies[control.step] = control.step_s
+            if control.late:
                 self._event(control.step, "deadline_missed", agent=control.agent, plan_step=control.plan_step)
 
     def _plan(self, report: PlanReport) -> None:
@@ -201,7 +204,7 @@ class Recorder:
             plans = [a.plan for a in self.agents.values() if a.plan is not None]
             local = min((p.robustness for p in plans), default=math.nan)
             replans = sum(a.replans for a in self.agents.values())
-            lat = [a.latencies[step] for a in self.agents.values() if step in a.latencies]
+            lat = [a.step_latencies[step - 1] for a in self.agents.values() if step - 1 in a.step_latencies]
             hub = self.hub.get(step)
             events = [e for e in self.events if e["step"] == step and e["kind"] == "regions_changed"]
         text = f"step {step:3d}/{self.scenario.horizon}  t={step * self.scenario.dt:5.1f}s  local rob {local:7.3f}"
@@ -209,7 +212,7 @@ class Recorder:
             text += f"  group {hub.robustness:7.3f} ({hub.note.split(':')[0]})"
         text += f"  replans {replans:4d}"
         if lat:
-            text += f"  latency p50 {1000 * float(np.median(lat)):6.1f} ms"
+            text += f"  step latency p50 {1000 * float(np.median(lat)):6.1f} ms"
         for event in events:
             text += f"  [{event['cause']}]"
         return text
@@ -281,6 +284,8 @@ class Recorder:
                 "regions_history": [{"step": s, "regions": {n: p.to_dict() for n, p in r.items()}}
                                     for s, r in history],
                 "latencies": {a: [log_.latencies.get(k) for k in range(sc.horizon)] for a, log_ in self.agents.items()},
+                "step_latencies": {a: [log_.step_latencies.get(k) for k in range(sc.horizon)]
+                                   for a, log_ in self.agents.items()},
                 "hub": [{"step": k, "released": h.released, "robustness": _json_number(h.robustness),
                          "rounds": h.rounds, "note": h.note} for k, h in sorted(self.hub.items())],
                 "processes": list(processes),

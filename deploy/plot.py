@@ -119,7 +119,9 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
     cmap = plt.get_cmap("tab10")
     paths = {}
     for i, (agent_id, data) in enumerate(agents.items()):
-        outputs = np.asarray(data.get("executed") or data["outputs"], dtype=float)
+        outputs = np.asarray(data["outputs"], dtype=float).reshape(-1, 2)
+        if not len(outputs):
+            continue
         paths[agent_id] = outputs
         colour = cmap(i % 10)
         ax.plot(outputs[:, 0], outputs[:, 1], "-o", ms=2.5, lw=1, color=colour, label=f"agent {agent_id}")

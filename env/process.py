@@ -1,6 +1,8 @@
 """The environment process: owns the simulated world and its clock.
 
-Zenoh callbacks only decode and enqueue.  The main loop, per control step k:
+Zenoh callbacks only decode and enqueue.  Once the team is alive and the hub
+has settled the open-loop plan (its status for step 0), the main loop runs,
+per control step k:
 apply the scripted events and injected changes due now and publish the
 regions if they changed; publish every robot's state; collect the agents'
 :class:`Control` for step k -- in ``lockstep`` until every live agent has sent
@@ -21,7 +23,7 @@ from spec.errors import MtlplanError, WireError
 from spec.keys import Keys
 from spec.scenario import Scenario
 from spec.transport import Transport
-from spec.wire import AgentState, Control, InjectCommand, RegionsUpdate, decode, encode
+from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, decode, encode
 
 log = logging.getLogger("mtlplan.env")
 
@@ -59,6 +61,7 @@ class EnvProcess:
         self.alive_agents: set[str] = set()
         self.hub_alive = False
         self.pending_injects: list[InjectCommand] = []
+        self.first_plan_settled = False
         self._last_regions: bytes = b""
 
     # -- callbacks: decode and enqueue only
@@ -81,6 +84,15 @@ class EnvProcess:
             return
         self.inbox.put(("inject", command))
 
+    def _on_hub_status(self, key: str, payload: bytes) -> None:
+        try:
+            status = decode(payload, HubStatus)
+        except WireError as err:
+            self._drop(key, err)
+            return
+        if status.step == 0:
+            self.inbox.put(("planned", status))
+
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
             parsed = self.keys.parse(key)
@@ -102,11 +114,13 @@ class EnvProcess:
         t = self.transport
         t.subscribe(self.keys.all_controls, self._on_control)
         t.subscribe(self.keys.env_cmd, self._on_inject)
+        t.subscribe(self.keys.hub_status, self._on_hub_status)
         t.subscribe_liveliness(self.keys.all_alive(), self._on_alive, history=True)
         t.queryable(self.keys.regions, self._regions_reply)
         t.declare_token(self.keys.alive("env", "env"))
         self._wait_for_team()
         self._publish_regions("initial")
+        self._wait_for_first_plan()
         t0 = time.monotonic()
         for k in range(self.scenario.horizon + 1):
             self._apply_due_changes()
@@ -133,6 +147,15 @@ class EnvProcess:
             if not self.transport.wait_matching(self.keys.state(agent_id), max(0.0, deadline - time.monotonic())):
                 raise MtlplanError(f"env: agent {agent_id} is alive but not subscribed to its state")
 
+    def _wait_for_first_plan(self) -> None:
+        """The clock starts once the hub has settled the open-loop plan (robots start at rest)."""
+        deadline = time.monotonic() + self.start_timeout_s
+        while not self.first_plan_settled:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise MtlplanError(f"env: no settled first plan from the hub within {self.start_timeout_s:.0f} s")
+            self._handle(timeout=min(remaining, 0.2))
+
     def _handle(self, timeout: float) -> Control | None:
         """Take one inbox item; liveliness and injects are booked here, a control is returned."""
         try:
@@ -147,6 +170,8 @@ class EnvProcess:
                 self.hub_alive = alive
         elif kind == "inject":
             self.pending_injects.append(item)  # type: ignore[arg-type]
+        elif kind == "planned":
+            self.first_plan_settled = True
         elif kind == "control":
             return item  # type: ignore[return-value]
         return None

@@ -1,11 +1,14 @@
 """Inter-agent collisions (dissertation §6.6).
 
 Agents ``l`` and ``j`` collide at step ``k`` when ``||y^l_k - y^j_k|| < r_s``.
-The hub resolves one pair at a time, at the pair's closest step: the agent
-with the lower priority (lower local robustness) yields and gets an ``avoid``
-constraint at ``k`` for the square of side ``2 r_s`` centred on the other
-agent's predicted position (outside that square, ``||.||_inf >= r_s`` and so
-``||.||_2 >= r_s``). The loop repeats until no pair is closer than ``r_s``.
+For every such pair the agent with the lower priority (lower local robustness)
+yields at each close step ``k``: it must leave the square of side ``2 r_s``
+centred on the other agent's predicted position at ``k`` (outside that square
+``||.||_inf >= r_s``, so ``||.||_2 >= r_s``). The hub first commits the yielder
+to one face of the square for the pair's whole run of close steps
+(:func:`keep_side`: linear rows, the side it is nearest to leaving through),
+and only if that fails sends the square itself (:func:`avoidance`: face
+binaries). The loop repeats until no pair is closer than ``r_s``.
 """
 from __future__ import annotations
 
@@ -40,18 +43,13 @@ def pairwise_distances(outputs: Mapping[str, np.ndarray], agents: Sequence[str])
 
 def find_conflicts(outputs: Mapping[str, np.ndarray], agents: Sequence[str], radius: float,
                    first_step: int, last_step: int) -> list[Conflict]:
-    """Every pair closer than ``radius`` at some step in ``[first_step, last_step]``, at its closest step."""
+    """Every (pair, step) closer than ``radius`` with ``first_step <= step <= last_step``, pair by pair."""
     if len(agents) < 2 or radius <= 0 or first_step > last_step:
         return []
     gaps = pairwise_distances(outputs, agents)[:, :, first_step:last_step + 1]
-    closest = gaps.argmin(axis=2)
-    conflicts = []
-    for l in range(len(agents)):
-        for j in range(l + 1, len(agents)):
-            k = int(closest[l, j])
-            if gaps[l, j, k] < radius:
-                conflicts.append(Conflict(agents[l], agents[j], first_step + k, float(gaps[l, j, k])))
-    return conflicts
+    upper = np.triu(np.ones((len(agents), len(agents)), dtype=bool), 1)[:, :, None]
+    close = np.argwhere((gaps < radius) & upper)
+    return [Conflict(agents[l], agents[j], first_step + int(k), float(gaps[l, j, k])) for l, j, k in close]
 
 
 def min_separation(outputs: Mapping[str, np.ndarray], agents: Sequence[str], first_step: int = 0) -> float:
@@ -81,4 +79,40 @@ def avoidance(agent: str, other: str, step: int, other_position: np.ndarray, rad
         polytope=square,
         tag=tag,
         label=f"keep {radius:g} m from agent {other} at {step * dt:.1f} s (collision)",
+    )
+
+
+_SIDES = {(0, 1.0): "right of", (0, -1.0): "left of", (1, 1.0): "above", (1, -1.0): "below"}
+
+
+def side_faces(own: np.ndarray, other: np.ndarray) -> list[tuple[int, float]]:
+    """The square's faces ``(axis, sign)`` from the nearest exit for ``own`` to the farthest.
+
+    Face ``(i, s)`` keeps ``s (y_i - c_i) >= r_s``; its margin ``s (own_i - c_i)`` is largest for
+    the face ``own`` is closest to leaving through.
+    """
+    d = np.asarray(own, dtype=float) - np.asarray(other, dtype=float)
+    faces = [(axis, sign) for axis in range(len(d)) for sign in (1.0, -1.0)]
+    return sorted(faces, key=lambda f: (-f[1] * d[f[0]], f))
+
+
+def keep_side(agent: str, other: str, step: int, other_position: np.ndarray, face: tuple[int, float],
+              radius: float, workspace: Polytope, dt: float, tag: str) -> HubConstraint:
+    """``agent`` is on one side of ``other``'s square at ``step``: one face of the square, committed.
+
+    A ``reach`` constraint for ``workspace ∩ {s (y_i - c_i) >= r_s}``: linear rows, no
+    binaries -- the square's disjunction decided in advance. Raises GeometryError when
+    that side leaves no room in the workspace.
+    """
+    axis, sign = face
+    centre = np.asarray(other_position, dtype=float)
+    row = np.zeros(workspace.dim)
+    row[axis] = -sign
+    side = Polytope(np.vstack([workspace.A, row]), np.append(workspace.b, -sign * centre[axis] - radius))
+    return HubConstraint(
+        kind="reach",
+        step=step,
+        polytope=side,
+        tag=tag,
+        label=f"keep {radius:g} m from agent {other} at {step * dt:.1f} s, {_SIDES.get(face, 'beside')} it (collision)",
     )

@@ -6,39 +6,43 @@ run and the hub process both feed it :class:`PlanReport` s and send the
 
 - :meth:`HubCore.start` -- round 1: every agent plans its own spec (Alg. 13, 1-3).
 - :meth:`HubCore.on_report` -- once every agent asked in the current round has
-  answered, one hub step: (Type II) pick the next-best assignment and rewrite
-  to Type I; if the group robustness is negative, the group critical leaf of
-  the valuation over joint propositions (Alg. 14) goes, as "be in my block at
-  step k", to exactly the agents it names; else, if two agents come closer
-  than the safety radius, the lower-priority one gets an avoidance square;
-  else the cycle is settled (:attr:`HubCore.outcome`).
+  answered, one hub step: (Type II) take the next-best assignment and rewrite
+  to Type I; if the group robustness is negative, the critical leaf of the
+  valuation over joint propositions (Alg. 14) of every violated top-level
+  conjunct goes, as "be in my block at step k", to exactly the agents it
+  names; else, for every pair of agents closer than the safety radius, the
+  lower-priority one is told to keep clear; else the cycle is settled
+  (:attr:`HubCore.outcome`).
 - :meth:`HubCore.begin_step` -- Alg. 15, once per executed step: new regions,
   re-assignment (a re-assigned team drops its group constraints), re-plan from
   the executed past; then the same loop.
 
-Failures backtrack instead of ending the run at once: an agent that cannot
-meet a new group constraint blocks that leaf (valuation ``-inf``, DESIGN.md
-§2) and its partners drop it; collision squares are dropped first (they are
-soft: re-derived each round); a Type II assignment whose leaves are all
-blocked (or that used up its backtracks) gives way to the next-best one
-(Murty), and only when none is left is the group spec reported infeasible.
+Failures backtrack instead of ending the run at once, in the same round: the
+failed agent's last feasible plan stands in for it; a new group leaf it could
+not meet is blocked (valuation ``-inf``, DESIGN.md §2) and dropped by its
+partners; collision constraints are soft -- dropped first, then escalated
+(another side, the other agent yields); a Type II assignment whose leaves are
+all blocked (or that used up its backtracks) gives way to the next-best one
+(Murty). Only when nothing is left does the cycle end "infeasible", with a
+sentence naming the group requirement.
 """
 from __future__ import annotations
 
 import math
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Iterator
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from hub.collisions import avoidance, find_conflicts, min_separation, yielder
+from hub.collisions import Conflict, avoidance, find_conflicts, keep_side, min_separation, side_faces, yielder
 from hub.groupprops import GroupView, group_view
 from hub.typeii import Assignment, assignment_cost, assignment_map, ranked_assignments, rewrite
+from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.messages import AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions
-from spec.mtl.ast import Formula, to_text
+from spec.mtl.ast import And, Formula, to_text
 from spec.semantics import Leaf, robustness, valuation
 from spec.templates import TypeI, classify_group
 from spec.wire import HubStatus
@@ -46,6 +50,8 @@ from spec.wire import HubStatus
 GROUP_TAG = "group/"
 COLLISION_TAG = "collision/"
 OUTCOMES = ("satisfied", "infeasible", "timeout")
+#: collision escalation per pair: (who yields: 0 the lower priority, 1 the other; how)
+_LEVELS = ((0, "side"), (1, "side"), (0, "squares"), (1, "squares"))
 
 
 @dataclass(frozen=True)
@@ -79,13 +85,15 @@ class HubConfig:
     regions: Mapping[str, Polytope]
     group_formula: Formula | None
     group_spec: str | None = None
+    workspace: Polytope | None = None
 
     @classmethod
     def from_scenario(cls, scenario: Any, run: str = "local") -> HubConfig:
         """From a :class:`spec.scenario.Scenario`."""
         return cls(run=run, agents=scenario.agent_ids, horizon=scenario.horizon, dt=scenario.dt,
                    rho=scenario.rho, safety_radius=scenario.safety_radius, regions=dict(scenario.regions),
-                   group_formula=scenario.group_formula, group_spec=scenario.group_spec)
+                   group_formula=scenario.group_formula, group_spec=scenario.group_spec,
+                   workspace=scenario.workspace)
 
 
 @dataclass(frozen=True)
@@ -103,12 +111,12 @@ class GroupOutcome:
 
 @dataclass
 class _Batch:
-    """Constraints added together under one tag: a group leaf for its members, or one collision square."""
+    """Constraints added together under one tag: a group leaf for its members, or one pair's collision rule."""
 
     tag: str
-    constraints: dict[str, HubConstraint]
+    constraints: dict[str, tuple[HubConstraint, ...]]
     leaf: Leaf | None = None
-    pair: tuple[str, str] | None = None  # (yielder, other) for a collision square
+    pair: tuple[str, str] | None = None  # the colliding pair, in agent order
     retried: bool = False
 
     @property
@@ -141,6 +149,8 @@ class HubCore:
         self.outcome: GroupOutcome | None = None
         self.events: list[dict[str, Any]] = []
         self.total_rounds = 0
+        self._usable: dict[str, PlanReport] = {}  # last feasible report per agent
+        self._pending: dict[str, list] = defaultdict(list)
         self._cycle_rounds = 0
         self._waiting: set[str] = set()
         self._executed: dict[str, np.ndarray] = {}
@@ -148,7 +158,9 @@ class HubCore:
         self._batches: dict[str, _Batch] = {}
         self._blocked: set[Leaf] = set()
         self._backtracks = 0
-        self._failed_yields: set[tuple[str, str, int]] = set()
+        self._one_leaf = False
+        self._levels: dict[tuple[str, str], int] = {}
+        self._probes: dict[tuple[str, str, str], list[int]] = {}
         self._counter = 0
         self._last_failure: str | None = None
         self._assigner: _Assigner | None = None
@@ -185,7 +197,9 @@ class HubCore:
     def start(self) -> list[HubCommand]:
         """Round 1: every agent plans for its own spec from the start."""
         self._new_cycle(0)
-        return self._send({a: [] for a in self.agents})
+        for agent in self.agents:
+            self._pending.setdefault(agent, [])
+        return self._send()
 
     def begin_step(self, step: int, regions: Mapping[str, Polytope] | None = None,
                    executed: Mapping[str, np.ndarray] | None = None) -> list[HubCommand]:
@@ -197,20 +211,16 @@ class HubCore:
         constraint asks them to re-plan (from ``step``).
         """
         self._new_cycle(step)
-        actions: dict[str, list] = defaultdict(list)
         if regions is not None and not _same_regions(regions, self.regions):
             self.regions = dict(regions)
             for agent in self.agents:
-                actions[agent].append(UpdateRegions(dict(regions)))
-            self._drop_all(actions, group=True, collision=True)
-            self._failed_yields = set()
+                self._pending[agent].append(UpdateRegions(dict(regions)))
+            self._drop_all(group=True, collision=True)
             self.events.append({"step": step, "kind": "regions_changed"})
-        self._reassign(actions)
+        self._reassign()
         for agent, states in (executed or {}).items():
-            actions.setdefault(agent, [])  # the agent re-plans from its measured past
+            self._pending.setdefault(agent, [])  # the agent re-plans from its measured past
             self._executed[agent] = np.asarray(states, dtype=float)
-        if actions:
-            return self._send(actions)
         return self._coordinate()
 
     def on_report(self, report: PlanReport) -> list[HubCommand]:
@@ -218,11 +228,15 @@ class HubCore:
         if report.run != self.config.run or report.round != self.round or report.agent not in self._waiting:
             return []
         self.reports[report.agent] = report
+        if report.feasible:
+            self._usable[report.agent] = report
         self._waiting.discard(report.agent)
         if self._waiting:
             return []
         failed = [a for a in self._sent if not self.reports[a].feasible]
-        return self._recover(failed) if failed else self._coordinate()
+        if failed and not self._recover(failed):
+            return []
+        return self._coordinate()
 
     def status(self) -> HubStatus:
         """The per-step status message (``spec.wire.HubStatus``)."""
@@ -236,9 +250,11 @@ class HubCore:
 
     def group_robustness(self) -> float:
         """Robustness of the original group formula on the current plans (``inf`` without one)."""
-        if self.config.group_formula is None or len(self.reports) < len(self.agents):
-            return math.inf if self.config.group_formula is None else -math.inf
-        return robustness(self.config.group_formula, self._outputs(), self.regions)
+        if self.config.group_formula is None:
+            return math.inf
+        if len(self.reports) < len(self.agents):
+            return -math.inf
+        return robustness(self.config.group_formula, {a: r.outputs for a, r in self.reports.items()}, self.regions)
 
     # ------------------------------------------------------------------ rounds
     def _new_cycle(self, step: int) -> None:
@@ -246,26 +262,31 @@ class HubCore:
         self.outcome = None
         self._cycle_rounds = 0
         self._waiting = set()
-        self._executed: dict[str, np.ndarray] = {}
+        self._pending = defaultdict(list)
+        self._executed = {}
+        self._levels = {}
+        self._probes = {}
+        self._one_leaf = False
 
-    def _send(self, actions: Mapping[str, Sequence[Any]]) -> list[HubCommand]:
-        """One round: every listed agent applies its actions, then re-plans from the current step."""
+    def _send(self) -> list[HubCommand]:
+        """One round: every agent with pending actions applies them, then re-plans from the current step."""
+        actions, self._pending = self._pending, defaultdict(list)
         self.round += 1
         self._cycle_rounds += 1
         self.total_rounds += 1
         self._waiting = set(actions)
-        self._sent = {a: [c.tag for x in acts if isinstance(x, AddConstraints) for c in x.constraints]
+        self._sent = {a: list(dict.fromkeys(c.tag for x in acts if isinstance(x, AddConstraints) for c in x.constraints))
                       for a, acts in actions.items()}
         commands = []
         for agent in self.agents:
-            if agent not in actions:
-                continue
-            replan = Replan(self.step, self._executed.get(agent), self.options.deadline_s)
-            commands.append(HubCommand(self.config.run, agent, self.round, tuple(actions[agent]) + (replan,)))
+            if agent in actions:
+                replan = Replan(self.step, self._executed.get(agent), self.options.deadline_s)
+                commands.append(HubCommand(self.config.run, agent, self.round, tuple(actions[agent]) + (replan,)))
         return commands
 
     def _finish(self, status: str, explanation: str | None = None) -> list[HubCommand]:
-        outputs = self._outputs()
+        self._pending = defaultdict(list)
+        outputs = {a: r.outputs for a, r in self.reports.items()}
         self.outcome = GroupOutcome(
             status=status,
             explanation=explanation,
@@ -278,27 +299,28 @@ class HubCore:
         return []
 
     def _outputs(self) -> dict[str, np.ndarray]:
-        return {a: r.outputs for a, r in self.reports.items()}
+        """Each agent's last feasible plan: what the hub coordinates on."""
+        return {a: r.outputs for a, r in self._usable.items()}
 
     def _tag(self, prefix: str) -> str:
         self._counter += 1
         return f"{prefix}{self._counter}/"
 
-    def _add(self, actions: dict[str, list], batch: _Batch) -> None:
+    def _add(self, batch: _Batch) -> None:
         self._batches[batch.tag] = batch
-        for agent, constraint in batch.constraints.items():
-            actions[agent].append(AddConstraints((constraint,)))
+        for agent, constraints in batch.constraints.items():
+            self._pending[agent].append(AddConstraints(constraints))
 
-    def _undo(self, actions: dict[str, list], batch: _Batch, agents: Sequence[str] | None = None) -> None:
+    def _undo(self, batch: _Batch, agents: Sequence[str] | None = None) -> None:
         """Drop ``batch`` from ``agents`` (default: all its members); forget it when nobody holds it."""
         for agent in list(batch.constraints) if agents is None else agents:
             if agent in batch.constraints:
-                actions[agent].append(DropConstraints(batch.tag))
+                self._pending[agent].append(DropConstraints(batch.tag))
                 del batch.constraints[agent]
         if not batch.constraints:
             self._batches.pop(batch.tag, None)
 
-    def _drop_all(self, actions: dict[str, list], group: bool, collision: bool) -> None:
+    def _drop_all(self, group: bool, collision: bool) -> None:
         """Drop every group and/or collision batch from every agent holding one."""
         holders = set()
         for tag, batch in list(self._batches.items()):
@@ -306,60 +328,64 @@ class HubCore:
                 holders.update((a, GROUP_TAG if batch.is_group else COLLISION_TAG) for a in batch.constraints)
                 del self._batches[tag]
         for agent, prefix in sorted(holders):
-            actions[agent].append(DropConstraints(prefix))
+            self._pending[agent].append(DropConstraints(prefix))
         if group:
             self._blocked = set()
             self._backtracks = 0
 
     # ------------------------------------------------------------------ failures
-    def _recover(self, failed: Sequence[str]) -> list[HubCommand]:
-        """Undo what made agents infeasible; end the cycle only when nothing is left to undo."""
-        actions: dict[str, list] = defaultdict(list)
+    def _recover(self, failed: Sequence[str]) -> bool:
+        """Undo what made agents infeasible (pending for the next round); False if the cycle ended."""
         for agent in failed:
             report = self.reports[agent]
             why = report.explanation or report.status
+            if agent not in self._usable:
+                self._finish("infeasible", f"agent {agent} cannot meet its own spec: {why}")
+                return False
             new = [self._batches[t] for t in self._sent.get(agent, []) if t in self._batches]
-            squares = [b for b in self._batches.values() if not b.is_group and agent in b.constraints]
-            if not new:
-                held = [b for b in self._batches.values() if agent in b.constraints]
+            held = [b for b in self._batches.values() if agent in b.constraints]
+            squares = [b for b in held if not b.is_group]
+            groups = [b for b in new if b.is_group]
+            self._pending.setdefault(agent, [])  # the failed agent re-plans in any case
+            if not new:  # old constraints no longer fit (new regions, drift of the executed past): re-derive
                 if not held:
-                    return self._finish("infeasible", f"agent {agent} cannot meet its own spec: {why}")
-                for batch in held:  # old constraints no longer fit (new regions, executed drift): re-derive
-                    self._undo(actions, batch)
+                    self._finish("infeasible", f"agent {agent} cannot meet its own spec: {why}")
+                    return False
+                for batch in held:
+                    self._undo(batch)
                 continue
+            if squares and groups and not all(b.retried for b in groups):
+                for batch in groups:  # collision rules are soft: retry the group constraints without them
+                    batch.retried = True
+                for square in squares:
+                    self._undo(square, [agent])
+                continue
+            if len(groups) > 1:  # several new leaves: cannot tell which one failed; one per round from now
+                self._one_leaf = True
+                for batch in groups:
+                    self._undo(batch)
+            elif groups:
+                batch = groups[0]
+                self._blocked.add(batch.leaf)
+                self._backtracks += 1
+                self._last_failure = f"{self._view.describe(batch.leaf, self.config.dt)}: agent {agent}: {why}"
+                self.events.append({"step": self.step, "kind": "group_backtrack", "agents": [agent],
+                                    "leaf": batch.leaf.prop, "at_step": batch.leaf.step})
+                self._undo(batch)
             for batch in new:
-                if batch.is_group:
-                    if squares and not batch.retried:
-                        batch.retried = True
-                        for square in squares:
-                            self._undo(actions, square, [agent])
-                        actions.setdefault(agent, [])  # re-plan with the group constraint, without the squares
-                        continue
-                    self._blocked.add(batch.leaf)
-                    self._backtracks += 1
-                    self._last_failure = f"{self._view.describe(batch.leaf, self.config.dt)}: agent {agent}: {why}"
-                    self.events.append({"step": self.step, "kind": "group_backtrack", "agents": [agent],
-                                        "leaf": batch.leaf.prop, "at_step": batch.leaf.step})
-                    self._undo(actions, batch)
-                else:
-                    who, other = batch.pair
-                    self._failed_yields.add((who, other, batch.constraints[who].step))
-                    self._undo(actions, batch)
-        if not actions:
-            return self._coordinate()
-        return self._send(actions)
+                if not batch.is_group:  # escalate this pair's collision rule
+                    self._levels[batch.pair] = self._levels.get(batch.pair, 0) + 1
+                    self._undo(batch)
+        return True
 
-    def _assignment_failed(self) -> list[HubCommand]:
-        """The current Type I formula cannot be met: try the next assignment, or report the group requirement."""
+    def _assignment_failed(self) -> bool:
+        """The current Type I formula cannot be met: move to the next assignment; False if none is left."""
         if self._assigner is None:
-            return self._give_up()
+            return False
         self.events.append({"step": self.step, "kind": "assignment_failed", "assignment": self.assignment})
         self._assigner.current = None
-        actions: dict[str, list] = defaultdict(list)
-        self._drop_all(actions, group=True, collision=False)
-        if not self._next_assignment():
-            return self._give_up()
-        return self._send(actions) if actions else self._coordinate()
+        self._drop_all(group=True, collision=False)
+        return self._next_assignment()
 
     def _give_up(self) -> list[HubCommand]:
         """End the cycle as infeasible, naming the group requirement and the last failure."""
@@ -387,7 +413,7 @@ class HubCore:
         return True
 
     def _ranking(self) -> Iterator[tuple[float, Assignment]]:
-        steps = {a: r.constrained_steps for a, r in self.reports.items()}
+        steps = {a: r.constrained_steps for a, r in self._usable.items()}
         return ranked_assignments(self._assigner.template, self.agents, self._outputs(), steps, self.regions)
 
     def _use(self, assignment: Assignment) -> None:
@@ -401,18 +427,19 @@ class HubCore:
         self._last_failure = None
         self.events.append({"step": self.step, "kind": "assigned", "assignment": self.assignment})
 
-    def _reassign(self, actions: dict[str, list]) -> None:
+    def _reassign(self) -> None:
         """Alg. 15 steps 13-16: switch to a strictly cheaper assignment on the current plans."""
         assigner = self._assigner
-        if assigner is None or assigner.current is None or len(self.reports) < len(self.agents):
+        if assigner is None or assigner.current is None or len(self._usable) < len(self.agents):
             return
         ranking = self._ranking()
         best = next(ranking, None)
-        steps = {a: r.constrained_steps for a, r in self.reports.items()}
-        current = assignment_cost(assigner.template, assigner.current, self.agents, self._outputs(), steps, self.regions)
+        steps = {a: r.constrained_steps for a, r in self._usable.items()}
+        current = assignment_cost(assigner.template, assigner.current, self.agents, self._outputs(), steps,
+                                  self.regions)
         if best is None or best[1] == assigner.current or not best[0] < current - 1e-9:
             return
-        self._drop_all(actions, group=True, collision=False)
+        self._drop_all(group=True, collision=False)
         assigner.ranking = ranking
         assigner.tried = 0
         self._use(best[1])
@@ -420,63 +447,142 @@ class HubCore:
 
     # ------------------------------------------------------------------ one hub step
     def _coordinate(self) -> list[HubCommand]:
+        """Add the next constraints (group first, then collisions) to the pending round and send it."""
         if self._cycle_rounds >= self.options.max_rounds:
             return self._finish("timeout", f"no satisfying group plan within {self.options.max_rounds} hub rounds")
         if self._assigner is not None and self._assigner.current is None and not self._next_assignment():
             return self._give_up()
         outputs = self._outputs()
-        if self.group_robustness() < 0:
-            return self._group_step(outputs)
-        return self._collision_step(outputs)
+        group_ok = self.config.group_formula is None or robustness(self.config.group_formula, outputs,
+                                                                   self.regions) >= 0
+        if not group_ok:
+            while not self._group_step(outputs):
+                if not self._assignment_failed():
+                    return self._give_up()
+        else:
+            failure = self._collision_step(outputs)
+            if failure is not None:
+                return self._finish("infeasible", failure)
+        return self._send() if self._pending else self._finish("satisfied")
 
-    def _group_step(self, outputs: Mapping[str, np.ndarray]) -> list[HubCommand]:
-        """Constrain the group critical leaf (Alg. 13, 13 and 20-22) for exactly the agents it names."""
+    def _group_step(self, outputs: Mapping[str, np.ndarray]) -> bool:
+        """Constrain group critical leaves (Alg. 13, 13 and 20-22) for exactly the agents they name.
+
+        Every violated conjunct of a top-level ``&`` must hold anyway, so each
+        gets its own critical leaf in the same round (one leaf per round after
+        a failure that several new leaves could have caused). False when the
+        current Type I formula cannot be met any more.
+        """
         if self._backtracks > self.options.max_backtracks:
-            return self._assignment_failed()
+            return False
         view = self._view
         blocked = self._blocked | (view.frozen_leaves(self.step) if self.step > 0 else set())
-        steps = sorted(set().union(*(r.constrained_steps for r in self.reports.values())))
+        steps = sorted(set().union(*(r.constrained_steps for r in self._usable.values())))
         regions = view.regions(self.regions)
-        crit = valuation(view.formula, view.trajectories(outputs), regions, steps, blocked)
-        if crit.leaf is None or crit.value == -math.inf:
-            return self._assignment_failed()
-        active = [b for b in self._batches.values() if b.leaf == crit.leaf]
-        if active:
-            members = ", ".join(active[0].constraints)
-            return self._finish("infeasible", f"agents {members} report plans that break their group constraint "
-                                              f"{view.describe(crit.leaf, self.config.dt)}")
-        constraints = view.constraints(crit.leaf, self.regions, self.config.dt, self._tag(GROUP_TAG))
-        actions: dict[str, list] = defaultdict(list)
-        self._add(actions, _Batch(constraints[next(iter(constraints))].tag, constraints, leaf=crit.leaf))
-        return self._send(actions)
+        trajectories = view.trajectories(outputs)
+        parts = view.formula.args if isinstance(view.formula, And) and not self._one_leaf else (view.formula,)
+        leaves: list[Leaf] = []
+        for part in parts:
+            crit = valuation(part, trajectories, regions, steps, blocked)
+            if crit.value >= 0:
+                continue
+            if crit.leaf is None or crit.value == -math.inf:
+                return False
+            if crit.leaf not in leaves:
+                leaves.append(crit.leaf)
+        if not leaves:  # the rewritten formula holds though the original does not: nothing left to constrain
+            return False
+        active = {b.leaf for b in self._batches.values() if b.is_group}
+        for leaf in leaves:
+            if leaf in active:  # a plan that breaks its own hub constraint: never constrain it twice
+                self._blocked.add(leaf)
+                self._backtracks += 1
+                continue
+            tag = self._tag(GROUP_TAG)
+            constraints = view.constraints(leaf, self.regions, self.config.dt, tag)
+            self._add(_Batch(tag, {a: (c,) for a, c in constraints.items()}, leaf=leaf))
+        return True
 
-    def _collision_step(self, outputs: Mapping[str, np.ndarray]) -> list[HubCommand]:
-        """One avoidance square per colliding pair, for the lower-priority agent (§6.6)."""
+    def _collision_step(self, outputs: Mapping[str, np.ndarray]) -> str | None:
+        """For each pair closer than the safety radius, constraints at its close steps for one agent (§6.6).
+
+        Per pair, cheapest first: the yielder (lower local robustness) avoids the
+        square at each close run's nearest step, letting its planner pick the
+        side; if the pair still collides there, it is held to that side over the
+        whole run (linear rows). After failures: the other agent does the same,
+        then each in turn avoids every square of the run (face binaries).
+        Returns the explanation when a pair is left where neither can yield.
+        """
         radius = self.config.safety_radius
         last = self.config.horizon
         if self.options.collision_lookahead is not None:
             last = min(last, self.step + self.options.collision_lookahead)
         conflicts = find_conflicts(outputs, self.agents, radius, self.step + 1, last)
-        if not conflicts:
-            return self._finish("satisfied")
-        actions: dict[str, list] = defaultdict(list)
-        priority = {a: r.robustness for a, r in self.reports.items()}
+        by_pair: dict[tuple[str, str], list[Conflict]] = defaultdict(list)
         for conflict in conflicts:
-            who, other = yielder(conflict, priority, self.agents)
-            if (who, other, conflict.step) in self._failed_yields:
+            by_pair[(conflict.first, conflict.second)].append(conflict)
+        priority = {a: r.robustness for a, r in self._usable.items()}
+        for pair, close in by_pair.items():
+            level = self._levels.get(pair, 0)
+            if level >= len(_LEVELS):
+                times = ", ".join(f"{c.step * self.config.dt:.1f}" for c in close)
+                return f"agents {pair[0]} and {pair[1]} cannot keep {radius:g} m apart at {times} s: neither can yield"
+            swap, how = _LEVELS[level]
+            who, other = yielder(close[0], priority, self.agents)
+            if swap:
                 who, other = other, who
-            if (who, other, conflict.step) in self._failed_yields:
-                return self._finish(
-                    "infeasible",
-                    f"agents {conflict.first} and {conflict.second} cannot keep {radius:g} m apart at "
-                    f"{conflict.step * self.config.dt:.1f} s: neither can yield",
-                )
             tag = self._tag(COLLISION_TAG)
-            square = avoidance(who, other, conflict.step, outputs[other][conflict.step], radius, self.config.dt, tag)
-            self._add(actions, _Batch(tag, {who: square}, pair=(who, other)))
-        self.events.append({"step": self.step, "kind": "collision_avoidance",
-                            "pairs": [[c.first, c.second, c.step] for c in conflicts]})
-        return self._send(actions)
+            if how == "squares":
+                constraints = self._squares(who, other, close, outputs, tag)
+            else:
+                constraints = self._sides(who, other, pair, close, outputs, tag)
+            self._add(_Batch(tag, {who: constraints}, pair=pair))
+        if by_pair:
+            self.events.append({"step": self.step, "kind": "collision_avoidance",
+                                "pairs": [[a, b, [c.step for c in close]] for (a, b), close in by_pair.items()]})
+        return None
+
+    def _squares(self, who: str, other: str, close: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
+                 tag: str) -> tuple[HubConstraint, ...]:
+        radius, dt = self.config.safety_radius, self.config.dt
+        return tuple(avoidance(who, other, c.step, outputs[other][c.step], radius, dt, tag) for c in close)
+
+    def _sides(self, who: str, other: str, pair: tuple[str, str], close: Sequence[Conflict],
+               outputs: Mapping[str, np.ndarray], tag: str) -> tuple[HubConstraint, ...]:
+        """First time: the square at each run's nearest step (a probe); then the probed side over each run."""
+        runs = _runs(close)
+        probed = self._probes.get((*pair, who))
+        workspace = self.config.workspace
+        if probed is None or workspace is None:
+            nearest = [min(run, key=lambda c: c.distance) for run in runs]
+            self._probes[(*pair, who)] = [c.step for c in nearest]
+            return self._squares(who, other, nearest, outputs, tag)
+        radius, dt = self.config.safety_radius, self.config.dt
+        constraints: list[HubConstraint] = []
+        for run in runs:
+            anchor = min(probed, key=lambda k: min(abs(k - c.step) for c in run))
+            for face in side_faces(outputs[who][anchor], outputs[other][anchor]):
+                try:
+                    constraints.extend(keep_side(who, other, c.step, outputs[other][c.step], face, radius,
+                                                 workspace, dt, tag) for c in run)
+                    break
+                except GeometryError:  # no room on that side within the workspace: next face
+                    continue
+            else:
+                constraints.extend(self._squares(who, other, run, outputs, tag))
+        return tuple(constraints)
+
+
+def _runs(close: Sequence[Conflict]) -> list[list[Conflict]]:
+    """Close steps of one pair split into runs of consecutive steps."""
+    ordered = sorted(close, key=lambda c: c.step)
+    runs = [[ordered[0]]]
+    for conflict in ordered[1:]:
+        if conflict.step == runs[-1][-1].step + 1:
+            runs[-1].append(conflict)
+        else:
+            runs.append([conflict])
+    return runs
 
 
 def _same_regions(a: Mapping[str, Polytope], b: Mapping[str, Polytope]) -> bool:

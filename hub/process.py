@@ -7,8 +7,10 @@ Zenoh callbacks only decode and enqueue.  The main thread feeds the core:
 the regions revision they were measured under), ``begin_step(k, regions,
 executed past)`` starts Algorithm 15's cycle for k; once the core is settled a
 :class:`HubStatus` for k is published, which releases the agents (lockstep).
-In realtime the cycle of a step that is not settled when the next states
-arrive is abandoned for the new one.  The process ends after step H.
+In realtime every step's states start a cycle, step 0's included (agents
+shift those re-plans one step ahead, as the current step is already being
+executed), and a cycle not settled when the next states arrive is abandoned
+for the new one.  The process ends after step H.
 """
 from __future__ import annotations
 
@@ -44,8 +46,8 @@ class HubProcess:
         self.scenario = scenario
         self.clock = clock
         self.start_timeout_s = start_timeout_s
-        deadline = REALTIME_PLAN_SHARE * scenario.dt if clock == "realtime" else None
-        self.core = HubCore(HubConfig.from_scenario(scenario, run=run), HubOptions(deadline_s=deadline))
+        self.core = HubCore(HubConfig.from_scenario(scenario, run=run), HubOptions())
+        self.step_options = HubOptions(deadline_s=REALTIME_PLAN_SHARE * scenario.dt if clock == "realtime" else None)
         self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
         self.alive_agents: set[str] = set()
         self.regions: dict[int, Mapping[str, Polytope]] = {}
@@ -102,7 +104,7 @@ class HubProcess:
                     break
                 if next_step == self.scenario.horizon:
                     return
-                if next_step > 0:
+                if next_step > 0 or self.clock == "realtime":
                     self._begin(next_step)
                 next_step += 1
 
@@ -133,6 +135,7 @@ class HubProcess:
         return True
 
     def _begin(self, step: int) -> None:
+        self.core.options = self.step_options  # the open-loop plan had no deadline; executed steps do
         revision = max(s.revision for s in self.states[step].values())
         executed = {a: np.array([past[k] for k in range(step + 1)]) for a, past in self.executed.items()
                     if all(k in past for k in range(step + 1))}

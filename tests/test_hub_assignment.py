@@ -43,10 +43,12 @@ def test_product_is_in_total_cost_order():
 def test_crossing_pair_is_found_at_its_closest_step():
     t = np.linspace(0.0, 1.0, 11)[:, None]
     outputs = {"1": np.hstack([-1 + 2 * t, 0 * t]), "2": np.hstack([0 * t, -1 + 2 * t]), "3": np.full((11, 2), 5.0)}
-    conflicts = find_conflicts(outputs, ["1", "2", "3"], 0.3, 1, 10)
+    # |(-1 + 2t, 0) - (0, -1 + 2t)| = sqrt(2) |1 - 2t|: 0 at step 5, 0.283 at steps 4 and 6
+    conflicts = find_conflicts(outputs, ["1", "2", "3"], 0.25, 1, 10)
     assert conflicts == [Conflict("1", "2", 5, 0.0)]
-    late = find_conflicts(outputs, ["1", "2", "3"], 0.3, 6, 10)
-    assert all(c.step >= 6 for c in late)
+    wide = find_conflicts(outputs, ["1", "2", "3"], 0.3, 1, 10)
+    assert [c.step for c in wide] == [4, 5, 6]
+    assert [c.step for c in find_conflicts(outputs, ["1", "2", "3"], 0.3, 6, 10)] == [6]
     who, other = yielder(conflicts[0], {"1": 0.5, "2": 0.2}, ["1", "2", "3"])
     assert (who, other) == ("2", "1")
     square = avoidance(who, other, 5, outputs[other][5], 0.3, 0.5, "collision/1/")
