@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import Protocol
 
 import numpy as np
@@ -104,7 +105,9 @@ class LinearModel(Protocol):
 
     def set_objective(self, cost: np.ndarray) -> None: ...
 
-    def solve(self, time_limit_s: float | None = None, start: np.ndarray | None = None) -> Solution: ...
+    def solve(self, time_limit_s: float | None = None, start: Mapping[int, float] | None = None) -> Solution: ...
+
+    def conflict_rows(self) -> list[int] | None: ...
 
 
 @dataclass(frozen=True)
@@ -233,12 +236,14 @@ class HighsModel:
             self._h.deleteCols(len(extra), extra)
             self._integer = [c for c in self._integer if c < num_cols]
 
-    def solve(self, time_limit_s: float | None = None, start: np.ndarray | None = None) -> Solution:
+    def solve(self, time_limit_s: float | None = None, start: Mapping[int, float] | None = None) -> Solution:
+        """Solve; ``start`` (column -> value, possibly partial) is a MIP start the solver completes."""
         h = self._h
         self._use_options(bool(self._integer))
         h.setOptionValue("time_limit", math.inf if time_limit_s is None else max(float(time_limit_s), 1e-3))
-        if start is not None and self._integer:
-            h.setSolution(len(start), np.arange(len(start), dtype=np.int32), np.asarray(start, float))
+        if start and self._integer:
+            h.setSolution(len(start), np.fromiter(start.keys(), np.int32, len(start)),
+                          np.fromiter(start.values(), float, len(start)))
         t0 = time.perf_counter()
         h.run()
         seconds = time.perf_counter() - t0
@@ -261,6 +266,17 @@ class HighsModel:
                 duals = np.array(solution.row_dual)
         objective = info.objective_function_value if x is not None else math.inf
         return Solution(kind, x, objective, seconds, bool(self._integer), duals)
+
+
+    def conflict_rows(self) -> list[int] | None:
+        """After an infeasible LP: the rows of an irreducible infeasible subsystem (HiGHS's elastic IIS)."""
+        if self._integer or self._h.getModelStatus().name != "kInfeasible":
+            return None
+        self._h.setOptionValue("iis_strategy", 2)
+        status, iis = self._h.getIis()
+        if status.name != "kOk" or not iis.valid_:
+            return None
+        return [int(r) for r in iis.row_index_]
 
 
 class PulpModel:
@@ -322,7 +338,11 @@ class PulpModel:
         for store in (self._col_lo, self._col_hi, self._cost, self._integer):
             del store[num_cols:]
 
-    def solve(self, time_limit_s: float | None = None, start: np.ndarray | None = None) -> Solution:
+    def conflict_rows(self) -> list[int] | None:
+        """PuLP solvers report no IIS through PuLP."""
+        return None
+
+    def solve(self, time_limit_s: float | None = None, start: Mapping[int, float] | None = None) -> Solution:
         import pulp
 
         bound = lambda v: None if math.isinf(v) else v
@@ -341,10 +361,10 @@ class PulpModel:
                     problem += (expr >= lo, f"r{i}l")
                 if not math.isinf(hi):
                     problem += (expr <= hi, f"r{i}u")
-        warm = start is not None and any(self._integer)
+        warm = bool(start) and any(self._integer)
         if warm:
-            for var, value in zip(xs, np.asarray(start, float).tolist()):
-                var.setInitialValue(value)
+            for col, value in start.items():
+                xs[col].setInitialValue(value)
         kwargs: dict = {"msg": False}
         if time_limit_s is not None:
             kwargs["timeLimit"] = max(float(time_limit_s), 1e-3)

@@ -40,7 +40,7 @@ def explain_exhausted(conflicts: Sequence[Sequence[Requirement]], start: np.ndar
     ordered = sorted({tuple(c) for c in conflicts}, key=lambda c: (len(c), [r.step for r in c]))
     lines = [explain_conflict(c, start, start_step, dt) for c in ordered[:shown]]
     more = len(ordered) - shown
-    tail = f"\n  (and {more} more conflicts of the same kind)" if more > 0 else ""
+    tail = f"\n  (and {more} more like these)" if more > 0 else ""
     if len(lines) == 1:
         return "infeasible: " + lines[0] + tail
     return ("infeasible: every way to satisfy the specification runs into one of these conflicts:\n  - "

@@ -30,7 +30,7 @@ from spec.errors import WireError
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan
 from spec.scenario import Scenario
-from spec.transport import Transport
+from spec.transport import DataCallback, Transport
 from spec.wire import AgentState, Control, HubStatus, decode, encode
 
 log = logging.getLogger("mtlplan.agent")
@@ -65,7 +65,7 @@ class AgentProcess:
 
     # -- callbacks: decode and enqueue only
 
-    def _on(self, kind: str, cls: type) -> object:
+    def _on(self, kind: str, cls: type) -> DataCallback:
         def callback(key: str, payload: bytes) -> None:
             try:
                 message = decode(payload, cls)
@@ -107,7 +107,7 @@ class AgentProcess:
                     self._command(command)
             elif kind == "status":
                 self.settled_steps.add(item.step)  # type: ignore[attr-defined]
-            elif kind == "state":
+            elif kind == "state" and (self.state is None or item.step > self.state.step):  # type: ignore[attr-defined]
                 state: AgentState = item  # type: ignore[assignment]
                 self.state, self.state_arrived = state, time.monotonic()
                 self.core.observe(state.step, state.flat)

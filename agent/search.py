@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Hashable, Mapping, Sequence
+from collections.abc import Callable, Generator, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,7 +50,9 @@ ROBUSTNESS_TOL = 1e-5
 ELASTIC_TOL = 1e-6
 #: how many nested critical disjunctions fast mode weighs by complete sub-plans
 BRANCH_DEPTH = 1
-EXP = {"runs": True, "nearest": False}
+#: fast repair: faces within this many steps of a conflict are freed together before all are
+REPAIR_REACH = 3
+MIP_START = True
 
 
 @dataclass
@@ -260,9 +262,10 @@ class LazySearch:
 
     # ------------------------------------------------------------------ solving
     def solve(self, deadline: float | None) -> Solution:
+        """Solve the model; a MILP starts from the last solution's faces (partial MIP start)."""
         model = self.program.model
         limit = None if deadline is None else deadline - time.monotonic()
-        sol = model.solve(limit)
+        sol = model.solve(limit, self._mip_start() if MIP_START else None)
         c = self.counters
         c.solver_s += sol.seconds
         if sol.integer:
@@ -280,6 +283,19 @@ class LazySearch:
             return None
         self.solution = Solution("optimal", x, program.input_cost(x), 0.0, False)
         return self.solution
+
+    def _mip_start(self) -> dict[int, float] | None:
+        """The face binaries of the entries the last solution already had, at its values."""
+        last = self.solution
+        if last is None or last.x is None or self.program.model.num_integer == 0:
+            return None
+        start = {}
+        for e in self.entries:
+            if e.req.kind == AVOID and e.face is None:
+                cols = range(e.cols, e.cols + e.req.faces)
+                if cols.stop <= len(last.x):
+                    start.update({c: float(round(last.x[c])) for c in cols})
+        return start or None
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, x: np.ndarray) -> "Evaluation":
@@ -313,6 +329,15 @@ class LazySearch:
     # ------------------------------------------------------------------ the loop
     def run(self, deadline: float | None) -> Outcome:
         """Algorithm 5 from the current constraint set until feasible, infeasible or the deadline."""
+        steps = self.steps(deadline)
+        while True:
+            try:
+                next(steps)
+            except StopIteration as done:
+                return done.value
+
+    def steps(self, deadline: float | None) -> Generator[float, None, Outcome]:
+        """:meth:`run` one iteration at a time: yields the LP optimum (a bound) before each new constraint."""
         sol = self._coast() if not self.entries else None
         if sol is None:
             sol = self.solve(deadline)
@@ -351,6 +376,7 @@ class LazySearch:
                 outcome = self._weigh([batch] + alternatives, x, deadline)
                 if outcome is not None:
                     return outcome
+            yield sol.objective
             sol = self._add_batch(batch, x, deadline)
 
     def _remember(self, x: np.ndarray, value: float) -> None:
@@ -393,7 +419,7 @@ class LazySearch:
                 if (o.prop, o.negated, o.agent) == (leaf.prop, leaf.negated, leaf.agent)
                 and o not in active and o not in blocked and violated(o)}
         steps = {leaf.step}
-        if leaf.negated and EXP["runs"]:  # the consecutive run of violating steps around the critical one
+        if leaf.negated:  # the consecutive run of violating steps around the critical one
             for direction in (-1, 1):
                 k = leaf.step + direction
                 while k in same:
@@ -457,14 +483,10 @@ class LazySearch:
                     self._rewind(start)  # the last trial stays in when it is the best
             if best is not None:
                 break
-        if best is None:
-            for r in run:  # no single face works for the run: free its faces only
-                self.add(r)
-            sol = self.solve(deadline)
-            if sol.status == "optimal":
-                self._commit_faces(sol.x, {r.key for r in run})
-                return self.solve(deadline)
-            return sol
+        if best is None:  # no face works with the faces held so far: hold the nearest one, infeasible
+            for r in run:
+                self.add(r, max(usable, key=lambda f: -push[f]) if usable else 0)
+            return self.solve(deadline)
         if self.entries[-1].req is run[-1] and self.entries[-1].face == best[0]:
             self.solution = best[1]
             return best[1]
@@ -537,6 +559,41 @@ class LazySearch:
                  if e.req.kind == AVOID and (keys is None or e.req.key in keys)}
         self.set_faces(faces)
 
+    def _repair(self, deadline: float | None) -> tuple[bool, list[Requirement] | None]:
+        """Fast mode, the LP on the held faces is infeasible: change faces before blaming the constraints.
+
+        The rows of the LP's irreducible infeasible subsystem point at the
+        suspects; their faces alone are freed (a small MILP, the others stay
+        held) and re-committed from its solution. If that fails and the
+        suspects cannot hold together on any faces, they are where the IIS is
+        (returned); otherwise every face is freed. Returns (repaired, suspects).
+        """
+        rows = self.program.model.conflict_rows()
+        suspects: list[Entry] = []
+        if rows:
+            hit = set(rows)
+            ends = [e.rows for e in self.entries[1:]] + [self.program.model.num_rows]
+            suspects = [e for e, end in zip(self.entries, ends) if any(r in hit for r in range(e.rows, end))]
+        free = {e.req.key: None for e in suspects if e.face is not None}
+        if free:
+            self.set_faces(free)
+            sol = self.solve(deadline)
+            if sol.status == "optimal":
+                self._commit_faces(sol.x, set(free))
+                return self.solve(deadline).status == "optimal", None
+            if sol.status == "infeasible" and self._elastic([e.req for e in suspects], [], deadline)[0].status == "infeasible":
+                return False, [e.req for e in suspects]
+            near = {e.req.step for e in suspects}
+            wider = {e.req.key: None for e in self.entries
+                     if e.face is not None and any(abs(e.req.step - k) <= REPAIR_REACH for k in near)}
+            self.set_faces(wider)
+            sol = self.solve(deadline)
+            if sol.status == "optimal":
+                self._commit_faces(sol.x, set(wider) | set(free))
+                return self.solve(deadline).status == "optimal", None
+        sol = self._release_faces(deadline)
+        return sol is not None and sol.status == "optimal", None
+
     def _release_faces(self, deadline: float | None) -> Solution | None:
         """Fast mode, LP infeasible: free every committed face; re-commit if the MILP is feasible."""
         committed = {e.req.key: None for e in self.entries if e.face is not None}
@@ -552,13 +609,14 @@ class LazySearch:
     # ------------------------------------------------------------------ infeasibility
     def _infeasible(self, deadline: float | None) -> Outcome | None:
         """HandleInfeasibility (Alg. 7); None when the model is feasible again."""
+        among = None
         if self.mode == "fast":
-            sol = self._release_faces(deadline)
-            if sol is not None and sol.status != "infeasible":
+            repaired, among = self._repair(deadline)
+            if repaired:
                 return None
         if deadline is not None and time.monotonic() >= deadline:
             return self._timeout(self.solution)
-        conflict = self.iis(deadline)
+        conflict = self.iis(deadline, among)
         if conflict is None:
             return self._timeout(self.solution)
         self.nf.append(frozenset(r.key for r in conflict))
@@ -590,9 +648,10 @@ class LazySearch:
             text = explain_exhausted(conflicts, start, start_step, p.dynamics.dt)
         return Outcome("infeasible", None, -math.inf, text)
 
-    def iis(self, deadline: float | None) -> list[Requirement] | None:
-        """GetIIS (Alg. 8) over the enforced constraints: elastic filter, then deletion filter."""
-        reqs = [e.req for e in self.entries]
+    def iis(self, deadline: float | None, among: Sequence[Requirement] | None = None) -> list[Requirement] | None:
+        """GetIIS (Alg. 8) over the enforced constraints (or a subset known infeasible):
+        elastic filter, then deletion filter."""
+        reqs = [e.req for e in self.entries] if among is None else list(among)
         forced: list[Requirement] = []
         while True:
             relaxed = [r for r in reqs if r not in forced]
@@ -647,26 +706,45 @@ class LazySearch:
         return child
 
     def _weigh(self, candidates: list[list[Requirement]], x: np.ndarray, deadline: float | None) -> Outcome | None:
-        """Follow each candidate to a complete plan; adopt the cheapest feasible one."""
-        results: list[tuple[float, LazySearch, Outcome]] = []
+        """Best-first over the branches of a critical disjunction; adopt the cheapest complete plan.
+
+        Each candidate's search advances only while its LP optimum (a lower
+        bound on its final cost: constraints only pile up) is the lowest of all;
+        a branch whose bound reaches the cheapest complete plan is dropped.
+        """
+        live: list[tuple[LazySearch, Generator[float, None, Outcome]]] = []
+        bound: dict[int, float] = {}
         for batch in candidates:
             child = self.fork()
-            child._add_batch(batch, x, deadline)
-            outcome = child.run(deadline)
-            self.nf.extend(g for g in child.nf if g not in self.nf)
-            if outcome.status == "infeasible":  # the child's search is complete: so is the verdict
-                return outcome
-            if outcome.status == "feasible":
-                results.append((child.program.input_cost(outcome.x), child, outcome))
+            sol = child._add_batch(batch, x, deadline)
+            live.append((child, child.steps(deadline)))
+            bound[id(child)] = sol.objective if sol.status == "optimal" else -math.inf
+        best: tuple[float, LazySearch, Outcome] | None = None
+        while live:
             if deadline is not None and time.monotonic() >= deadline:
                 break
-        if not results:
+            live.sort(key=lambda c: bound[id(c[0])])
+            child, steps = live[0]
+            if best is not None and bound[id(child)] >= best[0] - 1e-9:
+                break  # every open branch costs at least as much as the best plan
+            try:
+                bound[id(child)] = next(steps)
+            except StopIteration as done:
+                live.pop(0)
+                outcome = done.value
+                self.nf.extend(g for g in child.nf if g not in self.nf)
+                if outcome.status == "infeasible":  # the child's search is complete: so is the verdict
+                    return outcome
+                if outcome.status == "feasible":
+                    cost = child.solution.objective
+                    if best is None or cost < best[0]:
+                        best = (cost, child, outcome)
+        if best is None:
             return None
-        _, winner, outcome = min(results, key=lambda r: r[0])
+        _, winner, outcome = best
         self.program, self.entries, self.solution = winner.program, winner.entries, winner.solution
         self.conflicts = winner.conflicts
         return outcome
-
 
 class Evaluation:
     """One trajectory's leaf values ``±Dist - rho`` (signed distances computed once per region).

@@ -24,6 +24,8 @@ COMMANDS = (
     "deploy.cmd_router",
     "deploy.cmd_inject",
     "deploy.cmd_plot",
+    "deploy.cmd_plan",
+    "deploy.cmd_bench",
 )
 
 

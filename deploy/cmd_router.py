@@ -2,10 +2,9 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
 
-from deploy.shell import _terminate
+from deploy.shell import exit_on_sigterm
 from spec.transport import ZenohTransport, add_connection_arguments, build_config
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
@@ -25,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
     listen = args.listen or ([] if args.config else [DEFAULT_LISTEN])
     config = build_config(connect=args.connect, listen=listen, mode="router", config_file=args.config,
                           multicast_scouting=False if args.no_multicast_scouting else None)
-    signal.signal(signal.SIGTERM, _terminate)
+    exit_on_sigterm()
     with ZenohTransport(config):
         print(f"mtlplan router listening on {', '.join(listen) or 'the config file endpoints'}; Ctrl-C stops it",
               flush=True)

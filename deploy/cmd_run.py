@@ -7,7 +7,7 @@ from pathlib import Path
 
 from deploy.generate import generate_scenario
 from deploy.launcher import Launcher
-from deploy.shell import add_clock_arguments
+from deploy.shell import add_clock_arguments, exit_on_sigterm
 from spec.errors import MtlplanError
 from spec.scenario import default_scenario_path, load_scenario, parse_scenario
 
@@ -53,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         path = Path(args.scenario) if args.scenario else default_scenario_path()
         scenario = load_scenario(path)
+    exit_on_sigterm()
     record = Launcher(scenario, path.resolve(), out, clock=args.clock, timeout_s=args.timeout,
                       quiet=args.quiet).run()
     ok = summarize(record)
@@ -64,8 +65,10 @@ def summarize(record: dict) -> bool:
     """Print one line per agent and the group; True when every spec holds on the executed run."""
     ok = bool(record["runtime"].get("complete"))
     for agent_id, data in record["agents"].items():
-        print(f"agent {agent_id}: {data['status']} (robustness {data['robustness']}), {data['replans']} plans")
-        ok = ok and data["status"] in ("satisfied", "no spec")
+        verdict = {True: "satisfied", False: "VIOLATED", None: "no spec"}[data["satisfied"]]
+        print(f"agent {agent_id}: {verdict} (robustness {data['robustness']}), last plan {data['status']}, "
+              f"{data['replans']} plans")
+        ok = ok and data["satisfied"] is not False
     group = record.get("group")
     if group:
         print(f"group: {'satisfied' if group['satisfied'] else 'violated'} (robustness {group['robustness']}), "

@@ -9,8 +9,9 @@ in a thread pool (``GroupOptions.threads``).
 - :func:`run_reactive` -- Algorithm 15 as a library loop: each step apply the
   scenario's scripted events, let the hub re-assign and re-coordinate against
   the executed past, execute one step of every plan.
+- :func:`plan_centralised` -- the baseline: the whole team as one agent.
 
-Both return a :class:`GroupResult`, checked with the spec semantics: every
+The first two return a :class:`GroupResult`, checked with the spec semantics: every
 agent's own spec, the group spec, and the pairwise separation.
 """
 from __future__ import annotations
@@ -25,13 +26,15 @@ from typing import Any
 import numpy as np
 
 from agent.core import AgentCore
-from agent.planner import PlannerOptions
+from agent.planner import AgentPlanner, PlannerOptions
+from hub.centralised import centralised_problem
 from hub.collisions import min_separation
 from hub.core import HubConfig, HubCore, HubOptions
 from spec.geometry import Polytope
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario, apply_event
 from spec.semantics import robustness
+from deploy.record import json_number, plan_record
 from spec.wire import decode, encode
 
 
@@ -133,6 +136,30 @@ class GroupRun:
         )
 
 
+def group_record(result: GroupResult) -> dict[str, Any]:
+    """The run record of the planner issue (every agent's trajectory) extended with the group's verdict::
+
+        "group": {"spec", "robustness", "assignment": {prop: agent}, "rounds", "assignments_tried",
+                  "status", "explanation", "satisfied", "min_separation", "wall_s"},
+        "events": [{"step", "kind", ...}]   # hub events: assigned, reassigned, assignment_failed, ...
+    """
+    record = plan_record(result.scenario, result.reports, result.regions)
+    record["group"] = {
+        "spec": result.scenario.group_spec,
+        "robustness": json_number(result.group_robustness),
+        "assignment": dict(result.assignment),
+        "rounds": result.rounds,
+        "assignments_tried": result.assignments_tried,
+        "status": result.status,
+        "explanation": result.explanation,
+        "satisfied": result.satisfied,
+        "min_separation": json_number(result.min_separation),
+        "wall_s": result.wall_s,
+    }
+    record["events"] = [dict(e) for e in result.events]
+    return record
+
+
 def plan_group(scenario: Scenario, options: GroupOptions = GroupOptions()) -> GroupResult:
     """Open-loop group plan (Alg. 13) of a scenario, in one process."""
     started = time.perf_counter()
@@ -162,3 +189,39 @@ def run_reactive(scenario: Scenario, options: GroupOptions = GroupOptions()) -> 
             run.settle(run.hub.begin_step(step, regions if events else None))
             step_s.append(time.perf_counter() - tick)
         return run.result(started, regions, step_s)
+
+
+@dataclass
+class CentralResult:
+    """The centralised baseline's plan for the whole team, checked like a :class:`GroupResult`."""
+
+    scenario: Scenario
+    status: str
+    explanation: str | None
+    outputs: dict[str, np.ndarray]
+    cost: float
+    iterations: int
+    binaries: int
+    group_robustness: float
+    local_robustness: dict[str, float]
+    min_separation: float
+    wall_s: float
+
+    @property
+    def satisfied(self) -> bool:
+        return (self.status == "feasible" and self.group_robustness >= 0
+                and all(v >= 0 for v in self.local_robustness.values())
+                and self.min_separation >= self.scenario.safety_radius)
+
+
+def plan_centralised(scenario: Scenario, options: PlannerOptions = PlannerOptions()) -> CentralResult:
+    """The whole team as one agent in one MILP (:mod:`hub.centralised`), lazy or full per ``options``."""
+    started = time.perf_counter()
+    problem = centralised_problem(scenario)
+    planner = AgentPlanner("team", problem.dynamics, problem.start, problem.formula, problem.regions,
+                           scenario.horizon, scenario.rho, problem.cost_weights, options)
+    result = planner.plan()
+    outputs = problem.split(result.outputs)
+    group, local, separation = check(scenario, outputs, scenario.regions)
+    return CentralResult(scenario, result.status, result.explanation, outputs, result.cost, result.iterations,
+                         result.binaries, group, local, separation, time.perf_counter() - started)

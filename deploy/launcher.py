@@ -25,9 +25,11 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from deploy.plot import plot_record
+from deploy.record import json_number, plan_record
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
-from spec.keys import Keys, parse_key
+from spec.keys import Keys
 from spec.messages import PlanReport
 from spec.mtl import Formula
 from spec.scenario import Scenario
@@ -71,6 +73,24 @@ def timed_robustness(formula: Formula, traj: np.ndarray | Mapping[str, np.ndarra
     return _root(formula, n, leaf_values, agents).value
 
 
+@dataclass(frozen=True)
+class Executed:
+    """What a robot actually did, in the shape the record's agent entries read (``record.PlanLike``);
+    ``status`` etc. are those of the agent's last plan, ``robustness`` the local spec's on the executed
+    outputs with the regions in force at each step."""
+
+    status: str
+    states: np.ndarray
+    inputs: np.ndarray
+    outputs: np.ndarray
+    cost: float
+    robustness: float
+    iterations: int
+    binaries: int
+    solve_s: float
+    explanation: str | None
+
+
 @dataclass
 class AgentLog:
     """What the recorder keeps per agent."""
@@ -99,7 +119,6 @@ class Recorder:
         self.events: list[dict[str, Any]] = []
         self.malformed = 0
         self.progress: queue.Queue[int] = queue.Queue()
-        self.alive: set[tuple[str, str]] = set()
         self._assignment: dict[str, str] = {}
 
     def attach(self, transport: Transport) -> None:
@@ -110,9 +129,20 @@ class Recorder:
         self.events.append({"step": step, "kind": kind, **details})
 
     def _on_alive(self, key: str, alive: bool) -> None:
-        parsed = parse_key(key)
+        try:
+            parsed = self.keys.parse(key)
+        except WireError as err:
+            with self.lock:
+                self.malformed += 1
+            log.warning("recorder dropped liveliness %s: %s", key, err)
+            return
+        step = self.latest_step()
+        if parsed.role not in ("agent", "hub", "env") or not 0 <= step < self.scenario.horizon:
+            return  # processes come before the first state and go after the last: not news
+        kinds = {"agent": ("agent_joined", "agent_lost"), "hub": ("hub_back", "hub_lost"),
+                 "env": ("env_back", "env_lost")}[parsed.role]
         with self.lock:
-            (self.alive.add if alive else self.alive.discard)((parsed.role or "", parsed.ident or ""))
+            self._event(step, kinds[0] if alive else kinds[1], **({"agent": parsed.ident} if parsed.role == "agent" else {}))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         try:
@@ -224,27 +254,24 @@ class Recorder:
             history = list(self.regions_history) or [(0, dict(sc.regions))]
             executed = {a: np.array([log_.states[k] for k in sorted(log_.states)]) for a, log_ in self.agents.items()}
             complete = all(len(v) == sc.horizon + 1 for v in executed.values())
-            agents_out: dict[str, Any] = {}
-            outputs = {a: (s @ sc.dynamics.C.T if len(s) else s) for a, s in executed.items()}
+            outputs = {a: (s @ sc.dynamics.C.T if len(s) else s.reshape(0, sc.dynamics.C.shape[0]))
+                       for a, s in executed.items()}
+            runs: dict[str, Executed] = {}
+            extra: dict[str, dict[str, Any]] = {}
             for cfg in sc.agents:
                 log_ = self.agents[cfg.id]
                 inputs = np.array([log_.inputs[k] for k in sorted(log_.inputs)]).reshape(-1, sc.dynamics.B.shape[1])
                 rob = (timed_robustness(cfg.formula, outputs[cfg.id], history)
                        if cfg.formula is not None and complete else None)
                 plan = log_.plan
-                agents_out[cfg.id] = {
-                    "spec": cfg.spec_text,
-                    "outputs": outputs[cfg.id].tolist(),
-                    "states": executed[cfg.id].tolist(),
-                    "inputs": inputs.tolist(),
-                    "cost": float(np.abs(inputs * cfg.cost_weights).sum()),
-                    "robustness": _json_number(rob),
-                    "status": "satisfied" if rob is not None and rob >= 0 else
-                              ("violated" if rob is not None else ("incomplete" if not complete else "no spec")),
-                    "plan_status": plan.status if plan else None,
-                    "iterations": plan.iterations if plan else 0,
-                    "binaries": plan.binaries if plan else 0,
-                    "solve_s": plan.solve_s if plan else 0.0,
+                runs[cfg.id] = Executed(
+                    status=plan.status if plan else "no plan", states=executed[cfg.id], inputs=inputs,
+                    outputs=outputs[cfg.id], cost=float(np.abs(inputs * cfg.cost_weights).sum()),
+                    robustness=math.inf if rob is None else rob,
+                    iterations=plan.iterations if plan else 0, binaries=plan.binaries if plan else 0,
+                    solve_s=plan.solve_s if plan else 0.0, explanation=plan.explanation if plan else None)
+                extra[cfg.id] = {
+                    "satisfied": None if rob is None else bool(rob >= 0),
                     "replans": log_.replans,
                     "tube": [log_.tube[k] for k in sorted(log_.tube)],
                     "planned_outputs": plan.outputs.tolist() if plan else None,
@@ -255,7 +282,7 @@ class Recorder:
                 last = self.hub[max(self.hub)] if self.hub else None
                 group = {
                     "spec": sc.group_spec,
-                    "robustness": _json_number(g_rob),
+                    "robustness": json_number(g_rob),
                     "satisfied": g_rob is not None and g_rob >= 0,
                     "assignment": dict(last.assignment) if last else {},
                     "rounds": sum(h.rounds for h in self.hub.values()),
@@ -268,30 +295,23 @@ class Recorder:
                     event["feasible_again_step"] = self._recovered(event["step"])
                     event["steps_to_feasible"] = (None if event["feasible_again_step"] is None
                                                   else event["feasible_again_step"] - event["step"])
-            record = {
-                "name": sc.name,
-                "scenario": sc.source,
-                "dt": sc.dt,
-                "rho": sc.rho,
-                "safety_radius": sc.safety_radius,
-                "workspace": sc.workspace.to_dict(),
-                "regions": {n: p.to_dict() for n, p in history[0][1].items()},
-                "dynamics": {"A": sc.dynamics.A.tolist(), "B": sc.dynamics.B.tolist(), "C": sc.dynamics.C.tolist(),
-                             "u_min": sc.dynamics.u_min.tolist(), "u_max": sc.dynamics.u_max.tolist()},
-                "agents": agents_out,
+            record = plan_record(sc, runs, history[0][1])
+            for agent_id, more in extra.items():
+                record["agents"][agent_id].update(more)
+            record.update({
                 "group": group,
-                "min_separation": _json_number(closest),
+                "min_separation": json_number(closest),
                 "regions_history": [{"step": s, "regions": {n: p.to_dict() for n, p in r.items()}}
                                     for s, r in history],
                 "latencies": {a: [log_.latencies.get(k) for k in range(sc.horizon)] for a, log_ in self.agents.items()},
                 "step_latencies": {a: [log_.step_latencies.get(k) for k in range(sc.horizon)]
                                    for a, log_ in self.agents.items()},
-                "hub": [{"step": k, "released": h.released, "robustness": _json_number(h.robustness),
+                "hub": [{"step": k, "released": h.released, "robustness": json_number(h.robustness),
                          "rounds": h.rounds, "note": h.note} for k, h in sorted(self.hub.items())],
                 "processes": list(processes),
                 "events": events,
                 "runtime": {**runtime, "malformed_dropped": self.malformed, "complete": complete},
-            }
+            })
         return record
 
 
@@ -299,12 +319,6 @@ def _settled_ok(recorder: "Recorder", step: int) -> bool:
     hub = recorder.hub.get(step)
     return hub is not None and hub.released and all(
         a.status_by_step.get(step) == "feasible" for a in recorder.agents.values())
-
-
-def _json_number(value: float | None) -> float | str | None:
-    if value is None:
-        return None
-    return float(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
 
 
 def _closest_approach(outputs: Mapping[str, np.ndarray]) -> float | None:
@@ -382,6 +396,7 @@ class Launcher:
             recorder.attach(transport)
             self.say(f"run {self.keys.run}: {len(self.scenario.agents)} agents, H={self.scenario.horizon}, "
                      f"dt={self.scenario.dt:g}s, {self.clock}, zenoh router on {endpoint}")
+            interrupted: BaseException | None = None
             try:
                 self._spawn("hub", "hub", [], endpoint)
                 for agent in self.scenario.agents:
@@ -389,6 +404,9 @@ class Launcher:
                 env = self._spawn("env", "env", [], endpoint)
                 failure = self._watch(recorder, env, started)
                 self._finish(grace_s=10.0)
+            except (KeyboardInterrupt, SystemExit) as stop:  # Ctrl-C / SIGTERM: stop, but keep the record
+                interrupted = stop
+                failure = f"interrupted at step {recorder.latest_step()}"
             finally:
                 self._stop_all()
             time.sleep(0.1)
@@ -399,9 +417,9 @@ class Launcher:
              "agents": len(self.scenario.agents), "failure": failure},
         )
         (self.out_dir / "record.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
-        from deploy.plot import plot_record
-
         plot_record(record, self.out_dir / "paths.png")
+        if interrupted is not None:
+            raise interrupted
         if failure:
             raise MtlplanError(failure)
         return record

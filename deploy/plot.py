@@ -48,7 +48,11 @@ def _polytope(data: Mapping[str, Any], where: str) -> Polytope:
         raise MtlplanError(f"record: {where} is not a polytope ({exc})") from None
 
 
-def _draw_region(ax: Any, name: str, poly: Polytope, rho: float, faded: bool = False) -> None:
+def _same(a: Polytope, b: Polytope) -> bool:
+    return a.A.shape == b.A.shape and np.allclose(a.A, b.A) and np.allclose(a.b, b.b)
+
+
+def _draw_region(ax: Any, name: str, poly: Polytope, rho: float, faded: bool = False, label: str = "") -> None:
     if poly.dim != 2:
         return
     verts = poly.vertices()
@@ -56,16 +60,16 @@ def _draw_region(ax: Any, name: str, poly: Polytope, rho: float, faded: bool = F
     ax.fill(verts[:, 0], verts[:, 1], color=colour, alpha=0.08 if faded else 0.3, lw=0)
     ax.plot(*np.vstack([verts, verts[:1]]).T, color=colour, lw=0.8, alpha=0.4 if faded else 1.0,
             ls=":" if faded else "-")
-    if not faded:
-        if rho > 0:
-            try:
-                margin = poly.bloat(rho) if _is_unsafe(name) else poly.shrink(rho)
-                mv = margin.vertices()
-                ax.plot(*np.vstack([mv, mv[:1]]).T, color=colour, lw=0.6, ls="--")
-            except MtlplanError:
-                pass  # a set thinner than 2 rho has no shrunk outline
-        centre = verts.mean(axis=0)
-        ax.text(centre[0], centre[1], name, ha="center", va="center", fontsize=8, color=colour)
+    if not faded and rho > 0:
+        try:
+            margin = poly.bloat(rho) if _is_unsafe(name) else poly.shrink(rho)
+            mv = margin.vertices()
+            ax.plot(*np.vstack([mv, mv[:1]]).T, color=colour, lw=0.6, ls="--")
+        except MtlplanError:
+            pass  # a set thinner than 2 rho has no shrunk outline
+    centre = verts.mean(axis=0)
+    ax.text(centre[0], centre[1], label or name, ha="center", va="center", fontsize=7 if faded else 8,
+            color=colour, alpha=0.6 if faded else 1.0)
 
 
 def _intervals(inside: np.ndarray) -> list[tuple[int, int]]:
@@ -108,9 +112,10 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
             final = final_regions.get(name)
             if final is None or final.A.shape != poly.A.shape or not np.allclose(final.b, poly.b) \
                     or not np.allclose(final.A, poly.A):
-                _draw_region(ax, f"{name} (until {until:g} s)", poly, rho, faded=True)
+                _draw_region(ax, name, poly, rho, faded=True, label=f"{name}\nuntil {until:g} s")
     for name, poly in final_regions.items():
-        _draw_region(ax, name, poly, rho)
+        since = next((s for s, regs in history if name in regs and _same(regs[name], poly)), 0)
+        _draw_region(ax, name, poly, rho, label=name if since == 0 else f"{name}\nfrom {since * dt:g} s")
     workspace = record.get("workspace")
     if workspace:
         wv = _polytope(workspace, "workspace").vertices()
@@ -136,7 +141,8 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
     if group.get("spec"):
         title += f"   group: {group['spec']}"
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, loc="best")
+    if paths:
+        ax.legend(fontsize=7, loc="best")
 
     ax_t = fig.add_subplot(grid[0, 1])
     names = sorted({n for _, regs in history for n in regs})

@@ -55,11 +55,16 @@ def _terminate(signum: int, _frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
 
+def exit_on_sigterm() -> None:
+    """SIGTERM unwinds like Ctrl-C (closing sessions, stopping children) and exits 143."""
+    signal.signal(signal.SIGTERM, _terminate)
+
+
 def serve(args: argparse.Namespace, body: Callable[[Transport], None]) -> int:
     """Run ``body`` on a zenoh session built from the connection flags; the session is always closed."""
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format=f"%(asctime)s {args.command} %(levelname)s %(message)s")
-    signal.signal(signal.SIGTERM, _terminate)
+    exit_on_sigterm()
     with ZenohTransport(config_from_args(args)) as transport:
         body(transport)
     return 0

@@ -8,7 +8,8 @@ regions if they changed; publish every robot's state; collect the agents'
 :class:`Control` for step k -- in ``lockstep`` until every live agent has sent
 one, in ``realtime`` until ``k+1`` steps of ``dt`` have passed since the start
 (a robot without a command coasts straight at its speed; that is counted);
-then advance the pure :func:`env.world.step_world`.  After the state of step H
+then advance the pure :func:`env.world.step_world`.  In lockstep a state whose
+control has not come within ``RESEND_S`` is sent again (receivers ignore repeats).  After the state of step H
 the process ends.
 """
 from __future__ import annotations
@@ -28,6 +29,9 @@ from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpda
 log = logging.getLogger("mtlplan.env")
 
 CLOCKS = ("lockstep", "realtime")
+#: lockstep: seconds without an agent's control before its state is published again (idempotent)
+RESEND_S = 1.0
+FLUSH_S = 0.3
 
 
 @dataclass
@@ -126,6 +130,7 @@ class EnvProcess:
             self._apply_due_changes()
             self._publish_states()
             if k == self.scenario.horizon:
+                time.sleep(FLUSH_S)  # let the last states leave before the session (and token) goes
                 break
             started = time.monotonic()
             wheels = self._collect_controls(k, t0)
@@ -148,13 +153,23 @@ class EnvProcess:
                 raise MtlplanError(f"env: agent {agent_id} is alive but not subscribed to its state")
 
     def _wait_for_first_plan(self) -> None:
-        """The clock starts once the hub has settled the open-loop plan (robots start at rest)."""
+        """The clock starts once the hub has settled the open-loop plan (robots start at rest).
+
+        The hub's status may have gone out before this process subscribed, so
+        the hub is also asked (its queryable keeps the latest status) every
+        ``RESEND_S`` seconds.
+        """
         deadline = time.monotonic() + self.start_timeout_s
+        next_ask = time.monotonic()
         while not self.first_plan_settled:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
+            now = time.monotonic()
+            if now >= deadline:
                 raise MtlplanError(f"env: no settled first plan from the hub within {self.start_timeout_s:.0f} s")
-            self._handle(timeout=min(remaining, 0.2))
+            if now >= next_ask:
+                for key, payload in self.transport.query(self.keys.hub_status, timeout_s=RESEND_S):
+                    self._on_hub_status(key, payload)
+                next_ask = now + RESEND_S
+            self._handle(timeout=0.05)
 
     def _handle(self, timeout: float) -> Control | None:
         """Take one inbox item; liveliness and injects are booked here, a control is returned."""
@@ -208,9 +223,11 @@ class EnvProcess:
         self._last_regions = encode(RegionsUpdate(w.step, w.time, w.revision, w.regions, cause))
         self.transport.publish(self.keys.regions, self._last_regions)
 
-    def _publish_states(self) -> None:
+    def _publish_states(self, only: set[str] | None = None) -> None:
         w = self.world
         for agent_id, robot in w.robots.items():
+            if only is not None and agent_id not in only:
+                continue
             state = AgentState(agent_id, w.step, w.time, robot.pose, robot.speed, w.revision, robot.touching)
             self.transport.publish(self.keys.state(agent_id), encode(state))
 
@@ -221,11 +238,15 @@ class EnvProcess:
             deadline = t0 + (k + 1) * self.scenario.dt
         else:
             deadline = time.monotonic() + self.step_timeout_s
+        resend = time.monotonic() + RESEND_S
         while not (self.clock == "lockstep" and self.alive_agents <= set(controls)):
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
+            now = time.monotonic()
+            if now >= deadline:
                 break
-            control = self._handle(timeout=min(remaining, 0.2))
+            if self.clock == "lockstep" and now >= resend:  # a state put may have been lost: repeat it
+                self._publish_states(only=set(self.world.robots) - set(controls))
+                resend = now + RESEND_S
+            control = self._handle(timeout=min(deadline - now, 0.2))
             if control is not None and control.step == k:
                 controls[control.agent] = control.wheels
         missing = sorted(set(self.world.robots) - set(controls))

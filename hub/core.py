@@ -189,11 +189,6 @@ class HubCore:
     def assignments_tried(self) -> int:
         return 0 if self._assigner is None else self._assigner.total
 
-    @property
-    def rewritten(self) -> Formula | None:
-        """The Type I formula (over joint propositions) the hub currently plans for."""
-        return None if self._view is None else self._view.formula
-
     def start(self) -> list[HubCommand]:
         """Round 1: every agent plans for its own spec from the start."""
         self._new_cycle(0)
@@ -476,7 +471,7 @@ class HubCore:
         if self._backtracks > self.options.max_backtracks:
             return False
         view = self._view
-        blocked = self._blocked | (view.frozen_leaves(self.step) if self.step > 0 else set())
+        blocked = self._blocked | view.frozen_leaves(self.step)  # x_0..x_step are fixed: their leaves decided
         steps = sorted(set().union(*(r.constrained_steps for r in self._usable.values())))
         regions = view.regions(self.regions)
         trajectories = view.trajectories(outputs)
@@ -508,8 +503,8 @@ class HubCore:
 
         Per pair, cheapest first: the yielder (lower local robustness) avoids the
         square at each close run's nearest step, letting its planner pick the
-        side; if the pair still collides there, it is held to that side over the
-        whole run (linear rows). After failures: the other agent does the same,
+        side; if the pair still collides, it is held to one side over each whole
+        run (linear rows). After failures: the other agent does the same,
         then each in turn avoids every square of the run (face binaries).
         Returns the explanation when a pair is left where neither can yield.
         """
@@ -549,7 +544,8 @@ class HubCore:
 
     def _sides(self, who: str, other: str, pair: tuple[str, str], close: Sequence[Conflict],
                outputs: Mapping[str, np.ndarray], tag: str) -> tuple[HubConstraint, ...]:
-        """First time: the square at each run's nearest step (a probe); then the probed side over each run."""
+        """First time: the square at each run's nearest step (a probe, the planner picks the side); then one
+        side over each run: the side held just before the run, or the probe's for a run from the current step."""
         runs = _runs(close)
         probed = self._probes.get((*pair, who))
         workspace = self.config.workspace
@@ -560,7 +556,8 @@ class HubCore:
         radius, dt = self.config.safety_radius, self.config.dt
         constraints: list[HubConstraint] = []
         for run in runs:
-            anchor = min(probed, key=lambda k: min(abs(k - c.step) for c in run))
+            before = run[0].step - 1  # stay on the side held before the run (no crossing); else the probe's
+            anchor = before if before > self.step else min(probed, key=lambda k: min(abs(k - c.step) for c in run))
             for face in side_faces(outputs[who][anchor], outputs[other][anchor]):
                 try:
                     constraints.extend(keep_side(who, other, c.step, outputs[other][c.step], face, radius,

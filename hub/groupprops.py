@@ -62,7 +62,7 @@ class GroupView:
         return out
 
     def frozen_leaves(self, last_step: int) -> set[Leaf]:
-        """Every leaf at steps ``0..last_step`` (the executed past: no constraint can change it)."""
+        """Every leaf at steps ``0..last_step`` (the start state and the executed past: nothing changes them)."""
         occurrences = _leaf_kinds(self.formula)
         return {Leaf(step, name, negated, name) for name, negated in occurrences for step in range(last_step + 1)}
 

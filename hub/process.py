@@ -27,7 +27,7 @@ from spec.geometry import Polytope
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario
-from spec.transport import Transport
+from spec.transport import DataCallback, Transport
 from spec.wire import AgentState, HubStatus, RegionsUpdate, decode, encode
 
 log = logging.getLogger("mtlplan.hub")
@@ -55,10 +55,11 @@ class HubProcess:
         self.executed: dict[str, dict[int, np.ndarray]] = {a: {} for a in scenario.agent_ids}
         self.malformed = 0
         self._status_sent: set[int] = set()
+        self._last_status: bytes | None = None
 
     # -- callbacks: decode and enqueue only
 
-    def _enqueue(self, kind: str, cls: type, own_run: bool = False) -> object:
+    def _enqueue(self, kind: str, cls: type, own_run: bool = False) -> DataCallback:
         def callback(key: str, payload: bytes) -> None:
             try:
                 message = decode(payload, cls)
@@ -90,6 +91,7 @@ class HubProcess:
         t.subscribe(self.keys.all_states, self._enqueue("state", AgentState))
         t.subscribe(self.keys.regions, self._enqueue("regions", RegionsUpdate))
         t.subscribe_liveliness(self.keys.all_alive("agent"), self._on_alive, history=True)
+        t.queryable(self.keys.hub_status, lambda _key: self._last_status)
         t.declare_token(self.keys.alive("hub", "hub"))
         deferred = self._wait_for_agents()
         self._send(self.core.start())
@@ -144,7 +146,8 @@ class HubProcess:
     def _publish_status(self) -> None:
         status: HubStatus = self.core.status()
         self._status_sent.add(status.step)
-        self.transport.publish(self.keys.hub_status, encode(status))
+        self._last_status = encode(status)
+        self.transport.publish(self.keys.hub_status, self._last_status)
 
     def _send(self, commands: list[HubCommand]) -> None:
         for command in commands:

@@ -127,9 +127,3 @@ def assignment_map(template: Template, assignment: Assignment) -> dict[str, str]
         for prop, agent in zip(instance.props, chosen):
             out[prop if prop not in out else f"{prop}#{i + 1}"] = agent
     return out
-
-
-def describe_failure(template: Template, tried: int) -> str:
-    """The sentence naming the group requirement when no assignment worked."""
-    props = sorted({p for inst in instances(template) for p in inst.props})
-    return f"no assignment of agents to {', '.join(props)} met the group spec ({tried} tried)"

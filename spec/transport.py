@@ -34,6 +34,7 @@ AliveCallback = Callable[[str, bool], None]
 QueryHandler = Callable[[str], "bytes | None"]
 
 DEFAULT_LEASE_MS = 1000
+DEFAULT_CONNECT_TIMEOUT_S = 30.0
 
 
 class Handle(Protocol):
@@ -91,11 +92,14 @@ def build_config(
     config_file: Path | None = None,
     multicast_scouting: bool | None = None,
     lease_ms: int | None = DEFAULT_LEASE_MS,
+    connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
 ) -> zenoh.Config:
     """A zenoh.Config from a JSON5 file (if any) overridden by the flags.
 
     ``lease_ms`` (default 1 s) bounds how long a killed process' liveliness
     tokens outlive it; it is applied only when no config file is given.
+    Endpoints given with ``connect`` are retried for ``connect_timeout_s``
+    (a robot may boot before its router).
     """
     try:
         if config_file is not None:
@@ -110,6 +114,7 @@ def build_config(
             config.insert_json5("mode", json.dumps(mode))
         if connect:
             config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+            config.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
         if listen:
             config.insert_json5("listen/endpoints", json.dumps(list(listen)))
         if multicast_scouting is not None:

@@ -4,7 +4,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +45,14 @@ def test_mtlplan_run_with_no_arguments_runs_the_default_scenario(tmp_path):
     changes = [e for e in record["events"] if e["kind"] == "regions_changed"]
     assert [e["step"] for e in changes] == [12, 15]
     assert record["runtime"]["clock"] == "lockstep" and record["runtime"]["malformed_dropped"] == 0
+    assert all(len(v) == SCENARIO.horizon and all(x is not None for x in v) for v in record["latencies"].values())
+    redrawn = subprocess.run([*MTLPLAN, "plot", str(out / "record.json"), "-o", str(tmp_path / "again.png")],
+                             capture_output=True, text=True, timeout=60)
+    assert redrawn.returncode == 0 and (tmp_path / "again.png").stat().st_size > 10_000
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    refused = subprocess.run([*MTLPLAN, "plot", str(broken)], capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "not a JSON run record" in refused.stderr
 
 
 def test_realtime_run_with_a_live_inject_from_another_terminal(tmp_path):

@@ -3,7 +3,6 @@ import threading
 import time
 
 import numpy as np
-import pytest
 
 from agent.core import AgentCore
 from agent.process import AgentProcess

@@ -47,14 +47,16 @@ def memory_pair():
 
 @contextmanager
 def zenoh_pair():
+    # a client and the router it joins, as every mtlplan process joins the launcher's or the fleet's router
+    # (a publisher *on* a router may see a match before the route is usable: the runtime never does that)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    a = ZenohTransport(build_config(listen=[endpoint], mode="router", multicast_scouting=False))
-    b = ZenohTransport(build_config(connect=[endpoint], mode="client", multicast_scouting=False))
+    router = ZenohTransport(build_config(listen=[endpoint], mode="router", multicast_scouting=False))
+    client = ZenohTransport(build_config(connect=[endpoint], mode="client", multicast_scouting=False))
     try:
-        yield a, b
+        yield client, router
     finally:
-        b.close()
-        a.close()
+        client.close()
+        router.close()
 
 
 PAIRS = [pytest.param(memory_pair, id="memory"), pytest.param(zenoh_pair, id="zenoh")]

@@ -1,0 +1,151 @@
+"""Lazy MILP (fast and exact mode) against the full encoding, one robot, side by side.
+
+Cases: the shipped ``phi1``/``phi2`` scenes at H = 20, 40, 80 (the goal
+windows keep their place at the end of the horizon: ``phi1 = G !unsafe &
+G[T-1.5,T] goal``, ``phi2 = G !unsafe & F[T-4.5,T-2.5] G[0,1.5] goal`` with
+``T = H dt``) and ``scenarios/hard1.toml`` (three obstacles, ``F (goalA |
+goalB)``, H = 40). Every time is one fresh planner, model build and all
+solves included, in this process. Per HiGHS seed, the full encoding runs
+once and each lazy mode ``--repeats`` times (their median pairs with it);
+the table shows medians over seeds, the median of the per-seed ratios
+full/lazy, iterations, binaries and the objective values. Every plan is
+checked with ``spec.semantics`` (robustness >= rho).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from agent import AgentPlanner, PlannerOptions, PlanResult
+from spec.mtl import compile_spec
+from spec.scenario import Scenario, load_scenario
+from spec.semantics import robustness
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+METHODS = ("fast", "exact", "full")
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    build: Callable[[], Scenario]
+
+
+def _scaled(base: str, spec: Callable[[float], str], horizon: int) -> Callable[[], Scenario]:
+    """The scene of ``scenarios/<base>.toml`` with ``horizon`` steps and the spec for ``T = horizon dt``."""
+
+    def build() -> Scenario:
+        scenario = load_scenario(SCENARIOS / f"{base}.toml")
+        text = spec(horizon * scenario.dt)
+        formula = compile_spec(text, scenario.dt, scenario.regions, source=f"{base} at H={horizon}")
+        agents = tuple(dataclasses.replace(a, spec_text=text, formula=formula) for a in scenario.agents)
+        return dataclasses.replace(scenario, name=f"{base} H={horizon}", horizon=horizon, agents=agents)
+
+    return build
+
+
+def phi1(T: float) -> str:
+    return f"G !unsafe & G[{T - 1.5:g},{T:g}] goal"
+
+
+def phi2(T: float) -> str:
+    return f"G !unsafe & F[{T - 4.5:g},{T - 2.5:g}] G[0,1.5] goal"
+
+
+CASES = (
+    *(Case(f"phi1 H={h}", _scaled("phi1", phi1, h)) for h in (20, 40, 80)),
+    *(Case(f"phi2 H={h}", _scaled("phi2", phi2, h)) for h in (20, 40, 80)),
+    Case("hard1 H=40", lambda: load_scenario(SCENARIOS / "hard1.toml")),
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seeds", type=int, default=3, metavar="N", help="HiGHS random seeds 0..N-1 (default: 3)")
+    parser.add_argument("--repeats", type=int, default=5, metavar="R",
+                        help="runs of each lazy mode per seed (default: 5); the full encoding runs once per seed")
+    parser.add_argument("--cases", nargs="*", default=None, metavar="NAME",
+                        help="only the cases whose name starts with one of these (e.g. phi1 'phi2 H=20' hard1)")
+    parser.add_argument("--methods", nargs="*", choices=METHODS, default=list(METHODS),
+                        help="which planners to run (default: all three)")
+    parser.add_argument("--time-limit", type=float, default=600.0, metavar="S",
+                        help="budget per planner call (default: 600 s)")
+
+
+@dataclass
+class Sample:
+    seconds: float
+    result: PlanResult
+
+
+def _plan(scenario: Scenario, method: str, seed: int, limit: float) -> Sample:
+    agent = scenario.agents[0]
+    encoding, mode = ("full", "fast") if method == "full" else ("lazy", method)
+    options = PlannerOptions(encoding=encoding, mode=mode, seed=seed, time_limit_s=limit)
+    t0 = time.perf_counter()
+    planner = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions,
+                           scenario.horizon, scenario.rho, agent.cost_weights, options, workspace=scenario.workspace)
+    result = planner.plan()
+    return Sample(time.perf_counter() - t0, result)
+
+
+def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: float) -> dict:
+    """Per method: per-seed median times and the last result; per lazy mode: per-seed ratios."""
+    scenario = case.build()
+    agent = scenario.agents[0]
+    per_seed: dict[str, list[float]] = {m: [] for m in methods}
+    last: dict[str, PlanResult] = {}
+    ok = True
+    for seed in range(seeds):
+        for i, method in enumerate(methods[seed % len(methods):] + methods[: seed % len(methods)]):
+            runs = 1 if method == "full" else repeats
+            samples = [_plan(scenario, method, seed, limit) for _ in range(runs)]
+            per_seed[method].append(statistics.median(s.seconds for s in samples))
+            result = samples[-1].result
+            last[method] = result
+            ok &= result.status == "feasible" and robustness(agent.formula, result.outputs, scenario.regions) >= scenario.rho - 1e-6
+    ratios = {m: [f / t for f, t in zip(per_seed["full"], per_seed[m])] for m in methods if m != "full" and "full" in methods}
+    return {"case": case.name, "times": per_seed, "ratios": ratios, "results": last, "ok": ok}
+
+
+def _ms(seconds: list[float]) -> str:
+    return f"{1000 * statistics.median(seconds):9.1f}" if seconds else f"{'-':>9}"
+
+
+def table(rows: list[dict], methods: list[str]) -> str:
+    head = (f"{'case':<11}" + "".join(f"{m + ' ms':>10}" for m in methods)
+            + "".join(f"{'full/' + m:>11}" for m in methods if m != "full" and "full" in methods)
+            + f"  {'iterations':>10}  {'binaries':>14}  {'objective':>22}  {'gap %':>12}  ok")
+    lines = [head, "-" * len(head)]
+    for row in rows:
+        res = row["results"]
+        line = f"{row['case']:<11}" + "".join(f" {_ms(row['times'][m])}" for m in methods)
+        line += "".join(f"{statistics.median(row['ratios'][m]):11.1f}" for m in row["ratios"])
+        line += "  " + f"{'/'.join(str(res[m].iterations) for m in methods):>10}"
+        line += "  " + f"{'/'.join(str(res[m].binaries) for m in methods):>14}"
+        line += "  " + f"{'/'.join(f'{res[m].cost:.3f}' for m in methods):>22}"
+        if "full" in res:
+            gaps = [100 * (res[m].cost / res["full"].cost - 1) for m in methods if m != "full"]
+            line += "  " + f"{'/'.join(f'{g:+.1f}' for g in gaps):>12}"
+        else:
+            line += f"  {'-':>12}"
+        line += "  " + ("yes" if row["ok"] else "NO")
+        lines.append(line)
+    order = "/".join(methods)
+    lines.append(f"(columns per method in the order {order}; gap = lazy cost / full optimum - 1; "
+                 "times are medians over seeds, ratios medians of per-seed ratios)")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    cases = [c for c in CASES if args.cases is None or any(c.name.startswith(p) for p in args.cases)]
+    rows = []
+    for case in cases:
+        rows.append(measure(case, args.seeds, args.repeats, list(args.methods), args.time_limit))
+        print(f"... {case.name} done", flush=True)
+    print(table(rows, list(args.methods)))
+    return 0 if all(r["ok"] for r in rows) else 1

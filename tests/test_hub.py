@@ -1,0 +1,102 @@
+"""Pure hub logic: joint propositions (Alg. 14), Type II rewrites and their cost matrices."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hub.groupprops import group_view
+from hub.typeii import cost_matrix, instances, ranked_assignments, rewrite
+from spec.geometry import Polytope
+from spec.mtl import compile_spec, to_text
+from spec.semantics import critical, robustness
+from spec.templates import classify_group
+
+REGIONS = {
+    "wp1": Polytope.box([0.0, 0.0], [1.0, 1.0]),
+    "wp2": Polytope.box([4.0, 0.0], [5.0, 1.0]),
+}
+AGENTS = ("1", "2", "3")
+
+
+def spec(text: str, agents=AGENTS):
+    return compile_spec(text, 1.0, REGIONS, agents)
+
+
+def still(x: float, y: float, n: int = 6) -> np.ndarray:
+    return np.tile([x, y], (n, 1))
+
+
+def test_joint_proposition_is_the_product_of_its_members_blocks():
+    view = group_view(spec("F[0,3] (wp1@1 & wp2@3) & G !wp2@2"))
+    joints = {j.name: j.members for j in view.joints.values()}
+    assert joints == {"wp1@1 & wp2@3": (("1", "wp1"), ("3", "wp2")), "wp2@2": (("2", "wp2"),)}
+    outputs = {"1": still(0.5, 0.5), "2": still(9.0, 9.0), "3": still(6.0, 0.5)}
+    traj = view.trajectories(outputs)
+    assert traj["wp1@1 & wp2@3"].shape == (6, 4)
+    joint = view.regions(REGIONS)["wp1@1 & wp2@3"]
+    # agent 1 inside wp1 (depth 0.5), agent 3 one metre right of wp2: the joint distance is -1
+    assert joint.signed_distance(traj["wp1@1 & wp2@3"][:1])[0] == pytest.approx(-1.0)
+    crit = critical(view.formula, traj, view.regions(REGIONS))
+    assert crit.value == pytest.approx(-1.0) and crit.prop == "wp1@1 & wp2@3"
+    constraints = view.constraints(crit.leaf, REGIONS, 0.5, "group/1/")
+    assert set(constraints) == {"1", "3"}
+    assert constraints["3"].kind == "reach" and constraints["3"].polytope is REGIONS["wp2"]
+    assert "with agents 1, 3" in constraints["1"].label
+
+
+def test_joint_robustness_agrees_in_sign_with_the_original():
+    formula = spec("F[0,5] (wp1@1 & wp2@2)")
+    view = group_view(formula)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        outputs = {a: rng.uniform(-1, 6, size=(6, 2)) for a in AGENTS}
+        original = robustness(formula, outputs, REGIONS)
+        joint = robustness(view.formula, view.trajectories(outputs), view.regions(REGIONS))
+        assert (original >= 0) == (joint >= 0)
+
+
+@pytest.mark.parametrize("text", [
+    "F[0,4] G[0,1] (wp1 & wp2)",
+    "(!wp1 & !wp2) U[0,4] G[0,1] (wp1 & wp2)",
+    "F[0,3] (wp1 & F[1,2] wp2)",
+    "F[0,4] wp1 & F[0,4] wp2",
+])
+def test_rewrite_names_distinct_agents_and_implies_the_original(text):
+    formula = spec(text, agents=None if "@" not in text else AGENTS)
+    template = classify_group(formula)
+    rng = np.random.default_rng(7)
+    for _, assignment in list(ranked_assignments(template, AGENTS, {a: still(2, 2) for a in AGENTS},
+                                                 {}, REGIONS))[:4]:
+        typed = rewrite(template, assignment, AGENTS)
+        assert all(len(set(a)) == len(a) for a in assignment)
+        view = group_view(typed)
+        for _ in range(30):
+            outputs = {a: rng.uniform(-1, 6, size=(6, 2)) for a in AGENTS}
+            if robustness(view.formula, view.trajectories(outputs), view.regions(REGIONS)) > 0:
+                assert robustness(formula, outputs, REGIONS) >= 0, to_text(typed)
+
+
+def test_reach_avoid_keeps_every_agent_out_before_the_meeting():
+    template = classify_group(spec("(!wp1 & !wp2) U[0,4] G[0,1] (wp1 & wp2)", agents=None))
+    typed = to_text(rewrite(template, (("1", "2"),), AGENTS))
+    assert typed.count("!wp1@") == 3 and typed.count("!wp2@") == 3
+    assert "G[0,1] (wp1@1 & wp2@2)" in typed
+
+
+def test_cost_matrix_prefers_the_agent_already_there():
+    template = classify_group(spec("F[0,4] G[0,1] (wp1 & wp2)", agents=None))
+    outputs = {"1": still(4.5, 0.5), "2": still(0.5, 0.5), "3": still(9.0, 9.0)}
+    cost = cost_matrix(instances(template)[0], AGENTS, outputs, {}, REGIONS)
+    assert cost.shape == (2, 3)
+    assert cost[0, 1] < cost[0, 0] < cost[0, 2] and cost[1, 0] < cost[1, 1] < cost[1, 2]
+    best = next(ranked_assignments(template, AGENTS, outputs, {}, REGIONS))
+    assert best[1] == (("2", "1"),)
+
+
+def test_sequencing_prices_each_proposition_in_its_accumulated_window():
+    template = classify_group(spec("F[0,1] (wp1 & F[2,3] wp2)", agents=None))
+    seq = instances(template)[0]
+    late = np.vstack([still(9, 9, 4), still(4.5, 0.5, 2)])  # in wp2 only at steps 4, 5: inside [2, 4]
+    early = np.vstack([still(4.5, 0.5, 2), still(9, 9, 4)])  # in wp2 at steps 0, 1: outside [2, 4]
+    cost = cost_matrix(seq, ("1", "2"), {"1": late, "2": early}, {}, REGIONS)
+    assert cost[1, 0] < 0 < cost[1, 1]

@@ -1,0 +1,83 @@
+"""Hub, env and router in one Linux network namespace, the agents in another, joined by a veth pair."""
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from spec.scenario import default_scenario_path, load_scenario
+
+pytestmark = pytest.mark.slow
+SCENARIO = load_scenario(default_scenario_path())
+SUFFIX = str(os.getpid() % 100000)
+NS_A, NS_B = f"mtlA{SUFFIX}", f"mtlB{SUFFIX}"
+VETH_A, VETH_B = f"mva{SUFFIX}", f"mvb{SUFFIX}"
+ADDR_A, ADDR_B = "10.231.7.1", "10.231.7.2"
+
+
+def _ip(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["ip", *args], capture_output=True, text=True)
+
+
+@pytest.fixture
+def namespaces():
+    if shutil.which("ip") is None:
+        pytest.skip("network-namespace test skipped: the `ip` tool (iproute2) is not installed")
+    made = _ip("netns", "add", NS_A)
+    if made.returncode != 0:
+        pytest.skip(f"network-namespace test skipped: cannot create a namespace ({made.stderr.strip()})")
+    try:
+        steps = [
+            ("netns", "add", NS_B),
+            ("link", "add", VETH_A, "type", "veth", "peer", "name", VETH_B),
+            ("link", "set", VETH_A, "netns", NS_A),
+            ("link", "set", VETH_B, "netns", NS_B),
+            ("-n", NS_A, "addr", "add", f"{ADDR_A}/24", "dev", VETH_A),
+            ("-n", NS_B, "addr", "add", f"{ADDR_B}/24", "dev", VETH_B),
+            ("-n", NS_A, "link", "set", VETH_A, "up"),
+            ("-n", NS_B, "link", "set", VETH_B, "up"),
+            ("-n", NS_A, "link", "set", "lo", "up"),
+            ("-n", NS_B, "link", "set", "lo", "up"),
+        ]
+        for step in steps:
+            done = _ip(*step)
+            if done.returncode != 0:
+                pytest.skip(f"network-namespace test skipped: `ip {' '.join(step)}` failed ({done.stderr.strip()})")
+        yield
+    finally:
+        _ip("netns", "del", NS_A)
+        _ip("netns", "del", NS_B)
+
+
+def _start(ns: str, *argv: str) -> subprocess.Popen:
+    cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "deploy.cli", *argv]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def test_agents_in_another_namespace_over_a_veth_pair(namespaces):
+    endpoint = f"tcp/{ADDR_A}:7447"
+    client = ["--run", "netns", "--mode", "client", "--connect", endpoint, "--no-multicast-scouting"]
+    scenario = str(default_scenario_path())
+    router = _start(NS_A, "router", "--listen", endpoint, "--no-multicast-scouting")
+    procs = []
+    try:
+        procs.append(_start(NS_A, "hub", scenario, *client))
+        procs += [_start(NS_B, "agent", scenario, "--id", a, *client) for a in SCENARIO.agent_ids]
+        env = _start(NS_A, "env", scenario, *client)
+        procs.append(env)
+        out, _ = env.communicate(timeout=240)
+        assert env.returncode == 0, out
+        assert f"env: {SCENARIO.horizon} steps, 0 missing controls, 0 malformed" in out
+        for proc in procs[:-1]:
+            text, _ = proc.communicate(timeout=30)
+            assert proc.returncode == 0, text
+    finally:
+        for proc in [*procs, router]:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
