@@ -20,7 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
-from spec.errors import MtlplanError, UnknownNameError
+from spec.errors import MtlplanError, ScenarioError, UnknownNameError
 
 #: the native back end; every other solver name is a PuLP solver name
 HIGHS = "highs"
@@ -133,9 +133,8 @@ def check_solver(name: str) -> None:
         raise UnknownNameError("solver", name, [HIGHS, *known], "PlannerOptions.solver")
     available = pulp.listSolvers(onlyAvailable=True)
     if name not in available:
-        raise MtlplanError(
-            f"solver {name!r} is not installed on this machine; available: {', '.join([HIGHS, *available])}"
-        )
+        raise ScenarioError("planner options", "solver",
+                            f"{name!r} is not installed on this machine; available: {', '.join([HIGHS, *available])}")
 
 
 def new_model(settings: SolverSettings) -> LinearModel:
@@ -348,7 +347,7 @@ class PulpModel:
         bound = lambda v: None if math.isinf(v) else v
         problem = pulp.LpProblem("mtlplan", pulp.LpMinimize)
         xs = [
-            pulp.LpVariable(f"x{j}", bound(lo), bound(hi), pulp.LpInteger if integer else pulp.LpContinuous)
+            problem.add_variable(f"x{j}", bound(lo), bound(hi), pulp.LpInteger if integer else pulp.LpContinuous)
             for j, (lo, hi, integer) in enumerate(zip(self._col_lo, self._col_hi, self._integer))
         ]
         problem += pulp.lpSum(c * xs[j] for j, c in enumerate(self._cost) if c != 0.0)

@@ -18,6 +18,10 @@ def describe_state(state: np.ndarray) -> str:
     return f"({', '.join(values)})"
 
 
+def _origin(start_step: int, dt: float) -> str:
+    return "the start state" if start_step == 0 else f"the state reached at {start_step * dt:g} s"
+
+
 def describe_conflict(conflict: Sequence[Requirement]) -> str:
     """``"'be in goal at 3.0 s' and 'stay out of unsafe at 2.5 s'"``."""
     labels = [f"'{r.label}'" for r in conflict]
@@ -26,17 +30,21 @@ def describe_conflict(conflict: Sequence[Requirement]) -> str:
 
 def explain_conflict(conflict: Sequence[Requirement], start: np.ndarray, start_step: int, dt: float) -> str:
     """One irreducible conflict: what cannot hold together, from where."""
-    origin = "the start state" if start_step == 0 else f"the state reached at {start_step * dt:g} s"
+    origin = _origin(start_step, dt)
     what = "cannot hold" if len(conflict) == 1 else "cannot all hold"
     return (f"{describe_conflict(conflict)} {what} from {origin} ({describe_state(start)}) "
             "within the robot's input and speed limits")
 
 
+def explain_unreachable(start: np.ndarray, start_step: int, dt: float) -> str:
+    """Not even the dynamics hold: the robot cannot stay within its limits and the workspace."""
+    return (f"infeasible: no trajectory from {_origin(start_step, dt)} ({describe_state(start)}) "
+            "stays within the robot's limits and the workspace")
+
+
 def explain_exhausted(conflicts: Sequence[Sequence[Requirement]], start: np.ndarray, start_step: int, dt: float,
                       shown: int = 4) -> str:
-    """The search tried every way to meet the spec; list the (smallest) conflicts it met."""
-    if not conflicts:
-        return "no trajectory can satisfy the specification: it asks for something impossible at every choice"
+    """The search tried every way to meet the spec; list the (smallest) conflicts it met (at least two)."""
     ordered = sorted({tuple(c) for c in conflicts}, key=lambda c: (len(c), [r.step for r in c]))
     lines = [explain_conflict(c, start, start_step, dt) for c in ordered[:shown]]
     more = len(ordered) - shown

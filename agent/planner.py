@@ -23,7 +23,7 @@ from agent.program import TrajectoryProgram, check_start_and_weights
 from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach
 from agent.search import Counters, LazySearch, Outcome, Problem, guard_requirement, hub_requirement, spec_requirement
 from spec.dynamics import Dynamics
-from spec.errors import MtlplanError, ScenarioError, UnknownNameError
+from spec.errors import ScenarioError, UnknownNameError, WireError
 from spec.geometry import Polytope
 from spec.scenario import Scenario
 from spec.mtl.ast import Formula, Prop
@@ -120,8 +120,9 @@ class AgentPlanner:
         if not (rho >= 0 and math.isfinite(rho)):
             raise ScenarioError(f"agent {agent_id}", "rho", f"must be a finite number >= 0, got {rho!r}")
         if options.nonholonomic_guard is not None and dynamics.nx != 2 * dynamics.ny:
-            raise MtlplanError(f"agent {agent_id}: the non-holonomic guard needs a [position, velocity] state; "
-                               f"this model has {dynamics.nx} states for {dynamics.ny} outputs")
+            raise ScenarioError(f"agent {agent_id}", "nonholonomic_guard",
+                                f"needs a [position, velocity] state; this model has {dynamics.nx} states "
+                                f"for {dynamics.ny} outputs")
         self.agent_id = str(agent_id)
         self.options = options
         lazy = options.encoding == "lazy"
@@ -142,34 +143,55 @@ class AgentPlanner:
             if c.kind not in ("reach", "avoid"):
                 raise UnknownNameError("constraint kind", str(c.kind), ("reach", "avoid"), f"hub constraint {c.tag!r}")
             if not 0 <= int(c.step) <= self._problem.horizon:
-                raise MtlplanError(f"hub constraint {c.label!r}: step {c.step} is outside 0..{self._problem.horizon}")
+                raise WireError(f"hub constraint {c.label!r}: step {c.step} is outside 0..{self._problem.horizon}")
             if c.polytope.dim != self._problem.dynamics.ny:
-                raise MtlplanError(f"hub constraint {c.label!r}: a {c.polytope.dim}-D set for "
+                raise WireError(f"hub constraint {c.label!r}: a {c.polytope.dim}-D set for "
                                    f"{self._problem.dynamics.ny} outputs")
             self._hub.append((c, self._hub_count))
             self._hub_count += 1
             if self._search is not None and self._enforceable(int(c.step)):
-                self._search.add(hub_requirement(self._problem, c, self._hub[-1][1]))
+                self._search.pending.append(hub_requirement(self._problem, c, self._hub[-1][1]))
 
     def drop_constraints(self, tag_prefix: str) -> None:
-        """Forget every hub constraint whose tag starts with ``tag_prefix``."""
+        """Forget every hub constraint whose tag starts with ``tag_prefix``.
+
+        Exact mode keeps the constraints found so far (its MILP re-chooses every
+        face); fast mode starts its search afresh (keeping NF), since the faces
+        it committed to may only have suited the dropped constraints.
+        """
         dropped = {index for c, index in self._hub if c.tag.startswith(tag_prefix)}
+        if not dropped:
+            return
         self._hub = [(c, index) for c, index in self._hub if index not in dropped]
-        if self._search is not None:
-            for e in [e for e in self._search.entries if e.req.source == HUB and e.req.key[2] in dropped]:
-                self._search.remove(e.req.key)
+        search = self._search
+        if search is None:
+            return
+        search.pending = [r for r in search.pending if r.key[2] not in dropped]
+        if self.options.mode == "fast":
+            self._search = LazySearch(self._problem, self.options.mode)
+            self._search.nf = search.nf
+            self._search.pending = self._hub_requirements()
+            return
+        for e in [e for e in search.entries if e.req.source == HUB and e.req.key[2] in dropped]:
+            search.remove(e.req.key)
 
     def update_regions(self, regions: Mapping[str, Polytope]) -> None:
-        """New region sets (moved, added, removed): constraints are rebuilt, NF forgotten."""
+        """New region sets (moved, added, removed); NF is forgotten (it was about the old sets).
+
+        Exact mode keeps its constraints on the new sets (the warm start of the
+        next MILP); fast mode starts afresh, since the faces it committed to
+        belonged to the old geometry.
+        """
         self._problem.regions = dict(regions)
         search = self._search
         if search is None:
             return
+        if self.options.mode == "fast":
+            self._search = None
+            return
         for e in search.entries:
             if isinstance(e.req.key, Leaf):
-                new = spec_requirement(self._problem, e.req.key)
-                e.face = e.face if (e.face is not None and new.faces == e.req.faces) else None
-                e.req = new
+                e.req = spec_requirement(self._problem, e.req.key)
         search.nf.clear()
         search.conflicts.clear()
         search.rebuild()
@@ -183,16 +205,17 @@ class AgentPlanner:
         executed = np.asarray(executed_states, float)
         p = self._problem
         if not (isinstance(step, (int, np.integer)) and 0 <= step <= p.horizon):
-            raise MtlplanError(f"agent {self.agent_id}: cannot recede to step {step!r} (horizon {p.horizon})")
-        if executed.shape != (step + 1, p.dynamics.nx):
-            raise MtlplanError(f"agent {self.agent_id}: executed states must have shape ({step + 1}, "
-                               f"{p.dynamics.nx}), got {executed.shape}")
+            raise ScenarioError(f"agent {self.agent_id}", "recede", f"step {step!r} is outside 0..{p.horizon}")
+        if executed.shape != (step + 1, p.dynamics.nx) or not np.all(np.isfinite(executed)):
+            raise ScenarioError(f"agent {self.agent_id}", "recede",
+                                f"executed states must be finite with shape ({step + 1}, {p.dynamics.nx}), "
+                                f"got {executed.shape}")
         p.frozen = (int(step), executed, self._last_inputs[:step].copy())
         search = self._search
         if search is None:
             return
-        keep = [e for e in search.entries if e.req.step > step]
-        search.entries = keep
+        search.entries = [e for e in search.entries if e.req.step > step]
+        search.pending = [r for r in search.pending if r.step > step]
         search.nf.clear()
         search.conflicts.clear()
         search.rebuild()
@@ -222,8 +245,7 @@ class AgentPlanner:
             return self._plan_full(t0, deadline)
         if self._search is None:
             self._search = LazySearch(self._problem, self.options.mode)
-            for req in self._hub_requirements():
-                self._search.add(req)
+            self._search.pending = self._hub_requirements()
         search = self._search
         search.counters = Counters()
         outcome = search.run(deadline)
@@ -251,12 +273,12 @@ class AgentPlanner:
         counters = Counters(iterations=1, milp_solves=1 if sol.integer else 0,
                             lp_solves=0 if sol.integer else 1, solver_s=sol.seconds)
         if sol.status == "infeasible":
-            outcome = Outcome("infeasible", None, -math.inf,
+            outcome = Outcome("infeasible", None,
                               "infeasible: no trajectory satisfies the specification (the full MILP encoding is infeasible)")
         elif sol.status == "timeout":
-            outcome = Outcome("timeout", sol.x, -math.inf, "the time budget ran out before the full MILP was solved")
+            outcome = Outcome("timeout", sol.x, "the time budget ran out before the full MILP was solved")
         else:
-            outcome = Outcome("feasible", sol.x, math.nan)
+            outcome = Outcome("feasible", sol.x)
         return self._result(outcome, program, counters, model.num_integer, labels, t0, None)
 
     def _result(self, outcome: Outcome, program: TrajectoryProgram, counters: Counters, binaries: int,

@@ -18,7 +18,7 @@ import numpy as np
 
 from agent.backend import LinearModel, Rows
 from spec.dynamics import Dynamics
-from spec.errors import MtlplanError
+from spec.errors import ScenarioError
 from spec.geometry import Polytope
 
 
@@ -85,10 +85,12 @@ def check_start_and_weights(dynamics: Dynamics, start: np.ndarray, cost_weights:
     """The start state (nx finite numbers) and cost weights (nu finite numbers >= 0), or a clear error."""
     weights = np.asarray(cost_weights, float).reshape(-1)
     if weights.shape != (dynamics.nu,) or np.any(weights < 0) or not np.all(np.isfinite(weights)):
-        raise MtlplanError(f"cost weights must be {dynamics.nu} finite non-negative numbers, got {cost_weights!r}")
+        raise ScenarioError("planner", "cost_weights", f"must be {dynamics.nu} finite non-negative numbers, "
+                                                       f"got {np.asarray(cost_weights).tolist()!r}")
     start = np.asarray(start, float).reshape(-1)
     if start.shape != (dynamics.nx,) or not np.all(np.isfinite(start)):
-        raise MtlplanError(f"the start state must be {dynamics.nx} finite numbers, got {start!r}")
+        raise ScenarioError("planner", "start", f"the start state must be {dynamics.nx} finite numbers, "
+                                                f"got {start.tolist()!r}")
     return start, weights
 
 
@@ -148,11 +150,6 @@ class TrajectoryProgram:
         inputs cost nothing more, and the reachable boxes restart from ``x_step``.
         """
         d = self.dynamics
-        executed = np.asarray(executed, float)
-        if executed.shape != (step + 1, d.nx) or not np.all(np.isfinite(executed)):
-            raise MtlplanError(f"executed states must be finite with shape ({step + 1}, {d.nx}), got {executed.shape}")
-        if not 0 <= step <= self.horizon:
-            raise MtlplanError(f"cannot recede to step {step}: the horizon is {self.horizon} steps")
         past = self.x_cols[: step + 1].reshape(-1)
         self.model.set_col_bounds(past, executed.reshape(-1), executed.reshape(-1))
         free = np.concatenate([self.dynamics_rows[: step * d.nx], self.workspace_rows[:step].reshape(-1)])

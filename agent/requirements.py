@@ -24,7 +24,7 @@ import numpy as np
 
 from agent.backend import Rows
 from agent.program import TrajectoryProgram
-from spec.errors import MtlplanError
+from spec.errors import GeometryError
 
 REACH, AVOID = "reach", "avoid"
 SPEC, HUB, GUARD = "spec", "hub", "guard"
@@ -71,7 +71,7 @@ def big_m(program: TrajectoryProgram, req: Requirement) -> np.ndarray:
     low, _ = program.range_on(req.step, req.selector, req.normals)
     m = np.maximum(req.offsets - low, 0.0)
     if not np.all(np.isfinite(m)):
-        raise MtlplanError(
+        raise GeometryError(
             f"cannot encode '{req.label}': the state at step {req.step} is unbounded in that direction; "
             "give the dynamics finite state bounds or a workspace"
         )
@@ -109,12 +109,15 @@ def add_avoid_binaries(program: TrajectoryProgram, req: Requirement, indicator: 
                        elastic: int | None = None) -> np.ndarray:
     """Face binaries ``w``: ``n_i S x_k - M_i w_i (+ e) >= c_i - M_i``, ``sum w >= 1`` (or ``>= g``).
 
-    Faces that no reachable state can use get ``w_i = 0``. Returns the columns of ``w``.
+    Faces that no reachable state can use get ``w_i = 0`` (unless elastic: the stretch may need them).
+    Returns the columns of ``w``.
     """
     model = program.model
     m = big_m(program, req)
-    usable = np.zeros(req.faces)
-    usable[possible_faces(program, req)] = 1.0
+    usable = np.ones(req.faces)
+    if elastic is None:
+        usable[:] = 0.0
+        usable[possible_faces(program, req)] = 1.0
     w = model.add_columns(np.zeros(req.faces), usable, np.zeros(req.faces), integer=True)
     rows = program.rows_on(req.step, req.selector, req.normals, req.offsets - m, np.full(req.faces, math.inf))
     extra_cols = [w]
@@ -137,7 +140,7 @@ def add_soft_reach(program: TrajectoryProgram, req: Requirement, indicator: int)
     _, high = program.range_on(req.step, req.selector, req.normals)
     m = np.maximum(high - req.offsets, 0.0)
     if not np.all(np.isfinite(m)):
-        raise MtlplanError(
+        raise GeometryError(
             f"cannot encode '{req.label}' under a disjunction: the state at step {req.step} is unbounded; "
             "give the dynamics finite state bounds or a workspace"
         )

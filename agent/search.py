@@ -26,23 +26,24 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Generator, Hashable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Generator, Hashable, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from agent.backend import LinearModel, Solution, SolverSettings, new_model
+from agent.backend import Solution, SolverSettings, new_model
 from agent.critical import CriticalPath, critical_path
-from agent.explain import explain_conflict, explain_exhausted
+from agent.explain import explain_conflict, explain_exhausted, explain_unreachable
 from agent.program import TrajectoryProgram
 from agent.requirements import (
     AVOID, GUARD, HUB, REACH, SPEC, Requirement, add_avoid_binaries, add_elastic_reach, add_face, add_reach,
     change_face, possible_faces, seconds,
 )
 from spec.dynamics import Dynamics
+from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.mtl.ast import Formula, Prop
-from spec.semantics import Leaf, robustness, step_gaps, trajectory_leaves
+from spec.semantics import Leaf, step_gaps, trajectory_leaves
 
 #: robustness counts as reached within this (LP/MIP feasibility tolerances are 1e-7 / 1e-6)
 ROBUSTNESS_TOL = 1e-5
@@ -71,7 +72,6 @@ class Outcome:
 
     status: str
     x: np.ndarray | None
-    robustness: float
     explanation: str | None = None
 
 
@@ -161,6 +161,8 @@ class LazySearch:
         self.counters = counters or Counters()
         self.branch_depth = branch_depth
         self.entries: list[Entry] = []
+        #: constraints to enforce at the next run (the hub's), before the loop starts
+        self.pending: list[Requirement] = []
         self.nf: list[frozenset[Hashable]] = []
         self.conflicts: list[tuple[Requirement, ...]] = []
         self.program = self._new_program()
@@ -168,12 +170,14 @@ class LazySearch:
         self.best: Outcome | None = None
         self.best_value = -math.inf
         self._settled = False  # fast: faces at a local optimum since the last change
+        self._dead_end: Leaf | None = None  # the leaf of the last valuation (named if nothing else explains)
+        self._margin_sets: tuple[Mapping[str, Polytope], dict[str, Polytope], dict[str, Polytope]] | None = None
 
     # ------------------------------------------------------------------ model
-    def _new_program(self, model: LinearModel | None = None) -> TrajectoryProgram:
+    def _new_program(self) -> TrajectoryProgram:
         p = self.problem
-        program = TrajectoryProgram(model or new_model(p.settings), p.dynamics, p.start, p.horizon,
-                                    p.cost_weights, p.workspace)
+        program = TrajectoryProgram(new_model(p.settings), p.dynamics, p.start, p.horizon, p.cost_weights,
+                                    p.workspace)
         if p.frozen is not None:
             program.freeze(*p.frozen)
         return program
@@ -215,8 +219,10 @@ class LazySearch:
             self.add(e.req, e.face)
 
     def remove(self, key: Hashable) -> None:
-        index = next(i for i, e in enumerate(self.entries) if e.req.key == key)
-        self._replay(self._rewind(index)[1:])
+        """Take one enforced constraint out (the later ones are re-added behind it)."""
+        index = next((i for i, e in enumerate(self.entries) if e.req.key == key), None)
+        if index is not None:
+            self._replay(self._rewind(index)[1:])
 
     def set_faces(self, faces: Mapping[Hashable, int | None]) -> None:
         """Re-encode the avoid entries named in ``faces`` (None = binaries), keeping the order.
@@ -298,6 +304,21 @@ class LazySearch:
         return start or None
 
     # ------------------------------------------------------------------ evaluation
+    def margin_sets(self) -> tuple[dict[str, Polytope], dict[str, Polytope]]:
+        """The regions shrunk by rho (to be in) and bloated by rho (to stay out of); a region too
+        small to shrink is left out (nothing can be inside it with the margin)."""
+        regions = self.problem.regions
+        if self._margin_sets is None or self._margin_sets[0] is not regions:
+            rho = self.problem.rho
+            shrunk = {}
+            for name, region in regions.items():
+                try:
+                    shrunk[name] = region.shrink(rho)
+                except GeometryError:
+                    continue
+            self._margin_sets = (regions, shrunk, {name: r.bloat(rho) for name, r in regions.items()})
+        return self._margin_sets[1], self._margin_sets[2]
+
     def evaluate(self, x: np.ndarray) -> "Evaluation":
         """The trajectory of ``x`` against the local spec (signed distances computed once)."""
         return Evaluation(self, self.program.outputs(x))
@@ -319,10 +340,11 @@ class LazySearch:
         if p.guard is None:
             return []
         states = self.program.states(x)
+        held = self.keys
         out = []
         for k in range(max(1, self.first_free_step), p.horizon + 1):
             req = guard_requirement(p, k)
-            if req.margins(states).min() > 1e-6 and req.key not in self.keys:
+            if req.margins(states).min() > 1e-6 and req.key not in held:
                 out.append(req)
         return out
 
@@ -340,6 +362,13 @@ class LazySearch:
         """:meth:`run` one iteration at a time: yields the LP optimum (a bound) before each new constraint."""
         sol = self._coast() if not self.entries else None
         if sol is None:
+            sol = self.solve(deadline)
+        while self.pending and sol.status == "optimal":  # hub constraints (fast: faces chosen by LP)
+            sol = self._add_batch([self.pending.pop(0)], sol.x, deadline)
+        if self.pending:  # one made the model infeasible: hold the rest as they come, the loop repairs
+            for req in self.pending:
+                self.add(req, None if self.mode == "exact" or req.kind == REACH else 0)
+            self.pending = []
             sol = self.solve(deadline)
         while True:
             if sol.status == "timeout" or (deadline is not None and time.monotonic() >= deadline):
@@ -361,7 +390,7 @@ class LazySearch:
                     if self.mode == "fast" and not self._settled and self._improve_faces(deadline):
                         sol = self.solution
                         continue
-                    return Outcome("feasible", x, value + self.problem.rho)
+                    return Outcome("feasible", x)
                 sol = self._add_batch(guards, x, deadline)
                 continue
             step = self._critical(ev)
@@ -382,13 +411,13 @@ class LazySearch:
     def _remember(self, x: np.ndarray, value: float) -> None:
         """Keep the iterate closest to meeting the spec (latest among equals)."""
         if self.best is None or value >= self.best_value:
-            self.best, self.best_value = Outcome("timeout", x, value + self.problem.rho), value
+            self.best, self.best_value = Outcome("timeout", x), value
 
     def _timeout(self, sol: Solution) -> Outcome:
         if sol.x is not None:
             self._remember(sol.x, self.evaluate(sol.x).value())
         best = self.best
-        return Outcome("timeout", None if best is None else best.x, -math.inf if best is None else best.robustness,
+        return Outcome("timeout", None if best is None else best.x,
                        "the time budget ran out before the plan met its specification")
 
     def _critical(self, ev: "Evaluation") -> tuple[list[Requirement], list[list[Requirement]]] | None:
@@ -400,6 +429,7 @@ class LazySearch:
         p = self.problem
         blocked = self.blocked()
         path = ev.valuation(blocked)
+        self._dead_end = path.leaf
         if path.value == -math.inf or path.leaf is None:
             return None
         active = self.keys
@@ -425,7 +455,7 @@ class LazySearch:
                 while k in same:
                     steps.add(k)
                     k += direction
-        elif not leaf.negated:
+        else:
             steps |= same
         batch = [spec_requirement(p, Leaf(k, leaf.prop, leaf.negated, leaf.agent)) for k in sorted(steps)]
         alternatives: list[list[Requirement]] = []
@@ -455,17 +485,17 @@ class LazySearch:
     def _add_run(self, run: list[Requirement], x: np.ndarray, deadline: float | None) -> Solution:
         """Fast: hold a run of consecutive avoid steps outside one polytope, on one face.
 
-        The face is the cheapest by LP among the usable ones, except the faces
-        of free samples right before and after the run: holding the whole run
-        on those means waiting or rushing, which only defers the crossing (they
-        are tried if nothing else works). :meth:`_improve_faces` later moves
+        The face is the cheapest by LP among the usable ones, except (for the
+        spec's runs) the faces of free samples right before and after the run:
+        holding the whole run on those means waiting or rushing, which only
+        defers the crossing (they are tried if nothing else works). :meth:`_improve_faces` later moves
         the run's ends to their neighbours' faces where that is cheaper.
         """
         states = self.program.states(x)
         held = {e.req.step for e in self.entries if _same_set(e.req, run[0])}
         deferring = set()
         for k in (run[0].step - 1, run[-1].step + 1):
-            if self.first_free_step <= k <= self.problem.horizon and k not in held:
+            if run[0].source == SPEC and self.first_free_step <= k <= self.problem.horizon and k not in held:
                 deferring.add(_face_at(run[0], states, k))
         usable = set.intersection(*(set(possible_faces(self.program, r)) for r in run))
         best: tuple[int, Solution] | None = None
@@ -619,6 +649,8 @@ class LazySearch:
         conflict = self.iis(deadline, among)
         if conflict is None:
             return self._timeout(self.solution)
+        if not conflict:  # nothing to blame but the dynamics, the bounds and the start
+            return self._verdict([], dynamics=True)
         self.nf.append(frozenset(r.key for r in conflict))
         self.conflicts.append(tuple(conflict))
         removable = [r for r in conflict if r.source == SPEC]
@@ -637,16 +669,23 @@ class LazySearch:
         self.remove(spec_entries[-1].req.key)
         return None
 
-    def _verdict(self, conflicts: Sequence[Sequence[Requirement]]) -> Outcome:
+    def _verdict(self, conflicts: Sequence[Sequence[Requirement]], dynamics: bool = False) -> Outcome:
+        """The final "infeasible", explained by the conflicts found (or what is left to blame)."""
         p = self.problem
-        first = self.first_free_step
-        start_step = max(first - 1, 0)
         start = p.start if p.frozen is None else p.frozen[1][-1]
-        if len(conflicts) == 1:
-            text = "infeasible: " + explain_conflict(conflicts[0], start, start_step, p.dynamics.dt)
+        dt = p.dynamics.dt
+        if dynamics:
+            text = explain_unreachable(start, self.anchor, dt)
+        elif len(conflicts) == 1:
+            text = "infeasible: " + explain_conflict(conflicts[0], start, self.anchor, dt)
+        elif conflicts:
+            text = explain_exhausted(conflicts, start, self.anchor, dt)
+        elif self._dead_end is not None and self._dead_end.prop not in p.regions:
+            text = (f"infeasible: the specification needs region '{self._dead_end.prop}' "
+                    f"('{spec_requirement(p, self._dead_end).label}'), which does not exist")
         else:
-            text = explain_exhausted(conflicts, start, start_step, p.dynamics.dt)
-        return Outcome("infeasible", None, -math.inf, text)
+            text = "infeasible: the specification cannot hold on any trajectory (it is false by itself)"
+        return Outcome("infeasible", None, text)
 
     def iis(self, deadline: float | None, among: Sequence[Requirement] | None = None) -> list[Requirement] | None:
         """GetIIS (Alg. 8) over the enforced constraints (or a subset known infeasible):
@@ -747,38 +786,41 @@ class LazySearch:
         return outcome
 
 class Evaluation:
-    """One trajectory's leaf values ``±Dist - rho`` (signed distances computed once per region).
+    """One trajectory against the spec on the margin sets: ``Dist(y_k, O(p) shrunk by rho)`` for
+    ``p``, ``-Dist(y_k, O(p) bloated by rho)`` for ``!p`` (the sets the constraints use, so a
+    value >= 0 is exactly what the rows guarantee); signed distances computed once per region.
 
     In receding horizon the executed steps are decided: a leaf there counts
-    ``+inf`` if it held (without margin) and ``-inf`` if not.
+    ``+inf`` if it held on the original set and ``-inf`` if not.
     """
 
     def __init__(self, search: LazySearch, outputs: np.ndarray) -> None:
-        p = search.problem
+        shrunk, bloated = search.margin_sets()
         self.search = search
-        self.formula = p.formula
-        self.rho = p.rho
-        self.outputs = outputs
-        self.n, self._base, _ = trajectory_leaves(outputs, p.regions, p.rho)
+        self.formula = search.problem.formula
+        self.n, self._inside, _ = trajectory_leaves(outputs, shrunk)
+        _, self._outside, _ = trajectory_leaves(outputs, bloated)
         self._decided = search.first_free_step
+        if self._decided:
+            _, self._held, _ = trajectory_leaves(outputs[: self._decided], search.problem.regions)
         self._cache: dict[tuple[str, str | None, bool], np.ndarray] = {}
 
     def leaf(self, name: str, agent: str | None, negated: bool) -> np.ndarray:
         key = (name, agent, negated)
         if key not in self._cache:
-            values, _ = self._base(Prop(name, agent), negated)
-            values = values.copy()
-            d = self._decided
-            values[:d] = np.where(values[:d] + self.rho >= 0, math.inf, -math.inf)
+            prop = Prop(name, agent)
+            values = (self._outside if negated else self._inside)(prop, negated)[0].copy()
+            if self._decided:
+                held = self._held(prop, negated)[0]
+                values[: self._decided] = np.where(held >= 0, math.inf, -math.inf)
             self._cache[key] = values
         return self._cache[key]
 
     def path(self) -> CriticalPath:
-        """Root ``[[phi]](0) - rho`` and its critical path."""
+        """Root value (``>= 0``: the spec holds with margin rho) and its critical path."""
         return critical_path(self.formula, self.n, lambda prop, neg: self.leaf(prop.name, prop.agent, neg))
 
     def value(self) -> float:
-        """``[[phi]](0) - rho`` (``>= 0``: the spec holds with margin rho)."""
         return math.inf if self.formula is None else self.path().value
 
     def valuation(self, blocked: set[Leaf]) -> CriticalPath:

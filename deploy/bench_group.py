@@ -45,14 +45,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--solver", default=PlannerOptions().solver, help="MILP solver (default highs)")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``group`` to ``mtlplan bench``'s sub-commands."""
-    parser = subparsers.add_parser("group", help="group planning: decentralised vs centralised, and scaling",
-                                   description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(parser)
-    parser.set_defaults(func=run)
-
-
 def _decentralised(scenario: Scenario, repeats: int, options: GroupOptions) -> tuple[float, int, bool, str]:
     times, result = [], None
     for _ in range(repeats):

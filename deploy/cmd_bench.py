@@ -12,6 +12,7 @@ import importlib
 BENCHES = (
     "single",
     "runtime",
+    "group",
 )
 
 

@@ -34,7 +34,6 @@ from spec.geometry import Polytope
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario, apply_event
 from spec.semantics import robustness
-from deploy.record import json_number, plan_record
 from spec.wire import decode, encode
 
 
@@ -134,30 +133,6 @@ class GroupRun:
             assignments_tried=hub.assignments_tried, wall_s=time.perf_counter() - started,
             events=list(hub.events), step_s=list(step_s),
         )
-
-
-def group_record(result: GroupResult) -> dict[str, Any]:
-    """The run record of the planner issue (every agent's trajectory) extended with the group's verdict::
-
-        "group": {"spec", "robustness", "assignment": {prop: agent}, "rounds", "assignments_tried",
-                  "status", "explanation", "satisfied", "min_separation", "wall_s"},
-        "events": [{"step", "kind", ...}]   # hub events: assigned, reassigned, assignment_failed, ...
-    """
-    record = plan_record(result.scenario, result.reports, result.regions)
-    record["group"] = {
-        "spec": result.scenario.group_spec,
-        "robustness": json_number(result.group_robustness),
-        "assignment": dict(result.assignment),
-        "rounds": result.rounds,
-        "assignments_tried": result.assignments_tried,
-        "status": result.status,
-        "explanation": result.explanation,
-        "satisfied": result.satisfied,
-        "min_separation": json_number(result.min_separation),
-        "wall_s": result.wall_s,
-    }
-    record["events"] = [dict(e) for e in result.events]
-    return record
 
 
 def plan_group(scenario: Scenario, options: GroupOptions = GroupOptions()) -> GroupResult:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import queue
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from env.world import WorldState, apply_events, initial_world, set_regions, step_world
 from spec.errors import MtlplanError, WireError
@@ -42,7 +42,6 @@ class EnvCounters:
     controls_missed: int = 0
     injects_applied: int = 0
     injects_rejected: int = 0
-    step_wall_s: list[float] = field(default_factory=list)
 
 
 class EnvProcess:
@@ -132,10 +131,7 @@ class EnvProcess:
             if k == self.scenario.horizon:
                 time.sleep(FLUSH_S)  # let the last states leave before the session (and token) goes
                 break
-            started = time.monotonic()
-            wheels = self._collect_controls(k, t0)
-            self.world = step_world(self.world, wheels)
-            self.counters.step_wall_s.append(time.monotonic() - started)
+            self.world = step_world(self.world, self._collect_controls(k, t0))
         return self.counters
 
     def _wait_for_team(self) -> None:

@@ -10,9 +10,9 @@ run and the hub process both feed it :class:`PlanReport` s and send the
   to Type I; if the group robustness is negative, the critical leaf of the
   valuation over joint propositions (Alg. 14) of every violated top-level
   conjunct goes, as "be in my block at step k", to exactly the agents it
-  names; else, for every pair of agents closer than the safety radius, the
-  lower-priority one is told to keep clear; else the cycle is settled
-  (:attr:`HubCore.outcome`).
+  names; and, for every pair of other agents closer than the safety radius,
+  the lower-priority one is told to keep clear; when there is nothing to
+  add, the cycle is settled (:attr:`HubCore.outcome`).
 - :meth:`HubCore.begin_step` -- Alg. 15, once per executed step: new regions,
   re-assignment (a re-assigned team drops its group constraints), re-plan from
   the executed past; then the same loop.
@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -62,7 +62,11 @@ class HubOptions:
     step); ``max_assignments``: Type II assignments to try; ``max_backtracks``:
     group leaves an assignment may block before the next one is tried;
     ``collision_lookahead``: steps after the current one checked for collisions
-    (None: to the horizon); ``deadline_s``: planning time each re-plan may take.
+    (None: to the horizon); ``deadline_s``: planning time each re-plan may take;
+    ``reassign_margin``: a reactive step switches to another Type II assignment
+    only if it costs less than the current one by this share of the current
+    cost's magnitude (hysteresis: plans drift, near-equal costs must not make
+    teams drop their constraints back and forth).
     """
 
     max_rounds: int = 200
@@ -70,6 +74,7 @@ class HubOptions:
     max_backtracks: int = 6
     collision_lookahead: int | None = None
     deadline_s: float | None = None
+    reassign_margin: float = 0.1
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,6 +138,7 @@ class _Assigner:
     current: Assignment | None = None
     tried: int = 0  # taken from the current ranking (bounded by HubOptions.max_assignments)
     total: int = 0  # taken over the whole run (reported)
+    failed: set = field(default_factory=set)  # assignments that failed since the regions last changed
 
 
 class HubCore:
@@ -211,6 +217,8 @@ class HubCore:
             for agent in self.agents:
                 self._pending[agent].append(UpdateRegions(dict(regions)))
             self._drop_all(group=True, collision=True)
+            if self._assigner is not None:
+                self._assigner.failed = set()
             self.events.append({"step": step, "kind": "regions_changed"})
         self._reassign()
         for agent, states in (executed or {}).items():
@@ -378,6 +386,7 @@ class HubCore:
         if self._assigner is None:
             return False
         self.events.append({"step": self.step, "kind": "assignment_failed", "assignment": self.assignment})
+        self._assigner.failed.add(self._assigner.current)
         self._assigner.current = None
         self._drop_all(group=True, collision=False)
         return self._next_assignment()
@@ -399,13 +408,14 @@ class HubCore:
         assigner = self._assigner
         if assigner.ranking is None:
             assigner.ranking = self._ranking()
-        if assigner.tried >= self.options.max_assignments:
-            return False
-        best = next(assigner.ranking, None)
-        if best is None:
-            return False
-        self._use(best[1])
-        return True
+        while assigner.tried < self.options.max_assignments:
+            best = next(assigner.ranking, None)
+            if best is None:
+                return False
+            if best[1] not in assigner.failed:
+                self._use(best[1])
+                return True
+        return False
 
     def _ranking(self) -> Iterator[tuple[float, Assignment]]:
         steps = {a: r.constrained_steps for a, r in self._usable.items()}
@@ -423,20 +433,19 @@ class HubCore:
         self.events.append({"step": self.step, "kind": "assigned", "assignment": self.assignment})
 
     def _reassign(self) -> None:
-        """Alg. 15 steps 13-16: switch to a strictly cheaper assignment on the current plans."""
+        """Alg. 15 steps 13-16: re-rank the assignments on the current plans; switch to a clearly cheaper one."""
         assigner = self._assigner
         if assigner is None or assigner.current is None or len(self._usable) < len(self.agents):
             return
-        ranking = self._ranking()
-        best = next(ranking, None)
+        best = next(self._ranking(), None)
+        assigner.ranking, assigner.tried = None, 0  # a later failure re-ranks on the plans of that time
         steps = {a: r.constrained_steps for a, r in self._usable.items()}
         current = assignment_cost(assigner.template, assigner.current, self.agents, self._outputs(), steps,
                                   self.regions)
-        if best is None or best[1] == assigner.current or not best[0] < current - 1e-9:
+        margin = self.options.reassign_margin * abs(current) + 1e-9
+        if best is None or best[1] == assigner.current or best[1] in assigner.failed or not best[0] < current - margin:
             return
         self._drop_all(group=True, collision=False)
-        assigner.ranking = ranking
-        assigner.tried = 0
         self._use(best[1])
         self.events[-1]["kind"] = "reassigned"
 
@@ -454,10 +463,9 @@ class HubCore:
             while not self._group_step(outputs):
                 if not self._assignment_failed():
                     return self._give_up()
-        else:
-            failure = self._collision_step(outputs)
-            if failure is not None:
-                return self._finish("infeasible", failure)
+        failure = self._collision_step(outputs, busy=set(self._pending))
+        if failure is not None:
+            return self._finish("infeasible", failure)
         return self._send() if self._pending else self._finish("satisfied")
 
     def _group_step(self, outputs: Mapping[str, np.ndarray]) -> bool:
@@ -498,8 +506,11 @@ class HubCore:
             self._add(_Batch(tag, {a: (c,) for a, c in constraints.items()}, leaf=leaf))
         return True
 
-    def _collision_step(self, outputs: Mapping[str, np.ndarray]) -> str | None:
+    def _collision_step(self, outputs: Mapping[str, np.ndarray], busy: set[str]) -> str | None:
         """For each pair closer than the safety radius, constraints at its close steps for one agent (§6.6).
+
+        Pairs with a ``busy`` agent (re-planning this round anyway, e.g. for a
+        group leaf) wait: their plans are about to change.
 
         Per pair, cheapest first: the yielder (lower local robustness) avoids the
         square at each close run's nearest step, letting its planner pick the
@@ -515,7 +526,8 @@ class HubCore:
         conflicts = find_conflicts(outputs, self.agents, radius, self.step + 1, last)
         by_pair: dict[tuple[str, str], list[Conflict]] = defaultdict(list)
         for conflict in conflicts:
-            by_pair[(conflict.first, conflict.second)].append(conflict)
+            if conflict.first not in busy and conflict.second not in busy:
+                by_pair[(conflict.first, conflict.second)].append(conflict)
         priority = {a: r.robustness for a, r in self._usable.items()}
         for pair, close in by_pair.items():
             level = self._levels.get(pair, 0)

@@ -4,6 +4,7 @@ Every check of "satisfied" recomputes the spec semantics on the returned traject
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -74,7 +75,7 @@ def test_type_two_moves_on_when_the_first_assignment_fails():
     regions = '[regions.wp]\nbox = { x = [2.0, 3.0], y = [-0.5, 0.5] }\n'
     text = small(agent("1", 1.0, 0.0, "G !wp") + agent("2", -1.0, 0.0), "F[0,3] G[0,0.5] wp", regions)
     scenario = parse_scenario(text, "<test>")
-    result = plan_group(scenario, GroupOptions(hub=HubOptions(max_backtracks=1)))
+    result = plan_group(scenario)
     assert result.status == "satisfied", result.explanation
     kinds = [e["kind"] for e in result.events]
     assert kinds.index("assigned") < kinds.index("assignment_failed") < len(kinds) - kinds[::-1].index("assigned")
@@ -131,5 +132,5 @@ def test_reactive_loop_follows_a_moved_waypoint():
     assert any(e["kind"] == "regions_changed" and e["step"] == 2 for e in result.events)
     outputs = {a: r.outputs for a, r in result.reports.items()}
     assert result.regions["wp"].contains(np.array([[-2.5, -2.0]]))[0]
-    assert_satisfied(scenario.__class__(**{**scenario.__dict__, "regions": result.regions}), outputs)
+    assert_satisfied(dataclasses.replace(scenario, regions=result.regions), outputs)
     assert len(result.step_s) == scenario.horizon

@@ -4,9 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hub.core import HubConfig, HubCore
 from hub.groupprops import group_view
 from hub.typeii import cost_matrix, instances, ranked_assignments, rewrite
 from spec.geometry import Polytope
+from spec.errors import FormulaError
 from spec.mtl import compile_spec, to_text
 from spec.semantics import critical, robustness
 from spec.templates import classify_group
@@ -60,6 +62,7 @@ def test_joint_robustness_agrees_in_sign_with_the_original():
     "(!wp1 & !wp2) U[0,4] G[0,1] (wp1 & wp2)",
     "F[0,3] (wp1 & F[1,2] wp2)",
     "F[0,4] wp1 & F[0,4] wp2",
+    "F[0,4] G[0,1] wp1 | F[0,3] (wp1 & F[1,1] wp2)",
 ])
 def test_rewrite_names_distinct_agents_and_implies_the_original(text):
     formula = spec(text, agents=None if "@" not in text else AGENTS)
@@ -100,3 +103,9 @@ def test_sequencing_prices_each_proposition_in_its_accumulated_window():
     early = np.vstack([still(4.5, 0.5, 2), still(9, 9, 4)])  # in wp2 at steps 0, 1: outside [2, 4]
     cost = cost_matrix(seq, ("1", "2"), {"1": late, "2": early}, {}, REGIONS)
     assert cost[1, 0] < 0 < cost[1, 1]
+
+
+def test_group_spec_outside_every_template_is_refused_naming_them():
+    config = HubConfig("r", AGENTS, 6, 1.0, 0.05, 0.3, REGIONS, spec("G F wp1", agents=None))
+    with pytest.raises(FormulaError, match="reachability.*reach-avoid.*sequencing"):
+        HubCore(config)

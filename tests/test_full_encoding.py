@@ -1,0 +1,74 @@
+"""The full MILP encoding: every operator, checked against the spec semantics and against the lazy planner."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent import AgentPlanner, PlannerOptions
+from spec.mtl import compile_spec
+from spec.scenario import default_scenario_path, load_scenario
+from spec.semantics import robustness
+
+PHI1 = load_scenario(default_scenario_path().parent / "phi1.toml")
+REGIONS = dict(PHI1.regions)
+
+
+def plan(text: str, **options):
+    formula = compile_spec(text, PHI1.dt, REGIONS)
+    a = PHI1.agents[0]
+    p = AgentPlanner(a.id, PHI1.dynamics, a.start, formula, REGIONS, PHI1.horizon, PHI1.rho, a.cost_weights,
+                     PlannerOptions(**options), workspace=PHI1.workspace)
+    return formula, p.plan()
+
+
+@pytest.mark.parametrize("text", [
+    "G !unsafe & G[8.5,10] goal",
+    "G !unsafe & F[5.5,7.5] G[0,1.5] goal",
+    "(!goal) U[0,10] (goal & !unsafe)",
+    "G[0,4] !unsafe & (F[4,5] goal | G[9,10] unsafe)",
+    "F[2,3] unsafe | F[9,10] goal",
+    "G (!unsafe | goal) & F goal",
+])
+def test_full_plans_satisfy_the_spec_with_margin(text: str) -> None:
+    formula, r = plan(text, encoding="full")
+    assert r.status == "feasible"
+    assert robustness(formula, r.outputs, REGIONS) >= PHI1.rho - 1e-6
+    d = PHI1.dynamics
+    assert np.allclose(r.states[1:], r.states[:-1] @ d.A.T + r.inputs @ d.B.T, atol=1e-6)
+
+
+def test_binaries_per_step_and_predicate_and_per_disjunction() -> None:
+    _, r = plan("G !unsafe & G[8.5,10] goal", encoding="full")
+    assert r.binaries == 4 * 21  # four faces at each of the 21 samples; reach rows need none
+    _, r = plan("G !unsafe & F[5.5,7.5] G[0,1.5] goal", encoding="full")
+    assert r.binaries == 4 * 21 + 5  # plus one per instant of the F window
+
+
+@pytest.mark.parametrize("text", [
+    "G !unsafe & G[8.5,10] goal",
+    "G !unsafe & F[5.5,7.5] G[0,1.5] goal",
+])
+def test_full_optimum_bounds_the_lazy_cost(text: str) -> None:
+    _, full = plan(text, encoding="full")
+    for mode in ("fast", "exact"):
+        _, lazy = plan(text, mode=mode)
+        assert lazy.cost >= full.cost * (1 - 1e-3)  # the full encoding is the optimum (up to the MIP gap)
+        assert lazy.cost <= full.cost * 1.02 + 1e-9
+
+
+def test_full_reports_an_impossible_spec_as_infeasible() -> None:
+    _, r = plan("G !unsafe & G[1,2] goal", encoding="full")
+    assert r.status == "infeasible" and "infeasible" in r.explanation
+
+
+def test_full_with_a_guard_and_a_receding_past() -> None:
+    a = PHI1.agents[0]
+    p = AgentPlanner(a.id, PHI1.dynamics, a.start, a.formula, REGIONS, PHI1.horizon, PHI1.rho, a.cost_weights,
+                     PlannerOptions(encoding="full", nonholonomic_guard=0.2), workspace=PHI1.workspace)
+    first = p.plan()
+    assert first.status == "feasible"
+    assert np.all(np.abs(first.states[1:, 2:]).max(axis=1) >= 0.2 - 1e-6)
+    p.recede(4, first.states[:5])
+    r = p.plan()
+    assert r.status == "feasible" and np.allclose(r.states[:5], first.states[:5])
+    assert r.cost == pytest.approx(first.cost, rel=1e-5)

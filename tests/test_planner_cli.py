@@ -1,0 +1,73 @@
+"""``mtlplan plan`` and ``mtlplan bench single``: summaries, the run record, exit codes."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from deploy.cli import main
+from spec.scenario import default_scenario_path, load_scenario
+from spec.semantics import robustness
+
+SCENARIOS = default_scenario_path().parent
+PHI1 = SCENARIOS / "phi1.toml"
+
+
+def test_plan_prints_a_summary(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["plan", str(PHI1)]) == 0
+    out = capsys.readouterr().out
+    assert "agent 1: feasible" in out and "cost 9.160" in out and "robustness 0.500" in out
+
+
+@pytest.mark.parametrize("extra", [[], ["--encoding", "full"], ["--mode", "exact"]])
+def test_plan_json_is_the_run_record(capsys: pytest.CaptureFixture[str], extra: list[str]) -> None:
+    assert main(["plan", str(PHI1), "--json", *extra]) == 0
+    record = json.loads(capsys.readouterr().out)
+    scenario = load_scenario(PHI1)
+    assert {"dt", "rho", "safety_radius", "regions", "dynamics", "agents"} <= set(record)
+    assert record["regions"]["unsafe"]["b"] == scenario.regions["unsafe"].b.tolist()  # the original sets
+    assert set(record["dynamics"]) == {"A", "B", "C", "u_min", "u_max"}
+    agent = record["agents"]["1"]
+    assert {"spec", "outputs", "states", "inputs", "cost", "robustness", "status", "iterations",
+            "binaries", "solve_s"} <= set(agent)
+    assert agent["status"] == "feasible" and agent["spec"] == scenario.agents[0].spec_text
+    outputs = np.array(agent["outputs"])
+    assert outputs.shape == (21, 2) and np.array(agent["inputs"]).shape == (20, 2)
+    assert robustness(scenario.agents[0].formula, outputs, scenario.regions) >= scenario.rho - 1e-6
+
+
+def test_plan_one_agent_of_a_group_scenario_alone(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["plan", str(SCENARIOS / "reach3.toml"), "--agent", "2", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert list(record["agents"]) == ["2"] and record["agents"]["2"]["status"] == "feasible"
+
+
+def test_an_infeasible_plan_exits_1_with_the_explanation(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    late = tmp_path / "late.toml"
+    late.write_text(PHI1.read_text().replace("G[8.5,10] goal", "G[1,2] goal"))
+    assert main(["plan", str(late)]) == 1
+    out = capsys.readouterr().out
+    assert "agent 1: infeasible" in out and "'be in goal at 1.0 s'" in out
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--solver", "NO_SUCH"], "unknown solver 'NO_SUCH'"),
+    (["--agent", "9"], "unknown agent '9'"),
+    (["--time-limit", "-1"], "time_limit_s"),
+])
+def test_bad_plan_arguments_exit_2_with_one_message(capsys: pytest.CaptureFixture[str], args: list[str],
+                                                    message: str) -> None:
+    assert main(["plan", str(PHI1), *args]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_bench_single_prints_the_side_by_side_table(capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["bench", "single", "--cases", "phi1 H=20", "--seeds", "1", "--repeats", "1",
+                 "--methods", "fast", "full"])
+    out = capsys.readouterr().out
+    assert code == 0
+    row = next(line for line in out.splitlines() if line.startswith("phi1 H=20"))
+    assert "9.160/9.160" in row and row.rstrip().endswith("yes")
