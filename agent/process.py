@@ -26,7 +26,7 @@ import numpy as np
 
 from agent.core import AgentCore
 from agent.tracking import Tracker, design_tube
-from spec.errors import WireError
+from spec.errors import MtlplanError, WireError
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan
 from spec.scenario import Scenario
@@ -148,7 +148,12 @@ class AgentProcess:
     def _command(self, command: HubCommand) -> None:
         started = time.monotonic()
         command = self._delay_compensated(command)
-        report = self.core.handle(command)
+        try:
+            report = self.core.handle(command)
+        except MtlplanError as err:  # a well-formed command that makes no sense here: drop it, keep going
+            self.malformed += 1
+            log.warning("rejected hub command of round %d: %s", command.round, err)
+            return
         step = command.replan.from_step if command.replan is not None else 0
         self.replan_s[step] = self.replan_s.get(step, 0.0) + time.monotonic() - started
         if report is not None:

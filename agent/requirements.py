@@ -47,17 +47,15 @@ class Requirement:
     def faces(self) -> int:
         return len(self.offsets)
 
-    def margins(self, states: np.ndarray) -> np.ndarray:
-        """``c - N S x_k`` per face on a state trajectory (>= 0 on a face = inside that halfspace)."""
-        return self.offsets - self.normals @ (self.selector @ states[self.step])
+    def margins(self, states: np.ndarray, step: int | None = None) -> np.ndarray:
+        """``c - N S x_k`` per face at this step (or ``step``) of a state trajectory
+        (>= 0: inside that face's halfspace)."""
+        return self.offsets - self.normals @ (self.selector @ states[self.step if step is None else step])
 
-    def satisfied(self, states: np.ndarray, tol: float = 1e-6) -> bool:
-        slack = self.margins(states)
-        return bool(slack.min() >= -tol) if self.kind == REACH else bool(slack.min() <= tol)
-
-    def best_face(self, states: np.ndarray) -> int:
-        """The face the trajectory is farthest outside of (the natural side to avoid on)."""
-        return int(np.argmin(self.margins(states)))
+    def best_face(self, states: np.ndarray, step: int | None = None) -> int:
+        """The face the trajectory is farthest outside of at this step (or ``step``):
+        the natural side to stay out on."""
+        return int(np.argmin(self.margins(states, step)))
 
 
 def seconds(step: int, dt: float) -> str:

@@ -109,11 +109,6 @@ def _same_set(a: Requirement, b: Requirement) -> bool:
     return _set_key(a) == _set_key(b)
 
 
-def _face_at(req: Requirement, states: np.ndarray, step: int) -> int:
-    """The face of ``req``'s set that the sample at ``step`` is farthest outside of."""
-    return int(np.argmin(req.offsets - req.normals @ (req.selector @ states[step])))
-
-
 def spec_requirement(problem: Problem, leaf: Leaf) -> Requirement:
     """The constraint of a critical leaf (GetMTLconstraints): shrunk set to reach, bloated to avoid."""
     dt = problem.dynamics.dt
@@ -496,7 +491,7 @@ class LazySearch:
         deferring = set()
         for k in (run[0].step - 1, run[-1].step + 1):
             if run[0].source == SPEC and self.first_free_step <= k <= self.problem.horizon and k not in held:
-                deferring.add(_face_at(run[0], states, k))
+                deferring.add(run[0].best_face(states, k))
         usable = set.intersection(*(set(possible_faces(self.program, r)) for r in run))
         best: tuple[int, Solution] | None = None
         # the face needing the smallest push goes last: when it wins, its rows stay in unsolved again
@@ -579,7 +574,7 @@ class LazySearch:
                         if chain[j].face != e.face:
                             moves.append((e.req.key, chain[j].face))
                     elif self.first_free_step <= j <= self.problem.horizon:
-                        moves.append((e.req.key, _face_at(e.req, states, j)))
+                        moves.append((e.req.key, e.req.best_face(states, j)))
         return moves
 
     def _commit_faces(self, x: np.ndarray, keys: set[Hashable] | None = None) -> None:

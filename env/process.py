@@ -74,6 +74,8 @@ class EnvProcess:
             control = decode(payload, Control)
             if self.keys.parse(key).ident != control.agent:
                 raise WireError(f"control from {control.agent!r} arrived on {key}")
+            if control.agent not in self.world.robots:
+                raise WireError(f"control from unknown agent {control.agent!r}")
         except WireError as err:
             self._drop(key, err)
             return

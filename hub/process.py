@@ -59,19 +59,33 @@ class HubProcess:
 
     # -- callbacks: decode and enqueue only
 
-    def _enqueue(self, kind: str, cls: type, own_run: bool = False) -> DataCallback:
+    def _enqueue(self, kind: str, cls: type) -> DataCallback:
         def callback(key: str, payload: bytes) -> None:
             try:
                 message = decode(payload, cls)
-                self.keys.parse(key)
-                if own_run and message.run != self.keys.run:  # type: ignore[attr-defined]
-                    raise WireError(f"{cls.__name__} of run {message.run!r}")  # type: ignore[attr-defined]
+                self._check_fits(self.keys.parse(key).ident, message)
             except WireError as err:
                 self.malformed += 1
                 log.warning("dropped message on %s: %s", key, err)
                 return
             self.inbox.put((kind, message))
         return callback
+
+    def _check_fits(self, key_agent: str | None, message: object) -> None:
+        """Reject messages of another run, of agents not in the scenario, or of the wrong shape."""
+        sc = self.scenario
+        if isinstance(message, (PlanReport, AgentState)):
+            if message.agent not in sc.agent_ids:
+                raise WireError(f"{type(message).__name__} of unknown agent {message.agent!r}")
+            if key_agent is not None and key_agent != message.agent:
+                raise WireError(f"{type(message).__name__} of agent {message.agent!r} on agent {key_agent!r}'s key")
+        if isinstance(message, PlanReport):
+            if message.run != self.keys.run:
+                raise WireError(f"PlanReport of run {message.run!r}")
+            ny, nx = sc.dynamics.C.shape
+            if message.outputs.shape != (sc.horizon + 1, ny) or message.states.shape != (sc.horizon + 1, nx):
+                raise WireError(f"PlanReport of agent {message.agent}: trajectory of shape {message.outputs.shape}, "
+                                f"expected ({sc.horizon + 1}, {ny})")
 
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
@@ -87,7 +101,7 @@ class HubProcess:
 
     def run(self) -> None:
         t = self.transport
-        t.subscribe(self.keys.all_plans, self._enqueue("report", PlanReport, own_run=True))
+        t.subscribe(self.keys.all_plans, self._enqueue("report", PlanReport))
         t.subscribe(self.keys.all_states, self._enqueue("state", AgentState))
         t.subscribe(self.keys.regions, self._enqueue("regions", RegionsUpdate))
         t.subscribe_liveliness(self.keys.all_alive("agent"), self._on_alive, history=True)

@@ -2,6 +2,7 @@
 import threading
 import time
 
+import msgpack
 import numpy as np
 
 from agent.core import AgentCore
@@ -14,14 +15,16 @@ from spec.keys import Keys
 from spec.scenario import default_scenario_path, load_scenario
 from spec.semantics import robustness
 from spec.transport import MemoryBus, MemoryTransport
-from spec.wire import InjectCommand, encode
+from spec.messages import HubCommand, Replan
+from spec.wire import AgentState, Control, InjectCommand, encode
 
 SCENARIO = load_scenario(default_scenario_path())
 
 
-def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0):
+def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0, noise=None):
     bus = MemoryBus()
     run = "mem"
+    processes.clear()
     recorder = Recorder(Keys(run), scenario)
     observer = MemoryTransport(bus)
     recorder.attach(observer)
@@ -39,9 +42,12 @@ def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0):
         threads.append(thread)
 
     transports = [MemoryTransport(bus) for _ in range(len(scenario.agents) + 2)]
-    start(HubProcess(transports[0], run, scenario).run)
-    for transport, agent in zip(transports[2:], scenario.agents):
-        start(AgentProcess(transport, run, scenario, agent.id, AgentCore.from_scenario(run, scenario, agent.id)).run)
+    hub = HubProcess(transports[0], run, scenario)
+    start(hub.run)
+    agents = [AgentProcess(transport, run, scenario, agent.id, AgentCore.from_scenario(run, scenario, agent.id))
+              for transport, agent in zip(transports[2:], scenario.agents)]
+    for agent in agents:
+        start(agent.run)
     env = EnvProcess(transports[1], run, scenario)
     start(env.run)
     deadline = time.monotonic() + timeout_s
@@ -49,6 +55,10 @@ def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0):
         if inject is not None and recorder.latest_step() >= inject_at_step:
             observer.publish(Keys(run).env_cmd, encode(inject))
             inject = None
+        if noise is not None and recorder.latest_step() >= 1:
+            for key, payload in noise(Keys(run)):
+                observer.publish(key, payload)
+            noise = None
         time.sleep(0.02)
     for thread in threads:
         thread.join(timeout=10)
@@ -59,7 +69,11 @@ def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0):
     for t in transports + [observer]:
         t.close()
     bus.stop()
+    processes.update(hub=hub, agents=agents)
     return record, env.counters
+
+
+processes: dict = {}  # the last run's hub and agent process objects
 
 
 def regions_history(record):
@@ -107,3 +121,29 @@ def test_inject_naming_no_region_is_ignored_and_counted():
                                      inject=InjectCommand("remove", "nowhere", None, source="test"))
     assert counters.injects_rejected == 1 and counters.injects_applied == 0
     assert [h["step"] for h in record["regions_history"]] == [0, 12, 15]
+
+
+def garbage(keys):
+    """Random bytes, wrong versions, wrong types and messages of strangers on every subscribed key."""
+    rng = np.random.default_rng(5)
+    targets = [keys.state("1"), keys.regions, keys.control("1"), keys.plan("1"), keys.hub_cmd("1"),
+               keys.hub_status, keys.env_cmd, keys.state("ghost"), keys.control("ghost")]
+    for key in targets:
+        for _ in range(40):
+            yield key, rng.bytes(int(rng.integers(0, 200)))
+        yield key, msgpack.packb({"v": 2, "type": "AgentState", "body": {}})
+        yield key, encode(AgentState("ghost", 1, 0.5, (0.0, 0.0, 0.0), 0.0))
+        yield key, msgpack.packb({"v": 1, "type": "AgentState", "body": {"agent": "1", "step": 0, "time": 0.0,
+                                  "pose": [float("nan"), 0, 0], "speed": 0, "revision": 0, "touching": []}})
+    stranger = HubCommand("other-run", "1", 1, (Replan(0),))
+    yield keys.hub_cmd("1"), encode(stranger)
+    yield keys.control("ghost"), encode(Control("ghost", 1, 1, (0.0, 0.0), ((0.0, 0.0),), 0.0))
+
+
+def test_bad_payloads_on_every_key_are_dropped_and_the_run_goes_on():
+    record, counters = run_in_memory(SCENARIO, noise=garbage)
+    assert record["runtime"]["complete"]
+    assert all(a["satisfied"] for a in record["agents"].values()) and record["group"]["satisfied"]
+    assert counters.malformed > 100 and processes["hub"].malformed > 50
+    assert processes["agents"][0].malformed > 100
+    assert record["runtime"]["malformed_dropped"] > 300  # the recorder listens to everything
