@@ -6,17 +6,16 @@ The fast planner also wants to know *how* the min/max chain got there:
 * the **obligations** of the chosen branch: every leaf on the critical leaf's
   proposition that the sub-formula right below the deepest disjunction on the
   path (``|``, ``F``, ``U``; the root if there is none) requires through ``&``
-  and ``G`` alone. Any trajectory
-  that satisfies that branch meets them all, so adding the violated ones
-  together cuts off nothing that branch allows;
+  and ``G`` alone. Any trajectory that satisfies that branch meets them all,
+  so adding the violated ones together cuts off nothing that branch allows;
 * the **alternatives**: at every disjunction on the path, the critical leaf of
   each branch not taken, with its value, so both sides of a critical
   disjunction can be weighed instead of committing blindly.
 
-The values are the same numbers as the valuation's (same leaf function from
-``spec.semantics``), combined by the same recursion and the same tie rules
-(earliest step, then leftmost sub-formula); a test checks root value and leaf
-against ``spec.semantics.valuation``.
+Leaf values come from the caller; they are combined by the recursion of
+``spec.semantics`` with its tie rules (earliest step, then leftmost
+sub-formula). A test checks root value and leaf against
+``spec.semantics.valuation`` on the same leaf values.
 """
 from __future__ import annotations
 

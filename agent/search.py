@@ -7,20 +7,23 @@ deletion filter; dynamics never relaxed), NF remembers it, the valuation with
 memory steers away from it, and an all-(-inf) valuation backtracks (steps
 11-20). Complete; optimal for specs with only ``&`` and ``G`` (Thm. 4.7, 4.8).
 
-``fast`` keeps the same search but engineers each step:
+``fast`` keeps the same search over constraint sets but engineers each step:
 
-* every avoid constraint is held by **one committed face** (one row), chosen
-  by solving the LP with each usable face and keeping the cheapest, so each
-  iteration is an LP warm-started from the last basis, not a branch-and-bound;
-* the critical leaf brings along every violated leaf of the same proposition
+* every avoid constraint is held by **one committed face** (one row), so each
+  iteration is an LP re-solved from the last basis, not a branch-and-bound;
+* the critical leaf brings along the violated leaves of the same proposition
   that its branch requires anyway (``agent.critical`` obligations): all such
-  steps to reach, the consecutive run of steps to avoid, with one face for the
-  run (so the straight segments between those samples stay out too);
-* at a critical disjunction, the best leaf of each branch (per proposition) is
-  followed to a complete plan and the cheapest plan wins;
-* when the committed faces make the LP infeasible, the faces of the new run and
-  then all faces are released to binaries (MILP) and re-committed from its
-  solution; only if that MILP is infeasible does the exact IIS/NF machinery run.
+  steps to reach; to avoid, the consecutive run of steps, held on one face
+  chosen by LP among the faces that cross the set (so the straight segments
+  between those samples stay out too);
+* once the spec holds, a local search by LP moves the face switches along
+  each run (a step takes its neighbour's face) while the cost drops;
+* at a critical disjunction the best leaf of each branch (one per
+  proposition) starts its own search; the branches advance best-first on
+  their LP optimum (a lower bound) and the cheapest complete plan wins;
+* when the held faces make the LP infeasible, the faces of the rows in the
+  LP's IIS are freed (a small MILP), then those nearby, then all; only a set
+  of constraints infeasible on every face goes to the exact IIS/NF machinery.
 """
 from __future__ import annotations
 

@@ -73,6 +73,7 @@ def measure(case: Case, out: Path) -> dict:
     agents = len(scenario.agents)
     return {
         "case": case.name, "clock": case.clock, "agents": agents, "wall_s": record["runtime"]["wall_s"],
+        "stepping_s": record["runtime"]["stepping_s"] or float("nan"),
         "step_p50_p99": _percentiles(step), "plan_p50_p99": _percentiles(plan), "misses": misses,
         "satisfied": summarize_quietly(record), "dissertation_s": agents * scenario.horizon * scenario.dt,
     }
@@ -86,7 +87,7 @@ def summarize_quietly(record: dict) -> bool:
 def run(args: argparse.Namespace) -> int:
     cases = [c for c in CASES if args.only in (None, c.clock)]
     cases += [Case(f"generated {n}", f"generated:{n}", "lockstep") for n in args.agents if args.only != "realtime"]
-    header = (f"{'case':30s} {'clock':9s} {'L':>3s} {'wall s':>7s} {'step p50/p99 ms':>16s} "
+    header = (f"{'case':30s} {'clock':9s} {'L':>3s} {'wall s':>7s} {'steps s':>7s} {'step p50/p99 ms':>16s} "
               f"{'plan p50/p99 ms':>16s} {'missed':>6s} {'ok':>3s} {'L*H*dt s':>8s}")
     print(header)
     print("-" * len(header))
@@ -97,8 +98,11 @@ def run(args: argparse.Namespace) -> int:
             ok = ok and row["satisfied"]
             s50, s99 = row["step_p50_p99"]
             p50, p99 = row["plan_p50_p99"]
-            print(f"{row['case']:30s} {row['clock']:9s} {row['agents']:3d} {row['wall_s']:7.1f} "
+            print(f"{row['case']:30s} {row['clock']:9s} {row['agents']:3d} {row['wall_s']:7.1f} {row['stepping_s']:7.1f} "
                   f"{s50:7.1f}/{s99:<8.1f} {p50:7.1f}/{p99:<8.1f} {row['misses']:6d} "
                   f"{'yes' if row['satisfied'] else 'NO':>3s} {row['dissertation_s']:8.0f}", flush=True)
-    print("wall s includes starting every process (about 1-3 s); realtime runs last H*dt by construction.")
+    print("wall s: the whole `mtlplan run`, process start-up included; steps s: from the state of step 0 to the "
+          "state of step H (realtime: H*dt by construction); step latency: state received -> wheel command sent, "
+          "hub rounds included; plan: the agent's planner time per step; L*H*dt: the dissertation's "
+          "receding-horizon time for the same run.")
     return 0 if ok else 1

@@ -5,8 +5,9 @@ windows keep their place at the end of the horizon: ``phi1 = G !unsafe &
 G[T-1.5,T] goal``, ``phi2 = G !unsafe & F[T-4.5,T-2.5] G[0,1.5] goal`` with
 ``T = H dt``) and ``scenarios/hard1.toml`` (three obstacles, ``F (goalA |
 goalB)``, H = 40). Every time is one fresh planner, model build and all
-solves included, in this process. Per HiGHS seed, the full encoding runs
-once and each lazy mode ``--repeats`` times (their median pairs with it);
+solves included, in this process. Per HiGHS seed, the full encoding and the
+exact lazy mode run once and the fast mode ``--repeats`` times (its median
+pairs with them);
 the table shows medians over seeds, the median of the per-seed ratios
 full/lazy, iterations, binaries and the objective values. Every plan is
 checked with ``spec.semantics`` (robustness >= rho).
@@ -67,7 +68,7 @@ CASES = (
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=3, metavar="N", help="HiGHS random seeds 0..N-1 (default: 3)")
     parser.add_argument("--repeats", type=int, default=5, metavar="R",
-                        help="runs of each lazy mode per seed (default: 5); the full encoding runs once per seed")
+                        help="runs of the fast lazy mode per seed (default: 5); exact and full run once per seed")
     parser.add_argument("--cases", nargs="*", default=None, metavar="NAME",
                         help="only the cases whose name starts with one of these (e.g. phi1 'phi2 H=20' hard1)")
     parser.add_argument("--methods", nargs="*", choices=METHODS, default=list(METHODS),
@@ -100,9 +101,10 @@ def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: flo
     per_seed: dict[str, list[float]] = {m: [] for m in methods}
     last: dict[str, PlanResult] = {}
     ok = True
+    _plan(scenario, "fast", 0, limit)  # warm-up: first-call costs in numpy and HiGHS are not planning
     for seed in range(seeds):
-        for i, method in enumerate(methods[seed % len(methods):] + methods[: seed % len(methods)]):
-            runs = 1 if method == "full" else repeats
+        for method in methods[seed % len(methods):] + methods[: seed % len(methods)]:
+            runs = repeats if method == "fast" else 1
             samples = [_plan(scenario, method, seed, limit) for _ in range(runs)]
             per_seed[method].append(statistics.median(s.seconds for s in samples))
             result = samples[-1].result
@@ -116,36 +118,34 @@ def _ms(seconds: list[float]) -> str:
     return f"{1000 * statistics.median(seconds):9.1f}" if seconds else f"{'-':>9}"
 
 
-def table(rows: list[dict], methods: list[str]) -> str:
-    head = (f"{'case':<11}" + "".join(f"{m + ' ms':>10}" for m in methods)
-            + "".join(f"{'full/' + m:>11}" for m in methods if m != "full" and "full" in methods)
+def header(methods: list[str]) -> str:
+    ratios = "".join(f"{'full/' + m:>11}" for m in methods if m != "full" and "full" in methods)
+    head = (f"{'case':<11}" + "".join(f"{m + ' ms':>10}" for m in methods) + ratios
             + f"  {'iterations':>10}  {'binaries':>14}  {'objective':>22}  {'gap %':>12}  ok")
-    lines = [head, "-" * len(head)]
-    for row in rows:
-        res = row["results"]
-        line = f"{row['case']:<11}" + "".join(f" {_ms(row['times'][m])}" for m in methods)
-        line += "".join(f"{statistics.median(row['ratios'][m]):11.1f}" for m in row["ratios"])
-        line += "  " + f"{'/'.join(str(res[m].iterations) for m in methods):>10}"
-        line += "  " + f"{'/'.join(str(res[m].binaries) for m in methods):>14}"
-        line += "  " + f"{'/'.join(f'{res[m].cost:.3f}' for m in methods):>22}"
-        if "full" in res:
-            gaps = [100 * (res[m].cost / res["full"].cost - 1) for m in methods if m != "full"]
-            line += "  " + f"{'/'.join(f'{g:+.1f}' for g in gaps):>12}"
-        else:
-            line += f"  {'-':>12}"
-        line += "  " + ("yes" if row["ok"] else "NO")
-        lines.append(line)
-    order = "/".join(methods)
-    lines.append(f"(columns per method in the order {order}; gap = lazy cost / full optimum - 1; "
-                 "times are medians over seeds, ratios medians of per-seed ratios)")
-    return "\n".join(lines)
+    return head + "\n" + "-" * len(head)
+
+
+def line(row: dict, methods: list[str]) -> str:
+    res = row["results"]
+    text = f"{row['case']:<11}" + "".join(f" {_ms(row['times'][m])}" for m in methods)
+    text += "".join(f"{statistics.median(row['ratios'][m]):11.1f}" for m in row["ratios"])
+    text += "  " + f"{'/'.join(str(res[m].iterations) for m in methods):>10}"
+    text += "  " + f"{'/'.join(str(res[m].binaries) for m in methods):>14}"
+    text += "  " + f"{'/'.join(f'{res[m].cost:.3f}' for m in methods):>22}"
+    gaps = [100 * (res[m].cost / res["full"].cost - 1) for m in methods if m != "full"] if "full" in res else []
+    text += "  " + f"{'/'.join(f'{g:+.1f}' for g in gaps) or '-':>12}"
+    return text + "  " + ("yes" if row["ok"] else "NO")
 
 
 def run(args: argparse.Namespace) -> int:
     cases = [c for c in CASES if args.cases is None or any(c.name.startswith(p) for p in args.cases)]
-    rows = []
+    methods = list(args.methods)
+    print(header(methods), flush=True)
+    ok = True
     for case in cases:
-        rows.append(measure(case, args.seeds, args.repeats, list(args.methods), args.time_limit))
-        print(f"... {case.name} done", flush=True)
-    print(table(rows, list(args.methods)))
-    return 0 if all(r["ok"] for r in rows) else 1
+        row = measure(case, args.seeds, args.repeats, methods, args.time_limit)
+        print(line(row, methods), flush=True)
+        ok &= row["ok"]
+    print(f"(columns per method: {'/'.join(methods)}; times are medians over seeds of one fresh planner each, "
+          "model build and all solves; ratios are medians of per-seed ratios; gap = lazy cost / full optimum - 1)")
+    return 0 if ok else 1

@@ -118,6 +118,7 @@ class Recorder:
         self.hub: dict[int, HubStatus] = {}
         self.events: list[dict[str, Any]] = []
         self.malformed = 0
+        self.step_done_at: dict[int, float] = {}
         self.progress: queue.Queue[int] = queue.Queue()
         self._assignment: dict[str, str] = {}
 
@@ -168,6 +169,8 @@ class Recorder:
         with self.lock:
             self.agents[state.agent].states[state.step] = state.flat
             complete = all(state.step in log_.states for log_ in self.agents.values())
+            if complete:
+                self.step_done_at.setdefault(state.step, time.monotonic())
         if complete and state.step == self.scenario.horizon:
             self.progress.put(state.step)
 
@@ -310,7 +313,9 @@ class Recorder:
                          "rounds": h.rounds, "note": h.note} for k, h in sorted(self.hub.items())],
                 "processes": list(processes),
                 "events": events,
-                "runtime": {**runtime, "malformed_dropped": self.malformed, "complete": complete},
+                "runtime": {**runtime, "malformed_dropped": self.malformed, "complete": complete,
+                            "stepping_s": (self.step_done_at[sc.horizon] - self.step_done_at[0]) if complete
+                            and 0 in self.step_done_at and sc.horizon in self.step_done_at else None},
             })
         return record
 

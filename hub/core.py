@@ -236,6 +236,9 @@ class HubCore:
         self._waiting.discard(report.agent)
         if self._waiting:
             return []
+        late = [a for a in self._sent if self.reports[a].status == "timeout"]
+        if late:  # out of planning time is not infeasible: keep every constraint, the next cycle goes on
+            return self._finish("timeout", f"agent(s) {', '.join(late)} ran out of planning time")
         failed = [a for a in self._sent if not self.reports[a].feasible]
         if failed and not self._recover(failed):
             return []

@@ -17,6 +17,7 @@ import argparse
 import json
 import logging
 import queue
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -143,8 +144,12 @@ def connection_argv(connect: list[str], mode: str = "client", multicast: bool = 
 
 
 def _zerror_text(exc: BaseException) -> str:
+    """Zenoh's error text without its Rust wrapping (``Json5Err(Message { msg: "..." })``, source paths)."""
     text = str(exc)
-    return text.split(" at /")[0] if " at /" in text else text
+    found = re.search(r'msg: "(.*?)(?: at /[^"]*)?"', text)
+    if found:
+        text = found.group(1)
+    return text.split(" at /")[0].strip()
 
 
 class ZenohTransport:
