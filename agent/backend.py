@@ -45,12 +45,13 @@ class Rows:
         """Rows ``lower <= matrix @ x[columns] <= upper``, zero coefficients dropped
         (``columns``: one index vector for all rows, or one per row)."""
         matrix = np.atleast_2d(np.asarray(matrix, dtype=float))
+        columns = np.asarray(columns)
         keep = matrix != 0.0
-        counts = keep.sum(axis=1)
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
-        index = np.broadcast_to(np.asarray(columns), matrix.shape)[keep].astype(np.int32)
+        starts = np.zeros(len(matrix), dtype=np.int32)
+        np.cumsum(keep.sum(axis=1)[:-1], out=starts[1:])
+        index = columns[keep] if columns.ndim == 2 else columns[np.nonzero(keep)[1]]
         return Rows(np.asarray(lower, float).reshape(-1), np.asarray(upper, float).reshape(-1),
-                    starts, index, matrix[keep])
+                    starts, index.astype(np.int32), matrix[keep])
 
     @staticmethod
     def stack(blocks: list["Rows"]) -> "Rows":

@@ -195,6 +195,11 @@ class _Walker:
         return out
 
 
+def root_value(formula: Formula, n: int, leaves: LeafFunction) -> float:
+    """The value at step 0 alone."""
+    return float(_Values(n, leaves)(formula)[0])
+
+
 def critical_path(formula: Formula, n: int, leaves: LeafFunction) -> CriticalPath:
     """Root value at step 0, the critical leaf, the obligations of its branch and the alternatives."""
     values = _Values(n, leaves)

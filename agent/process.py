@@ -26,7 +26,9 @@ import numpy as np
 
 from agent.core import AgentCore
 from agent.tracking import Tracker, design_tube
+from spec.admission import admit
 from spec.errors import MtlplanError, WireError
+from spec.health import StatsServer
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan
 from spec.scenario import Scenario
@@ -69,7 +71,7 @@ class AgentProcess:
         def callback(key: str, payload: bytes) -> None:
             try:
                 message = decode(payload, cls)
-                self.keys.parse(key)
+                admit(message, self.scenario, self.keys.run, self.keys.parse(key).ident)
                 self._check_addressed(message)
             except WireError as err:
                 self.malformed += 1
@@ -95,6 +97,7 @@ class AgentProcess:
         t.subscribe(self.keys.state(self.agent_id), self._on("state", AgentState))
         t.subscribe(self.keys.hub_status, self._on("status", HubStatus))
         t.queryable(self.keys.plan(self.agent_id), self._plan_reply)
+        stats = StatsServer(t, self.keys, "agent", self.agent_id, lambda: self.malformed)
         t.declare_token(self.keys.alive("agent", self.agent_id))
         deferred: list[HubCommand] = []
         while True:
@@ -112,6 +115,7 @@ class AgentProcess:
                 self.state, self.state_arrived = state, time.monotonic()
                 self.core.observe(state.step, state.flat)
                 if state.step >= self.scenario.horizon:
+                    stats.publish_final()
                     return
                 self._maybe_control()
                 while deferred and not self._ahead_of_state(deferred[0]):

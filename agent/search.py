@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.backend import Solution, SolverSettings, new_model
-from agent.critical import CriticalPath, critical_path
+from agent.critical import CriticalPath, critical_path, root_value
 from agent.explain import explain_conflict, explain_exhausted, explain_unreachable
 from agent.program import TrajectoryProgram
 from agent.requirements import (
@@ -814,12 +814,16 @@ class Evaluation:
             self._cache[key] = values
         return self._cache[key]
 
+    def _plain(self, prop: Prop, negated: bool) -> np.ndarray:
+        return self.leaf(prop.name, prop.agent, negated)
+
     def path(self) -> CriticalPath:
-        """Root value (``>= 0``: the spec holds with margin rho) and its critical path."""
-        return critical_path(self.formula, self.n, lambda prop, neg: self.leaf(prop.name, prop.agent, neg))
+        """Root value and its critical path."""
+        return critical_path(self.formula, self.n, self._plain)
 
     def value(self) -> float:
-        return math.inf if self.formula is None else self.path().value
+        """Root value: ``>= 0`` iff the spec holds with margin rho."""
+        return math.inf if self.formula is None else root_value(self.formula, self.n, self._plain)
 
     def valuation(self, blocked: set[Leaf]) -> CriticalPath:
         """The valuation with memory (Def. 4.5): ``/ R(k)``, ``±inf`` on blocked leaves (their sign)."""

@@ -13,22 +13,26 @@ import logging
 import math
 import os
 import queue
+import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
+from deploy.lifeline import child_environment
 from deploy.plot import plot_record
 from deploy.record import json_number, plan_record
+from spec.admission import admit, known_agent
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
+from spec.health import HubEvent, ProcessStats
 from spec.keys import Keys
 from spec.messages import PlanReport
 from spec.mtl import Formula
@@ -118,6 +122,8 @@ class Recorder:
         self.hub: dict[int, HubStatus] = {}
         self.events: list[dict[str, Any]] = []
         self.malformed = 0
+        self.stats: dict[int, ProcessStats] = {}  # by pid: the latest dropped-message counts
+        self.finished: set[tuple[str, str]] = set()  # (role, id) that sent final counts: leaving, not lost
         self.step_done_at: dict[int, float] = {}
         self.progress: queue.Queue[int] = queue.Queue()
         self._assignment: dict[str, str] = {}
@@ -132,6 +138,8 @@ class Recorder:
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
             parsed = self.keys.parse(key)
+            if parsed.role == "agent":
+                known_agent(parsed.ident, self.scenario, f"liveliness token {key}")
         except WireError as err:
             with self.lock:
                 self.malformed += 1
@@ -143,21 +151,26 @@ class Recorder:
         kinds = {"agent": ("agent_joined", "agent_lost"), "hub": ("hub_back", "hub_lost"),
                  "env": ("env_back", "env_lost")}[parsed.role]
         with self.lock:
-            self._event(step, kinds[0] if alive else kinds[1], **({"agent": parsed.ident} if parsed.role == "agent" else {}))
+            if alive:
+                self.finished.discard((parsed.role, parsed.ident))
+            elif (parsed.role, parsed.ident) in self.finished:
+                return  # it said goodbye (final counts) first: a normal end
+            who = {"agent": parsed.ident, "agents": [parsed.ident]} if parsed.role == "agent" else {}
+            self._event(step, kinds[0] if alive else kinds[1], **who)
 
     def _on_sample(self, key: str, payload: bytes) -> None:
+        handlers = {"state": (AgentState, self._state), "regions": (RegionsUpdate, self._regions),
+                    "control": (Control, self._control), "plan": (PlanReport, self._plan),
+                    "hub_status": (HubStatus, self._hub_status), "stats": (ProcessStats, self._stats),
+                    "hub_event": (HubEvent, self._hub_event)}
         try:
-            kind = self.keys.parse(key).kind
-            if kind == "state":
-                self._state(decode(payload, AgentState))
-            elif kind == "regions":
-                self._regions(decode(payload, RegionsUpdate))
-            elif kind == "control":
-                self._control(decode(payload, Control))
-            elif kind == "plan":
-                self._plan(decode(payload, PlanReport))
-            elif kind == "hub_status":
-                self._hub_status(decode(payload, HubStatus))
+            parsed = self.keys.parse(key)
+            if parsed.kind not in handlers:
+                return  # commands to agents or the env: not part of the record
+            cls, handle = handlers[parsed.kind]
+            message = decode(payload, cls)
+            admit(message, self.scenario, self.keys.run, None if parsed.kind == "stats" else parsed.ident)
+            handle(message)
         except WireError as err:
             with self.lock:
                 self.malformed += 1
@@ -213,10 +226,24 @@ class Recorder:
             self.hub[status.step] = status
             if status.assignment and status.assignment != self._assignment:
                 if self._assignment:
-                    self._event(status.step, "reassigned", assignment=dict(status.assignment),
-                                previous=dict(self._assignment))
+                    new, old = status.assignment, self._assignment
+                    moved = {a for r, a in new.items() if old.get(r) != a} | {a for r, a in old.items() if new.get(r) != a}
+                    self._event(status.step, "reassigned", assignment=dict(new), previous=dict(old),
+                                agents=sorted(moved))
                 self._assignment = dict(status.assignment)
         self.progress.put(status.step)
+
+    def _stats(self, stats: ProcessStats) -> None:
+        with self.lock:
+            known = self.stats.get(stats.pid)
+            if known is None or stats.final or (not known.final and stats.dropped >= known.dropped):
+                self.stats[stats.pid] = stats
+            if stats.final:
+                self.finished.add((stats.role, stats.ident))
+
+    def _hub_event(self, event: HubEvent) -> None:
+        with self.lock:
+            self._event(event.step, event.kind, agents=list(event.agents), detail=event.detail, source="hub")
 
     # -- results
 
@@ -311,13 +338,28 @@ class Recorder:
                                    for a, log_ in self.agents.items()},
                 "hub": [{"step": k, "released": h.released, "robustness": json_number(h.robustness),
                          "rounds": h.rounds, "note": h.note} for k, h in sorted(self.hub.items())],
-                "processes": list(processes),
+                "processes": self._with_counts(processes),
                 "events": events,
                 "runtime": {**runtime, "malformed_dropped": self.malformed, "complete": complete,
+                            "dropped_messages": self._dropped_totals(),
                             "stepping_s": (self.step_done_at[sc.horizon] - self.step_done_at[0]) if complete
                             and 0 in self.step_done_at and sc.horizon in self.step_done_at else None},
             })
         return record
+
+    def _with_counts(self, processes: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+        """Each process entry with its ``dropped_messages`` (None: it never reported) and counters."""
+        out = []
+        for entry in processes:
+            stats = self.stats.get(entry.get("pid", -1))
+            out.append({**entry, "dropped_messages": None if stats is None else stats.dropped,
+                        "counters": {} if stats is None else dict(stats.counters)})
+        return out
+
+    def _dropped_totals(self) -> dict[str, int]:
+        """Dropped messages: the recorder's own, every process's that reported, and both together."""
+        processes = sum(s.dropped for s in self.stats.values())
+        return {"recorder": self.malformed, "processes": processes, "total": self.malformed + processes}
 
 
 def _settled_ok(recorder: "Recorder", step: int) -> bool:
@@ -345,6 +387,7 @@ class Child:
     proc: subprocess.Popen
     log_path: Path
     log_file: TextIO
+    argv: list[str] = field(default_factory=list)
 
     def describe(self) -> dict[str, Any]:
         return {"role": self.role, "id": self.ident, "pid": self.proc.pid, "host": socket.gethostname(),
@@ -361,7 +404,8 @@ class Launcher:
 
     def __init__(self, scenario: Scenario, scenario_path: Path, out_dir: Path, clock: str = "lockstep",
                  run_name: str | None = None, timeout_s: float = 900.0, quiet: bool = False,
-                 extra_agent_args: Sequence[str] = ()) -> None:
+                 extra_agent_args: Sequence[str] = (),
+                 on_tick: Callable[[Launcher, Recorder], None] | None = None) -> None:
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.out_dir = out_dir
@@ -370,7 +414,10 @@ class Launcher:
         self.timeout_s = timeout_s
         self.quiet = quiet
         self.extra_agent_args = list(extra_agent_args)
+        self.on_tick = on_tick  # called from the watch loop every tick (fault injection)
         self.children: list[Child] = []
+        self.crashed: list[dict[str, Any]] = []
+        self.endpoint = ""
 
     def say(self, text: str) -> None:
         if not self.quiet:
@@ -379,15 +426,20 @@ class Launcher:
     def _spawn(self, role: str, ident: str, argv: list[str], endpoint: str) -> Child:
         log_dir = self.out_dir / "logs"
         log_dir.mkdir(parents=True, exist_ok=True)
-        log_path = log_dir / f"{role}-{ident}.log"
+        earlier = sum(1 for c in self.children if (c.role, c.ident) == (role, ident))
+        log_path = log_dir / (f"{role}-{ident}.log" if not earlier else f"{role}-{ident}.{earlier}.log")
         log_file = open(log_path, "w", encoding="utf-8")
         cmd = [sys.executable, "-m", "deploy.cli", role, str(self.scenario_path), "--run", self.keys.run,
                f"--{self.clock}", *argv, *connection_argv([endpoint])]
         proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        child = Child(role, ident, proc, log_path, log_file)
+                                start_new_session=True, env=child_environment())
+        child = Child(role, ident, proc, log_path, log_file, list(argv))
         self.children.append(child)
         return child
+
+    def respawn(self, child: Child) -> Child:
+        """Start ``child``'s command again (same role, id and flags; a restart after a crash or a kill)."""
+        return self._spawn(child.role, child.ident, child.argv, self.endpoint)
 
     def run(self) -> dict[str, Any]:
         """Start everything, print progress, wait for the end; returns the record (also written)."""

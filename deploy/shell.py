@@ -15,6 +15,7 @@ import sys
 from collections.abc import Callable
 from types import FrameType
 
+from deploy.lifeline import watch_parent
 from spec.keys import check_name
 from spec.scenario import Scenario, default_scenario_path, load_scenario
 from spec.transport import Transport, ZenohTransport, add_connection_arguments, config_from_args
@@ -65,6 +66,7 @@ def serve(args: argparse.Namespace, body: Callable[[Transport], None]) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format=f"%(asctime)s {args.command} %(levelname)s %(message)s")
     exit_on_sigterm()
+    watch_parent()
     with ZenohTransport(config_from_args(args)) as transport:
         body(transport)
     return 0

@@ -20,7 +20,9 @@ import time
 from dataclasses import dataclass
 
 from env.world import WorldState, apply_events, initial_world, set_regions, step_world
+from spec.admission import admit, known_agent
 from spec.errors import MtlplanError, WireError
+from spec.health import StatsServer
 from spec.keys import Keys
 from spec.scenario import Scenario
 from spec.transport import Transport
@@ -72,10 +74,7 @@ class EnvProcess:
     def _on_control(self, key: str, payload: bytes) -> None:
         try:
             control = decode(payload, Control)
-            if self.keys.parse(key).ident != control.agent:
-                raise WireError(f"control from {control.agent!r} arrived on {key}")
-            if control.agent not in self.world.robots:
-                raise WireError(f"control from unknown agent {control.agent!r}")
+            admit(control, self.scenario, self.keys.run, self.keys.parse(key).ident)
         except WireError as err:
             self._drop(key, err)
             return
@@ -84,6 +83,7 @@ class EnvProcess:
     def _on_inject(self, key: str, payload: bytes) -> None:
         try:
             command = decode(payload, InjectCommand)
+            admit(command, self.scenario, self.keys.run)
         except WireError as err:
             self._drop(key, err)
             return
@@ -92,6 +92,7 @@ class EnvProcess:
     def _on_hub_status(self, key: str, payload: bytes) -> None:
         try:
             status = decode(payload, HubStatus)
+            admit(status, self.scenario, self.keys.run)
         except WireError as err:
             self._drop(key, err)
             return
@@ -101,6 +102,10 @@ class EnvProcess:
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
             parsed = self.keys.parse(key)
+            if parsed.role == "agent":
+                known_agent(parsed.ident, self.scenario, f"liveliness token {key}")
+            elif parsed.role in ("hub", "env") and parsed.ident != parsed.role:
+                raise WireError(f"liveliness token {key}: a {parsed.role} is called {parsed.role!r}")
         except WireError as err:
             self._drop(key, err)
             return
@@ -122,6 +127,8 @@ class EnvProcess:
         t.subscribe(self.keys.hub_status, self._on_hub_status)
         t.subscribe_liveliness(self.keys.all_alive(), self._on_alive, history=True)
         t.queryable(self.keys.regions, self._regions_reply)
+        stats = StatsServer(t, self.keys, "env", "env", lambda: self.counters.malformed + self.counters.injects_rejected,
+                            lambda: vars(self.counters))
         t.declare_token(self.keys.alive("env", "env"))
         self._wait_for_team()
         self._publish_regions("initial")
@@ -131,6 +138,7 @@ class EnvProcess:
             self._apply_due_changes()
             self._publish_states()
             if k == self.scenario.horizon:
+                stats.publish_final()
                 time.sleep(FLUSH_S)  # let the last states leave before the session (and token) goes
                 break
             self.world = step_world(self.world, self._collect_controls(k, t0))

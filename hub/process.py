@@ -22,8 +22,10 @@ from collections.abc import Mapping
 import numpy as np
 
 from hub.core import HubConfig, HubCore, HubOptions
+from spec.admission import admit, known_agent
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
+from spec.health import StatsServer
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario
@@ -63,7 +65,7 @@ class HubProcess:
         def callback(key: str, payload: bytes) -> None:
             try:
                 message = decode(payload, cls)
-                self._check_fits(self.keys.parse(key).ident, message)
+                admit(message, self.scenario, self.keys.run, self.keys.parse(key).ident)
             except WireError as err:
                 self.malformed += 1
                 log.warning("dropped message on %s: %s", key, err)
@@ -71,25 +73,10 @@ class HubProcess:
             self.inbox.put((kind, message))
         return callback
 
-    def _check_fits(self, key_agent: str | None, message: object) -> None:
-        """Reject messages of another run, of agents not in the scenario, or of the wrong shape."""
-        sc = self.scenario
-        if isinstance(message, (PlanReport, AgentState)):
-            if message.agent not in sc.agent_ids:
-                raise WireError(f"{type(message).__name__} of unknown agent {message.agent!r}")
-            if key_agent is not None and key_agent != message.agent:
-                raise WireError(f"{type(message).__name__} of agent {message.agent!r} on agent {key_agent!r}'s key")
-        if isinstance(message, PlanReport):
-            if message.run != self.keys.run:
-                raise WireError(f"PlanReport of run {message.run!r}")
-            ny, nx = sc.dynamics.C.shape
-            if message.outputs.shape != (sc.horizon + 1, ny) or message.states.shape != (sc.horizon + 1, nx):
-                raise WireError(f"PlanReport of agent {message.agent}: trajectory of shape {message.outputs.shape}, "
-                                f"expected ({sc.horizon + 1}, {ny})")
-
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
             parsed = self.keys.parse(key)
+            known_agent(parsed.ident, self.scenario, f"liveliness token {key}")
         except WireError as err:
             self.malformed += 1
             log.warning("dropped liveliness %s: %s", key, err)
@@ -106,6 +93,7 @@ class HubProcess:
         t.subscribe(self.keys.regions, self._enqueue("regions", RegionsUpdate))
         t.subscribe_liveliness(self.keys.all_alive("agent"), self._on_alive, history=True)
         t.queryable(self.keys.hub_status, lambda _key: self._last_status)
+        stats = StatsServer(t, self.keys, "hub", "hub", lambda: self.malformed)
         t.declare_token(self.keys.alive("hub", "hub"))
         deferred = self._wait_for_agents()
         self._send(self.core.start())
@@ -119,6 +107,7 @@ class HubProcess:
                 if not self._step_ready(next_step):
                     break
                 if next_step == self.scenario.horizon:
+                    stats.publish_final()
                     return
                 if next_step > 0 or self.clock == "realtime":
                     self._begin(next_step)

@@ -15,6 +15,8 @@ key (after the run prefix)  meaning
 ``hub/cmd/<id>``            hub command for one agent (hub -> agent)
 ``hub/status``              per-step group status (hub -> all)
 ``alive/<role>/<id>``       liveliness token of a process
+``stats/<role>/<id>``       dropped-message counts of a process; queryable
+``hub/event``               membership decisions of the hub (hub -> all)
 ==========================  ===============================================
 """
 from __future__ import annotations
@@ -44,7 +46,7 @@ class ParsedKey:
     """A key split into its parts: ``kind`` is one of the table rows, ``ident`` the agent/id chunk."""
 
     run: str
-    kind: str  # "regions" | "state" | "env_cmd" | "plan" | "control" | "hub_cmd" | "hub_status" | "alive"
+    kind: str  # "regions" | "state" | "env_cmd" | "plan" | "control" | "hub_cmd" | "hub_status" | "alive" | "stats" | "hub_event"
     ident: str | None = None
     role: str | None = None
 
@@ -108,6 +110,19 @@ class Keys:
     def all_alive(self, role: str | None = None) -> str:
         return f"{self.prefix}/alive/{role}/*" if role else f"{self.prefix}/alive/**"
 
+    def stats(self, role: str, ident: str) -> str:
+        if role not in ROLES:
+            raise WireError(f"stats role {role!r} is not one of {', '.join(ROLES)}")
+        return f"{self.prefix}/stats/{role}/{check_name('process id', ident)}"
+
+    @property
+    def all_stats(self) -> str:
+        return f"{self.prefix}/stats/**"
+
+    @property
+    def hub_event(self) -> str:
+        return f"{self.prefix}/hub/event"
+
     def parse(self, key: str) -> ParsedKey:
         """Split a concrete key of this run; raise :class:`WireError` for anything else."""
         parsed = parse_key(key)
@@ -125,6 +140,8 @@ _SHAPES: dict[tuple[str, ...], str] = {
     ("hub", "cmd", "*"): "hub_cmd",
     ("hub", "status"): "hub_status",
     ("alive", "*", "*"): "alive",
+    ("stats", "*", "*"): "stats",
+    ("hub", "event"): "hub_event",
 }
 
 
@@ -140,10 +157,10 @@ def parse_key(key: str) -> ParsedKey:
     for shape, kind in _SHAPES.items():
         if len(shape) == len(rest) and all(s == "*" or s == r for s, r in zip(shape, rest)):
             wild = [r for s, r in zip(shape, rest) if s == "*"]
-            if kind == "alive":
+            if kind in ("alive", "stats"):
                 role, ident = wild
                 if role not in ROLES:
-                    raise WireError(f"key {key!r}: unknown liveliness role {role!r}")
+                    raise WireError(f"key {key!r}: unknown {'liveliness' if kind == 'alive' else kind} role {role!r}")
                 return ParsedKey(run, kind, check_name("process id", ident), role)
             return ParsedKey(run, kind, check_name("agent id", wild[0]) if wild else None)
     raise WireError(f"key {key!r} matches no mtlplan key shape")

@@ -29,6 +29,10 @@ PROTOCOL_VERSION = 1
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_ITEMS = 200_000
 MAX_DEPTH = 32
+#: each polytope costs an LP to build: bound the work one message can cause
+MAX_POLYTOPE_FACES = 1024
+MAX_POLYTOPE_DIM = 64
+MAX_REGIONS = 1024
 
 
 class WireMessage(Protocol):
@@ -137,6 +141,9 @@ def as_polytope(value: Any, where: str) -> Any:
     from spec.geometry import Polytope
 
     A = as_array(get(value, "A", where), f"{where}.A", 2)
+    if A.shape[0] > MAX_POLYTOPE_FACES or A.shape[1] > MAX_POLYTOPE_DIM:
+        raise WireError(f"{where}: a polytope of shape {A.shape} is beyond the limits "
+                        f"({MAX_POLYTOPE_FACES} faces, {MAX_POLYTOPE_DIM} dimensions)")
     b = as_array(get(value, "b", where), f"{where}.b", 1, (A.shape[0],))
     try:
         return Polytope(A, b)
@@ -147,6 +154,8 @@ def as_polytope(value: Any, where: str) -> Any:
 def as_regions(value: Any, where: str) -> dict[str, Any]:
     if not isinstance(value, Mapping):
         raise WireError(f"{where}: expected a map of regions, got {type(value).__name__}")
+    if len(value) > MAX_REGIONS:
+        raise WireError(f"{where}: {len(value)} regions exceed the limit of {MAX_REGIONS}")
     return {as_str(name, f"{where} key"): as_polytope(poly, f"{where}[{name}]") for name, poly in value.items()}
 
 
@@ -364,10 +373,12 @@ _OWN_TYPES: tuple[type, ...] = (RegionsUpdate, AgentState, Control, InjectComman
 
 
 def _registry() -> dict[str, type]:
-    """Envelope type (the class name) -> class: the messages above plus spec.messages' top-level ones."""
+    """Envelope type (the class name) -> class: the messages above plus spec.messages' and spec.health's."""
+    import spec.health as health
     import spec.messages as hub_messages
 
-    return {cls.__name__: cls for cls in (*_OWN_TYPES, hub_messages.HubCommand, hub_messages.PlanReport)}
+    return {cls.__name__: cls for cls in (*_OWN_TYPES, hub_messages.HubCommand, hub_messages.PlanReport,
+                                          health.ProcessStats, health.HubEvent)}
 
 
 _TYPES: dict[str, type] | None = None

@@ -51,7 +51,7 @@ def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0, n
     env = EnvProcess(transports[1], run, scenario)
     start(env.run)
     deadline = time.monotonic() + timeout_s
-    while threads[-1].is_alive() and time.monotonic() < deadline:
+    while threads[-1].is_alive() and time.monotonic() < deadline and not errors:
         if inject is not None and recorder.latest_step() >= inject_at_step:
             observer.publish(Keys(run).env_cmd, encode(inject))
             inject = None
@@ -60,10 +60,10 @@ def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0, n
                 observer.publish(key, payload)
             noise = None
         time.sleep(0.02)
+    assert not errors, errors
     for thread in threads:
         thread.join(timeout=10)
     bus.flush()
-    assert not errors, errors
     assert not any(t.is_alive() for t in threads), "a process did not finish"
     record = recorder.build([], {"clock": "lockstep"})
     for t in transports + [observer]:

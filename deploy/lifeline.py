@@ -1,0 +1,58 @@
+"""No orphans: children that end when their launcher is gone, and a census of what is left.
+
+The launcher starts every child in its own session with ``MTLPLAN_PARENT_PID``
+set to its pid.  :func:`watch_parent` (called by every process command) polls
+the parent pid; once the launcher is gone -- even killed with SIGKILL, which
+no cleanup code survives -- the child is re-parented, notices within
+:data:`POLL_S` and sends itself SIGTERM, taking its normal way out (zenoh
+session closed).  :func:`survivors` lists live processes of given sessions:
+after a run it must be empty.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+PARENT_ENV = "MTLPLAN_PARENT_PID"
+POLL_S = 0.5
+
+
+def child_environment() -> dict[str, str]:
+    """The environment for a child of this process: ours plus the lifeline."""
+    return {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1"}
+
+
+def watch_parent() -> None:
+    """If started by a launcher (``MTLPLAN_PARENT_PID``), SIGTERM ourselves when it is gone."""
+    wanted = os.environ.get(PARENT_ENV)
+    if not wanted or not wanted.isdigit():
+        return
+    parent = int(wanted)
+
+    def poll() -> None:
+        while os.getppid() == parent:
+            time.sleep(POLL_S)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=poll, name="lifeline", daemon=True).start()
+
+
+def survivors(sessions: Iterable[int]) -> list[int]:
+    """Pids of live (not zombie) processes whose session id is in ``sessions`` (Linux ``/proc``)."""
+    wanted = set(sessions)
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) ": state ppid pgrp session ...
+        if fields[0] != "Z" and int(fields[3]) in wanted:
+            found.append(int(entry.name))
+    return sorted(found)

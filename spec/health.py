@@ -1,0 +1,116 @@
+"""Process health on the wire: dropped-message counts and the hub's membership events.
+
+Every long-running process (env, hub, agent, the launcher's recorder) drops a
+message that is malformed or does not fit the run -- not msgpack, another
+protocol version, wrong types or shapes, absurd sizes, NaN/inf, an unknown
+agent or run -- with one log line, and counts it.  The counts travel as
+:class:`ProcessStats` on ``stats/<role>/<id>``: a :class:`StatsServer` answers
+queries there while the process lives and publishes the final counts once
+when it ends, so a run record can show ``dropped_messages`` per process (a
+process killed with SIGKILL keeps the count last queried).
+
+:class:`HubEvent` is the hub's account of a membership decision on
+``hub/event``: the team it coordinates changed (``team_changed``), a group
+task can no longer be met with the agents alive (``task_unsatisfiable``) or
+can again (``task_restored``), a restarted hub took over from the plans it
+recovered (``resumed``).
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from spec.errors import WireError
+from spec.keys import Keys
+from spec.transport import Transport
+from spec.wire import as_int, as_list, as_str, encode, get
+
+HUB_EVENT_KINDS = ("team_changed", "task_unsatisfiable", "task_restored", "resumed")
+
+
+@dataclass(frozen=True)
+class ProcessStats:
+    """``dropped`` messages of one process so far, plus named counters (``{"controls_missed": 3}``)."""
+
+    role: str
+    ident: str
+    pid: int
+    dropped: int
+    counters: Mapping[str, int] = field(default_factory=dict)
+    final: bool = False
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"role": self.role, "ident": self.ident, "pid": self.pid, "dropped": self.dropped,
+                "counters": dict(self.counters), "final": self.final}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ProcessStats:
+        w = "ProcessStats"
+        counters = get(d, "counters", w)
+        if not isinstance(counters, Mapping) or len(counters) > 64:
+            raise WireError(f"{w}.counters: expected a map of at most 64 counters")
+        final = get(d, "final", w)
+        if not isinstance(final, bool):
+            raise WireError(f"{w}.final: expected true/false")
+        return cls(
+            role=as_str(get(d, "role", w), f"{w}.role"),
+            ident=as_str(get(d, "ident", w), f"{w}.ident"),
+            pid=as_int(get(d, "pid", w), f"{w}.pid", 0, 2**31),
+            dropped=as_int(get(d, "dropped", w), f"{w}.dropped", 0),
+            counters={as_str(k, f"{w}.counters key"): as_int(v, f"{w}.counters[{k}]", 0)
+                      for k, v in counters.items()},
+            final=final,
+        )
+
+
+@dataclass(frozen=True)
+class HubEvent:
+    """A membership decision of the hub at ``step``: ``kind`` in :data:`HUB_EVENT_KINDS`, the ``agents``
+    concerned (the lost or re-joined ones; the new team for ``team_changed``) and a sentence."""
+
+    step: int
+    kind: str
+    agents: tuple[str, ...]
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        if self.kind not in HUB_EVENT_KINDS:
+            raise WireError(f"HubEvent.kind: {self.kind!r} is not one of {', '.join(HUB_EVENT_KINDS)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"step": self.step, "kind": self.kind, "agents": list(self.agents), "detail": self.detail}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> HubEvent:
+        w = "HubEvent"
+        return cls(
+            step=as_int(get(d, "step", w), f"{w}.step", 0),
+            kind=as_str(get(d, "kind", w), f"{w}.kind"),
+            agents=tuple(as_str(a, f"{w}.agents") for a in as_list(get(d, "agents", w), f"{w}.agents")),
+            detail=as_str(get(d, "detail", w), f"{w}.detail"),
+        )
+
+
+class StatsServer:
+    """Answers ``stats/<role>/<id>`` with the current counts; :meth:`publish_final` sends them once at the end.
+
+    ``dropped`` and ``counters`` are read when asked (plain integer reads: safe
+    from the transport's threads).
+    """
+
+    def __init__(self, transport: Transport, keys: Keys, role: str, ident: str, dropped: Callable[[], int],
+                 counters: Callable[[], Mapping[str, int]] | None = None) -> None:
+        self.transport = transport
+        self.key = keys.stats(role, ident)
+        self.role, self.ident = role, ident
+        self._dropped = dropped
+        self._counters = counters or dict
+        transport.queryable(self.key, lambda _key: encode(self.stats()))
+
+    def stats(self, final: bool = False) -> ProcessStats:
+        return ProcessStats(self.role, self.ident, os.getpid(), int(self._dropped()), dict(self._counters()), final)
+
+    def publish_final(self) -> None:
+        self.transport.publish(self.key, encode(self.stats(final=True)))
