@@ -515,7 +515,7 @@ class LazySearch:
             for r in run:
                 self.add(r, max(usable, key=lambda f: -push[f]) if usable else 0)
             return self.solve(deadline)
-        if self.entries[-1].req is run[-1] and self.entries[-1].face == best[0]:
+        if self.entries and self.entries[-1].req is run[-1] and self.entries[-1].face == best[0]:
             self.solution = best[1]
             return best[1]
         for r in run:

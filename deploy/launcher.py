@@ -37,11 +37,14 @@ from spec.keys import Keys
 from spec.messages import PlanReport
 from spec.mtl import Formula
 from spec.scenario import Scenario
-from spec.semantics.robustness import _root, trajectory_leaves
+from spec.semantics import critical_over_time
 from spec.transport import Transport, ZenohTransport, build_config, connection_argv
 from spec.wire import AgentState, Control, HubStatus, RegionsUpdate, decode
 
 log = logging.getLogger("mtlplan.launcher")
+
+#: seconds between two queries of every process's dropped-message counts
+STATS_POLL_S = 1.0
 
 
 def free_port() -> int:
@@ -49,32 +52,6 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return int(sock.getsockname()[1])
-
-
-def timed_robustness(formula: Formula, traj: np.ndarray | Mapping[str, np.ndarray],
-                     history: Sequence[tuple[int, Mapping[str, Polytope]]]) -> float:
-    """Robustness at 0 with the propositions in force at each step.
-
-    ``history`` lists ``(first step, regions)`` in step order; leaf ``(k, p)`` is
-    ``Dist(y_k, O_k(p))`` with ``O_k`` the regions of the last entry at or before
-    k (a region that does not exist at k is the empty set).
-    """
-    n = len(next(iter(traj.values()))) if isinstance(traj, Mapping) else len(traj)
-    segments = []
-    for j, (start, regions) in enumerate(history):
-        end = history[j + 1][0] if j + 1 < len(history) else n
-        if start < n and end > start:
-            segments.append((start, min(end, n), trajectory_leaves(traj, regions)[1]))
-    _, _, agents = trajectory_leaves(traj, history[0][1])
-
-    def leaf_values(prop: Any, negated: bool) -> tuple[np.ndarray, np.ndarray]:
-        values, who = np.empty(n), np.empty(n, dtype=int)
-        for start, end, leaves in segments:
-            v, w = leaves(prop, negated)
-            values[start:end], who[start:end] = v[start:end], w[start:end]
-        return values, who
-
-    return _root(formula, n, leaf_values, agents).value
 
 
 @dataclass(frozen=True)
@@ -134,6 +111,11 @@ class Recorder:
 
     def _event(self, step: int, kind: str, **details: Any) -> None:
         self.events.append({"step": step, "kind": kind, **details})
+
+    def note(self, step: int, kind: str, **details: Any) -> None:
+        """Add an event seen by the launcher itself (a child that died)."""
+        with self.lock:
+            self._event(step, kind, **details)
 
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
@@ -291,7 +273,7 @@ class Recorder:
             for cfg in sc.agents:
                 log_ = self.agents[cfg.id]
                 inputs = np.array([log_.inputs[k] for k in sorted(log_.inputs)]).reshape(-1, sc.dynamics.B.shape[1])
-                rob = (timed_robustness(cfg.formula, outputs[cfg.id], history)
+                rob = (critical_over_time(cfg.formula, outputs[cfg.id], history).value
                        if cfg.formula is not None and complete else None)
                 plan = log_.plan
                 runs[cfg.id] = Executed(
@@ -308,7 +290,7 @@ class Recorder:
                 }
             group = None
             if sc.group_formula is not None:
-                g_rob = timed_robustness(sc.group_formula, outputs, history) if complete else None
+                g_rob = critical_over_time(sc.group_formula, outputs, history).value if complete else None
                 last = self.hub[max(self.hub)] if self.hub else None
                 group = {
                     "spec": sc.group_spec,
@@ -445,7 +427,7 @@ class Launcher:
         """Start everything, print progress, wait for the end; returns the record (also written)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         port = free_port()
-        endpoint = f"tcp/127.0.0.1:{port}"
+        endpoint = self.endpoint = f"tcp/127.0.0.1:{port}"
         config = build_config(listen=[endpoint], mode="router", multicast_scouting=False)
         recorder = Recorder(self.keys, self.scenario)
         started = time.monotonic()
@@ -459,46 +441,82 @@ class Launcher:
                 for agent in self.scenario.agents:
                     self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args], endpoint)
                 env = self._spawn("env", "env", [], endpoint)
-                failure = self._watch(recorder, env, started)
+                failure = self._watch(recorder, env, started, transport)
                 self._finish(grace_s=10.0)
             except (KeyboardInterrupt, SystemExit) as stop:  # Ctrl-C / SIGTERM: stop, but keep the record
                 interrupted = stop
-                failure = f"interrupted at step {recorder.latest_step()}"
+                held = _hold_signals()  # a second Ctrl-C must not cut the clean-up short
+                failure = f"interrupted by {_signal_name(stop)} at step {recorder.latest_step()}"
             finally:
+                self._poll_stats(transport, recorder)  # the last counts of whoever still runs
                 self._stop_all()
             time.sleep(0.1)
         wall = time.monotonic() - started
         record = recorder.build(
             [c.describe() for c in self.children],
             {"clock": self.clock, "run": self.keys.run, "wall_s": wall, "steps": self.scenario.horizon,
-             "agents": len(self.scenario.agents), "failure": failure},
+             "agents": len(self.scenario.agents), "failure": failure,
+             "interrupted": None if interrupted is None else _signal_name(interrupted), "crashed": self.crashed},
         )
         (self.out_dir / "record.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
         plot_record(record, self.out_dir / "paths.png")
         if interrupted is not None:
+            _release_signals(held)
             raise interrupted
         if failure:
             raise MtlplanError(failure)
         return record
 
-    def _watch(self, recorder: Recorder, env: Child, started: float) -> str | None:
-        """Print progress until the env ends; a crashed child or the timeout ends the run early."""
+    def _watch(self, recorder: Recorder, env: Child, started: float, transport: Transport) -> str | None:
+        """Print progress until the env ends; a crashed env or the timeout ends the run early.
+
+        A crashed agent or hub is reported (which and why, also as a ``process_died`` event) and the
+        run goes on: the hub re-assigns a lost agent's roles, agents execute their plans while the hub
+        is gone.  Every :data:`STATS_POLL_S` the processes' dropped-message counts are queried.
+        """
+        next_poll = time.monotonic() + STATS_POLL_S
         while True:
             try:
                 step = recorder.progress.get(timeout=0.1)
                 self.say(recorder.progress_line(step))
             except queue.Empty:
                 pass
-            for child in self.children:
+            reported = {c["pid"] for c in self.crashed}
+            for child in list(self.children):
                 rc = child.proc.poll()
-                if rc not in (None, 0):
-                    return f"{child.role} {child.ident} (pid {child.proc.pid}) exited with code {rc}:\n    {child.tail()}"
+                if rc not in (None, 0) and child.proc.pid not in reported:
+                    report = self._crashed(child, rc, recorder)
+                    if child.role == "env":
+                        return report
+            if time.monotonic() >= next_poll:
+                self._poll_stats(transport, recorder)
+                next_poll = time.monotonic() + STATS_POLL_S
+            if self.on_tick is not None:
+                self.on_tick(self, recorder)
             if env.proc.poll() == 0:
                 while not recorder.progress.empty():
                     self.say(recorder.progress_line(recorder.progress.get()))
                 return None
             if time.monotonic() - started > self.timeout_s:
                 return f"run did not finish within {self.timeout_s:.0f} s (last complete step {recorder.latest_step()})"
+
+    def _crashed(self, child: Child, returncode: int, recorder: Recorder) -> str:
+        """Report a child that ended badly: which, why (signal or exit code) and its last log lines."""
+        why = (f"was killed by {signal.Signals(-returncode).name}" if returncode < 0
+               else f"exited with code {returncode}")
+        step = recorder.latest_step()
+        self.crashed.append({"role": child.role, "id": child.ident, "pid": child.proc.pid, "step": step,
+                             "returncode": returncode, "why": why})
+        recorder.note(step, "process_died", role=child.role, id=child.ident, pid=child.proc.pid, why=why,
+                      **({"agents": [child.ident]} if child.role == "agent" else {}))
+        report = f"{child.role} {child.ident} (pid {child.proc.pid}) {why}:\n    {child.tail()}"
+        if child.role != "env":
+            print(f"mtlplan run: {report}\n  the run goes on without it", file=sys.stderr, flush=True)
+        return report
+
+    def _poll_stats(self, transport: Transport, recorder: Recorder) -> None:
+        for key, payload in transport.query(self.keys.all_stats, timeout_s=0.5):
+            recorder._on_sample(key, payload)
 
     def _finish(self, grace_s: float) -> None:
         deadline = time.monotonic() + grace_s
@@ -521,3 +539,22 @@ class Launcher:
                 child.proc.kill()
                 child.proc.wait()
             child.log_file.close()
+
+
+def _signal_name(stop: BaseException) -> str:
+    """The signal behind an interruption: Ctrl-C is SIGINT, ``SystemExit(128 + n)`` signal n."""
+    if isinstance(stop, SystemExit) and isinstance(stop.code, int) and stop.code > 128:
+        return signal.Signals(stop.code - 128).name
+    return "SIGINT"
+
+
+def _hold_signals() -> dict[int, Any]:
+    """Ignore SIGINT and SIGTERM (main thread only); returns the handlers to put back."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+
+def _release_signals(held: Mapping[int, Any]) -> None:
+    for sig, handler in held.items():
+        signal.signal(sig, handler)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deploy.launcher import timed_robustness
+from spec.semantics import critical_over_time
 from spec.geometry import Polytope
 from spec.scenario import default_scenario_path, load_scenario
 
@@ -27,8 +27,8 @@ def check_record(out: Path) -> dict:
     assert set(outputs) == set(SCENARIO.agent_ids)
     for agent in SCENARIO.agents:
         assert outputs[agent.id].shape == (SCENARIO.horizon + 1, 2)
-        assert timed_robustness(agent.formula, outputs[agent.id], history) >= 0, agent.id
-    assert timed_robustness(SCENARIO.group_formula, outputs, history) >= 0
+        assert critical_over_time(agent.formula, outputs[agent.id], history).value >= 0, agent.id
+    assert critical_over_time(SCENARIO.group_formula, outputs, history).value >= 0
     roles = sorted(p["role"] for p in record["processes"])
     assert roles == ["agent"] * len(SCENARIO.agents) + ["env", "hub"]
     assert len({p["pid"] for p in record["processes"]}) == len(roles)

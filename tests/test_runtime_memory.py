@@ -7,7 +7,8 @@ import numpy as np
 
 from agent.core import AgentCore
 from agent.process import AgentProcess
-from deploy.launcher import Recorder, timed_robustness
+from deploy.launcher import Recorder
+from spec.semantics import critical_over_time
 from env.process import EnvProcess
 from hub.process import HubProcess
 from spec.geometry import Polytope
@@ -88,8 +89,8 @@ def test_default_scenario_end_to_end_satisfies_every_spec_with_the_scripted_chan
     outputs = {a: np.array(d["outputs"]) for a, d in record["agents"].items()}
     for agent in SCENARIO.agents:
         assert len(outputs[agent.id]) == SCENARIO.horizon + 1
-        assert timed_robustness(agent.formula, outputs[agent.id], history) >= 0
-    assert timed_robustness(SCENARIO.group_formula, outputs, history) >= 0
+        assert critical_over_time(agent.formula, outputs[agent.id], history).value >= 0
+    assert critical_over_time(SCENARIO.group_formula, outputs, history).value >= 0
     # the group task is met at the moved wp1: on the final regions too
     assert robustness(SCENARIO.group_formula, outputs, history[-1][1]) >= 0
     assert record["min_separation"] >= SCENARIO.safety_radius
@@ -112,7 +113,7 @@ def test_an_injected_unsafe_block_is_avoided_from_the_step_it_arrives():
     history = regions_history(record)
     for agent in SCENARIO.agents:
         outputs = np.array(record["agents"][agent.id]["outputs"])
-        assert timed_robustness(agent.formula, outputs, history) >= 0
+        assert critical_over_time(agent.formula, outputs, history).value >= 0
         assert not early.contains(outputs[step:12]).any()
 
 

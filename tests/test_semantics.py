@@ -142,3 +142,12 @@ def test_critical_leaf_attains_the_root_value(formula, traj):
         return
     dist = REGIONS[crit.prop].signed_distance(traj[crit.step:crit.step + 1])[0]
     assert crit.value == pytest.approx(-dist if crit.negated else dist)
+
+
+def test_regions_that_change_over_time():
+    from spec.semantics import critical_over_time
+    moved = {"p": Polytope.box([1.5], [2.5]), "q": REGIONS["q"]}
+    # p is [0,1] for steps 0-1, then [1.5,2.5]: Dist to p = [0.5, -1.0, -1.3, -2.5, -0.6]
+    crit = critical_over_time(f("G[2,4] !p"), Y, [(0, REGIONS), (2, moved)])
+    assert crit.value == pytest.approx(0.6) and crit.step == 4
+    assert critical_over_time(f("F p"), Y, [(0, {}), (3, REGIONS)]).value == pytest.approx(0.1)

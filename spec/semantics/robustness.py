@@ -222,7 +222,8 @@ def trajectory_leaves(
     return n, leaf_values, agents
 
 
-def _root(formula: Formula, n: int, leaf_values: LeafValues, agents: Sequence[str]) -> Critical:
+def evaluate(formula: Formula, n: int, leaf_values: LeafValues, agents: Sequence[str] = ()) -> Critical:
+    """The root value at k = 0 and its critical leaf, for any leaf values (robustness, valuation, ...)."""
     evaluator = _Evaluator(n, leaf_values)
     sig = evaluator.visit(formula)
     if sig.step[0] < 0:
@@ -241,12 +242,43 @@ def robustness_signal(formula: Formula, traj: Trajectory, regions: Mapping[str, 
 def critical(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope], margin: float = 0.0) -> Critical:
     """Robustness at k = 0 (minus ``margin``) and the critical pair that attains it."""
     n, leaves, agents = trajectory_leaves(traj, regions, margin)
-    return _root(formula, n, leaves, agents)
+    return evaluate(formula, n, leaves, agents)
 
 
 def robustness(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope], margin: float = 0.0) -> float:
     """``[[formula]](0) - margin``; the trajectory satisfies the formula iff ``robustness >= 0``."""
     return critical(formula, traj, regions, margin).value
+
+
+RegionHistory = Sequence[tuple[int, Mapping[str, Polytope]]]
+
+
+def critical_over_time(
+    formula: Formula, traj: Trajectory, history: RegionHistory, margin: float = 0.0
+) -> Critical:
+    """Like :func:`critical`, with propositions that change while the robots move.
+
+    ``history`` lists ``(first step, regions)`` in step order; leaf ``(k, p)`` reads
+    ``Dist(y_k, O_k(p))`` with ``O_k`` the regions of the last entry at or before k
+    (a region that does not exist at k is the empty set).
+    """
+    if not history:
+        raise ValueError("a region history needs at least one entry")
+    n, _, agents = trajectory_leaves(traj, history[0][1], margin)
+    segments = []
+    for j, (start, regions) in enumerate(history):
+        end = history[j + 1][0] if j + 1 < len(history) else n
+        if start < n and end > start:
+            segments.append((start, min(end, n), trajectory_leaves(traj, regions, margin)[1]))
+
+    def leaf_values(prop: Prop, negated: bool) -> tuple[np.ndarray, np.ndarray]:
+        values, who = np.full(n, -math.inf if not negated else math.inf), np.full(n, -1)
+        for start, end, leaves in segments:
+            v, w = leaves(prop, negated)
+            values[start:end], who[start:end] = v[start:end], w[start:end]
+        return values, who
+
+    return evaluate(formula, n, leaf_values, agents)
 
 
 def step_gaps(n_steps: int, constrained_steps: Collection[int], epsilon: float = 1e-3) -> np.ndarray:
@@ -296,4 +328,4 @@ def valuation(
                 scaled[step] = math.inf if values[step] > 0 else -math.inf
         return scaled, who
 
-    return _root(formula, n, leaf_values, agents)
+    return evaluate(formula, n, leaf_values, agents)
