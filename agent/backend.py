@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from collections.abc import Mapping
 from typing import Protocol
 
 import numpy as np
@@ -106,7 +105,7 @@ class LinearModel(Protocol):
 
     def set_objective(self, cost: np.ndarray) -> None: ...
 
-    def solve(self, time_limit_s: float | None = None, start: Mapping[int, float] | None = None) -> Solution: ...
+    def solve(self, time_limit_s: float | None = None) -> Solution: ...
 
     def conflict_rows(self) -> list[int] | None: ...
 
@@ -236,14 +235,10 @@ class HighsModel:
             self._h.deleteCols(len(extra), extra)
             self._integer = [c for c in self._integer if c < num_cols]
 
-    def solve(self, time_limit_s: float | None = None, start: Mapping[int, float] | None = None) -> Solution:
-        """Solve; ``start`` (column -> value, possibly partial) is a MIP start the solver completes."""
+    def solve(self, time_limit_s: float | None = None) -> Solution:
         h = self._h
         self._use_options(bool(self._integer))
         h.setOptionValue("time_limit", math.inf if time_limit_s is None else max(float(time_limit_s), 1e-3))
-        if start and self._integer:
-            h.setSolution(len(start), np.fromiter(start.keys(), np.int32, len(start)),
-                          np.fromiter(start.values(), float, len(start)))
         t0 = time.perf_counter()
         h.run()
         seconds = time.perf_counter() - t0
@@ -342,7 +337,7 @@ class PulpModel:
         """PuLP solvers report no IIS through PuLP."""
         return None
 
-    def solve(self, time_limit_s: float | None = None, start: Mapping[int, float] | None = None) -> Solution:
+    def solve(self, time_limit_s: float | None = None) -> Solution:
         import pulp
 
         bound = lambda v: None if math.isinf(v) else v
@@ -361,17 +356,11 @@ class PulpModel:
                     problem += (expr >= lo, f"r{i}l")
                 if not math.isinf(hi):
                     problem += (expr <= hi, f"r{i}u")
-        warm = bool(start) and any(self._integer)
-        if warm:
-            for col, value in start.items():
-                xs[col].setInitialValue(value)
         kwargs: dict = {"msg": False}
         if time_limit_s is not None:
             kwargs["timeLimit"] = max(float(time_limit_s), 1e-3)
         if self._settings.threads and self._settings.solver != "HiGHS":
             kwargs["threads"] = self._settings.threads
-        if warm and self._settings.solver in ("PULP_CBC_CMD", "COIN_CMD", "GUROBI", "GUROBI_CMD", "CPLEX_CMD", "CPLEX_PY"):
-            kwargs["warmStart"] = True
         solver = pulp.getSolver(self._settings.solver, **kwargs)
         t0 = time.perf_counter()
         problem.solve(solver)

@@ -5,8 +5,17 @@ calls: the hub adds and drops constraints, the runtime recedes the horizon
 and changes regions, and each ``plan()`` continues from the constraints
 already found (warm start), within a time budget.
 
-Solver options (HiGHS), chosen by measurement with ``mtlplan bench single``
-on this 2-core machine -- see :data:`LAZY_HIGHS_OPTIONS`, :data:`FULL_HIGHS_OPTIONS`.
+HiGHS options, chosen by measurement on this 2-core machine (medians over
+seeds 0-2, side by side; see the report of the planner issue):
+
+* pure LPs (every fast-mode iteration): presolve off, simplex, devex dual
+  edge weights -- the re-solves after a row or two changed start from the last
+  basis, where presolve and steepest-edge set-up are pure overhead (~15 %);
+* lazy MILPs (exact mode, fast fallbacks, IIS): the sub-MIP heuristics RINS
+  and RENS off -- 1.6-2.1x faster on phi1/phi2 at H = 20 and 40; a partial MIP
+  start from the previous faces made them slower, so there is none;
+* the full encoding's MILP: RINS and RENS off too -- never slower at H = 20,
+  40, 80 (1.0-2.5x faster), so it runs with its best options as well.
 """
 from __future__ import annotations
 
@@ -25,28 +34,25 @@ from agent.search import Counters, LazySearch, Outcome, Problem, guard_requireme
 from spec.dynamics import Dynamics
 from spec.errors import ScenarioError, UnknownNameError, WireError
 from spec.geometry import Polytope
-from spec.scenario import Scenario
 from spec.mtl.ast import Formula, Prop
+from spec.scenario import Scenario
 from spec.semantics import Leaf, robustness, trajectory_leaves
 
 ENCODINGS = ("lazy", "full")
 MODES = ("fast", "exact")
 
-#: HiGHS options, chosen with ``mtlplan bench single`` on this 2-core machine (see the report):
-#: the lazy loop's LPs are re-solved after a row or two changed, from the last
-#: basis: presolve would only redo work on these tiny models (saves ~10 % per LP),
+#: HiGHS options for pure LPs (see the module docstring)
 LAZY_LP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
     ("presolve", "off"),
     ("solver", "simplex"),
-    ("simplex_dual_edge_weight_strategy", 1),  # devex: steepest-edge set-up dominates these re-solves
+    ("simplex_dual_edge_weight_strategy", 1),
 )
-#: its MILPs (fallbacks, exact mode, IIS) are small: the sub-MIP heuristics
-#: (RINS, RENS) cost more than they find there (1.4-2.6x faster without)
+#: HiGHS options for the lazy loop's MILPs
 LAZY_MIP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
     ("mip_heuristic_run_rins", False),
     ("mip_heuristic_run_rens", False),
 )
-#: the full encoding's one large MILP
+#: HiGHS options for the full encoding's MILP
 FULL_MIP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
     ("mip_heuristic_run_rins", False),
     ("mip_heuristic_run_rens", False),

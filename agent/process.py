@@ -26,7 +26,7 @@ import numpy as np
 
 from agent.core import AgentCore
 from agent.tracking import Tracker, design_tube
-from spec.admission import admit
+from spec.admission import admit, admit_token
 from spec.errors import MtlplanError, WireError
 from spec.health import StatsServer
 from spec.keys import Keys
@@ -64,6 +64,8 @@ class AgentProcess:
         self.sent_steps: set[int] = set()
         self.replan_s: dict[int, float] = {}
         self.applied: dict[int, np.ndarray] = {}
+        self.hub_alive = False
+        self._last_control: bytes | None = None
 
     # -- callbacks: decode and enqueue only
 
@@ -86,6 +88,15 @@ class AgentProcess:
         if isinstance(message, AgentState) and message.agent != self.agent_id:
             raise WireError(f"state of agent {message.agent!r}")
 
+    def _on_hub_alive(self, key: str, alive: bool) -> None:
+        try:
+            admit_token(self.keys.parse(key), self.scenario)
+        except WireError as err:
+            self.malformed += 1
+            log.warning("dropped liveliness %s: %s", key, err)
+            return
+        self.inbox.put(("hub", alive))
+
     def _plan_reply(self, _key: str) -> bytes | None:
         return self._plan_payload
 
@@ -96,9 +107,12 @@ class AgentProcess:
         t.subscribe(self.keys.hub_cmd(self.agent_id), self._on("command", HubCommand))
         t.subscribe(self.keys.state(self.agent_id), self._on("state", AgentState))
         t.subscribe(self.keys.hub_status, self._on("status", HubStatus))
+        t.subscribe_liveliness(self.keys.all_alive("hub"), self._on_hub_alive, history=True)
         t.queryable(self.keys.plan(self.agent_id), self._plan_reply)
         stats = StatsServer(t, self.keys, "agent", self.agent_id, lambda: self.malformed)
         t.declare_token(self.keys.alive("agent", self.agent_id))
+        for key, payload in t.query(self.keys.hub_status):  # joining a run that goes on: the step released last
+            self._on("status", HubStatus)(key, payload)
         deferred: list[HubCommand] = []
         while True:
             kind, item = self.inbox.get()
@@ -110,6 +124,11 @@ class AgentProcess:
                     self._command(command)
             elif kind == "status":
                 self.settled_steps.add(item.step)  # type: ignore[attr-defined]
+            elif kind == "hub":
+                self.hub_alive = bool(item)
+            elif (kind == "state" and self._last_control is not None and self.state is not None
+                  and item.step == self.state.step and item.step in self.sent_steps):  # type: ignore[attr-defined]
+                self.transport.publish(self.keys.control(self.agent_id), self._last_control)  # the env asks again
             elif kind == "state" and (self.state is None or item.step > self.state.step):  # type: ignore[attr-defined]
                 state: AgentState = item  # type: ignore[assignment]
                 self.state, self.state_arrived = state, time.monotonic()
@@ -166,20 +185,35 @@ class AgentProcess:
             self.transport.publish(self.keys.plan(self.agent_id), self._plan_payload)
 
     def _maybe_control(self) -> None:
+        """The control for the current state's step, once it may go: in lockstep when the hub released the
+        step or is gone (then the robot keeps executing its last plan).  Without any plan yet (an agent that
+        joined a run going on) the robot holds its position until the hub plans for it."""
         state = self.state
-        if state is None or state.step in self.sent_steps or self.plan is None:
+        if state is None or state.step in self.sent_steps:
             return
         k = state.step
-        if self.clock == "lockstep" and k not in self.settled_steps:
+        if self.clock == "lockstep" and k not in self.settled_steps and self.hub_alive:
             return
-        plan = self.plan
+        plan = self.plan or self._hold(state)
         command = self.tracker.command(k, state.flat, state.pose[2], plan.states, plan.inputs)
         self.applied[k] = command.accel
         control = Control(
             agent=self.agent_id, step=k, plan_step=plan.from_step, accel=(float(command.accel[0]), float(command.accel[1])),
             wheels=command.wheels, tube=command.tube, replan_s=self.replan_s.get(k),
-            step_s=time.monotonic() - self.state_arrived, late=plan.from_step < k or plan.status == "timeout",
+            step_s=time.monotonic() - self.state_arrived, late=(plan.from_step < k and self.hub_alive) or plan.status == "timeout",
             status=plan.status, robustness=plan.robustness,
         )
-        self.transport.publish(self.keys.control(self.agent_id), encode(control))
+        self._last_control = encode(control)
+        self.transport.publish(self.keys.control(self.agent_id), self._last_control)
         self.sent_steps.add(k)
+
+    def _hold(self, state: AgentState) -> PlanReport:
+        """A plan that stays at the current position at rest from ``state.step`` on (tracking it brakes;
+        the states after the outputs are the velocities, as in the flat model)."""
+        d = self.scenario.dynamics
+        h = self.scenario.horizon
+        rest = state.flat.copy()
+        rest[d.C.shape[0]:] = 0.0
+        states = np.tile(rest, (h + 1, 1))
+        return PlanReport(self.keys.run, self.agent_id, 0, state.step, "infeasible", states @ d.C.T, states,
+                          np.zeros((h, d.B.shape[1])), float("-inf"), 0.0, (), "holding: no plan from the hub yet")

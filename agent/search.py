@@ -56,7 +56,6 @@ ELASTIC_TOL = 1e-6
 BRANCH_DEPTH = 1
 #: fast repair: faces within this many steps of a conflict are freed together before all are
 REPAIR_REACH = 3
-MIP_START = True
 
 
 @dataclass
@@ -266,10 +265,9 @@ class LazySearch:
 
     # ------------------------------------------------------------------ solving
     def solve(self, deadline: float | None) -> Solution:
-        """Solve the model; a MILP starts from the last solution's faces (partial MIP start)."""
         model = self.program.model
         limit = None if deadline is None else deadline - time.monotonic()
-        sol = model.solve(limit, self._mip_start() if MIP_START else None)
+        sol = model.solve(limit)
         c = self.counters
         c.solver_s += sol.seconds
         if sol.integer:
@@ -287,19 +285,6 @@ class LazySearch:
             return None
         self.solution = Solution("optimal", x, program.input_cost(x), 0.0, False)
         return self.solution
-
-    def _mip_start(self) -> dict[int, float] | None:
-        """The face binaries of the entries the last solution already had, at its values."""
-        last = self.solution
-        if last is None or last.x is None or self.program.model.num_integer == 0:
-            return None
-        start = {}
-        for e in self.entries:
-            if e.req.kind == AVOID and e.face is None:
-                cols = range(e.cols, e.cols + e.req.faces)
-                if cols.stop <= len(last.x):
-                    start.update({c: float(round(last.x[c])) for c in cols})
-        return start or None
 
     # ------------------------------------------------------------------ evaluation
     def margin_sets(self) -> tuple[dict[str, Polytope], dict[str, Polytope]]:

@@ -73,8 +73,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="only the cases whose name starts with one of these (e.g. phi1 'phi2 H=20' hard1)")
     parser.add_argument("--methods", nargs="*", choices=METHODS, default=list(METHODS),
                         help="which planners to run (default: all three)")
-    parser.add_argument("--time-limit", type=float, default=600.0, metavar="S",
-                        help="budget per planner call (default: 600 s)")
+    parser.add_argument("--time-limit", type=float, default=120.0, metavar="S",
+                        help="budget per planner call; a plan that runs out is reported, not feasible (default: 120 s)")
 
 
 @dataclass

@@ -13,6 +13,7 @@ BENCHES = (
     "single",
     "runtime",
     "group",
+    "faults",
 )
 
 

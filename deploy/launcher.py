@@ -29,7 +29,7 @@ import numpy as np
 from deploy.lifeline import child_environment
 from deploy.plot import plot_record
 from deploy.record import json_number, plan_record
-from spec.admission import admit, known_agent
+from spec.admission import admit, admit_token
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
 from spec.health import HubEvent, ProcessStats
@@ -45,6 +45,8 @@ log = logging.getLogger("mtlplan.launcher")
 
 #: seconds between two queries of every process's dropped-message counts
 STATS_POLL_S = 1.0
+#: a token lost this shortly before the process's final counts arrive was a normal end, not a loss
+FAREWELL_S = 2.0
 
 
 def free_port() -> int:
@@ -101,6 +103,7 @@ class Recorder:
         self.malformed = 0
         self.stats: dict[int, ProcessStats] = {}  # by pid: the latest dropped-message counts
         self.finished: set[tuple[str, str]] = set()  # (role, id) that sent final counts: leaving, not lost
+        self._losses: list[tuple[float, tuple[str, str], dict[str, Any]]] = []  # (when, who, event)
         self.step_done_at: dict[int, float] = {}
         self.progress: queue.Queue[int] = queue.Queue()
         self._assignment: dict[str, str] = {}
@@ -120,8 +123,7 @@ class Recorder:
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
             parsed = self.keys.parse(key)
-            if parsed.role == "agent":
-                known_agent(parsed.ident, self.scenario, f"liveliness token {key}")
+            admit_token(parsed, self.scenario)
         except WireError as err:
             with self.lock:
                 self.malformed += 1
@@ -139,6 +141,8 @@ class Recorder:
                 return  # it said goodbye (final counts) first: a normal end
             who = {"agent": parsed.ident, "agents": [parsed.ident]} if parsed.role == "agent" else {}
             self._event(step, kinds[0] if alive else kinds[1], **who)
+            if not alive:  # its final counts may still be on their way: then it was a normal end
+                self._losses.append((time.monotonic(), (parsed.role, parsed.ident), self.events[-1]))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         handlers = {"state": (AgentState, self._state), "regions": (RegionsUpdate, self._regions),
@@ -222,6 +226,10 @@ class Recorder:
                 self.stats[stats.pid] = stats
             if stats.final:
                 self.finished.add((stats.role, stats.ident))
+                now = time.monotonic()
+                for when, who, event in self._losses:
+                    if who == (stats.role, stats.ident) and now - when < FAREWELL_S and event in self.events:
+                        self.events.remove(event)
 
     def _hub_event(self, event: HubEvent) -> None:
         with self.lock:

@@ -7,10 +7,14 @@ apply the scripted events and injected changes due now and publish the
 regions if they changed; publish every robot's state; collect the agents'
 :class:`Control` for step k -- in ``lockstep`` until every live agent has sent
 one, in ``realtime`` until ``k+1`` steps of ``dt`` have passed since the start
-(a robot without a command coasts straight at its speed; that is counted);
-then advance the pure :func:`env.world.step_world`.  In lockstep a state whose
-control has not come within ``RESEND_S`` is sent again (receivers ignore repeats).  After the state of step H
-the process ends.
+(a robot without a command coasts straight at its speed; that is counted;
+a robot whose agent's liveliness token is gone brakes to a stop,
+:mod:`env.watchdog`); then advance the pure :func:`env.world.step_world`.  In
+lockstep, while a control is missing, every state is sent again each
+``RESEND_S`` (a put may be lost, a restarted hub needs a complete step;
+receivers ignore repeats, an agent answers with its control again).  After the
+state of step H the process ends.  Liveliness tokens of agents not in the
+scenario, and every malformed or foreign message, are dropped and counted.
 """
 from __future__ import annotations
 
@@ -19,8 +23,11 @@ import queue
 import time
 from dataclasses import dataclass
 
+import numpy as np
+
+from env.watchdog import brake_wheels
 from env.world import WorldState, apply_events, initial_world, set_regions, step_world
-from spec.admission import admit, known_agent
+from spec.admission import admit, admit_token
 from spec.errors import MtlplanError, WireError
 from spec.health import StatsServer
 from spec.keys import Keys
@@ -102,10 +109,7 @@ class EnvProcess:
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
             parsed = self.keys.parse(key)
-            if parsed.role == "agent":
-                known_agent(parsed.ident, self.scenario, f"liveliness token {key}")
-            elif parsed.role in ("hub", "env") and parsed.ident != parsed.role:
-                raise WireError(f"liveliness token {key}: a {parsed.role} is called {parsed.role!r}")
+            admit_token(parsed, self.scenario)
         except WireError as err:
             self._drop(key, err)
             return
@@ -229,11 +233,9 @@ class EnvProcess:
         self._last_regions = encode(RegionsUpdate(w.step, w.time, w.revision, w.regions, cause))
         self.transport.publish(self.keys.regions, self._last_regions)
 
-    def _publish_states(self, only: set[str] | None = None) -> None:
+    def _publish_states(self) -> None:
         w = self.world
         for agent_id, robot in w.robots.items():
-            if only is not None and agent_id not in only:
-                continue
             state = AgentState(agent_id, w.step, w.time, robot.pose, robot.speed, w.revision, robot.touching)
             self.transport.publish(self.keys.state(agent_id), encode(state))
 
@@ -249,8 +251,8 @@ class EnvProcess:
             now = time.monotonic()
             if now >= deadline:
                 break
-            if self.clock == "lockstep" and now >= resend:  # a state put may have been lost: repeat it
-                self._publish_states(only=set(self.world.robots) - set(controls))
+            if self.clock == "lockstep" and now >= resend:  # a put may be lost, a restarted hub needs them all
+                self._publish_states()
                 resend = now + RESEND_S
             control = self._handle(timeout=min(deadline - now, 0.2))
             if control is not None and control.step == k:
@@ -259,4 +261,8 @@ class EnvProcess:
         if missing:
             self.counters.controls_missed += len(missing)
             log.info("step %d: no control from %s; those robots coast", k, ", ".join(missing))
+        decel = float(np.min(np.abs(np.concatenate([self.scenario.dynamics.u_min, self.scenario.dynamics.u_max]))))
+        for agent_id in missing:
+            if agent_id not in self.alive_agents:  # its agent is gone: brake instead of coasting on
+                controls[agent_id] = brake_wheels(self.world.robots[agent_id].speed, self.scenario.dt, decel)
         return controls

@@ -203,13 +203,16 @@ class HubCore:
         return self._send()
 
     def begin_step(self, step: int, regions: Mapping[str, Polytope] | None = None,
-                   executed: Mapping[str, np.ndarray] | None = None) -> list[HubCommand]:
+                   executed: Mapping[str, np.ndarray] | None = None,
+                   own_past: Sequence[str] = ()) -> list[HubCommand]:
         """Alg. 15 at executed step ``step``: take new regions, re-assign, re-plan from the executed past.
 
         ``regions``: the current regions if they may have changed; ``executed``:
         each agent's executed states ``x_0..x_step`` when the caller knows them
-        (then that agent re-plans); agents otherwise keep their plans until a
-        constraint asks them to re-plan (from ``step``).
+        (then that agent re-plans); ``own_past``: agents that re-plan from the
+        past they executed themselves (the caller does not know all of it, e.g.
+        a restarted hub); agents otherwise keep their plans until a constraint
+        asks them to re-plan (from ``step``).
         """
         self._new_cycle(step)
         if regions is not None and not _same_regions(regions, self.regions):
@@ -224,7 +227,36 @@ class HubCore:
         for agent, states in (executed or {}).items():
             self._pending.setdefault(agent, [])  # the agent re-plans from its measured past
             self._executed[agent] = np.asarray(states, dtype=float)
+        for agent in own_past:
+            if agent in self.agents:
+                self._pending.setdefault(agent, [])
         return self._coordinate()
+
+    def resume(self, step: int, regions: Mapping[str, Polytope], executed: Mapping[str, np.ndarray],
+               reports: Mapping[str, PlanReport], last_round: int) -> list[HubCommand]:
+        """Take over at executed step ``step``: a restarted hub, or a new team after an agent was lost or came back.
+
+        ``reports`` are the agents' current plans (recovered from them); a
+        feasible one stands in for its agent if the first re-plan fails.
+        Rounds go on after ``last_round``, so late answers to older rounds are
+        ignored. Every agent drops all hub constraints it holds (this core did
+        not make them) and re-plans its own spec from its executed past
+        (``executed`` where known, else its own); the loop goes on from there.
+        """
+        self.round = max(self.round, last_round)
+        self.regions = dict(regions)
+        for agent, report in reports.items():
+            if agent in self.agents:
+                self.reports[agent] = report
+                if report.feasible:
+                    self._usable[agent] = report
+        self._new_cycle(step)
+        for agent in self.agents:
+            self._pending[agent] += [DropConstraints(GROUP_TAG), DropConstraints(COLLISION_TAG),
+                                     UpdateRegions(dict(regions))]
+            if agent in executed:
+                self._executed[agent] = np.asarray(executed[agent], dtype=float)
+        return self._send()
 
     def on_report(self, report: PlanReport) -> list[HubCommand]:
         """Take one agent's report; when the round is complete, return the next round's commands."""
@@ -421,8 +453,10 @@ class HubCore:
         return False
 
     def _ranking(self) -> Iterator[tuple[float, Assignment]]:
+        """Assignments over the agents with a feasible plan (one that just joined may have none yet)."""
         steps = {a: r.constrained_steps for a, r in self._usable.items()}
-        return ranked_assignments(self._assigner.template, self.agents, self._outputs(), steps, self.regions)
+        planned = tuple(a for a in self.agents if a in self._usable)
+        return ranked_assignments(self._assigner.template, planned, self._outputs(), steps, self.regions)
 
     def _use(self, assignment: Assignment) -> None:
         assigner = self._assigner
@@ -526,7 +560,7 @@ class HubCore:
         last = self.config.horizon
         if self.options.collision_lookahead is not None:
             last = min(last, self.step + self.options.collision_lookahead)
-        conflicts = find_conflicts(outputs, self.agents, radius, self.step + 1, last)
+        conflicts = find_conflicts(outputs, [a for a in self.agents if a in outputs], radius, self.step + 1, last)
         by_pair: dict[tuple[str, str], list[Conflict]] = defaultdict(list)
         for conflict in conflicts:
             if conflict.first not in busy and conflict.second not in busy:

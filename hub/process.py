@@ -22,10 +22,11 @@ from collections.abc import Mapping
 import numpy as np
 
 from hub.core import HubConfig, HubCore, HubOptions
-from spec.admission import admit, known_agent
+from hub.membership import Membership
+from spec.admission import admit, admit_token
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
-from spec.health import StatsServer
+from spec.health import HubEvent, StatsServer
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario
@@ -36,6 +37,8 @@ log = logging.getLogger("mtlplan.hub")
 
 #: share of dt an agent's re-plan may take in realtime (the rest is messaging and control)
 REALTIME_PLAN_SHARE = 0.6
+#: a restarted hub that sees no states for this long takes over the open-loop planning (step 0)
+REJOIN_OPEN_LOOP_S = 2.0
 
 
 class HubProcess:
@@ -49,6 +52,9 @@ class HubProcess:
         self.clock = clock
         self.start_timeout_s = start_timeout_s
         self.core = HubCore(HubConfig.from_scenario(scenario, run=run), HubOptions())
+        self.membership = Membership(self.core.config)
+        self.started = False
+        self.last_reports: dict[str, PlanReport] = {}  # the newest plan of every agent, whichever core asked
         self.step_options = HubOptions(deadline_s=REALTIME_PLAN_SHARE * scenario.dt if clock == "realtime" else None)
         self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
         self.alive_agents: set[str] = set()
@@ -76,7 +82,7 @@ class HubProcess:
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
             parsed = self.keys.parse(key)
-            known_agent(parsed.ident, self.scenario, f"liveliness token {key}")
+            admit_token(parsed, self.scenario)
         except WireError as err:
             self.malformed += 1
             log.warning("dropped liveliness %s: %s", key, err)
@@ -95,9 +101,13 @@ class HubProcess:
         t.queryable(self.keys.hub_status, lambda _key: self._last_status)
         stats = StatsServer(t, self.keys, "hub", "hub", lambda: self.malformed)
         t.declare_token(self.keys.alive("hub", "hub"))
-        deferred = self._wait_for_agents()
-        self._send(self.core.start())
-        next_step = 0
+        recovered = self._recover_plans()
+        if recovered:  # the run is going: this hub was restarted
+            deferred, next_step = [], self._rejoin(recovered) + 1
+        else:
+            deferred, next_step = self._wait_for_agents(), 0
+            self._send(self.core.start())
+        self.started = True
         while True:
             kind, item = deferred.pop(0) if deferred else self.inbox.get()
             self._handle(kind, item)
@@ -115,6 +125,7 @@ class HubProcess:
 
     def _handle(self, kind: str, item: object) -> None:
         if kind == "report":
+            self.last_reports[item.agent] = item  # type: ignore[attr-defined]
             self._send(self.core.on_report(item))  # type: ignore[arg-type]
         elif kind == "state":
             state: AgentState = item  # type: ignore[assignment]
@@ -126,25 +137,101 @@ class HubProcess:
         elif kind == "alive":
             ident, alive = item  # type: ignore[misc]
             (self.alive_agents.add if alive else self.alive_agents.discard)(ident)
+            self.membership.update(ident, alive)
+            if self.started and not self.core.settled and self.membership.changed:
+                self._change_team(self.core.step)  # the cycle may wait for a lost agent: restart it now
 
-    def _step_ready(self, step: int) -> bool:
-        """All states of ``step`` and their regions revision are in; in lockstep also the previous step settled."""
+    def _complete(self, step: int) -> bool:
+        """All states of ``step`` and their regions revision are in."""
         states = self.states.get(step, {})
         if not set(self.scenario.agent_ids) <= set(states):
             return False
-        revision = max(s.revision for s in states.values())
-        if revision not in self.regions:
+        return max(s.revision for s in states.values()) in self.regions
+
+    def _step_ready(self, step: int) -> bool:
+        """``step`` is complete; in lockstep also the previous step settled."""
+        if not self._complete(step):
             return False
         if self.clock == "lockstep" and step > 0 and (step - 1) not in self._status_sent:
             return False
         return True
 
+    def _regions_at(self, step: int) -> dict[str, Polytope] | None:
+        states = self.states.get(step)
+        return dict(self.regions[max(s.revision for s in states.values())]) if states and self._complete(step) else None
+
+    def _executed_until(self, step: int) -> dict[str, np.ndarray]:
+        """``x_0..x_step`` of every agent whose states this hub has seen all of."""
+        return {a: np.array([past[k] for k in range(step + 1)]) for a, past in self.executed.items()
+                if all(k in past for k in range(step + 1))}
+
     def _begin(self, step: int) -> None:
+        if self.membership.changed:
+            self._change_team(step)
+            return
         self.core.options = self.step_options  # the open-loop plan had no deadline; executed steps do
-        revision = max(s.revision for s in self.states[step].values())
-        executed = {a: np.array([past[k] for k in range(step + 1)]) for a, past in self.executed.items()
-                    if all(k in past for k in range(step + 1))}
-        self._send(self.core.begin_step(step, dict(self.regions[revision]), executed))
+        executed = self._executed_until(step)
+        unknown = [a for a in self.core.agents if a not in executed]  # a restarted hub missed some states
+        self._send(self.core.begin_step(step, self._regions_at(step), executed, own_past=unknown))
+
+    def _change_team(self, step: int) -> None:
+        """Coordinate the agents alive now: a core for the new team takes over at ``step`` from the old one's plans."""
+        team, events = self.membership.take(step)
+        for agent in team.agents:  # a re-joined agent must hear its first command
+            self.transport.wait_matching(self.keys.hub_cmd(agent), 1.0)
+        old = self.core
+        self.core = self.membership.core_for(team, self.step_options if step > 0 or self.clock == "realtime"
+                                             else old.options)
+        self._send(self.core.resume(step, self._regions_at(step) or old.regions, self._executed_until(step),
+                                    self.last_reports, old.round))
+        self._announce(events)
+
+    def _recover_plans(self) -> dict[str, PlanReport]:
+        """The agents' current plans, asked from them (a restarted hub takes over from these)."""
+        reports: dict[str, PlanReport] = {}
+        for key, payload in self.transport.query(self.keys.all_plans, timeout_s=1.0):
+            try:
+                report = decode(payload, PlanReport)
+                admit(report, self.scenario, self.keys.run, self.keys.parse(key).ident)
+            except WireError as err:
+                self.malformed += 1
+                log.warning("dropped a recovered plan from %s: %s", key, err)
+                continue
+            reports[report.agent] = report
+        return reports
+
+    def _rejoin(self, recovered: Mapping[str, PlanReport]) -> int:
+        """A restarted hub: wait for a complete step of states, then take over there; returns that step."""
+        for key, payload in self.transport.query(self.keys.regions, timeout_s=1.0):
+            self._enqueue("regions", RegionsUpdate)(key, payload)
+        started = time.monotonic()
+        while not any(self._complete(k) for k in self.states):
+            waited = time.monotonic() - started
+            if not self.states and waited > REJOIN_OPEN_LOOP_S:
+                break  # the clock has not started: the open-loop plan is still being made
+            if waited > self.start_timeout_s:
+                raise MtlplanError(f"hub: restarted, but no complete step of states within {self.start_timeout_s:.0f} s")
+            try:
+                self._handle(*self.inbox.get(timeout=0.2))
+            except queue.Empty:
+                continue
+        self.last_reports.update(recovered)
+        step = max((k for k in self.states if self._complete(k)), default=0)
+        regions = self._regions_at(step) or (dict(self.regions[max(self.regions)]) if self.regions
+                                              else dict(self.scenario.regions))
+        team, events = self.membership.take(step)
+        self.core = self.membership.core_for(team, self.step_options if step > 0 or self.clock == "realtime"
+                                             else HubOptions())
+        self._send(self.core.resume(step, regions, self._executed_until(step), recovered,
+                                    max(r.round for r in recovered.values())))
+        self._announce([HubEvent(step, "resumed", team.agents, f"restarted hub took over at step {step} from "
+                                 f"the {len(recovered)} plans the agents reported"), *events])
+        return step
+
+    def _announce(self, events: list[HubEvent]) -> None:
+        for event in events:
+            log.warning("step %d: %s: %s", event.step, event.kind, event.detail)
+            self.transport.publish(self.keys.hub_event, encode(event))
 
     def _publish_status(self) -> None:
         status: HubStatus = self.core.status()

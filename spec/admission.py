@@ -18,6 +18,7 @@ import numpy as np
 
 from spec.errors import GeometryError, WireError
 from spec.geometry import Polytope
+from spec.keys import ParsedKey
 from spec.messages import AddConstraints, HubCommand, PlanReport, Replan, UpdateRegions
 from spec.scenario import Scenario
 from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate
@@ -52,6 +53,14 @@ def admit(message: object, scenario: Scenario, run: str, key_ident: str | None =
     if message_run is not None and message_run != run:
         raise WireError(f"{type(message).__name__} of run {message_run[:64]!r}, this is run {run!r}")
     check(message, scenario)
+
+
+def admit_token(parsed: ParsedKey, scenario: Scenario) -> None:
+    """A liveliness token must be an agent of the scenario, or the one hub or env (called ``hub``, ``env``)."""
+    if parsed.role == "agent":
+        known_agent(parsed.ident or "", scenario, "liveliness token")
+    elif parsed.role in ("hub", "env") and parsed.ident != parsed.role:
+        raise WireError(f"liveliness token of a {parsed.role} called {parsed.ident!r}: it is called {parsed.role!r}")
 
 
 def known_agent(agent: str, scenario: Scenario, where: str) -> str:
