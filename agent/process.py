@@ -9,12 +9,18 @@ Zenoh callbacks only decode and enqueue.  The main thread:
   (:class:`Control`) are computed from the plan by the tube feedback
   ``u = v_k + K (x - x_nom_k)`` and flatness.  In ``lockstep`` they are sent
   once the hub's :class:`HubStatus` for k has arrived (the step's
-  coordination is over); in ``realtime`` at once, from the newest plan
-  (re-plans are shifted one step ahead, see :meth:`_delay_compensated`; a
-  plan that does not start at k is a missed deadline);
+  coordination is over) or at once while the hub's liveliness token is gone
+  (the robot keeps executing its last plan); in ``realtime`` at once, from the
+  newest plan (re-plans are shifted one step ahead, see
+  :meth:`_delay_compensated`; a plan that does not start at k while the hub is
+  there is a missed deadline);
+- the same state again (the env asks again) -> the same control again;
 - after the state of step H the process ends.
 
-The latest report also answers queries on ``agent/<id>/plan``.
+An agent that joins a run going on (a restart, same id) asks the hub for the
+step released last and holds its position (:meth:`_hold`) until the hub has
+planned for it.  The latest report also answers queries on
+``agent/<id>/plan`` (a restarted hub recovers the plans from these).
 """
 from __future__ import annotations
 

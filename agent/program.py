@@ -74,10 +74,14 @@ def reachable_boxes(dynamics: Dynamics, start: np.ndarray, steps: int,
     hi = np.empty((steps + 1, nx))
     lo[0] = hi[0] = np.asarray(start, float)
     u_lo, u_hi = interval_map(dynamics.B, dynamics.u_min, dynamics.u_max)
+    positive, negative = np.maximum(dynamics.A, 0.0), np.minimum(dynamics.A, 0.0)
     for k in range(steps):
-        x_lo, x_hi = interval_map(dynamics.A, lo[k], hi[k])
-        lo[k + 1] = np.maximum(x_lo + u_lo, x_min)
-        hi[k + 1] = np.minimum(x_hi + u_hi, x_max)
+        if np.isfinite(lo[k]).all() and np.isfinite(hi[k]).all():
+            x_lo, x_hi = positive @ lo[k] + negative @ hi[k], positive @ hi[k] + negative @ lo[k]
+        else:
+            x_lo, x_hi = interval_map(dynamics.A, lo[k], hi[k])
+        np.maximum(x_lo + u_lo, x_min, out=lo[k + 1])
+        np.minimum(x_hi + u_hi, x_max, out=hi[k + 1])
     return lo, hi
 
 

@@ -468,18 +468,21 @@ class LazySearch:
     def _add_run(self, run: list[Requirement], x: np.ndarray, deadline: float | None) -> Solution:
         """Fast: hold a run of consecutive avoid steps outside one polytope, on one face.
 
-        The face is the cheapest by LP among the usable ones, except (for the
-        spec's runs) the faces of free samples right before and after the run:
-        holding the whole run on those means waiting or rushing, which only
-        defers the crossing (they are tried if nothing else works). :meth:`_improve_faces` later moves
+        The face is the cheapest by LP among the usable ones. When the path goes
+        through the set (the free samples right before and after the run are
+        outside opposite faces, normals more than 120 degrees apart), holding the
+        whole run on one of those two means waiting or rushing, which only
+        defers the crossing: they are tried only if no other face works. (A path
+        that clips a corner leaves by an adjacent face, which stays a candidate.) :meth:`_improve_faces` later moves
         the run's ends to their neighbours' faces where that is cheaper.
         """
         states = self.program.states(x)
         held = {e.req.step for e in self.entries if _same_set(e.req, run[0])}
-        deferring = set()
-        for k in (run[0].step - 1, run[-1].step + 1):
-            if run[0].source == SPEC and self.first_free_step <= k <= self.problem.horizon and k not in held:
-                deferring.add(run[0].best_face(states, k))
+        sides = [run[0].best_face(states, k) for k in (run[0].step - 1, run[-1].step + 1)
+                 if self.first_free_step <= k <= self.problem.horizon and k not in held]
+        normals = run[0].normals
+        through = run[0].source == SPEC and len(sides) == 2 and normals[sides[0]] @ normals[sides[1]] < -0.5
+        deferring = set(sides) if through else set()
         usable = set.intersection(*(set(possible_faces(self.program, r)) for r in run))
         best: tuple[int, Solution] | None = None
         # the face needing the smallest push goes last: when it wins, its rows stay in unsolved again

@@ -4,7 +4,7 @@ Each of ``--runs`` runs executes the scenario (default ``scenarios/faults6.toml`
 six robots, a Type II task) with ``mtlplan run``'s launcher, in realtime so
 that an outage spans steps.  A seeded :class:`FaultDrill` kills ``--faults``
 targets (an agent or the hub, drawn at random) with SIGKILL, each at a random
-step, and restarts it (same id, same flags) after a random outage; once, early
+step of the first half of the run, and restarts it (same id, same flags) after a random outage; once, early
 on, it throws ``--garbage`` bad payloads at every subscribed key.  Per run and
 in total it prints: faults injected, whether the run ended satisfied (every
 agent's spec and the group spec on the executed record), messages dropped as
@@ -54,8 +54,9 @@ class Fault:
 
 
 def plan_faults(rng: random.Random, scenario: Scenario, count: int) -> list[Fault]:
-    """``count`` faults at increasing random steps in ``FIRST_FAULT_STEP .. H - 6``; hub or agent at random."""
-    last = max(FIRST_FAULT_STEP, scenario.horizon - 6)
+    """``count`` faults at increasing random steps in ``FIRST_FAULT_STEP .. H / 2`` (while a lost role can
+    still be taken over in time); the hub or an agent at random."""
+    last = max(FIRST_FAULT_STEP, scenario.horizon // 2)
     steps = sorted(rng.randint(FIRST_FAULT_STEP, last) for _ in range(count))
     targets = ["hub", *scenario.agent_ids]
     return [Fault(rng.choice(targets), step, rng.uniform(*OUTAGE_S)) for step in steps]

@@ -43,16 +43,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("runs") / f"{stamp}-{args.agents or Path(args.scenario or 'default').stem}"
-    out.mkdir(parents=True, exist_ok=True)
     if args.agents is not None:
         if args.scenario:
             raise MtlplanError("run: give either SCENARIO or --agents N, not both")
+        out.mkdir(parents=True, exist_ok=True)
         path = out / "scenario.toml"
         path.write_text(generate_scenario(args.agents), encoding="utf-8")
         scenario = parse_scenario(path.read_text(encoding="utf-8"), str(path))
     else:
         path = Path(args.scenario) if args.scenario else default_scenario_path()
-        scenario = load_scenario(path)
+        scenario = load_scenario(path)  # a bad scenario leaves no output folder behind
+        out.mkdir(parents=True, exist_ok=True)
     exit_on_sigterm()
     record = Launcher(scenario, path.resolve(), out, clock=args.clock, timeout_s=args.timeout,
                       quiet=args.quiet).run()

@@ -10,7 +10,17 @@ executed past)`` starts Algorithm 15's cycle for k; once the core is settled a
 In realtime every step's states start a cycle, step 0's included (agents
 shift those re-plans one step ahead, as the current step is already being
 executed), and a cycle not settled when the next states arrive is abandoned
-for the new one.  The process ends after step H.
+for the new one (and a step whose states were lost is skipped).  The process
+ends after step H.
+
+Membership (:mod:`hub.membership`): agents are known by their liveliness
+tokens.  When one is lost or comes back, a core for the new team takes over
+(:meth:`HubCore.resume`) -- at once if the current cycle may be waiting for
+the lost agent, else at the next step -- and the decision goes out as
+:class:`spec.health.HubEvent` s on ``hub/event``.  A restarted hub finds the
+run going on by querying the agents' plans (``agent/*/plan``): it waits for a
+complete step of states and takes over there from the recovered plans; agents
+whose past it has not seen re-plan from the past they executed themselves.
 """
 from __future__ import annotations
 
@@ -114,6 +124,9 @@ class HubProcess:
             while True:
                 if self.core.settled and self.core.step not in self._status_sent:
                     self._publish_status()
+                if self.clock == "realtime" and not self._complete(next_step):
+                    later = [k for k in self.states if k > next_step and self._complete(k)]
+                    next_step = min(later, default=next_step)  # a state was lost: the clock went on anyway
                 if not self._step_ready(next_step):
                     break
                 if next_step == self.scenario.horizon:

@@ -152,6 +152,15 @@ def _zerror_text(exc: BaseException) -> str:
     return text.split(" at /")[0].strip()
 
 
+def _open_failure(text: str) -> str:
+    """One sentence for a session that would not open; a port already taken is named as such."""
+    busy = re.search(r"bound to (\S+): \[.*Address already in use", text)
+    if busy:
+        return (f"cannot listen on {busy.group(1)}: the address is already in use "
+                "(is another mtlplan process or zenoh router listening there?)")
+    return f"cannot open zenoh session: {text}"
+
+
 class ZenohTransport:
     """:class:`Transport` on one zenoh session; ``close()`` undeclares everything and closes it."""
 
@@ -159,7 +168,7 @@ class ZenohTransport:
         try:
             self.session = zenoh.open(config)
         except zenoh.ZError as exc:
-            raise MtlplanError(f"cannot open zenoh session: {_zerror_text(exc)}") from None
+            raise MtlplanError(_open_failure(_zerror_text(exc))) from None
         self._handles: list[Any] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()

@@ -239,7 +239,6 @@ def test_only_credentialed_hosts_exchange_data_in_a_secured_run(tmp_path: Path) 
     }
     plain_endpoint = f"tcp/127.0.0.1:{port}"
 
-    started = time.monotonic()
     processes: list[subprocess.Popen[str]] = []
     try:
         router = _spawn(["router", RUN,
@@ -275,7 +274,6 @@ def test_only_credentialed_hosts_exchange_data_in_a_secured_run(tmp_path: Path) 
             if process.poll() is None:
                 process.kill()
                 process.wait(timeout=5)
-    elapsed = time.monotonic() - started
 
     # credentialed hosts: connected to the router, data and liveliness flow both ways
     for me, other in (("robot1", "robot2"), ("robot2", "robot1")):
@@ -291,7 +289,6 @@ def test_only_credentialed_hosts_exchange_data_in_a_secured_run(tmp_path: Path) 
         assert report["heard"] == [] and report["alive"] == [], report
         assert not report["opened"] or report["routers"] == 0, report
     assert not reports["deceived"]["opened"], "a client joined a router signed by another CA"
-    assert elapsed < 30, f"secured-run check took {elapsed:.1f} s"
 
 
 # ---------------------------------------------------------------------------

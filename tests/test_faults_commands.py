@@ -1,0 +1,101 @@
+"""Bad commands: exit code 2 and one clear sentence each, checked on the real command line."""
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from deploy.launcher import free_port
+from spec.keys import Keys
+from spec.scenario import default_scenario_path, load_scenario
+from spec.transport import ZenohTransport, build_config
+from spec.wire import RegionsUpdate, encode
+
+pytestmark = pytest.mark.slow
+MTLPLAN = [sys.executable, "-m", "deploy.cli"]
+DEFAULT = default_scenario_path()
+
+
+def run_all(commands: list[list[str]], cwd: Path) -> list[subprocess.CompletedProcess]:
+    """Run the commands side by side (each is mostly interpreter start-up)."""
+    procs = [subprocess.Popen([*MTLPLAN, *c], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for c in commands]
+    done = []
+    for proc, command in zip(procs, commands):
+        out, err = proc.communicate(timeout=60)
+        done.append(subprocess.CompletedProcess(command, proc.returncode, out, err))
+    return done
+
+
+def assert_one_sentence(result: subprocess.CompletedProcess, *phrases: str) -> None:
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2, (result.args, result.returncode, result.stderr)
+    assert len(lines) == 1 and lines[0].startswith("mtlplan: error: "), result.stderr
+    assert "Traceback" not in result.stderr and all(p in lines[0] for p in phrases), (lines[0], phrases)
+
+
+def test_bad_scenarios_and_agent_ids(tmp_path):
+    text = DEFAULT.read_text()
+    unknown_key = tmp_path / "unknown_key.toml"
+    unknown_key.write_text(text.replace("rho = 0.05", "rho = 0.05\nrhoo = 0.1"))
+    duplicate = tmp_path / "duplicate.toml"
+    duplicate.write_text(text.replace('id = "2"', 'id = "1"'))
+    results = run_all([
+        ["run", str(unknown_key), "--out", str(tmp_path / "never")],
+        ["agent", "--id", "1", str(unknown_key)],
+        ["run", str(duplicate), "--out", str(tmp_path / "never")],
+        ["hub", str(duplicate)],
+        ["agent", "--id", "9"],
+        ["agent", "--id", "9", str(DEFAULT)],
+    ], tmp_path)
+    assert_one_sentence(results[0], "unknown_key.toml", "rhoo", "unknown key")
+    assert_one_sentence(results[1], "rhoo", "unknown key")
+    assert_one_sentence(results[2], "duplicate.toml", "duplicate agent id '1'")
+    assert_one_sentence(results[3], "duplicate agent id '1'")
+    for result in results[4:]:
+        assert_one_sentence(result, "unknown agent '9'", "known: 1, 2, 3")
+    assert not (tmp_path / "never").exists() and not (tmp_path / "runs").exists()
+
+
+def test_conflicting_ports(tmp_path):
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    endpoint = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+    try:
+        results = run_all([["router", "--listen", endpoint, "--no-multicast-scouting"],
+                           ["hub", "--listen", endpoint, "--no-multicast-scouting"]], tmp_path)
+    finally:
+        taken.close()
+    for result in results:
+        assert_one_sentence(result, f"cannot listen on {endpoint}", "already in use")
+
+
+def test_inject_naming_no_region(tmp_path):
+    scenario = load_scenario(DEFAULT)
+    keys = Keys("cmdtest")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    regions = encode(RegionsUpdate(3, 1.5, 0, scenario.regions, "initial"))
+    received: list[bytes] = []
+    common = ["--run", keys.run, "--connect", endpoint, "--mode", "client", "--no-multicast-scouting"]
+    with ZenohTransport(build_config(listen=[endpoint], mode="router", multicast_scouting=False)) as env:
+        env.queryable(keys.regions, lambda _key: regions)  # an environment that is running
+        env.subscribe(keys.env_cmd, lambda _key, payload: received.append(payload))
+        results = run_all([
+            ["inject", "move", "wp9", "--to", "0", "0", *common],
+            ["inject", "remove", "nowhere", *common],
+            ["inject", "add", "wp1", "--box", "0", "1", "0", "1", *common],
+            ["inject", "move", "wp1", "--to", "3", "3.5", *common],
+            ["inject", "remove", "wp1", *common[:1], "nobody", *common[2:]],
+        ], tmp_path)
+        time.sleep(0.3)
+    assert_one_sentence(results[0], "inject move", "unknown region 'wp9'", "known: goal, unsafe, wp1, wp2")
+    assert_one_sentence(results[1], "inject remove", "unknown region 'nowhere'")
+    assert_one_sentence(results[2], "region 'wp1' exists already")
+    assert results[3].returncode == 0 and "sent: move wp1" in results[3].stdout, results[3].stderr
+    assert_one_sentence(results[4], "no environment of run 'nobody' answered")
+    assert len(received) == 1  # only the valid change reached the environment
