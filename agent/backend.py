@@ -12,6 +12,7 @@ critical point, try a face, and take it back without rebuilding.
 """
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from dataclasses import dataclass
@@ -356,11 +357,12 @@ class PulpModel:
                     problem += (expr >= lo, f"r{i}l")
                 if not math.isinf(hi):
                     problem += (expr <= hi, f"r{i}u")
-        kwargs: dict = {"msg": False}
+        wanted: dict = {"msg": False, "threads": self._settings.threads}
         if time_limit_s is not None:
-            kwargs["timeLimit"] = max(float(time_limit_s), 1e-3)
-        if self._settings.threads and self._settings.solver != "HiGHS":
-            kwargs["threads"] = self._settings.threads
+            wanted["timeLimit"] = max(float(time_limit_s), 1e-3)
+        solver_class = type(pulp.getSolver(self._settings.solver))
+        accepted = inspect.signature(solver_class.__init__).parameters
+        kwargs = {k: v for k, v in wanted.items() if k in accepted}  # e.g. GLPK_CMD takes no threads
         solver = pulp.getSolver(self._settings.solver, **kwargs)
         t0 = time.perf_counter()
         problem.solve(solver)

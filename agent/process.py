@@ -20,7 +20,8 @@ Zenoh callbacks only decode and enqueue.  The main thread:
 An agent that joins a run going on (a restart, same id) asks the hub for the
 step released last and holds its position (:meth:`_hold`) until the hub has
 planned for it.  The latest report also answers queries on
-``agent/<id>/plan`` (a restarted hub recovers the plans from these).
+``agent/<id>/plan`` (a restarted hub recovers the plans from these), the
+latest state queries on ``env/state/<id>`` (a restarted env resumes from these).
 """
 from __future__ import annotations
 
@@ -115,6 +116,7 @@ class AgentProcess:
         t.subscribe(self.keys.hub_status, self._on("status", HubStatus))
         t.subscribe_liveliness(self.keys.all_alive("hub"), self._on_hub_alive, history=True)
         t.queryable(self.keys.plan(self.agent_id), self._plan_reply)
+        t.queryable(self.keys.state(self.agent_id), lambda _key: None if self.state is None else encode(self.state))
         stats = StatsServer(t, self.keys, "agent", self.agent_id, lambda: self.malformed)
         t.declare_token(self.keys.alive("agent", self.agent_id))
         for key, payload in t.query(self.keys.hub_status):  # joining a run that goes on: the step released last

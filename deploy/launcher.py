@@ -45,6 +45,8 @@ log = logging.getLogger("mtlplan.launcher")
 
 #: seconds between two queries of every process's dropped-message counts
 STATS_POLL_S = 1.0
+#: a crashed env is restarted this many times (it resumes from the agents' last states), then the run fails
+ENV_RESTARTS = 2
 #: a token lost this shortly before the process's final counts arrive was a normal end, not a loss
 FAREWELL_S = 2.0
 
@@ -450,7 +452,7 @@ class Launcher:
                     self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args], endpoint)
                 env = self._spawn("env", "env", [], endpoint)
                 failure = self._watch(recorder, env, started, transport)
-                self._finish(grace_s=10.0)
+                self._finish(grace_s=10.0 if failure is None else 0.0)  # after a failure nobody will finish
             except (KeyboardInterrupt, SystemExit) as stop:  # Ctrl-C / SIGTERM: stop, but keep the record
                 interrupted = stop
                 held = _hold_signals()  # a second Ctrl-C must not cut the clean-up short
@@ -476,11 +478,12 @@ class Launcher:
         return record
 
     def _watch(self, recorder: Recorder, env: Child, started: float, transport: Transport) -> str | None:
-        """Print progress until the env ends; a crashed env or the timeout ends the run early.
+        """Print progress until the env ends; an env that keeps crashing or the timeout ends the run early.
 
         A crashed agent or hub is reported (which and why, also as a ``process_died`` event) and the
         run goes on: the hub re-assigns a lost agent's roles, agents execute their plans while the hub
-        is gone.  Every :data:`STATS_POLL_S` the processes' dropped-message counts are queried.
+        is gone.  A crashed env is restarted (at most :data:`ENV_RESTARTS` times) and picks the world up
+        from the agents' last states.  Every :data:`STATS_POLL_S` the processes' dropped-message counts are queried.
         """
         next_poll = time.monotonic() + STATS_POLL_S
         while True:
@@ -493,9 +496,13 @@ class Launcher:
             for child in list(self.children):
                 rc = child.proc.poll()
                 if rc not in (None, 0) and child.proc.pid not in reported:
-                    report = self._crashed(child, rc, recorder)
+                    restart = child.role == "env" and sum(c["role"] == "env" for c in self.crashed) < ENV_RESTARTS
+                    report = self._crashed(child, rc, recorder, "restarting it" if restart
+                                           else "the run goes on without it" if child.role != "env" else "")
                     if child.role == "env":
-                        return report
+                        if not restart:
+                            return report
+                        env = self.respawn(child)  # it resumes from the agents' last states
             if time.monotonic() >= next_poll:
                 self._poll_stats(transport, recorder)
                 next_poll = time.monotonic() + STATS_POLL_S
@@ -508,8 +515,8 @@ class Launcher:
             if time.monotonic() - started > self.timeout_s:
                 return f"run did not finish within {self.timeout_s:.0f} s (last complete step {recorder.latest_step()})"
 
-    def _crashed(self, child: Child, returncode: int, recorder: Recorder) -> str:
-        """Report a child that ended badly: which, why (signal or exit code) and its last log lines."""
+    def _crashed(self, child: Child, returncode: int, recorder: Recorder, next_step: str) -> str:
+        """Report a child that ended badly: which, why (signal or exit code), its last log lines, what now."""
         why = (f"was killed by {signal.Signals(-returncode).name}" if returncode < 0
                else f"exited with code {returncode}")
         step = recorder.latest_step()
@@ -518,8 +525,8 @@ class Launcher:
         recorder.note(step, "process_died", role=child.role, id=child.ident, pid=child.proc.pid, why=why,
                       **({"agents": [child.ident]} if child.role == "agent" else {}))
         report = f"{child.role} {child.ident} (pid {child.proc.pid}) {why}:\n    {child.tail()}"
-        if child.role != "env":
-            print(f"mtlplan run: {report}\n  the run goes on without it", file=sys.stderr, flush=True)
+        if next_step:
+            print(f"mtlplan run: {report}\n  {next_step}", file=sys.stderr, flush=True)
         return report
 
     def _poll_stats(self, transport: Transport, recorder: Recorder) -> None:

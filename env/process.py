@@ -15,6 +15,9 @@ lockstep, while a control is missing, every state is sent again each
 receivers ignore repeats, an agent answers with its control again).  After the
 state of step H the process ends.  Liveliness tokens of agents not in the
 scenario, and every malformed or foreign message, are dropped and counted.
+A restarted env finds the run going on by asking the agents for their last
+states (``env/state/*`` queries) and picks the world up from there
+(:mod:`env.resume`).
 """
 from __future__ import annotations
 
@@ -25,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from env.resume import resumed_world
 from env.watchdog import brake_wheels
 from env.world import WorldState, apply_events, initial_world, set_regions, step_world
 from spec.admission import admit, admit_token
@@ -134,12 +138,18 @@ class EnvProcess:
         stats = StatsServer(t, self.keys, "env", "env", lambda: self.counters.malformed + self.counters.injects_rejected,
                             lambda: vars(self.counters))
         t.declare_token(self.keys.alive("env", "env"))
-        self._wait_for_team()
-        self._publish_regions("initial")
-        self._wait_for_first_plan()
-        t0 = time.monotonic()
-        for k in range(self.scenario.horizon + 1):
-            self._apply_due_changes()
+        first = self._resume()
+        if first is None:
+            self._wait_for_team()
+            self._publish_regions("initial")
+            self._wait_for_first_plan()
+            first = 0
+        else:
+            self._publish_regions(f"env restarted at step {first}: the world as the agents last saw it")
+        t0 = time.monotonic() - first * self.scenario.dt
+        for k in range(first, self.scenario.horizon + 1):
+            if k > first or first == 0:  # a resumed world has the changes due at its step already
+                self._apply_due_changes()
             self._publish_states()
             if k == self.scenario.horizon:
                 stats.publish_final()
@@ -147,6 +157,30 @@ class EnvProcess:
                 break
             self.world = step_world(self.world, self._collect_controls(k, t0))
         return self.counters
+
+    def _resume(self) -> int | None:
+        """Restarted while the run goes on: take the world from the agents' last states (:mod:`env.resume`).
+
+        Returns the step to go on from, or None at a fresh start (no agent has seen a state).  Waits until
+        the liveliness of the agents that answered has arrived (lockstep waits for their controls).
+        """
+        states: dict[str, AgentState] = {}
+        for key, payload in self.transport.query(self.keys.all_states, timeout_s=RESEND_S):
+            try:
+                state = decode(payload, AgentState)
+                admit(state, self.scenario, self.keys.run, self.keys.parse(key).ident)
+            except WireError as err:
+                self._drop(key, err)
+                continue
+            states[state.agent] = state
+        if not states:
+            return None
+        self.world = resumed_world(self.scenario, states, self.world.slip, self.world.seed)
+        deadline = time.monotonic() + self.start_timeout_s
+        while not set(states) <= self.alive_agents and time.monotonic() < deadline:
+            self._handle(timeout=0.1)
+        log.warning("restarted at step %d from the agents' last states", self.world.step)
+        return self.world.step
 
     def _wait_for_team(self) -> None:
         """Block until every scenario agent and the hub are alive and subscribed to their states."""

@@ -235,3 +235,18 @@ def test_bad_start_and_weights_are_reported() -> None:
         AgentPlanner("1", PHI1.dynamics, np.zeros(3), a.formula, PHI1.regions, PHI1.horizon, PHI1.rho, a.cost_weights)
     with pytest.raises(ScenarioError, match="cost_weights"):
         AgentPlanner("1", PHI1.dynamics, a.start, a.formula, PHI1.regions, PHI1.horizon, PHI1.rho, np.array([1.0, -1.0]))
+
+
+def test_fast_mode_stays_with_lps_on_phi1() -> None:
+    r = planner(PHI1).plan()
+    assert r.milp_solves == 0 and r.lp_solves <= 10
+
+
+def test_fast_mode_takes_the_cheap_side_of_the_disjunction_in_hard1() -> None:
+    # goalA is nearer (the valuation's first pick) but walled in; goalB is open
+    hard = load_scenario(SCENARIOS / "hard1.toml")
+    r = planner(hard).plan()
+    assert r.status == "feasible"
+    assert robustness(hard.agents[0].formula, r.outputs, hard.regions) >= hard.rho - 1e-6
+    assert hard.regions["goalB"].contains(r.outputs, tol=1e-6).any()
+    assert not hard.regions["goalA"].contains(r.outputs, tol=1e-6).any()

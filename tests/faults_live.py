@@ -1,0 +1,127 @@
+"""Helpers for the fault tests that drive a real ``mtlplan run`` (processes over zenoh on loopback)."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from spec.keys import Keys
+from spec.transport import ZenohTransport, build_config
+
+MTLPLAN = [sys.executable, "-m", "deploy.cli"]
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+def children_of(pid: int) -> dict[int, str]:
+    """``{pid: command line}`` of the live direct children of ``pid`` (Linux ``/proc``)."""
+    found = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found[int(entry.name)] = cmdline
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2:].split()[0] != "Z"
+
+
+class LiveRun:
+    """``mtlplan run ARGS`` in the background: its output lines, its children, a zenoh session of our own."""
+
+    def __init__(self, *args: str, cwd: Path) -> None:
+        self.proc = subprocess.Popen([*MTLPLAN, "run", *args], cwd=cwd, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.lines: list[str] = []
+        self.errors: list[str] = []
+        threading.Thread(target=self._read, args=(self.proc.stdout, self.lines), daemon=True).start()
+        threading.Thread(target=self._read, args=(self.proc.stderr, self.errors), daemon=True).start()
+        header = self.wait_for_line(r"run (\S+): .* zenoh router on (\S+)", timeout_s=60)
+        self.run, self.endpoint = header.groups()
+        self.keys = Keys(self.run)
+        self._session: ZenohTransport | None = None
+
+    @staticmethod
+    def _read(stream, sink: list[str]) -> None:
+        for line in stream:
+            sink.append(line.rstrip("\n"))
+
+    def wait_for_line(self, pattern: str, timeout_s: float = 120.0) -> re.Match:
+        deadline = time.monotonic() + timeout_s
+        seen = 0
+        while time.monotonic() < deadline:
+            while seen < len(self.lines):
+                found = re.search(pattern, self.lines[seen])
+                seen += 1
+                if found:
+                    return found
+            assert self.proc.poll() is None or seen < len(self.lines), (
+                f"run ended before {pattern!r}:\n" + "\n".join(self.lines + self.errors))
+            time.sleep(0.02)
+        raise AssertionError(f"no line matching {pattern!r} within {timeout_s} s:\n" + "\n".join(self.lines))
+
+    def wait_for_step(self, step: int, timeout_s: float = 120.0) -> None:
+        self.wait_for_line(rf"^step +({step}|{step + 1}|{step + 2})/", timeout_s)
+
+    def children(self) -> dict[int, str]:
+        return children_of(self.proc.pid)
+
+    def child(self, role: str, ident: str | None = None) -> int:
+        """Pid of the live child running ``mtlplan ROLE`` (``--id IDENT`` for agents)."""
+        for pid, cmd in self.children().items():
+            if f" {role} " in cmd and (ident is None or f"--id {ident} " in cmd):
+                return pid
+        raise AssertionError(f"no live {role} {ident or ''} child")
+
+    def command_of(self, pid: int) -> list[str]:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")[:-1]
+
+    def session(self) -> ZenohTransport:
+        """A client session on the run's router (closed by :meth:`finish`)."""
+        if self._session is None:
+            self._session = ZenohTransport(build_config(connect=[self.endpoint], mode="client",
+                                                        multicast_scouting=False))
+        return self._session
+
+    def finish(self, timeout_s: float = 180.0) -> int:
+        try:
+            return self.proc.wait(timeout=timeout_s)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+            if self._session is not None:
+                self._session.close()
+
+    def stop(self, sig: int) -> None:
+        os.kill(self.proc.pid, sig)
+
+
+def record_of(out: Path) -> dict:
+    return json.loads((out / "record.json").read_text())
+
+
+def events(record: dict, kind: str) -> list[dict]:
+    return [e for e in record["events"] if e["kind"] == kind]
+
+
+def respawn(command: list[str], cwd: Path, log: Path) -> subprocess.Popen:
+    """Start a killed child's command again, as the fault drills do (its own session, like the launcher)."""
+    return subprocess.Popen(command, cwd=cwd, stdout=log.open("w"), stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, start_new_session=True)
+

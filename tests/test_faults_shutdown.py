@@ -1,0 +1,76 @@
+"""Clean shutdown of ``mtlplan run``: Ctrl-C / SIGTERM stop every child within 5 s, flush the record, exit
+130 / 143; a crashed child is reported (which and why); a killed launcher leaves no orphans either."""
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+
+from deploy.lifeline import survivors
+from faults_live import LiveRun, alive, events, record_of
+
+pytestmark = pytest.mark.slow
+
+
+def stopped_within(pids: list[int], seconds: float) -> float:
+    """Seconds until none of ``pids`` runs any more (fails after ``seconds``)."""
+    started = time.monotonic()
+    while any(alive(p) for p in pids):
+        assert time.monotonic() - started < seconds, [p for p in pids if alive(p)]
+        time.sleep(0.05)
+    return time.monotonic() - started
+
+
+@pytest.mark.parametrize("sig, code, clock", [(signal.SIGINT, 130, "--realtime"), (signal.SIGTERM, 143, "--lockstep")])
+def test_a_signal_stops_every_child_and_keeps_a_partial_record(tmp_path, sig, code, clock):
+    out = tmp_path / "out"
+    run = LiveRun(clock, "--out", str(out), cwd=tmp_path)
+    if clock == "--realtime":
+        run.wait_for_step(3)
+    else:
+        time.sleep(3.0)  # the children are starting, planning the open loop
+    pids = list(run.children())
+    assert len(pids) == 5
+    run.stop(sig)
+    assert stopped_within(pids, 5.0) < 5.0
+    assert run.finish(timeout_s=30) == code
+    assert survivors(pids) == []
+    record = record_of(out)
+    runtime = record["runtime"]
+    assert runtime["interrupted"] == signal.Signals(sig).name and runtime["complete"] is False
+    assert runtime["failure"].startswith(f"interrupted by {signal.Signals(sig).name} at step")
+    assert sorted(p["pid"] for p in record["processes"]) == sorted(pids)
+    assert all(p["returncode"] is not None for p in record["processes"])
+    if clock == "--realtime":  # the executed past up to the interruption is in the record
+        assert min(len(a["outputs"]) for a in record["agents"].values()) >= 4
+
+
+def test_a_killed_env_is_reported_and_restarted_and_the_record_stays_complete(tmp_path):
+    out = tmp_path / "out"
+    run = LiveRun("--out", str(out), cwd=tmp_path)
+    run.wait_for_step(3)
+    env = run.child("env")
+    os.kill(env, signal.SIGKILL)
+    assert run.finish() == 0, "\n".join(run.lines[-10:] + run.errors[-8:])
+    assert f"env env (pid {env}) was killed by SIGKILL" in "\n".join(run.errors)
+    record = record_of(out)
+    (died,) = events(record, "process_died")
+    assert died["role"] == "env" and died["why"] == "was killed by SIGKILL" and died["pid"] == env
+    assert record["runtime"]["crashed"][0]["pid"] == env and died["step"] < record["runtime"]["steps"]
+    (again,) = [e for e in events(record, "regions_changed") if e["cause"].startswith("env restarted at step")]
+    assert again["step"] >= died["step"]
+    assert record["runtime"]["complete"] and record["group"]["satisfied"]  # the executed past is all there
+    assert all(a["satisfied"] for a in record["agents"].values())
+    assert [p["role"] for p in record["processes"]].count("env") == 2
+
+
+def test_a_killed_launcher_leaves_no_orphans(tmp_path):
+    run = LiveRun("--realtime", "--out", str(tmp_path / "out"), cwd=tmp_path)
+    run.wait_for_step(1)
+    pids = list(run.children())
+    run.stop(signal.SIGKILL)
+    run.finish(timeout_s=10)
+    assert stopped_within(pids, 5.0) < 5.0  # each child notices its parent is gone (deploy.lifeline)
+    assert survivors(pids) == []
