@@ -34,6 +34,7 @@ from agent.search import Counters, LazySearch, Outcome, Problem, guard_requireme
 from spec.dynamics import Dynamics
 from spec.errors import ScenarioError, UnknownNameError, WireError
 from spec.geometry import Polytope
+from spec.messages import HubConstraint
 from spec.mtl.ast import Formula, Prop
 from spec.scenario import Scenario
 from spec.semantics import Leaf, robustness, trajectory_leaves
@@ -137,14 +138,14 @@ class AgentPlanner:
         start, weights = check_start_and_weights(dynamics, x0, cost_weights)
         self._problem = Problem(dynamics, start, formula, dict(regions), int(horizon), float(rho), weights,
                                 settings, workspace, options.nonholonomic_guard)
-        self._hub: list[tuple[object, int]] = []
+        self._hub: list[tuple[HubConstraint, int]] = []
         self._hub_count = 0
         self._search: LazySearch | None = None
         self._last_inputs = np.zeros((int(horizon), dynamics.nu))
 
     # ------------------------------------------------------------------ hub and runtime hooks
-    def add_constraints(self, cs: Iterable) -> None:
-        """Enforce extra hub constraints (HubConstraint-like: kind, step, polytope, tag, label)."""
+    def add_constraints(self, cs: Iterable[HubConstraint]) -> None:
+        """Enforce extra hub constraints from the next ``plan()`` on."""
         for c in cs:
             if c.kind not in ("reach", "avoid"):
                 raise UnknownNameError("constraint kind", str(c.kind), ("reach", "avoid"), f"hub constraint {c.tag!r}")

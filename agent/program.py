@@ -119,13 +119,16 @@ class TrajectoryProgram:
         x_lo = np.tile(self.limits[0] if as_bounds else dynamics.x_min, H + 1)
         x_hi = np.tile(self.limits[1] if as_bounds else dynamics.x_max, H + 1)
         x_lo[:nx] = x_hi[:nx] = start
-        self.x_cols = model.add_columns(x_lo, x_hi, np.zeros(len(x_lo))).reshape(H + 1, nx)
         pos_lo, pos_hi = np.maximum(dynamics.u_min, 0.0), np.maximum(dynamics.u_max, 0.0)
         neg_lo, neg_hi = np.maximum(-dynamics.u_max, 0.0), np.maximum(-dynamics.u_min, 0.0)
         cost = np.tile(weights, H)
-        self.p_cols = model.add_columns(np.tile(pos_lo, H), np.tile(pos_hi, H), cost).reshape(H, nu)
-        self.n_cols = model.add_columns(np.tile(neg_lo, H), np.tile(neg_hi, H), cost).reshape(H, nu)
         self.cost = np.concatenate([np.zeros(len(x_lo)), cost, cost])
+        cols = model.add_columns(np.concatenate([x_lo, np.tile(pos_lo, H), np.tile(neg_lo, H)]),
+                                 np.concatenate([x_hi, np.tile(pos_hi, H), np.tile(neg_hi, H)]), self.cost)
+        n_x, n_u = (H + 1) * nx, H * nu
+        self.x_cols = cols[:n_x].reshape(H + 1, nx)
+        self.p_cols = cols[n_x:n_x + n_u].reshape(H, nu)
+        self.n_cols = cols[n_x + n_u:].reshape(H, nu)
         self.dynamics_rows = model.add_rows(self._dynamics_rows())
         self.workspace_rows = np.zeros((0, 0), dtype=np.int32)
         if workspace is not None and not as_bounds:

@@ -45,6 +45,7 @@ from agent.requirements import (
 from spec.dynamics import Dynamics
 from spec.errors import GeometryError
 from spec.geometry import Polytope
+from spec.messages import HubConstraint
 from spec.mtl.ast import Formula, Prop
 from spec.semantics import Leaf, step_gaps, trajectory_leaves
 
@@ -127,8 +128,8 @@ def spec_requirement(problem: Problem, leaf: Leaf) -> Requirement:
     return Requirement(leaf, kind, leaf.step, region.A, offsets, C, label, SPEC)
 
 
-def hub_requirement(problem: Problem, constraint, index: int) -> Requirement:
-    """A hub constraint (duck-typed HubConstraint) with the margin applied here."""
+def hub_requirement(problem: Problem, constraint: HubConstraint, index: int) -> Requirement:
+    """A hub constraint with the margin applied here (shrunk to reach, bloated to avoid)."""
     poly = constraint.polytope
     avoid = constraint.kind == "avoid"
     offsets = poly.b + problem.rho if avoid else poly.b - problem.rho

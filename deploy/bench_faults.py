@@ -37,6 +37,8 @@ DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "faults6.
 FIRST_FAULT_STEP = 4
 #: a kill is followed by a restart after an outage drawn uniformly from this range (seconds)
 OUTAGE_S = (0.5, 3.0)
+#: the share of faults that kill the hub (the others kill an agent drawn at random)
+HUB_SHARE = 0.3
 MEMBERSHIP_EVENTS = ("process_died", "agent_lost", "agent_joined", "hub_lost", "hub_back", "team_changed",
                      "reassigned", "resumed", "task_unsatisfiable", "task_restored")
 
@@ -55,11 +57,11 @@ class Fault:
 
 def plan_faults(rng: random.Random, scenario: Scenario, count: int) -> list[Fault]:
     """``count`` faults at increasing random steps in ``FIRST_FAULT_STEP .. H / 2`` (while a lost role can
-    still be taken over in time); the hub or an agent at random."""
+    still be taken over in time); the hub (share :data:`HUB_SHARE`) or an agent at random."""
     last = max(FIRST_FAULT_STEP, scenario.horizon // 2)
     steps = sorted(rng.randint(FIRST_FAULT_STEP, last) for _ in range(count))
-    targets = ["hub", *scenario.agent_ids]
-    return [Fault(rng.choice(targets), step, rng.uniform(*OUTAGE_S)) for step in steps]
+    return [Fault("hub" if rng.random() < HUB_SHARE else rng.choice(scenario.agent_ids), step,
+                  rng.uniform(*OUTAGE_S)) for step in steps]
 
 
 @dataclass

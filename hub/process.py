@@ -118,7 +118,7 @@ class HubProcess:
             deferred, next_step = self._wait_for_agents(), 0
             self._send(self.core.start())
         self.started = True
-        while True:
+        while next_step <= self.scenario.horizon:
             kind, item = deferred.pop(0) if deferred else self.inbox.get()
             self._handle(kind, item)
             while True:
@@ -135,6 +135,7 @@ class HubProcess:
                 if next_step > 0 or self.clock == "realtime":
                     self._begin(next_step)
                 next_step += 1
+        stats.publish_final()  # restarted at the very end: nothing left to coordinate
 
     def _handle(self, kind: str, item: object) -> None:
         if kind == "report":

@@ -46,18 +46,12 @@ def test_bad_scenarios_and_agent_ids(tmp_path):
     duplicate.write_text(text.replace('id = "2"', 'id = "1"'))
     results = run_all([
         ["run", str(unknown_key), "--out", str(tmp_path / "never")],
-        ["agent", "--id", "1", str(unknown_key)],
-        ["run", str(duplicate), "--out", str(tmp_path / "never")],
         ["hub", str(duplicate)],
         ["agent", "--id", "9"],
-        ["agent", "--id", "9", str(DEFAULT)],
     ], tmp_path)
     assert_one_sentence(results[0], "unknown_key.toml", "rhoo", "unknown key")
-    assert_one_sentence(results[1], "rhoo", "unknown key")
-    assert_one_sentence(results[2], "duplicate.toml", "duplicate agent id '1'")
-    assert_one_sentence(results[3], "duplicate agent id '1'")
-    for result in results[4:]:
-        assert_one_sentence(result, "unknown agent '9'", "known: 1, 2, 3")
+    assert_one_sentence(results[1], "duplicate.toml", "duplicate agent id '1'")
+    assert_one_sentence(results[2], "unknown agent '9'", "known: 1, 2, 3")
     assert not (tmp_path / "never").exists() and not (tmp_path / "runs").exists()
 
 

@@ -67,9 +67,10 @@ def test_a_killed_env_is_reported_and_restarted_and_the_record_stays_complete(tm
 
 
 def test_a_killed_launcher_leaves_no_orphans(tmp_path):
-    run = LiveRun("--realtime", "--out", str(tmp_path / "out"), cwd=tmp_path)
-    run.wait_for_step(1)
+    run = LiveRun("--out", str(tmp_path / "out"), cwd=tmp_path)
+    time.sleep(3.0)  # the children are up, planning the open loop
     pids = list(run.children())
+    assert len(pids) == 5
     run.stop(signal.SIGKILL)
     run.finish(timeout_s=10)
     assert stopped_within(pids, 5.0) < 5.0  # each child notices its parent is gone (deploy.lifeline)
