@@ -35,7 +35,6 @@ from spec.geometry import Polytope
 from spec.health import HubEvent, ProcessStats
 from spec.keys import Keys
 from spec.messages import PlanReport
-from spec.mtl import Formula
 from spec.scenario import Scenario
 from spec.semantics import critical_over_time
 from spec.transport import Transport, ZenohTransport, build_config, connection_argv
