@@ -6,17 +6,8 @@ import sys
 from pathlib import Path
 
 from deploy.generate import generate_scenario
+from deploy.shell import agent_count
 from spec.scenario import parse_scenario
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"needs at least 1 agent, got {value}")
-    return value
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -26,7 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "(Type I group spec), obstacles in the middle and a goal strip on the right, "
                     "all scaling with N.",
     )
-    parser.add_argument("--agents", "-n", type=_positive, required=True, metavar="N", help="number of agents")
+    parser.add_argument("--agents", "-n", type=agent_count, required=True, metavar="N", help="number of agents")
     parser.add_argument("--output", "-o", metavar="FILE", help="where to write the TOML (default: stdout)")
     parser.add_argument("--seed", type=int, default=0, help="jitter of waypoints and obstacles (default 0)")
     parser.set_defaults(func=run)

@@ -7,19 +7,9 @@ from pathlib import Path
 
 from deploy.generate import generate_scenario
 from deploy.launcher import Launcher
-from deploy.shell import add_clock_arguments, exit_on_sigterm
+from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm
 from spec.errors import MtlplanError
 from spec.scenario import default_scenario_path, load_scenario, parse_scenario
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"needs at least 1 agent, got {value}")
-    return value
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -31,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("scenario", nargs="?", help=f"scenario TOML file (default: {default_scenario_path()})")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="output folder (default: a new folder under runs/)")
-    parser.add_argument("--agents", type=_positive, default=None, metavar="N",
+    parser.add_argument("--agents", type=agent_count, default=None, metavar="N",
                         help="run a generated N-agent scenario instead (see `mtlplan generate`)")
     add_clock_arguments(parser)
     parser.add_argument("--timeout", type=float, default=900.0, metavar="S",

@@ -30,6 +30,17 @@ def _run_name(text: str) -> str:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 
+def agent_count(text: str) -> int:
+    """argparse type for ``--agents N``: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"needs at least 1 agent, got {value}")
+    return value
+
+
 def add_process_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", help=f"scenario TOML file (default: {default_scenario_path()})")
     parser.add_argument("--run", type=_run_name, default=DEFAULT_RUN,
