@@ -33,14 +33,14 @@ import numpy as np
 
 from agent.core import AgentCore
 from agent.tracking import Tracker, design_tube
-from spec.admission import admit, admit_token
+from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.health import StatsServer
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan
 from spec.scenario import Scenario
 from spec.transport import DataCallback, Transport
-from spec.wire import AgentState, Control, HubStatus, decode, encode
+from spec.wire import AgentState, Control, HubStatus, encode
 
 log = logging.getLogger("mtlplan.agent")
 
@@ -79,8 +79,7 @@ class AgentProcess:
     def _on(self, kind: str, cls: type) -> DataCallback:
         def callback(key: str, payload: bytes) -> None:
             try:
-                message = decode(payload, cls)
-                admit(message, self.scenario, self.keys.run, self.keys.parse(key).ident)
+                message = receive(payload, cls, self.scenario, self.keys, key)
                 self._check_addressed(message)
             except WireError as err:
                 self.malformed += 1

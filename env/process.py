@@ -31,13 +31,13 @@ import numpy as np
 from env.resume import resumed_world
 from env.watchdog import brake_wheels
 from env.world import WorldState, apply_events, initial_world, set_regions, step_world
-from spec.admission import admit, admit_token
+from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.health import StatsServer
 from spec.keys import Keys
 from spec.scenario import Scenario
 from spec.transport import Transport
-from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, decode, encode
+from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, encode
 
 log = logging.getLogger("mtlplan.env")
 
@@ -84,8 +84,7 @@ class EnvProcess:
 
     def _on_control(self, key: str, payload: bytes) -> None:
         try:
-            control = decode(payload, Control)
-            admit(control, self.scenario, self.keys.run, self.keys.parse(key).ident)
+            control = receive(payload, Control, self.scenario, self.keys, key)
         except WireError as err:
             self._drop(key, err)
             return
@@ -93,8 +92,7 @@ class EnvProcess:
 
     def _on_inject(self, key: str, payload: bytes) -> None:
         try:
-            command = decode(payload, InjectCommand)
-            admit(command, self.scenario, self.keys.run)
+            command = receive(payload, InjectCommand, self.scenario, self.keys)
         except WireError as err:
             self._drop(key, err)
             return
@@ -102,8 +100,7 @@ class EnvProcess:
 
     def _on_hub_status(self, key: str, payload: bytes) -> None:
         try:
-            status = decode(payload, HubStatus)
-            admit(status, self.scenario, self.keys.run)
+            status = receive(payload, HubStatus, self.scenario, self.keys)
         except WireError as err:
             self._drop(key, err)
             return
@@ -167,8 +164,7 @@ class EnvProcess:
         states: dict[str, AgentState] = {}
         for key, payload in self.transport.query(self.keys.all_states, timeout_s=RESEND_S):
             try:
-                state = decode(payload, AgentState)
-                admit(state, self.scenario, self.keys.run, self.keys.parse(key).ident)
+                state = receive(payload, AgentState, self.scenario, self.keys, key)
             except WireError as err:
                 self._drop(key, err)
                 continue

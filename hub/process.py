@@ -33,7 +33,7 @@ import numpy as np
 
 from hub.core import HubConfig, HubCore, HubOptions
 from hub.membership import Membership
-from spec.admission import admit, admit_token
+from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
 from spec.health import HubEvent, StatsServer
@@ -41,7 +41,7 @@ from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario
 from spec.transport import DataCallback, Transport
-from spec.wire import AgentState, HubStatus, RegionsUpdate, decode, encode
+from spec.wire import AgentState, HubStatus, RegionsUpdate, encode
 
 log = logging.getLogger("mtlplan.hub")
 
@@ -80,8 +80,7 @@ class HubProcess:
     def _enqueue(self, kind: str, cls: type) -> DataCallback:
         def callback(key: str, payload: bytes) -> None:
             try:
-                message = decode(payload, cls)
-                admit(message, self.scenario, self.keys.run, self.keys.parse(key).ident)
+                message = receive(payload, cls, self.scenario, self.keys, key)
             except WireError as err:
                 self.malformed += 1
                 log.warning("dropped message on %s: %s", key, err)
@@ -205,8 +204,7 @@ class HubProcess:
         reports: dict[str, PlanReport] = {}
         for key, payload in self.transport.query(self.keys.all_plans, timeout_s=1.0):
             try:
-                report = decode(payload, PlanReport)
-                admit(report, self.scenario, self.keys.run, self.keys.parse(key).ident)
+                report = receive(payload, PlanReport, self.scenario, self.keys, key)
             except WireError as err:
                 self.malformed += 1
                 log.warning("dropped a recovered plan from %s: %s", key, err)

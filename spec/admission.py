@@ -13,15 +13,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import TypeVar
 
 import numpy as np
 
 from spec.errors import GeometryError, WireError
 from spec.geometry import Polytope
-from spec.keys import ParsedKey
+from spec.keys import Keys, ParsedKey
 from spec.messages import AddConstraints, HubCommand, PlanReport, Replan, UpdateRegions
 from spec.scenario import Scenario
-from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate
+from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, decode
+
+T = TypeVar("T")
 
 #: a speed or acceleration more than this many times the model's bound is absurd
 ABSURD_FACTOR = 5.0
@@ -31,6 +34,16 @@ DEFAULT_SPEED_BOUND = 10.0
 POSE_SLACK = 1.0
 MAX_DEADLINE_S = 3600.0
 MAX_REVISION = 10**9
+
+
+def receive(payload: bytes, cls: type[T], scenario: Scenario, keys: Keys, key: str | None = None) -> T:
+    """Decode ``payload`` as ``cls`` and :func:`admit` it (checked against ``key``'s id when given).
+
+    Raises :class:`WireError` naming what is wrong; every subscriber drops and counts on that.
+    """
+    message = decode(payload, cls)
+    admit(message, scenario, keys.run, None if key is None else keys.parse(key).ident)
+    return message
 
 
 def admit(message: object, scenario: Scenario, run: str, key_ident: str | None = None) -> None:
