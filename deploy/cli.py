@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -52,6 +53,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MtlplanError as err:
         print(f"mtlplan: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (``mtlplan plan --json | head``): end quietly, as cat does
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's last flush does not fail again
+        return 0
     except OSError as err:
         where = f": {err.filename}" if err.filename else ""
         print(f"mtlplan: error: {err.strerror or err}{where}", file=sys.stderr)

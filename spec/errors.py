@@ -65,11 +65,3 @@ class ScenarioError(MtlplanError):
 
 class WireError(MtlplanError):
     """A message from the network that is not what the protocol says."""
-
-
-class InfeasibleError(MtlplanError):
-    """A task that cannot be met; ``explanation`` names the conflicting requirements."""
-
-    def __init__(self, explanation: str) -> None:
-        self.explanation = explanation
-        super().__init__(explanation)

@@ -262,6 +262,10 @@ class Polytope:
         distinct = v[index]
         area = 0.5 * float(np.sum(distinct[:, 0] * np.roll(distinct[:, 1], -1) - np.roll(distinct[:, 0], -1) * distinct[:, 1]))
         if len(index) < 3 or abs(area) <= tol * tol:
+            spread = np.linalg.svd(distinct - distinct.mean(axis=0), compute_uv=False) if len(index) >= 3 else [0.0, 0.0]
+            if spread[1] > tol:  # the points span the plane: the order, not the shape, has no area (a bow-tie)
+                raise GeometryError("polygon is not convex: its boundary crosses itself (list the vertices in order "
+                                    "around the polygon, clockwise or counter-clockwise)")
             raise GeometryError("polygon has no area: its vertices are collinear or coincide")
         incoming = v[index] - v[np.roll(index, 1)]
         outgoing = np.roll(incoming, -1, axis=0)
