@@ -30,20 +30,34 @@ COMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_name(module: str) -> str:
+    """``deploy.cmd_run`` -> ``run``: every sub-command lives in ``deploy/cmd_<name>.py``."""
+    return module.rsplit(".cmd_", 1)[1]
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser, or (``only``) the parser of one sub-command alone.
+
+    Building one sub-command imports only its module, so a process started as
+    ``mtlplan agent`` does not load the plotting, physics and benchmark code
+    of the others (start-up time and memory per process).
+    """
     parser = argparse.ArgumentParser(
         prog="mtlplan",
         description="Plan motion for teams of robots that provably meet Metric Temporal Logic tasks.",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
-        importlib.import_module(name).register(subparsers)
+        if only is None or command_name(name) == only:
+            importlib.import_module(name).register(subparsers)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``mtlplan`` with ``argv`` (default: the process arguments); returns the exit code."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    known = {command_name(name) for name in COMMANDS}
+    parser = build_parser(argv[0] if argv and argv[0] in known else None)
     try:
         args = parser.parse_args(argv)
     except SystemExit as done:  # --help, or a usage error argparse has already reported

@@ -29,3 +29,14 @@ def test_a_closed_pipe_ends_quietly_with_exit_0():
     code, _, err = done.stdout.partition("\n")
     assert code == "0", done.stdout
     assert "Broken pipe" not in err and "Traceback" not in err, err
+
+
+def test_a_sub_command_loads_only_its_own_module():
+    """``mtlplan agent`` (one per robot) must not pay for plotting, physics or benchmarks."""
+    probe = ("import sys; from deploy.cli import build_parser; build_parser('agent'); "
+             "print(sorted(m for m in ('matplotlib', 'pymunk', 'deploy.launcher', 'deploy.plot') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+    whole = subprocess.run([sys.executable, "-m", "deploy.cli", "--help"], capture_output=True, text=True, timeout=120)
+    assert whole.returncode == 0 and all(name in whole.stdout for name in ("run", "agent", "plan", "bench"))
