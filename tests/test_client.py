@@ -1,0 +1,83 @@
+"""The asyncio client API (deploy.client) against a real run in a subprocess."""
+from __future__ import annotations
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+
+from deploy.client import InjectAnswer, RunEvent, connect
+from spec.errors import MtlplanError
+from view_live import start_run
+
+WAIT_S = 60.0  # generous: a loaded machine starts a run slowly
+
+
+async def _first(stream, predicate, timeout: float = WAIT_S):  # type: ignore[no-untyped-def]
+    async def scan():  # type: ignore[no-untyped-def]
+        async for item in stream:
+            if predicate(item):
+                return item
+        raise AssertionError("the stream ended before the awaited item")
+
+    return await asyncio.wait_for(scan(), timeout)
+
+
+@pytest.mark.slow
+@pytest.mark.asyncio
+async def test_watch_and_move_a_region_of_a_live_run(tmp_path):
+    live = start_run(tmp_path)
+    try:
+        run_name, endpoint = await asyncio.to_thread(live.endpoint)
+        async with connect(run_name, endpoint=endpoint, source="pytest") as run:
+            states, events = run.states(), run.events()
+            first = await _first(states, lambda s: s.step >= 1)
+            assert first.agent in ("1", "2")
+            regions = await _first(run.regions(), lambda u: "wp1" in u.regions)
+            centre = regions.regions["wp1"].center
+            assert np.allclose(centre, (-4.0, 3.5))
+
+            answer = await run.inject.move("wp1", to=(3.0, 3.5))
+            assert isinstance(answer, InjectAnswer) and answer.applied, answer
+            assert answer.revision > regions.revision
+            assert np.allclose(run.current_regions()["wp1"].center, (3.0, 3.5))
+            changed = await _first(events, lambda e: e.kind == "regions_changed")
+            assert "pytest move wp1" in changed.detail["cause"]
+            sent = await _first(events, lambda e: e.kind == "inject")
+            assert sent == RunEvent(sent.step, "inject", {**sent.detail, "applied": True})
+
+            # refusals come back as answers, nothing is sent and nothing breaks
+            bent = await run.inject.add("bent", polygon=[(0, 0), (2, 0), (1, 0.5), (2, 2), (0, 2)])
+            assert not bent.applied and "convex" in bent.reason
+            ghost = await run.inject.remove("no_such_region")
+            assert not ghost.applied and "no region named 'no_such_region'" in ghost.reason
+
+            plan = await _first(run.plans(), lambda p: p.from_step > first.step)
+            assert plan.outputs.shape[1] == 2
+            later = await _first(states, lambda s: s.step >= answer_step(run) + 1)
+            assert later.revision >= answer.revision  # the env's states carry the new regions revision
+        assert run._transport is not None and run._transport.session.is_closed()
+        async for _ in states:  # a stream ends when its run is closed
+            pytest.fail("a closed run's stream still yields")
+    finally:
+        code = await asyncio.to_thread(live.stop)
+    assert code == 143, "\n".join(live.lines[-20:])
+    record = json.loads((live.out / "record.json").read_text())
+    assert record["runtime"]["interrupted"] == "SIGTERM"
+    moved = [h for h in record["regions_history"] if h["step"] > 0]
+    assert moved, "the record has no regions change"
+    assert any(e["kind"] == "regions_changed" and "pytest move wp1" in e["cause"] for e in record["events"])
+
+
+def answer_step(run) -> int:  # type: ignore[no-untyped-def]
+    return run.regions_update.step
+
+
+@pytest.mark.asyncio
+async def test_connect_names_what_is_missing(tmp_path):
+    with pytest.raises(MtlplanError, match="has no connection.json"):
+        async with connect(tmp_path):
+            pass
+    with pytest.raises(MtlplanError, match="not a run folder"):
+        await connect(tmp_path / "nowhere")
