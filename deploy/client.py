@@ -232,6 +232,8 @@ class Injector:
             check_name("region name", region)
         except WireError as err:
             return self._refused(str(err))
+        if region in self._run.current_regions():
+            return self._refused(f"the name {region!r} is taken: a region of that name exists (move it instead)")
         return await self._send("add", region, _shape(box, polygon), timeout)
 
     async def remove(self, region: str, *, timeout: float = DEFAULT_TIMEOUT_S) -> InjectAnswer:

@@ -1,7 +1,8 @@
-"""``mtlplan run [SCENARIO] [--out DIR] [--agents N] [--lockstep|--realtime]``: a whole run on this machine."""
+"""``mtlplan run [SCENARIO] [--out DIR] [--agents N] [--lockstep|--realtime] [--view [PORT]]``: a whole run on this machine."""
 from __future__ import annotations
 
 import argparse
+import shutil
 import time
 from pathlib import Path
 
@@ -24,6 +25,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--agents", type=agent_count, default=None, metavar="N",
                         help="run a generated N-agent scenario instead (see `mtlplan generate`)")
     add_clock_arguments(parser)
+    parser.set_defaults(clock=None)  # lockstep, or realtime with --view (robots moving at their own pace)
+    parser.add_argument("--view", nargs="?", type=int, const=0, default=None, metavar="PORT",
+                        help="serve the live browser view on 127.0.0.1[:PORT] and print its URL "
+                             "(implies --realtime unless --lockstep is given)")
     parser.add_argument("--timeout", type=float, default=900.0, metavar="S",
                         help="give up after S seconds (default 900)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
@@ -44,9 +49,21 @@ def run(args: argparse.Namespace) -> int:
         path = Path(args.scenario) if args.scenario else default_scenario_path()
         scenario = load_scenario(path)  # a bad scenario leaves no output folder behind
         out.mkdir(parents=True, exist_ok=True)
+        if not (out / "scenario.toml").exists():
+            shutil.copyfile(path, out / "scenario.toml")  # the run folder alone tells what ran (mtlplan view)
     exit_on_sigterm()
-    record = Launcher(scenario, path.resolve(), out, clock=args.clock, timeout_s=args.timeout,
-                      quiet=args.quiet).run()
+    clock = args.clock or ("realtime" if args.view is not None else "lockstep")
+    view = None
+    if args.view is not None:
+        from deploy.view.runner import LauncherView  # aiohttp only for runs that serve the view
+
+        view = LauncherView(scenario, args.view)
+    try:
+        record = Launcher(scenario, path.resolve(), out, clock=clock, timeout_s=args.timeout,
+                          quiet=args.quiet, on_tick=view.on_tick if view else None).run()
+    finally:
+        if view is not None:
+            view.stop()
     ok = summarize(record)
     print(f"wrote {out / 'record.json'} and {out / 'paths.png'}")
     return 0 if ok else 1

@@ -1,0 +1,67 @@
+"""``mtlplan view [RECORD.json] [--run-dir DIR] [--port P]``: the browser view of a run, live or replayed."""
+from __future__ import annotations
+
+import argparse
+import asyncio
+from pathlib import Path
+
+from deploy.shell import _run_name
+from spec.errors import MtlplanError
+from spec.scenario import Scenario, load_scenario
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "view", help="watch and steer a run in the browser, or replay a finished run's record",
+        description="Serve a page on 127.0.0.1 and print its URL (with a token; without it: 403).  "
+                    "`mtlplan view --run-dir runs/NAME` attaches to a running run: the arena, robots, plans, "
+                    "assignment and events, live; drag, draw or delete regions to change the world.  "
+                    "`mtlplan view runs/NAME/record.json` replays a finished run with a time slider.",
+    )
+    parser.add_argument("record", nargs="?", type=Path, help="a finished run's record.json to replay")
+    parser.add_argument("--run-dir", type=Path, default=None, metavar="DIR", help="the folder of a running run")
+    parser.add_argument("--run", type=_run_name, default=None, metavar="NAME",
+                        help="attach by run name instead (with --connect ENDPOINT)")
+    parser.add_argument("-e", "--connect", default=None, metavar="ENDPOINT", help="the run's router, with --run")
+    parser.add_argument("--scenario", type=Path, default=None, metavar="FILE",
+                        help="the run's scenario (default: DIR/scenario.toml)")
+    parser.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: any free port)")
+    parser.set_defaults(func=run)
+
+
+def _scenario(args: argparse.Namespace) -> Scenario:
+    if args.scenario is not None:
+        return load_scenario(args.scenario)
+    if args.run_dir is not None and (args.run_dir / "scenario.toml").is_file():
+        return load_scenario(args.run_dir / "scenario.toml")
+    raise MtlplanError("view: give the run's scenario with --scenario FILE"
+                       + (f" ({args.run_dir} has no scenario.toml)" if args.run_dir else ""))
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 0 <= args.port <= 65535:
+        raise MtlplanError(f"view: --port {args.port} is not a port number (0-65535)")
+    live = args.run_dir is not None or args.run is not None
+    if args.record is not None and live:
+        raise MtlplanError("view: give either RECORD.json (replay) or --run-dir DIR / --run NAME (live), not both")
+    if (args.run is None) != (args.connect is None):
+        raise MtlplanError("view: --run NAME and --connect ENDPOINT go together")
+
+    from deploy.view.runner import serve_live, serve_replay  # aiohttp only when a view is served
+
+    def say(url: str) -> None:
+        print(f"view: open {url}  (Ctrl-C to stop)", flush=True)
+
+    try:
+        if args.record is not None:
+            if not args.record.is_file():
+                raise MtlplanError(f"view: {args.record} does not exist")
+            asyncio.run(serve_replay(args.record, args.port, say))
+        elif live:
+            target = args.run if args.run is not None else args.run_dir
+            asyncio.run(serve_live(target, _scenario(args), args.port, args.connect, say))
+        else:
+            raise MtlplanError("view: give RECORD.json to replay, or --run-dir DIR to watch a running run")
+    except KeyboardInterrupt:
+        return 0
+    return 0
