@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from deploy.generate import generate_scenario
+from deploy.cmd_view import port_number
 from deploy.launcher import Launcher
 from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm
 from spec.errors import MtlplanError
@@ -26,7 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="run a generated N-agent scenario instead (see `mtlplan generate`)")
     add_clock_arguments(parser)
     parser.set_defaults(clock=None)  # lockstep, or realtime with --view (robots moving at their own pace)
-    parser.add_argument("--view", nargs="?", type=int, const=0, default=None, metavar="PORT",
+    parser.add_argument("--view", nargs="?", type=port_number, const=0, default=None, metavar="PORT",
                         help="serve the live browser view on 127.0.0.1[:PORT] and print its URL "
                              "(implies --realtime unless --lockstep is given)")
     parser.add_argument("--timeout", type=float, default=900.0, metavar="S",

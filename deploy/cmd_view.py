@@ -5,9 +5,20 @@ import argparse
 import asyncio
 from pathlib import Path
 
-from deploy.shell import _run_name
+from deploy.shell import _run_name, exit_on_sigterm
 from spec.errors import MtlplanError
 from spec.scenario import Scenario, load_scenario
+
+
+def port_number(text: str) -> int:
+    """argparse type for a TCP port on 127.0.0.1: 0 (any free port) to 65535."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a port number (0-65535; 0 picks a free one)")
+    return value
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,7 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("-e", "--connect", default=None, metavar="ENDPOINT", help="the run's router, with --run")
     parser.add_argument("--scenario", type=Path, default=None, metavar="FILE",
                         help="the run's scenario (default: DIR/scenario.toml)")
-    parser.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: any free port)")
+    parser.add_argument("--port", type=port_number, default=0, help="port on 127.0.0.1 (default: any free port)")
     parser.set_defaults(func=run)
 
 
@@ -39,8 +50,6 @@ def _scenario(args: argparse.Namespace) -> Scenario:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 0 <= args.port <= 65535:
-        raise MtlplanError(f"view: --port {args.port} is not a port number (0-65535)")
     live = args.run_dir is not None or args.run is not None
     if args.record is not None and live:
         raise MtlplanError("view: give either RECORD.json (replay) or --run-dir DIR / --run NAME (live), not both")
@@ -52,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     def say(url: str) -> None:
         print(f"view: open {url}  (Ctrl-C to stop)", flush=True)
 
+    exit_on_sigterm()  # SIGTERM unwinds like Ctrl-C: pages, server and zenoh session are closed
     try:
         if args.record is not None:
             if not args.record.is_file():

@@ -113,8 +113,6 @@ class LauncherView:
     (its router is up by then) and prints the URL; a view that cannot start is reported, the run goes on."""
 
     def __init__(self, scenario: Scenario, port: int) -> None:
-        if not 0 <= port <= 65535:
-            raise MtlplanError(f"run: --view {port} is not a port number (0-65535)")
         self.thread = ViewThread(scenario, port)
         self.started = False
 

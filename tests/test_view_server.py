@@ -1,0 +1,70 @@
+"""The view server without a browser: the token, the websocket protocol, the record reader, the CLI."""
+from __future__ import annotations
+
+import asyncio
+import json
+
+import aiohttp
+import pytest
+
+from deploy.cli import main
+from deploy.view.model import replay_snapshot
+from deploy.view.server import ReplayFeed, ViewServer
+from spec.errors import MtlplanError
+from test_view_browser import _record
+
+
+@pytest.mark.asyncio
+async def test_token_guards_every_url_and_the_websocket_speaks_json():
+    server = ViewServer(ReplayFeed(replay_snapshot(_record())))
+    url = await server.start()
+    base = f"http://127.0.0.1:{server.port}"
+    try:
+        async with aiohttp.ClientSession() as http:
+            for path in ("/", "/index.html", "/app.js", "/ws", f"/{server.token[:-1]}/", f"/x{server.token}/ws"):
+                async with http.get(base + path, allow_redirects=False) as reply:
+                    assert reply.status == 403, path
+                    assert "token" in await reply.text()
+            for name, kind in (("", "text/html"), ("app.js", "text/javascript"), ("style.css", "text/css")):
+                async with http.get(url + name) as reply:
+                    assert reply.status == 200 and reply.content_type == kind
+            async with http.get(url.rstrip("/"), allow_redirects=False) as reply:
+                assert reply.status == 302 and reply.headers["Location"] == f"/{server.token}/"
+            async with http.ws_connect(url + "ws") as ws:
+                snapshot = await asyncio.wait_for(ws.receive_json(), 10)
+                assert snapshot["type"] == "snapshot" and snapshot["meta"]["mode"] == "replay"
+                assert sorted(snapshot["meta"]["agents"]) == ["a", "b"]
+                await ws.send_str("{not json")
+                bad = await asyncio.wait_for(ws.receive_json(), 10)
+                assert bad["type"] == "answer" and not bad["applied"] and "malformed" in bad["reason"]
+                await ws.send_json({"op": "inject", "id": 7, "kind": "move", "region": "rock", "to": [0, 0]})
+                refused = await asyncio.wait_for(ws.receive_json(), 10)
+                assert refused["id"] == 7 and not refused["applied"] and "replay" in refused["reason"]
+    finally:
+        await server.stop()
+
+
+def test_replay_snapshot_reads_a_record_and_names_what_is_not_one():
+    snap = replay_snapshot(_record())
+    assert snap["meta"]["horizon"] == 4 and snap["meta"]["workspace"] == [-5, 5, -3, 3]
+    assert len(snap["frames"]) == 10 and snap["dense"]["a"]["per_step"] == 2 and "b" not in snap["dense"]
+    assert [r["step"] for r in snap["regions"]] == [0, 2] and snap["regions"][1]["cause"] == "inject move rock"
+    assert any(e["kind"] == "contact" for e in snap["events"])
+    json.dumps(snap)  # the page's snapshot is plain JSON
+    with pytest.raises(MtlplanError, match="not an mtlplan run record"):
+        replay_snapshot({"dt": 0.5}, "x.json")
+
+
+def test_view_command_errors_are_one_sentence(tmp_path, capsys):
+    assert main(["view", str(tmp_path / "missing.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "junk.json").write_text("[1, 2]")
+    assert main(["view", str(tmp_path / "junk.json")]) == 2
+    assert "not an mtlplan run record" in capsys.readouterr().err
+    assert main(["view"]) == 2
+    assert "give RECORD.json" in capsys.readouterr().err
+    assert main(["view", "--run-dir", str(tmp_path)]) == 2
+    assert "scenario" in capsys.readouterr().err
+    assert main(["view", "--port", "70000", "x.json"]) == 2
+    assert "not a port number" in capsys.readouterr().err
+    assert main(["run", "--view", "-1"]) == 2
