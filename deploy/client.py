@@ -131,8 +131,9 @@ class RunEvent:
     """Something that happened in the run, as the view's event log shows it.
 
     ``kind``: ``regions_changed`` (cause, revision), ``reassigned`` (assignment,
-    previous), ``deadline_missed`` (agent, plan_step), ``contact`` (agent,
-    regions the body touches now), ``joined`` / ``lost`` (role, id: a
+    previous), ``deadline_missed`` (agent, plan_step), ``touching`` (agent,
+    regions the body overlaps now), ``contact`` (time, kind robot/wall/solid,
+    agents, other, x, y: a contact that began), ``joined`` / ``lost`` (role, id: a
     liveliness token came or went), ``inject`` (kind, region, applied, reason:
     an inject sent by this client) and the hub's membership decisions
     (``team_changed``, ``task_unsatisfiable``, ``task_restored``, ``resumed``).
@@ -298,6 +299,7 @@ class Run:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._closed = False
         self._touching: dict[str, tuple[str, ...]] = {}
+        self._contacts: set[tuple[Any, ...]] = set()
 
     @property
     def run(self) -> str:
@@ -437,8 +439,16 @@ class Run:
         if state.touching != before:
             self._touching[state.agent] = state.touching
             if state.touching:
-                self._emit_event(RunEvent(state.step, "contact", {"agent": state.agent,
-                                                                  "regions": list(state.touching)}))
+                self._emit_event(RunEvent(state.step, "touching", {"agent": state.agent,
+                                                                   "regions": list(state.touching)}))
+        for when, kind, other, x, y in getattr(state, "contacts", ()):  # contacts that began during the step
+            pair = tuple(sorted((state.agent, other))) if kind == "robot" else (state.agent, other)
+            key = (round(when, 6), kind, *pair)
+            if key not in self._contacts:
+                self._contacts.add(key)
+                self._emit_event(RunEvent(max(0, state.step - 1), "contact", {
+                    "time": when, "kind": kind, "agents": list(pair) if kind == "robot" else [state.agent],
+                    "other": pair[1] if kind == "robot" else other, "x": x, "y": y}))
 
     def _got_regions(self, update: RegionsUpdate) -> None:
         if self.regions_update is not None and update.revision < self.regions_update.revision:

@@ -51,6 +51,9 @@ def test_replay_snapshot_reads_a_record_and_names_what_is_not_one():
     assert [r["step"] for r in snap["regions"]] == [0, 2] and snap["regions"][1]["cause"] == "inject move rock"
     assert any(e["kind"] == "contact" for e in snap["events"])
     json.dumps(snap)  # the page's snapshot is plain JSON
+    gappy = _record()
+    gappy["agents"]["a"]["dense"]["outputs"][3] = None  # a step without a path: the samples alone
+    assert "a" not in replay_snapshot(gappy)["dense"]
     with pytest.raises(MtlplanError, match="not an mtlplan run record"):
         replay_snapshot({"dt": 0.5}, "x.json")
 

@@ -4,7 +4,7 @@ Both the live feed and a replay fill the same shape::
 
     {"meta": {"mode": "live" | "replay", "run", "dt", "horizon", "workspace": [x0, x1, y0, y1],
               "radius", "safety_radius", "agents": [ids], "specs": {id: spec}, "group_spec"},
-     "frames":  [[step, agent, x, y, theta], ...],          # executed poses
+     "frames":  [[step, agent, x, y, theta, (path)], ...],  # executed poses (+ sub-step path into the step)
      "dense":   {agent: {"per_step": n, "points": [[x, y], ...]}},   # finer executed motion (replay)
      "regions": [{"step", "revision", "cause", "regions": {name: [[x, y], ...]}}],   # vertices, CCW
      "plans":   {agent: {"from_step", "outputs": [[x, y], ...], "status", "robustness"}},
@@ -60,8 +60,13 @@ def meta_of(scenario: Scenario, run: str, mode: str) -> dict[str, Any]:
 
 
 def frame_of(state: AgentState) -> list[Any]:
+    """``[step, agent, x, y, theta]``, plus the sub-step path of the step that ended here when the env sends one."""
     x, y, theta = state.pose
-    return [state.step, state.agent, round(x, 4), round(y, 4), round(theta, 4)]
+    frame: list[Any] = [state.step, state.agent, round(x, 4), round(y, 4), round(theta, 4)]
+    path = getattr(state, "path", ())
+    if path:
+        frame.append([[round(px, 4), round(py, 4)] for px, py in path])
+    return frame
 
 
 def regions_entry(update: RegionsUpdate) -> dict[str, Any]:
@@ -125,7 +130,8 @@ def replay_snapshot(record: Mapping[str, Any], source: str = "record.json") -> d
                     heading = math.atan2(dy, dx)
             out["frames"].append([k, agent, round(float(x), 4), round(float(y), 4), round(heading, 4)])
         dense = data.get("dense")
-        if isinstance(dense, Mapping) and dense.get("outputs") and int(dense.get("per_step") or 0) > 0:
+        if isinstance(dense, Mapping) and dense.get("outputs") and int(dense.get("per_step") or 0) > 0 \
+                and None not in dense["outputs"]:  # a gap (no path for some step): the samples alone
             out["dense"][agent] = {"per_step": int(dense["per_step"]),
                                    "points": np.round(np.asarray(dense["outputs"], float)[:, :2], 4).tolist()}
         if data.get("planned_outputs"):
@@ -155,7 +161,8 @@ def replay_snapshot(record: Mapping[str, Any], source: str = "record.json") -> d
             out["hub"].append({"step": h["step"], "robustness": h.get("robustness"), "note": h.get("note", ""),
                                "assignment": assignment_at(h["step"])})
     out["events"] = [dict(e) for e in record.get("events") or [] if isinstance(e, Mapping) and "step" in e]
-    for contact in record.get("contacts") or []:
+    have_contacts = any(e.get("kind") == "contact" for e in out["events"])
+    for contact in [] if have_contacts else record.get("contacts") or []:
         if isinstance(contact, Mapping) and "step" in contact:
             out["events"].append({"kind": "contact", **contact})
     out["events"].sort(key=lambda e: e.get("step") if isinstance(e.get("step"), (int, float)) else 0)

@@ -50,7 +50,9 @@
     window.mtlView.answers.push({ ...msg, kind: request.kind, region: request.region });
     if (msg.applied) showAnswer('applied', `applied: ${what} (regions revision ${msg.revision})`);
     else showAnswer('refused', `refused: ${what}: ${msg.reason}`);
-    if (!msg.applied && V.drag) V.drag = null;
+    if (V.drag && V.drag.released) {  // keep the dragged region where it was dropped until the env's regions arrive
+      if (msg.applied) V.drag.until = msg.revision; else V.drag = null;
+    }
     V.dirty = true;
   }
   function showAnswer(kind, text) { const el = $('answer'); el.className = 'answer ' + kind; el.textContent = text; }
@@ -58,13 +60,13 @@
   // ------------------------------------------------------------------ merging what arrives
   function reset() {
     Object.assign(M, { meta: null, track: {}, maxStep: -1, dense: {}, regions: [], plans: {}, agents: {}, hub: [], latency: {}, events: [], ended: false });
-    V.shownRevision = null; V.shown = {};
+    V.shownRevision = null; V.shown = {}; V.regionsDrawn = null;
     $('events').textContent = '';
   }
   function merge(msg) {
     if (msg.meta) M.meta = msg.meta;
-    for (const [k, a, x, y, th] of msg.frames || []) {
-      (M.track[a] ||= [])[k] = [x, y, th];
+    for (const [k, a, x, y, th, path] of msg.frames || []) {
+      (M.track[a] ||= [])[k] = path && path.length ? [x, y, th, path] : [x, y, th];
       if (k > M.maxStep) M.maxStep = k;
     }
     if (msg.dense) Object.assign(M.dense, msg.dense);
@@ -88,6 +90,7 @@
     const [x0, x1, y0, y1] = m.workspace, pad = 0.05 * Math.max(x1 - x0, y1 - y0);
     svg.setAttribute('viewBox', `${x0 - pad} ${-y1 - pad} ${x1 - x0 + 2 * pad} ${y1 - y0 + 2 * pad}`);
     svg.textContent = '';
+    agentEls = {};
     const ws = el('rect', { class: 'workspace', x: x0, y: -y1, width: x1 - x0, height: y1 - y0, 'vector-effect': 'non-scaling-stroke' });
     svg.appendChild(ws);
     for (const name of ['regions', 'labels', 'tasks', 'plans', 'trails', 'robots', 'overlay']) layers[name] = svg.appendChild(el('g', { id: 'layer-' + name }));
@@ -130,6 +133,12 @@
     }
     const next = track[k + 1];
     if (!next || f === 0) return here;
+    if (next[3] && track[k]) {  // the env's sub-step path from step k to k+1
+      const path = [here, ...next[3]], idx = f * (path.length - 1), i = Math.floor(idx), g = idx - i;
+      const p = path[i], q = path[Math.min(i + 1, path.length - 1)];
+      const th = Math.hypot(q[0] - p[0], q[1] - p[1]) > 1e-6 ? Math.atan2(q[1] - p[1], q[0] - p[0]) : here[2];
+      return [p[0] + g * (q[0] - p[0]), p[1] + g * (q[1] - p[1]), th];
+    }
     let dth = next[2] - here[2]; dth = Math.atan2(Math.sin(dth), Math.cos(dth));
     return [here[0] + f * (next[0] - here[0]), here[1] + f * (next[1] - here[1]), here[2] + f * dth];
   }
@@ -140,7 +149,11 @@
       const n = Math.min(Math.floor(t * dense.per_step), dense.points.length - 1);
       for (let i = 0; i <= n; i++) pts.push(dense.points[i]);
     } else {
-      for (let k = 0; k <= Math.min(Math.floor(t), track.length - 1); k++) if (track[k]) pts.push(track[k]);
+      for (let k = 0; k <= Math.min(Math.floor(t), track.length - 1); k++) {
+        if (!track[k]) continue;
+        if (track[k][3]) pts.push(...track[k][3]);
+        pts.push(track[k]);
+      }
     }
     const now = poseAt(agent, t); if (now) pts.push(now);
     return pts.map((p) => `${p[0]},${-p[1]}`).join(' ');
@@ -161,7 +174,10 @@
   }
   function drawRegions(now) {
     const entry = regionsAt(V.t);
-    if (!entry) return;
+    if (!entry) return false;
+    const d = V.drag;  // a dropped region waits for the env: its answer's revision, or the region changed
+    if (d && d.released && ((d.until !== undefined && entry.revision >= d.until)
+        || JSON.stringify(entry.regions[d.name]) !== d.orig)) V.drag = null;
     if (entry.revision !== V.shownRevision) {  // animate from what is on screen to the new set
       const from = {};
       for (const [name, vs] of Object.entries(V.shown)) from[name] = vs;
@@ -169,6 +185,8 @@
       V.shownRevision = entry.revision;
     }
     const a = V.anim;
+    if (!a && !V.drag && !V.dragWas && V.regionsDrawn === entry.revision) return false;
+    V.regionsDrawn = entry.revision; V.dragWas = !!V.drag;
     const f = a ? Math.min(1, (now - a.start) / a.ms) : 1, ease = f * (2 - f);
     const names = new Set([...Object.keys(entry.regions), ...Object.keys(a ? a.from : {})]);
     const shown = {};
@@ -194,31 +212,48 @@
     if (a && f >= 1) V.anim = null;
     return !!V.anim;
   }
+  let agentEls = {};
+  function agentEl(a) {  // one set of elements per robot, reused frame after frame
+    if (!agentEls[a]) {
+      const color = V.colors[a], ns = { 'vector-effect': 'non-scaling-stroke' };
+      const e = {
+        trail: layers.trails.appendChild(el('polyline', { class: 'trail', stroke: color, ...ns })),
+        plan: layers.plans.appendChild(el('polyline', { class: 'plan', stroke: color, ...ns })),
+        g: layers.robots.appendChild(el('g', { class: 'robot-g', 'data-agent': a })),
+      };
+      e.circle = e.g.appendChild(el('circle', { class: 'robot', fill: color, ...ns }));
+      e.heading = e.g.appendChild(el('line', { class: 'heading', ...ns }));
+      e.label = e.g.appendChild(el('text', { class: 'robot-label' }));
+      agentEls[a] = e;
+    }
+    return agentEls[a];
+  }
+  function set(node, attrs) { for (const [k, v] of Object.entries(attrs)) node.setAttribute(k, v); }
   function drawAgents() {
     const m = M.meta, t = V.t, r = Math.max(m.radius || 0.1, 0.12);
     const hub = hubAt(t), task = {};
     if (hub) for (const [region, agent] of Object.entries(hub.assignment || {})) (task[agent] ||= []).push(region);
-    layers.trails.textContent = ''; layers.robots.textContent = ''; layers.plans.textContent = ''; layers.tasks.textContent = '';
+    layers.tasks.textContent = '';
     for (const a of m.agents) {
-      const color = V.colors[a], pose = poseAt(a, t);
-      layers.trails.appendChild(el('polyline', { class: 'trail', points: trailUpTo(a, t), stroke: color, 'vector-effect': 'non-scaling-stroke' }));
+      const e = agentEl(a), pose = poseAt(a, t);
+      e.trail.setAttribute('points', trailUpTo(a, t));
       const plan = M.plans[a];
       if (plan && (m.mode === 'live' ? V.follow : true)) {
         const from = m.mode === 'live' ? Math.max(plan.from_step, Math.floor(t)) : Math.floor(t);
-        const pts = plan.outputs.slice(from).map((p) => `${p[0]},${-p[1]}`).join(' ');
-        layers.plans.appendChild(el('polyline', { class: 'plan', points: pts, stroke: color, 'vector-effect': 'non-scaling-stroke' }));
-      }
-      if (!pose) continue;
+        e.plan.setAttribute('points', plan.outputs.slice(from).map((p) => `${p[0]},${-p[1]}`).join(' '));
+      } else e.plan.setAttribute('points', '');
+      if (!pose) { e.g.setAttribute('display', 'none'); continue; }
+      e.g.removeAttribute('display');
       const [x, y, th] = pose;
       for (const region of task[a] || []) {
         const vs = V.shown[region];
         if (vs) { const [cx, cy] = centroid(vs); layers.tasks.appendChild(el('line', { class: 'task-line', x1: x, y1: -y, x2: cx, y2: -cy, 'vector-effect': 'non-scaling-stroke' })); }
       }
-      const g = el('g', { class: 'robot-g', 'data-agent': a });
-      g.appendChild(el('circle', { class: 'robot', cx: x, cy: -y, r, fill: color, 'vector-effect': 'non-scaling-stroke' }));
-      g.appendChild(el('line', { class: 'heading', x1: x, y1: -y, x2: x + 1.8 * r * Math.cos(th), y2: -y - 1.8 * r * Math.sin(th), 'vector-effect': 'non-scaling-stroke' }));
-      g.appendChild(el('text', { class: 'robot-label', x: x + 1.3 * r, y: -y - 1.3 * r }, a + (task[a] ? ' → ' + task[a].join(',') : '')));
-      layers.robots.appendChild(g);
+      set(e.circle, { cx: x, cy: -y, r });
+      set(e.heading, { x1: x, y1: -y, x2: x + 1.8 * r * Math.cos(th), y2: -y - 1.8 * r * Math.sin(th) });
+      set(e.label, { x: x + 1.3 * r, y: -y - 1.3 * r });
+      const text = a + (task[a] ? ' → ' + task[a].join(',') : '');
+      if (e.label.textContent !== text) e.label.textContent = text;
     }
     drawOverlay();
   }
@@ -333,7 +368,11 @@
     if (!M.meta || M.meta.mode !== 'live' || !V.connected) return;
     const p = world(ev), target = ev.target.closest && ev.target.closest('[data-region]');
     const region = target ? target.dataset.region : null;
-    if (V.tool === 'move' && region) { V.drag = { name: region, start: p, dx: 0, dy: 0 }; svg.setPointerCapture(ev.pointerId); }
+    if (V.tool === 'move' && region) {
+      const orig = JSON.stringify((regionsAt(V.t) || { regions: {} }).regions[region]);
+      V.drag = { name: region, start: p, dx: 0, dy: 0, orig };
+      svg.setPointerCapture(ev.pointerId);
+    }
     else if (V.tool === 'delete' && region) send({ kind: 'remove', region });
     else if (V.tool === 'box') { V.rubber = [p, p]; svg.setPointerCapture(ev.pointerId); }
     else if (V.tool === 'polygon') {
@@ -344,14 +383,14 @@
     V.dirty = true;
   });
   svg.addEventListener('pointermove', (ev) => {
-    if (V.drag) { const p = world(ev); V.drag.dx = p[0] - V.drag.start[0]; V.drag.dy = p[1] - V.drag.start[1]; V.dirty = true; }
+    if (V.drag && !V.drag.released) { const p = world(ev); V.drag.dx = p[0] - V.drag.start[0]; V.drag.dy = p[1] - V.drag.start[1]; V.dirty = true; }
     else if (V.rubber) { V.rubber[1] = world(ev); V.dirty = true; }
   });
   svg.addEventListener('pointerup', (ev) => {
-    if (V.drag) {
+    if (V.drag && !V.drag.released) {
       const d = V.drag;
-      if (Math.hypot(d.dx, d.dy) > 1e-3) send({ kind: 'move', region: d.name, by: [round(d.dx), round(d.dy)] });
-      V.drag = null;
+      if (Math.hypot(d.dx, d.dy) > 1e-3) { d.released = true; send({ kind: 'move', region: d.name, by: [round(d.dx), round(d.dy)] }); }
+      else V.drag = null;
     } else if (V.rubber) {
       const [p, q] = V.rubber; V.rubber = null;
       if (Math.abs(q[0] - p[0]) > 1e-3 && Math.abs(q[1] - p[1]) > 1e-3) {
@@ -404,7 +443,7 @@
       const q = p.matrixTransform(svg.getScreenCTM()); return [q.x, q.y];
     },
     regionCentre(name) { const vs = V.shown[name]; return vs ? centroid(vs) : null; },
-    robotsDrawn() { return [...document.querySelectorAll('.robot-g')].map((g) => g.dataset.agent); },
+    robotsDrawn() { return [...document.querySelectorAll('.robot-g:not([display])')].map((g) => g.dataset.agent); },
     poseOf(agent) { return poseAt(agent, V.t); },
   });
 
