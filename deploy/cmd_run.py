@@ -7,7 +7,7 @@ from pathlib import Path
 
 from deploy.generate import generate_scenario
 from deploy.launcher import Launcher
-from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm
+from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm, positive_seconds
 from spec.errors import MtlplanError
 from spec.scenario import default_scenario_path, load_scenario, parse_scenario
 
@@ -24,8 +24,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--agents", type=agent_count, default=None, metavar="N",
                         help="run a generated N-agent scenario instead (see `mtlplan generate`)")
     add_clock_arguments(parser)
-    parser.add_argument("--timeout", type=float, default=900.0, metavar="S",
+    parser.add_argument("--timeout", type=positive_seconds, default=900.0, metavar="S",
                         help="give up after S seconds (default 900)")
+    parser.add_argument("--open", action="store_true",
+                        help="no per-run credential: every local process may join, read and steer the run "
+                             "(the default admits only holders of the run folder's connection.json)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     parser.set_defaults(func=run)
 
@@ -46,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     exit_on_sigterm()
     record = Launcher(scenario, path.resolve(), out, clock=args.clock, timeout_s=args.timeout,
-                      quiet=args.quiet).run()
+                      quiet=args.quiet, secure=not args.open).run()
     ok = summarize(record)
     print(f"wrote {out / 'record.json'} and {out / 'paths.png'}")
     return 0 if ok else 1

@@ -1,7 +1,9 @@
 """``mtlplan run``'s machinery: start env, hub and one OS process per agent, watch, record.
 
-The launcher opens a zenoh session in router mode on a free loopback port;
-every child joins it as a client (``--connect tcp/127.0.0.1:PORT``).  The
+The launcher opens a zenoh session in router mode on a free loopback port,
+secured by a per-run credential unless ``secure=False`` (:mod:`deploy.rundir`
+writes it and ``connection.json`` into the run folder); every child joins it
+as a client with ``--run-dir FOLDER``.  The
 :class:`Recorder` subscribes to the whole run and keeps what the record needs:
 executed states, applied inputs, plan reports, per-step re-planning
 latencies, the regions history, the hub's verdicts and an event log.
@@ -25,10 +27,12 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
+import zenoh
 
 from deploy.lifeline import child_environment
 from deploy.plot import plot_record
 from deploy.record import json_number, plan_record
+from deploy.rundir import RunInfo, prepare_run
 from spec.admission import admit, admit_token
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
@@ -37,7 +41,7 @@ from spec.keys import Keys
 from spec.messages import PlanReport
 from spec.scenario import Scenario
 from spec.semantics import critical_over_time
-from spec.transport import Transport, ZenohTransport, build_config, connection_argv
+from spec.transport import Transport, ZenohTransport
 from spec.wire import AgentState, Control, HubStatus, RegionsUpdate, decode
 
 log = logging.getLogger("mtlplan.launcher")
@@ -396,7 +400,7 @@ class Launcher:
     def __init__(self, scenario: Scenario, scenario_path: Path, out_dir: Path, clock: str = "lockstep",
                  run_name: str | None = None, timeout_s: float = 900.0, quiet: bool = False,
                  extra_agent_args: Sequence[str] = (),
-                 on_tick: Callable[[Launcher, Recorder], None] | None = None) -> None:
+                 on_tick: Callable[[Launcher, Recorder], None] | None = None, secure: bool = True) -> None:
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.out_dir = out_dir
@@ -409,19 +413,27 @@ class Launcher:
         self.children: list[Child] = []
         self.crashed: list[dict[str, Any]] = []
         self.endpoint = ""
+        self.secure = secure
+        self.info: RunInfo | None = None  # connection.json: written before the first child starts
 
     def say(self, text: str) -> None:
         if not self.quiet:
             print(text, flush=True)
 
-    def _spawn(self, role: str, ident: str, argv: list[str], endpoint: str) -> Child:
+    def client_config(self) -> zenoh.Config:
+        """A fresh zenoh config for one more session on this run's router (credential included)."""
+        if self.info is None:
+            raise MtlplanError("the run has not started: no router to join yet")
+        return self.info.zenoh_config()
+
+    def _spawn(self, role: str, ident: str, argv: list[str]) -> Child:
         log_dir = self.out_dir / "logs"
         log_dir.mkdir(parents=True, exist_ok=True)
         earlier = sum(1 for c in self.children if (c.role, c.ident) == (role, ident))
         log_path = log_dir / (f"{role}-{ident}.log" if not earlier else f"{role}-{ident}.{earlier}.log")
         log_file = open(log_path, "w", encoding="utf-8")
         cmd = [sys.executable, "-m", "deploy.cli", role, str(self.scenario_path), "--run", self.keys.run,
-               f"--{self.clock}", *argv, *connection_argv([endpoint])]
+               f"--{self.clock}", *argv, "--run-dir", str(self.out_dir.resolve())]
         proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True, env=child_environment())
         child = Child(role, ident, proc, log_path, log_file, list(argv))
@@ -430,26 +442,31 @@ class Launcher:
 
     def respawn(self, child: Child) -> Child:
         """Start ``child``'s command again (same role, id and flags; a restart after a crash or a kill)."""
-        return self._spawn(child.role, child.ident, child.argv, self.endpoint)
+        return self._spawn(child.role, child.ident, child.argv)
 
     def run(self) -> dict[str, Any]:
         """Start everything, print progress, wait for the end; returns the record (also written)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
         port = free_port()
         endpoint = self.endpoint = f"tcp/127.0.0.1:{port}"
-        config = build_config(listen=[endpoint], mode="router", multicast_scouting=False)
+        self.info, config = prepare_run(self.out_dir, self.keys.run, endpoint, self.secure)
         recorder = Recorder(self.keys, self.scenario)
         started = time.monotonic()
         with ZenohTransport(config) as transport:
             recorder.attach(transport)
             self.say(f"run {self.keys.run}: {len(self.scenario.agents)} agents, H={self.scenario.horizon}, "
                      f"dt={self.scenario.dt:g}s, {self.clock}, zenoh router on {endpoint}")
+            if self.secure:
+                self.say(f"  join it with the credential in {self.out_dir / 'connection.json'}")
+            else:
+                print("mtlplan run: WARNING: --open: every local process can read, publish and steer this run",
+                      file=sys.stderr, flush=True)
             interrupted: BaseException | None = None
             try:
-                self._spawn("hub", "hub", [], endpoint)
+                self._spawn("hub", "hub", [])
                 for agent in self.scenario.agents:
-                    self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args], endpoint)
-                env = self._spawn("env", "env", [], endpoint)
+                    self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args])
+                env = self._spawn("env", "env", [])
                 failure = self._watch(recorder, env, started, transport)
                 self._finish(grace_s=10.0 if failure is None else 0.0)  # after a failure nobody will finish
             except (KeyboardInterrupt, SystemExit) as stop:  # Ctrl-C / SIGTERM: stop, but keep the record

@@ -2,7 +2,8 @@
 
 ``mtlplan agent|hub|env`` take a scenario, ``--run NAME`` (the key prefix every
 process of one run shares), the clock (``--lockstep`` / ``--realtime``) and
-zenoh's connection flags.  :func:`serve` opens the session, runs the process
+zenoh's connection flags, or ``--run-dir DIR``: join the run of that folder
+with the run name and credential of its ``connection.json`` (:mod:`deploy.rundir`).  :func:`serve` opens the session, runs the process
 body, and closes the session on every way out (normal end, error, SIGINT,
 SIGTERM -> exit codes 0, 2, 130, 143).
 """
@@ -10,12 +11,18 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from types import FrameType
 
+import zenoh
+
 from deploy.lifeline import watch_parent
+from deploy.rundir import RunInfo, read_run_info
+from spec.errors import MtlplanError
 from spec.keys import check_name
 from spec.scenario import Scenario, default_scenario_path, load_scenario
 from spec.transport import Transport, ZenohTransport, add_connection_arguments, config_from_args
@@ -41,13 +48,58 @@ def agent_count(text: str) -> int:
     return value
 
 
+class _RunDir(argparse.Action):
+    """``--run-dir DIR``: read ``DIR/connection.json`` while parsing (a bad folder is a usage error) and take
+    its run name (a later ``--run`` must agree, see :func:`session_config`)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, value: object,
+                 option_string: str | None = None) -> None:
+        try:
+            info = read_run_info(Path(str(value)))
+        except MtlplanError as err:
+            parser.error(f"argument {option_string}: {err}")
+        namespace.run_info = info
+        if namespace.run in (None, DEFAULT_RUN):
+            namespace.run = info.run
+
+
+def add_run_dir_argument(parser: argparse.ArgumentParser, help_text: str) -> None:
+    parser.add_argument("--run-dir", action=_RunDir, dest="run_dir", metavar="DIR", default=None, help=help_text)
+    parser.set_defaults(run_info=None)
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type for a duration: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
 def add_process_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", help=f"scenario TOML file (default: {default_scenario_path()})")
     parser.add_argument("--run", type=_run_name, default=DEFAULT_RUN,
                         help=f"run name shared by every process of the run (default {DEFAULT_RUN!r})")
     add_clock_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="log every dropped message and step")
+    add_run_dir_argument(parser, "join the run started in folder DIR (its connection.json: run name, router, "
+                                 "credential) instead of giving --run and connection flags")
     add_connection_arguments(parser)
+
+
+def session_config(args: argparse.Namespace) -> zenoh.Config:
+    """The zenoh config of a process command: the run folder's (``--run-dir``), else the connection flags."""
+    info: RunInfo | None = getattr(args, "run_info", None)
+    if info is None:
+        return config_from_args(args)
+    if args.run != info.run:
+        raise MtlplanError(f"--run {args.run} and --run-dir {info.folder} (run {info.run}) disagree; give one")
+    if args.connect or args.listen or args.config or args.mode:
+        raise MtlplanError(f"--run-dir {info.folder} brings its own connection; drop -e/-l/-m/-c")
+    return info.zenoh_config()
 
 
 def add_clock_arguments(parser: argparse.ArgumentParser) -> None:
@@ -78,6 +130,7 @@ def serve(args: argparse.Namespace, body: Callable[[Transport], None]) -> int:
                         format=f"%(asctime)s {args.command} %(levelname)s %(message)s")
     exit_on_sigterm()
     watch_parent()
-    with ZenohTransport(config_from_args(args)) as transport:
+    config = session_config(args)
+    with ZenohTransport(config) as transport:
         body(transport)
     return 0

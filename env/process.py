@@ -15,6 +15,11 @@ lockstep, while a control is missing, every state is sent again each
 receivers ignore repeats, an agent answers with its control again).  After the
 state of step H the process ends.  Liveliness tokens of agents not in the
 scenario, and every malformed or foreign message, are dropped and counted.
+A region change asked on ``env/inject`` (a query carrying an
+:class:`InjectCommand`) is answered with an :class:`InjectAnswer`: rejected at
+once with the reason when it does not fit the run, else once the step that
+applies it has published its regions (applied, with that revision) or
+rejected then (no such region, region exists, too many live regions).
 A restarted env finds the run going on by asking the agents for their last
 states (``env/state/*`` queries) and picks the world up from there
 (:mod:`env.resume`).
@@ -24,6 +29,7 @@ from __future__ import annotations
 import logging
 import queue
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +41,7 @@ from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.health import StatsServer
 from spec.keys import Keys
+from spec.messages import InjectAnswer
 from spec.scenario import Scenario
 from spec.transport import Transport
 from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, encode
@@ -45,6 +52,12 @@ CLOCKS = ("lockstep", "realtime")
 #: lockstep: seconds without an agent's control before its state is published again (idempotent)
 RESEND_S = 1.0
 FLUSH_S = 0.3
+#: at most this many asked-for changes wait for the next step; more are rejected at once
+MAX_PENDING_INJECTS = 64
+#: regions a run may add live beyond the scenario's own (RegionsUpdate caps count on it)
+MAX_LIVE_REGIONS = 32
+
+Reply = Callable[[bytes], None]
 
 
 @dataclass
@@ -76,7 +89,9 @@ class EnvProcess:
         self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
         self.alive_agents: set[str] = set()
         self.hub_alive = False
-        self.pending_injects: list[InjectCommand] = []
+        self.pending_injects: list[tuple[InjectCommand, Reply | None]] = []
+        self.known_regions = set(scenario.regions) | {e.region for e in scenario.events if e.kind == "add"}
+        self.live_added = 0  # regions added by injects that neither the scenario nor its events name
         self.first_plan_settled = False
         self._last_regions: bytes = b""
 
@@ -96,7 +111,16 @@ class EnvProcess:
         except WireError as err:
             self._drop(key, err)
             return
-        self.inbox.put(("inject", command))
+        self.inbox.put(("inject", (command, None)))
+
+    def _on_inject_query(self, key: str, payload: bytes, reply: Reply) -> None:
+        try:
+            command = receive(payload, InjectCommand, self.scenario, self.keys)
+        except WireError as err:
+            self._drop(key, err)
+            reply(encode(InjectAnswer(False, str(err)[:500])))
+            return
+        self.inbox.put(("inject", (command, reply)))
 
     def _on_hub_status(self, key: str, payload: bytes) -> None:
         try:
@@ -129,6 +153,7 @@ class EnvProcess:
         t = self.transport
         t.subscribe(self.keys.all_controls, self._on_control)
         t.subscribe(self.keys.env_cmd, self._on_inject)
+        t.responder(self.keys.inject, self._on_inject_query)
         t.subscribe(self.keys.hub_status, self._on_hub_status)
         t.subscribe_liveliness(self.keys.all_alive(), self._on_alive, history=True)
         t.queryable(self.keys.regions, self._regions_reply)
@@ -149,6 +174,7 @@ class EnvProcess:
                 self._apply_due_changes()
             self._publish_states()
             if k == self.scenario.horizon:
+                self._refuse_pending("the run has ended")
                 stats.publish_final()
                 time.sleep(FLUSH_S)  # let the last states leave before the session (and token) goes
                 break
@@ -224,7 +250,13 @@ class EnvProcess:
             elif role == "hub":
                 self.hub_alive = alive
         elif kind == "inject":
-            self.pending_injects.append(item)  # type: ignore[arg-type]
+            command, reply = item  # type: ignore[misc]
+            if len(self.pending_injects) >= MAX_PENDING_INJECTS:
+                self.counters.injects_rejected += 1
+                if reply is not None:
+                    reply(encode(InjectAnswer(False, f"{MAX_PENDING_INJECTS} changes already wait for the next step")))
+            else:
+                self.pending_injects.append((command, reply))
         elif kind == "planned":
             self.first_plan_settled = True
         elif kind == "control":
@@ -236,27 +268,50 @@ class EnvProcess:
             self._handle(timeout=0)  # controls of a finished step are stale now
         self.world, due = apply_events(self.world, self.scenario.events)
         causes = [f"scripted {e.kind} {e.region}" for e in due]
-        for command in self.pending_injects:
-            cause = self._inject(command)
+        answers: list[tuple[Reply | None, bool, str]] = []
+        for command, reply in self.pending_injects:
+            cause, problem = self._inject(command)
             if cause:
                 causes.append(cause)
+            answers.append((reply, cause is not None,
+                            f"applied at step {self.world.step}: {cause}" if cause else problem or ""))
         self.pending_injects.clear()
         if causes:
             self._publish_regions("; ".join(causes))
+        for reply, applied, text in answers:  # after the regions went out: the revision is in force
+            if reply is not None:
+                reply(encode(InjectAnswer(applied, text, self.world.revision if applied else 0)))
 
-    def _inject(self, command: InjectCommand) -> str | None:
+    def _inject(self, command: InjectCommand) -> tuple[str | None, str | None]:
+        """Apply one asked-for change; returns (its cause for the regions update, None) or (None, why not)."""
         regions = dict(self.world.regions)
+        problem = None
         if command.kind in ("move", "remove") and command.region not in regions:
+            problem = f"no region {command.region!r} (there are {', '.join(sorted(regions)) or 'none'})"
+        elif command.kind == "add" and command.region in regions:
+            problem = f"region {command.region!r} exists already; move it instead"
+        elif command.kind == "add" and command.region not in self.known_regions and self.live_added >= MAX_LIVE_REGIONS:
+            problem = f"this run already added {MAX_LIVE_REGIONS} regions live, the most it may"
+        if problem:
             self.counters.injects_rejected += 1
-            log.warning("inject %s %s ignored: no such region", command.kind, command.region)
-            return None
+            log.warning("inject %s %s rejected: %s", command.kind, command.region, problem)
+            return None, problem
         if command.kind == "remove":
             del regions[command.region]
         else:
             regions[command.region] = command.polytope
+            if command.region not in self.known_regions:
+                self.known_regions.add(command.region)
+                self.live_added += 1
         self.world = set_regions(self.world, regions)
         self.counters.injects_applied += 1
-        return f"{command.source} {command.kind} {command.region}"
+        return f"{command.source} {command.kind} {command.region}", None
+
+    def _refuse_pending(self, why: str) -> None:
+        for _command, reply in self.pending_injects:
+            if reply is not None:
+                reply(encode(InjectAnswer(False, why)))
+        self.pending_injects.clear()
 
     def _publish_regions(self, cause: str) -> None:
         w = self.world

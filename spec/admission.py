@@ -119,6 +119,11 @@ def _region_map(regions: Mapping[str, Polytope], scenario: Scenario, where: str)
         _polytope(poly, scenario, f"{where}[{name}]")
 
 
+def check_region_name(name: str, where: str) -> None:
+    """Raise :class:`WireError` unless ``name`` can name a region (letters, digits, ``_``; not a digit first)."""
+    _region_name(name, where)
+
+
 def _region_name(name: str, where: str) -> None:
     if not name or len(name) > 64 or not (name[0].isalpha() or name[0] == "_") or not all(
             c.isalnum() or c == "_" for c in name):
@@ -209,4 +214,15 @@ def _inject(command: InjectCommand, scenario: Scenario) -> None:
     _region_name(command.region, "InjectCommand.region")
     if command.polytope is not None:
         _polytope(command.polytope, scenario, "InjectCommand.polytope")
+        _overlaps_workspace(command.polytope, scenario, f"InjectCommand: region {command.region!r}")
+
+
+def _overlaps_workspace(poly: Polytope, scenario: Scenario, where: str) -> None:
+    """A live region must share its bounding box with the workspace's: one far away is a typo or an attack."""
+    lo, hi = poly.vertices().min(axis=0), poly.vertices().max(axis=0)
+    w = scenario.workspace.vertices()
+    w_lo, w_hi = w.min(axis=0), w.max(axis=0)
+    if np.any(hi < w_lo) or np.any(lo > w_hi):
+        raise WireError(f"{where} lies outside the workspace "
+                        f"(x {w_lo[0]:g}..{w_hi[0]:g}, y {w_lo[1]:g}..{w_hi[1]:g})")
 

@@ -9,7 +9,8 @@ key (after the run prefix)  meaning
 ==========================  ===============================================
 ``env/regions``             current regions (env -> all), on change; queryable
 ``env/state/<agent>``       measured state of one robot at a step (env -> all)
-``env/cmd``                 inject a region change (any tool -> env)
+``env/cmd``                 inject a region change (any tool -> env), no answer
+``env/inject``              inject a region change and hear whether it was applied (queryable of the env)
 ``agent/<id>/plan``         plan report (agent -> hub, recorder); queryable
 ``agent/<id>/control``      wheel commands for a step (agent -> env)
 ``hub/cmd/<id>``            hub command for one agent (hub -> agent)
@@ -46,7 +47,7 @@ class ParsedKey:
     """A key split into its parts: ``kind`` is one of the table rows, ``ident`` the agent/id chunk."""
 
     run: str
-    kind: str  # "regions" | "state" | "env_cmd" | "plan" | "control" | "hub_cmd" | "hub_status" | "alive" | "stats" | "hub_event"
+    kind: str  # "regions" | "state" | "env_cmd" | "env_inject" | "plan" | "control" | "hub_cmd" | "hub_status" | "alive" | "stats" | "hub_event"
     ident: str | None = None
     role: str | None = None
 
@@ -80,6 +81,11 @@ class Keys:
     @property
     def env_cmd(self) -> str:
         return f"{self.prefix}/env/cmd"
+
+    @property
+    def inject(self) -> str:
+        """The env's queryable: the query carries an ``InjectCommand``, the reply an ``InjectAnswer``."""
+        return f"{self.prefix}/env/inject"
 
     def plan(self, agent_id: str) -> str:
         return f"{self.prefix}/agent/{self._agent(agent_id)}/plan"
@@ -135,6 +141,7 @@ _SHAPES: dict[tuple[str, ...], str] = {
     ("env", "regions"): "regions",
     ("env", "state", "*"): "state",
     ("env", "cmd"): "env_cmd",
+    ("env", "inject"): "env_inject",
     ("agent", "*", "plan"): "plan",
     ("agent", "*", "control"): "control",
     ("hub", "cmd", "*"): "hub_cmd",

@@ -15,6 +15,7 @@ messages; only the transport differs.
   :class:`UpdateRegions`, :class:`Replan`). A command ending in ``Replan`` is
   answered by exactly one :class:`PlanReport` with the same ``round``.
 - agent -> hub: :class:`PlanReport`.
+- env -> a tool: :class:`InjectAnswer`, the reply to an ``InjectCommand`` query on ``env/inject``.
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ from spec.wire import array_out, as_array, as_int, as_polytope, as_regions, as_s
 
 __all__ = [
     "HubConstraint", "AddConstraints", "DropConstraints", "UpdateRegions", "Replan", "HubCommand", "PlanReport",
+    "InjectAnswer",
 ]
 
 PLAN_STATUSES = ("feasible", "infeasible", "timeout")
@@ -381,3 +383,34 @@ class PlanReport:
             constraints=tuple(as_str(c, f"{where}.constraints[{i}]")
                               for i, c in enumerate(_list(get(d, "constraints", where), f"{where}.constraints"))),
         )
+
+
+#: longest reason an InjectAnswer may carry
+MAX_REASON_CHARS = 1000
+
+
+@dataclass(frozen=True)
+class InjectAnswer:
+    """The environment's verdict on one injected region change (reply on ``env/inject``).
+
+    ``applied``: the change is in the world from the regions ``revision`` on
+    (0 when it was rejected); ``reason`` says why not, or what was done.
+    """
+
+    applied: bool
+    reason: str
+    revision: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"applied": self.applied, "reason": self.reason, "revision": self.revision}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> InjectAnswer:
+        w = "InjectAnswer"
+        applied = get(d, "applied", w)
+        if not isinstance(applied, bool):
+            raise WireError(f"{w}.applied: expected true/false, got {type(applied).__name__}")
+        reason = as_str(get(d, "reason", w), f"{w}.reason")
+        if len(reason) > MAX_REASON_CHARS:
+            raise WireError(f"{w}.reason: {len(reason)} characters, at most {MAX_REASON_CHARS}")
+        return cls(applied, reason, as_int(get(d, "revision", w), f"{w}.revision", 0))

@@ -33,6 +33,8 @@ log = logging.getLogger("mtlplan.transport")
 DataCallback = Callable[[str, bytes], None]
 AliveCallback = Callable[[str, bool], None]
 QueryHandler = Callable[[str], "bytes | None"]
+#: ``(key, query payload, reply)``: ``reply(bytes)`` may be called later, from any thread, at most once
+Responder = Callable[[str, bytes, Callable[[bytes], None]], None]
 
 DEFAULT_LEASE_MS = 1000
 DEFAULT_CONNECT_TIMEOUT_S = 30.0
@@ -50,7 +52,9 @@ class Transport(Protocol):
     def declare_token(self, key: str) -> Handle: ...
     def subscribe_liveliness(self, key_expr: str, callback: AliveCallback, history: bool = True) -> Handle: ...
     def queryable(self, key: str, handler: QueryHandler) -> Handle: ...
-    def query(self, key_expr: str, timeout_s: float = 1.0) -> list[tuple[str, bytes]]: ...
+    def query(self, key_expr: str, timeout_s: float = 1.0,
+              payload: bytes | None = None) -> list[tuple[str, bytes]]: ...
+    def responder(self, key: str, handler: Responder) -> Handle: ...
     def wait_matching(self, key: str, timeout_s: float) -> bool: ...
     def close(self) -> None: ...
 
@@ -234,8 +238,38 @@ class ZenohTransport:
         self._handles.append(qbl)
         return qbl
 
-    def query(self, key_expr: str, timeout_s: float = 1.0) -> list[tuple[str, bytes]]:
-        replies = self.session.get(key_expr, timeout=timeout_s)
+    def responder(self, key: str, handler: Responder) -> Handle:
+        """A queryable whose answer may come later: ``handler`` gets the query's payload and a ``reply``
+        callable (any thread, once); a query never replied to is answered with nothing when it times out."""
+
+        def answer(q: zenoh.Query) -> None:
+            done = threading.Lock()
+
+            def reply(payload: bytes) -> None:
+                if not done.acquire(blocking=False):
+                    return
+                try:
+                    q.reply(key, payload)
+                except zenoh.ZError as exc:  # the asker gave up meanwhile
+                    log.info("reply on %s not sent: %s", key, _zerror_text(exc))
+                finally:
+                    q.drop()
+
+            data = q.payload.to_bytes() if q.payload is not None else b""
+            try:
+                handler(str(q.key_expr), data, reply)
+            except Exception:
+                log.exception("responder %s failed", key)
+                if done.acquire(blocking=False):  # not answered: let the asker's wait end now
+                    q.drop()
+
+        qbl = self.session.declare_queryable(key, answer)
+        self._handles.append(qbl)
+        return qbl
+
+    def query(self, key_expr: str, timeout_s: float = 1.0,
+              payload: bytes | None = None) -> list[tuple[str, bytes]]:
+        replies = self.session.get(key_expr, timeout=timeout_s, payload=payload)
         out = []
         for reply in replies:
             if reply.ok is not None:
@@ -293,6 +327,7 @@ class MemoryBus:
         self._alive_subs: dict[int, tuple[str, AliveCallback]] = {}
         self._tokens: dict[int, str] = {}
         self._queryables: dict[int, tuple[str, QueryHandler]] = {}
+        self._responders: dict[int, tuple[str, Responder]] = {}
         self._next_id = 0
         self._queue: queue.Queue[tuple[Callable[..., None], tuple[Any, ...]] | None] = queue.Queue()
         self._thread = threading.Thread(target=self._deliver, name="memory-bus", daemon=True)
@@ -373,10 +408,17 @@ class MemoryBus:
             self._queryables[qid] = (key, handler)
         return qid, _MemoryHandle(lambda: self._drop(self._queryables, qid))
 
-    def query(self, key_expr: str) -> list[tuple[str, bytes]]:
+    def responder(self, key: str, handler: Responder) -> tuple[int, _MemoryHandle]:
+        qid = self._new_id()
+        with self._lock:
+            self._responders[qid] = (key, handler)
+        return qid, _MemoryHandle(lambda: self._drop(self._responders, qid))
+
+    def query(self, key_expr: str, timeout_s: float = 1.0, payload: bytes | None = None) -> list[tuple[str, bytes]]:
         with self._lock:
             targets = [(k, h) for k, h in self._queryables.values() if _matches(key_expr, k)]
-        out = []
+            asked = [(k, h) for k, h in self._responders.values() if _matches(key_expr, k)]
+        out = self._ask(key_expr, asked, payload or b"", timeout_s)
         for key, handler in targets:
             try:
                 payload = handler(key_expr)
@@ -385,6 +427,29 @@ class MemoryBus:
                 continue
             if payload is not None:
                 out.append((key, payload))
+        return out
+
+    @staticmethod
+    def _ask(key_expr: str, asked: list[tuple[str, Responder]], payload: bytes,
+             timeout_s: float) -> list[tuple[str, bytes]]:
+        """Ask every matching responder; wait up to ``timeout_s`` for each one's (possibly later) reply."""
+        out: list[tuple[str, bytes]] = []
+        for key, handler in asked:
+            answered: queue.Queue[bytes] = queue.Queue(maxsize=1)
+
+            def reply(data: bytes, box: queue.Queue[bytes] = answered) -> None:
+                try:
+                    box.put_nowait(bytes(data))
+                except queue.Full:
+                    pass
+
+            try:
+                handler(key_expr, payload, reply)
+                out.append((key, answered.get(timeout=timeout_s)))
+            except queue.Empty:
+                continue
+            except Exception:
+                log.exception("responder %s failed", key)
         return out
 
     def _drop(self, table: dict[int, Any], ident: int) -> None:
@@ -434,9 +499,14 @@ class MemoryTransport:
         self._check_open()
         return self._keep(self.bus.queryable(key, handler))
 
-    def query(self, key_expr: str, timeout_s: float = 1.0) -> list[tuple[str, bytes]]:
+    def responder(self, key: str, handler: Responder) -> Handle:
         self._check_open()
-        return self.bus.query(key_expr)
+        return self._keep(self.bus.responder(key, handler))
+
+    def query(self, key_expr: str, timeout_s: float = 1.0,
+              payload: bytes | None = None) -> list[tuple[str, bytes]]:
+        self._check_open()
+        return self.bus.query(key_expr, timeout_s, payload)
 
     def wait_matching(self, key: str, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s

@@ -378,7 +378,7 @@ def _registry() -> dict[str, type]:
     import spec.messages as hub_messages
 
     return {cls.__name__: cls for cls in (*_OWN_TYPES, hub_messages.HubCommand, hub_messages.PlanReport,
-                                          health.ProcessStats, health.HubEvent)}
+                                          hub_messages.InjectAnswer, health.ProcessStats, health.HubEvent)}
 
 
 _TYPES: dict[str, type] | None = None

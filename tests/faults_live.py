@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+from deploy.rundir import read_run_info
 from spec.keys import Keys
 from spec.transport import ZenohTransport, build_config
 
@@ -54,6 +55,8 @@ class LiveRun:
         threading.Thread(target=self._read, args=(self.proc.stderr, self.errors), daemon=True).start()
         header = self.wait_for_line(r"run (\S+): .* zenoh router on (\S+)", timeout_s=60)
         self.run, self.endpoint = header.groups()
+        self.info = None if "--open" in args else read_run_info(
+            cwd / self.wait_for_line(r"join it with the credential in (\S+)/connection.json", timeout_s=10)[1])
         self.keys = Keys(self.run)
         self._session: ZenohTransport | None = None
 
@@ -95,8 +98,8 @@ class LiveRun:
     def session(self) -> ZenohTransport:
         """A client session on the run's router (closed by :meth:`finish`)."""
         if self._session is None:
-            self._session = ZenohTransport(build_config(connect=[self.endpoint], mode="client",
-                                                        multicast_scouting=False))
+            self._session = ZenohTransport(self.info.zenoh_config() if self.info else build_config(
+                connect=[self.endpoint], mode="client", multicast_scouting=False))
         return self._session
 
     def finish(self, timeout_s: float = 180.0) -> int:

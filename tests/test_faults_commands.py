@@ -13,7 +13,8 @@ from deploy.launcher import free_port
 from spec.keys import Keys
 from spec.scenario import default_scenario_path, load_scenario
 from spec.transport import ZenohTransport, build_config
-from spec.wire import RegionsUpdate, encode
+from spec.messages import InjectAnswer
+from spec.wire import InjectCommand, RegionsUpdate, decode, encode
 
 pytestmark = pytest.mark.slow
 MTLPLAN = [sys.executable, "-m", "deploy.cli"]
@@ -69,27 +70,42 @@ def test_conflicting_ports(tmp_path):
         assert_one_sentence(result, f"cannot listen on {endpoint}", "already in use")
 
 
-def test_inject_naming_no_region(tmp_path):
+def test_inject_checks_before_connecting_and_reports_the_envs_verdict(tmp_path):
     scenario = load_scenario(DEFAULT)
     keys = Keys("cmdtest")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     regions = encode(RegionsUpdate(3, 1.5, 0, scenario.regions, "initial"))
-    received: list[bytes] = []
+    received: list[InjectCommand] = []
+
+    def env_answer(_key: str, payload: bytes, reply) -> None:  # an environment that is running
+        command = decode(payload, InjectCommand)
+        received.append(command)
+        known = command.region in scenario.regions
+        reply(encode(InjectAnswer(known, "applied at step 3" if known else f"no region {command.region!r}",
+                                  1 if known else 0)))
+
     common = ["--run", keys.run, "--connect", endpoint, "--mode", "client", "--no-multicast-scouting"]
     with ZenohTransport(build_config(listen=[endpoint], mode="router", multicast_scouting=False)) as env:
-        env.queryable(keys.regions, lambda _key: regions)  # an environment that is running
-        env.subscribe(keys.env_cmd, lambda _key, payload: received.append(payload))
+        env.queryable(keys.regions, lambda _key: regions)
+        env.responder(keys.inject, env_answer)
         results = run_all([
             ["inject", "move", "wp9", "--to", "0", "0", *common],
             ["inject", "remove", "nowhere", *common],
-            ["inject", "add", "wp1", "--box", "0", "1", "0", "1", *common],
             ["inject", "move", "wp1", "--to", "3", "3.5", *common],
-            ["inject", "remove", "wp1", *common[:1], "nobody", *common[2:]],
+            ["inject", "remove", "wp1", *common[:1], "nobody", *common[2:], "--timeout", "2"],
         ], tmp_path)
-        time.sleep(0.3)
+    results += run_all([  # refused before any connection: no router needed
+        ["inject", "add", "bad!name", "--box", "0", "1", "0", "1", *common],
+        ["inject", "move", "wp2", "--to", "1e308", "1e308", *common],
+        ["inject", "remove", "wp1", "--to", "1", "1", *common],
+        ["inject", "remove", "wp1"],  # no flags: the newest run under ./runs, and there is none
+    ], tmp_path)
     assert_one_sentence(results[0], "inject move", "unknown region 'wp9'", "known: goal, unsafe, wp1, wp2")
-    assert_one_sentence(results[1], "inject remove", "unknown region 'nowhere'")
-    assert_one_sentence(results[2], "region 'wp1' exists already")
-    assert results[3].returncode == 0 and "sent: move wp1" in results[3].stdout, results[3].stderr
-    assert_one_sentence(results[4], "no environment of run 'nobody' answered")
-    assert len(received) == 1  # only the valid change reached the environment
+    assert_one_sentence(results[1], "inject remove nowhere: rejected", "no region 'nowhere'")
+    assert results[2].returncode == 0 and "applied: move wp1" in results[2].stdout, results[2].stderr
+    assert_one_sentence(results[3], "no environment of run 'nobody' answered")
+    assert_one_sentence(results[4], "'bad!name' is not a region name")
+    assert_one_sentence(results[5], "coordinate 1e+308 is not a finite number")
+    assert_one_sentence(results[6], "inject remove: takes no --to")
+    assert_one_sentence(results[7], "no run started from this folder")
+    assert sorted((c.kind, c.region) for c in received) == [("move", "wp1"), ("remove", "nowhere")]

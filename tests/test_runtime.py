@@ -66,11 +66,9 @@ def test_realtime_run_with_a_live_inject_from_another_terminal(tmp_path):
             if re.search(r"step +4/", line):
                 break
         inject = subprocess.run([*MTLPLAN, "inject", "add", "rock", "--box", "-1", "1", "-4.5", "-3.5",
-                                 "--run", run, "--connect", endpoint, "--mode", "client",
-                                 "--no-multicast-scouting"], capture_output=True, text=True, timeout=60)
-        assert inject.returncode == 0, inject.stderr
-        bad = subprocess.run([*MTLPLAN, "inject", "move", "wp9", "--to", "0", "0", "--run", run,
-                              "--connect", endpoint, "--mode", "client", "--no-multicast-scouting"],
+                                 "--run-dir", str(out)], capture_output=True, text=True, timeout=60)
+        assert inject.returncode == 0 and "applied: add rock" in inject.stdout, inject.stderr
+        bad = subprocess.run([*MTLPLAN, "inject", "move", "wp9", "--to", "0", "0", "--run-dir", str(out)],
                              capture_output=True, text=True, timeout=60)
         assert bad.returncode == 2 and "unknown region 'wp9'" in bad.stderr
         rest = proc.stdout.read()

@@ -1,0 +1,100 @@
+"""A default run is closed to local strangers: without the run folder's credential nothing gets in or out.
+
+A real ``mtlplan run`` (secure by default) and a second local process that
+knows the run's name and endpoint but not its credential: as a zenoh client it
+cannot even open a session; as a peer it opens one, but hears nothing of the
+run and what it publishes (a forged goal, forged wheel commands, an inject)
+reaches nobody.  ``mtlplan inject`` with no flags, from the same folder, finds
+the run and is applied.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from faults_live import MTLPLAN, SCENARIOS, LiveRun, events, record_of
+
+pytestmark = pytest.mark.slow
+
+INTRUDER = textwrap.dedent('''
+    import json, sys, time
+    import numpy as np
+    from spec.errors import MtlplanError
+    from spec.geometry import Polytope
+    from spec.keys import Keys
+    from spec.scenario import load_scenario
+    from spec.transport import ZenohTransport, build_config
+    from spec.wire import Control, InjectCommand, RegionsUpdate, encode
+
+    run, endpoint, scenario_path = sys.argv[1:]
+    keys, scenario = Keys(run), load_scenario(scenario_path)
+    report = {}
+    try:
+        ZenohTransport(build_config(connect=[endpoint], mode="client", multicast_scouting=False,
+                                    connect_timeout_s=2.0)).close()
+        report["client_opened"] = True
+    except MtlplanError as err:
+        report["client_opened"], report["client_error"] = False, str(err)
+    heard, alive = [], []
+    with ZenohTransport(build_config(connect=[endpoint], mode="peer", multicast_scouting=False)) as peer:
+        ours = set()
+        peer.subscribe(keys.everything, lambda key, payload: None if payload in ours else heard.append(key))
+        peer.subscribe_liveliness(keys.all_alive(), lambda key, up: alive.append(key))
+        regions = dict(scenario.regions)
+        regions["wp1"] = Polytope.box([8.0, -4.5], [9.0, -3.5])  # a forged goal
+        forged = RegionsUpdate(1, 0.5, 7, regions, "forged")
+        control = Control("1", 1, 0, (2.0, 0.0), ((3.0, 3.0),) * 10, 0.0)
+        inject = InjectCommand("add", "forged", Polytope.box([0.0, 0.0], [1.0, 1.0]), "forged")
+        ours |= {encode(forged), encode(control), encode(inject)}  # a peer hears its own puts: not news
+        answers = []
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            peer.publish(keys.regions, encode(forged))
+            peer.publish(keys.control("1"), encode(control))
+            peer.publish(keys.env_cmd, encode(inject))
+            answers += peer.query(keys.inject, 0.2, encode(inject))
+            answers += peer.query(keys.everything, 0.2)
+            time.sleep(0.05)
+        report.update(heard=sorted(set(heard)), alive=sorted(set(alive)), answers=len(answers),
+                      routers=len(list(peer.session.info.routers_zid())))
+    print(json.dumps(report))
+''')
+
+
+def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_path):
+    scenario = SCENARIOS / "reach3.toml"
+    run = LiveRun(str(scenario), "--realtime", cwd=tmp_path)  # no --out: the run folder goes under ./runs
+    try:
+        assert run.info is not None and run.info.secure
+        folder = run.info.folder
+        for name in ("connection.json", "zenoh-users.txt"):
+            assert (folder / name).stat().st_mode & 0o077 == 0, name  # the owner's only
+        assert json.loads((folder / "connection.json").read_text())["run"] == run.run
+        run.wait_for_step(2)
+        intruder = subprocess.Popen([sys.executable, "-c", INTRUDER, run.run, run.endpoint, str(scenario)],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    env={**os.environ, "PYTHONPATH": str(SCENARIOS.parent)})
+        injected = subprocess.run([*MTLPLAN, "inject", "add", "rock", "--box", "-1", "1", "-4.5", "-3.5"],
+                                  cwd=tmp_path, capture_output=True, text=True, timeout=90)
+        out, err = intruder.communicate(timeout=90)
+        assert intruder.returncode == 0, err[-2000:]
+        report = json.loads(out.strip().splitlines()[-1])
+        code = run.finish()
+    finally:
+        if run.proc.poll() is None:
+            run.proc.kill()
+    assert not report["client_opened"], report
+    assert report["routers"] == 0 and report["heard"] == [] and report["alive"] == [], report
+    assert report["answers"] == 0, report
+    assert injected.returncode == 0 and "applied: add rock" in injected.stdout, injected.stderr
+    assert code == 0, "\n".join(run.lines[-12:] + run.errors[-5:])
+    record = record_of(folder)
+    changes = events(record, "regions_changed")
+    assert [e["cause"] for e in changes] == ["inject add rock"], changes
+    assert all(c["cause"] != "forged" for c in changes)
+    assert record["runtime"]["dropped_messages"]["total"] == 0  # nothing of the stranger even arrived

@@ -1,0 +1,94 @@
+"""The run folder's connection.json, and the env's answers to injects (no processes: the memory transport)."""
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+
+import pytest
+
+from deploy.injecting import send_inject
+from deploy.rundir import RunInfo, newest_run_dir, prepare_run, read_run_info, write_run_info
+from env.process import EnvProcess
+from spec.errors import MtlplanError
+from spec.geometry import Polytope
+from spec.keys import Keys
+from spec.messages import InjectAnswer
+from spec.scenario import default_scenario_path, load_scenario
+from spec.transport import MemoryBus, MemoryTransport
+from spec.wire import InjectCommand, decode, encode
+
+SCENARIO = load_scenario(default_scenario_path())
+
+
+def test_connection_json_round_trips_privately_and_the_newest_run_is_found(tmp_path):
+    base = tmp_path / "runs"
+    older, newer = base / "a", base / "b"
+    first, _ = prepare_run(older, "run-a", "tcp/127.0.0.1:1", secure=True)
+    time.sleep(0.01)
+    second, _ = prepare_run(newer, "run-b", "tcp/127.0.0.1:2", secure=False)
+    os.utime(older / "connection.json", (time.time() - 60, time.time() - 60))
+    assert newest_run_dir(base) == newer
+    assert read_run_info(older) == first and read_run_info(newer) == second
+    assert (older / "connection.json").stat().st_mode & 0o777 == 0o600
+    assert (older / "zenoh-users.txt").stat().st_mode & 0o777 == 0o600
+    password = first.config["transport"]["auth"]["usrpwd"]["password"]
+    assert f":{password}" in (older / "zenoh-users.txt").read_text() and len(password) >= 20
+    assert "auth" not in second.config["transport"] and not second.secure
+    first.zenoh_config()  # zenoh accepts it
+    raw = json.loads((older / "connection.json").read_text())
+    assert set(raw) == {"run", "endpoint", "config", "secure"} and raw["config"]["mode"] == "client"
+
+
+def test_missing_or_bad_run_folders_say_what_is_wrong(tmp_path):
+    with pytest.raises(MtlplanError, match="no run started from this folder"):
+        newest_run_dir(tmp_path / "runs")
+    with pytest.raises(MtlplanError, match="does not exist"):
+        read_run_info(tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(MtlplanError, match="connection.json does not exist"):
+        read_run_info(tmp_path / "empty")
+    write_run_info(tmp_path / "bad", RunInfo("run-x", "tcp/127.0.0.1:1", {}, True, tmp_path / "bad"))
+    (tmp_path / "bad" / "connection.json").write_text('{"run": "x y", "endpoint": "e", "config": {}, "secure": true}')
+    with pytest.raises(MtlplanError, match="not a valid name"):
+        read_run_info(tmp_path / "bad")
+    (tmp_path / "bad" / "connection.json").write_text("{broken")
+    with pytest.raises(MtlplanError, match="cannot be read as JSON"):
+        read_run_info(tmp_path / "bad")
+
+
+def test_the_env_answers_every_inject_with_the_truth():
+    bus = MemoryBus()
+    env = EnvProcess(MemoryTransport(bus), "answers", SCENARIO)
+    env.transport.responder(env.keys.inject, env._on_inject_query)
+    tool = MemoryTransport(bus)
+    keys = Keys("answers")
+    rock = Polytope.box([0.0, -4.0], [1.0, -3.0])
+    asked = {
+        "good": InjectCommand("add", "rock", rock),
+        "twice": InjectCommand("add", "wp1", rock),
+        "missing": InjectCommand("remove", "nowhere", None),
+        "far": InjectCommand("add", "far", Polytope.box([1e5, 1e5], [1e5 + 1, 1e5 + 1])),
+    }
+    answers: dict[str, InjectAnswer] = {}
+
+    def ask(name: str) -> None:
+        answers[name] = send_inject(tool, keys, asked[name], timeout_s=10.0)
+
+    threads = [threading.Thread(target=ask, args=(name,)) for name in asked]
+    for thread in threads:
+        thread.start()
+    deadline = time.monotonic() + 10
+    while len(env.pending_injects) < 3 and time.monotonic() < deadline:  # "far" is refused at once
+        env._handle(timeout=0.05)
+    env._apply_due_changes()  # the next step applies what waits
+    for thread in threads:
+        thread.join(timeout=10)
+    assert answers["good"].applied and answers["good"].revision == env.world.revision and "rock" in env.world.regions
+    assert not answers["twice"].applied and "exists already" in answers["twice"].reason
+    assert not answers["missing"].applied and "no region 'nowhere'" in answers["missing"].reason
+    assert not answers["far"].applied and "outside the workspace" in answers["far"].reason
+    assert decode(encode(answers["good"]), InjectAnswer) == answers["good"]
+    assert env.counters.injects_applied == 1
+    bus.stop()
