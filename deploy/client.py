@@ -29,24 +29,25 @@ subscribers that is left open hangs the interpreter's exit).
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import math
 from collections import deque
-from collections.abc import AsyncIterator, Callable, Iterable, Mapping, Sequence
+from collections.abc import AsyncIterator, Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
 import numpy as np
 
+from deploy.injecting import send_inject
+from deploy.rundir import newest_run_dir, read_run_info
 from spec.errors import GeometryError, MtlplanError, WireError
 from spec.geometry import Polytope
 from spec.health import HubEvent
 from spec.keys import Keys, check_name
-from spec.messages import PlanReport
+from spec.messages import InjectAnswer, PlanReport
 from spec.transport import ZenohTransport, build_config
-from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, decode, encode
+from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, decode
 
 log = logging.getLogger("mtlplan.client")
 
@@ -54,9 +55,8 @@ T = TypeVar("T")
 
 #: messages a stream keeps for a reader that falls behind (older ones are dropped and counted)
 STREAM_BUFFER = 10_000
-#: seconds to wait for the run's processes to answer a query or an inject
-DEFAULT_TIMEOUT_S = 5.0
-CONNECTION_FILE = "connection.json"
+#: seconds to wait for the env's answer to an inject (it answers once the step that applies it is out)
+DEFAULT_TIMEOUT_S = 10.0
 
 
 # ---------------------------------------------------------------------------
@@ -65,61 +65,29 @@ CONNECTION_FILE = "connection.json"
 
 @dataclass(frozen=True)
 class RunTarget:
-    """Where a run is: its name (the key prefix), its router endpoint and the zenoh client config."""
+    """Where a run is: its name (the key prefix), its router endpoint, and how to make a zenoh client config."""
 
     run: str
     endpoint: str
-    config: Any  # zenoh.Config (built lazily: a zenoh.Config is consumed by zenoh.open)
+    make_config: Callable[[], Any]  # -> zenoh.Config (a fresh one per session: zenoh.open consumes it)
     secure: bool = False
     folder: Path | None = None
 
 
 def resolve_target(target: str | Path | None, endpoint: str | None = None) -> RunTarget:
-    """A :class:`RunTarget` from a run folder (its ``connection.json``) or a run name plus ``endpoint``.
+    """A :class:`RunTarget` from a run folder (its ``connection.json``, credential included) or, for a run
+    started with ``--open`` or elsewhere, a run name plus its router ``endpoint``.
 
-    ``None`` means the newest folder under ``runs/`` that has a ``connection.json``.
+    ``None`` means the folder of the run started last from here (under ``runs/``).
     """
     if endpoint is not None:
         if target is None:
             raise MtlplanError("connect: give the run name together with its endpoint")
         name = check_name("run name", str(target))
-        return RunTarget(name, endpoint, _client_config(endpoint))
-    folder = Path(target) if target is not None else _newest_run_dir()
-    if not (folder / CONNECTION_FILE).is_file():
-        if folder.is_dir():
-            raise MtlplanError(f"connect: {folder} has no {CONNECTION_FILE}: is its run still going?")
-        raise MtlplanError(f"connect: {folder} is not a run folder; give a run folder, or a run name and "
-                           "its endpoint")
-    return _read_connection(folder)
-
-
-def _client_config(endpoint: str) -> Any:
-    return build_config(connect=[endpoint], mode="client", multicast_scouting=False)
-
-
-def _newest_run_dir(root: Path = Path("runs")) -> Path:
-    candidates = sorted(root.glob(f"*/{CONNECTION_FILE}"), key=lambda p: p.stat().st_mtime)
-    if not candidates:
-        raise MtlplanError(f"connect: no run folder with a {CONNECTION_FILE} under {root}/")
-    return candidates[-1].parent
-
-
-def _read_connection(folder: Path) -> RunTarget:
-    """Read ``connection.json`` = ``{"run", "endpoint", "config": {zenoh client config}, "secure"}``."""
-    path = folder / CONNECTION_FILE
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-        run, endpoint = check_name("run name", data["run"]), str(data["endpoint"])
-        config_json = data.get("config")
-    except (OSError, ValueError, KeyError, TypeError, WireError) as err:
-        raise MtlplanError(f"{path}: not a readable connection file ({err})") from None
-    if isinstance(config_json, Mapping):
-        import zenoh
-
-        config = zenoh.Config.from_json5(json.dumps(config_json))
-    else:
-        config = _client_config(endpoint)
-    return RunTarget(run, endpoint, config, bool(data.get("secure", False)), folder)
+        return RunTarget(name, endpoint, lambda: build_config(connect=[endpoint], mode="client",
+                                                              multicast_scouting=False))
+    info = read_run_info(Path(target) if target is not None else newest_run_dir())
+    return RunTarget(info.run, info.endpoint, info.zenoh_config, info.secure, info.folder)
 
 
 # ---------------------------------------------------------------------------
@@ -132,9 +100,9 @@ class RunEvent:
 
     ``kind``: ``regions_changed`` (cause, revision), ``reassigned`` (assignment,
     previous), ``deadline_missed`` (agent, plan_step), ``touching`` (agent,
-    regions the body overlaps now), ``contact`` (time, kind robot/wall/solid,
+    regions the body overlaps now), ``contact`` (time, against robot/wall/solid,
     agents, other, x, y: a contact that began), ``joined`` / ``lost`` (role, id: a
-    liveliness token came or went), ``inject`` (kind, region, applied, reason:
+    liveliness token came or went), ``inject`` (action, region, applied, reason:
     an inject sent by this client) and the hub's membership decisions
     (``team_changed``, ``task_unsatisfiable``, ``task_restored``, ``resumed``).
     """
@@ -142,15 +110,6 @@ class RunEvent:
     step: int
     kind: str
     detail: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class InjectAnswer:
-    """The environment's answer to an inject: applied or not, why not, the regions revision after it."""
-
-    applied: bool
-    reason: str
-    revision: int
 
 
 class Stream(Generic[T], AsyncIterator[T]):
@@ -212,9 +171,9 @@ class Injector:
         if sum(v is not None for v in (to, by, box, polygon)) != 1:
             return self._refused("move needs exactly one of to=, by=, box=, polygon=")
         current = self._run.current_regions().get(region)
-        if current is None:
-            return self._refused(f"there is no region named {region!r}")
-        if to is not None or by is not None:
+        if current is None and (to is not None or by is not None):
+            return self._refused(f"there is no region named {region!r} to shift")
+        if current is not None and (to is not None or by is not None):
             offset = (np.asarray(to, float) - current.center) if to is not None else np.asarray(by, float)
             if offset.shape != (2,) or not np.isfinite(offset).all():
                 return self._refused(f"move {region}: to/by must be two finite numbers")
@@ -233,18 +192,14 @@ class Injector:
             check_name("region name", region)
         except WireError as err:
             return self._refused(str(err))
-        if region in self._run.current_regions():
-            return self._refused(f"the name {region!r} is taken: a region of that name exists (move it instead)")
         return await self._send("add", region, _shape(box, polygon), timeout)
 
     async def remove(self, region: str, *, timeout: float = DEFAULT_TIMEOUT_S) -> InjectAnswer:
         """Remove ``region``."""
-        if region not in self._run.current_regions():
-            return self._refused(f"there is no region named {region!r}")
         return await self._send("remove", region, None, timeout)
 
     def _refused(self, reason: str) -> InjectAnswer:
-        return InjectAnswer(False, reason, self._run.revision)
+        return InjectAnswer(False, reason, 0)
 
     async def _send(self, kind: str, region: str, shape: Polytope | str | None, timeout: float) -> InjectAnswer:
         if isinstance(shape, str):  # the shape itself was refused (not convex, malformed)
@@ -252,7 +207,7 @@ class Injector:
         else:
             answer = await self._run._inject(InjectCommand(kind, region, shape, source=self._run.source), timeout)
         self._run._emit_event(RunEvent(self._run.step, "inject", {
-            "kind": kind, "region": region, "applied": answer.applied, "reason": answer.reason,
+            "action": kind, "region": region, "applied": answer.applied, "reason": answer.reason,
             "revision": answer.revision, "source": self._run.source}))
         return answer
 
@@ -321,7 +276,7 @@ class Run:
     async def open(self) -> Run:
         """Open the session, subscribe, and fetch what the run's queryables know (regions, plans, hub status)."""
         self._loop = asyncio.get_running_loop()
-        self._transport = await self._blocking(ZenohTransport, self.target.config)
+        self._transport = await self._blocking(lambda: ZenohTransport(self.target.make_config()))
         t, k = self._transport, self.keys
         for key_expr, kind in ((k.all_states, "state"), (k.regions, "regions"), (k.all_plans, "plan"),
                                (k.all_controls, "control"), (k.hub_status, "hub_status"),
@@ -447,7 +402,7 @@ class Run:
             if key not in self._contacts:
                 self._contacts.add(key)
                 self._emit_event(RunEvent(max(0, state.step - 1), "contact", {
-                    "time": when, "kind": kind, "agents": list(pair) if kind == "robot" else [state.agent],
+                    "time": when, "against": kind, "agents": list(pair) if kind == "robot" else [state.agent],
                     "other": pair[1] if kind == "robot" else other, "x": x, "y": y}))
 
     def _got_regions(self, update: RegionsUpdate) -> None:
@@ -494,22 +449,12 @@ class Run:
     # -- injects
 
     async def _inject(self, command: InjectCommand, timeout: float) -> InjectAnswer:
-        """Send ``command`` to the env and wait for its answer (today: the regions update that names it)."""
+        """Send ``command`` to the env (a query on ``env/inject``, in the executor) and return its answer."""
         assert self._transport is not None
-        expected_cause = f"{command.source} {command.kind} {command.region}"
-        updates = self._stream("regions", lambda u: expected_cause in u.cause)
         try:
-            listening = await self._blocking(self._transport.wait_matching, self.keys.env_cmd, min(timeout, 3.0))
-            if not listening:
-                return InjectAnswer(False, "the environment does not listen for changes", self.revision)
-            await self._blocking(self._transport.publish, self.keys.env_cmd, encode(command))
-            try:
-                update = await asyncio.wait_for(updates.__anext__(), timeout)
-            except (asyncio.TimeoutError, StopAsyncIteration):
-                return InjectAnswer(False, f"the environment did not apply it within {timeout:g} s", self.revision)
-            return InjectAnswer(True, "applied", update.revision)
-        finally:
-            await updates.aclose()
+            return await self._blocking(send_inject, self._transport, self.keys, command, timeout)
+        except MtlplanError as err:  # nobody answered: the run has ended, or its env is restarting
+            return InjectAnswer(False, str(err), 0)
 
 
 _TYPES: dict[str, type] = {"state": AgentState, "regions": RegionsUpdate, "plan": PlanReport,
@@ -554,10 +499,4 @@ def connect(target: str | Path | None = None, *, endpoint: str | None = None, so
     return _Connecting(target, endpoint, source)
 
 
-def vertices_of(regions: Mapping[str, Polytope]) -> dict[str, list[list[float]]]:
-    """Each 2-D region's vertices (counter-clockwise), for drawing."""
-    return {name: poly.vertices().tolist() for name, poly in regions.items()}
-
-
-__all__: Iterable[str] = ("connect", "Run", "RunEvent", "InjectAnswer", "Stream", "RunTarget", "resolve_target",
-                          "vertices_of")
+__all__: Iterable[str] = ("connect", "Run", "RunEvent", "InjectAnswer", "Stream", "RunTarget", "resolve_target")

@@ -9,7 +9,7 @@ from pathlib import Path
 from deploy.generate import generate_scenario
 from deploy.cmd_view import port_number
 from deploy.launcher import Launcher
-from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm
+from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm, positive_seconds
 from spec.errors import MtlplanError
 from spec.scenario import default_scenario_path, load_scenario, parse_scenario
 
@@ -30,8 +30,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--view", nargs="?", type=port_number, const=0, default=None, metavar="PORT",
                         help="serve the live browser view on 127.0.0.1[:PORT] and print its URL "
                              "(implies --realtime unless --lockstep is given)")
-    parser.add_argument("--timeout", type=float, default=900.0, metavar="S",
+    parser.add_argument("--timeout", type=positive_seconds, default=900.0, metavar="S",
                         help="give up after S seconds (default 900)")
+    parser.add_argument("--open", action="store_true",
+                        help="no per-run credential: every local process may join, read and steer the run "
+                             "(the default admits only holders of the run folder's connection.json)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     parser.set_defaults(func=run)
 
@@ -61,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         view = LauncherView(scenario, args.view)
     try:
         record = Launcher(scenario, path.resolve(), out, clock=clock, timeout_s=args.timeout,
-                          quiet=args.quiet, on_tick=view.on_tick if view else None).run()
+                          quiet=args.quiet, secure=not args.open, on_tick=view.on_tick if view else None).run()
     finally:
         if view is not None:
             view.stop()

@@ -29,8 +29,8 @@ async def _first(stream, predicate, timeout: float = WAIT_S):  # type: ignore[no
 async def test_watch_and_move_a_region_of_a_live_run(tmp_path):
     live = start_run(tmp_path)
     try:
-        run_name, endpoint = await asyncio.to_thread(live.endpoint)
-        async with connect(run_name, endpoint=endpoint, source="pytest") as run:
+        await asyncio.to_thread(live.endpoint)  # the run folder's connection.json is written by then
+        async with connect(live.out, source="pytest") as run:
             states, events = run.states(), run.events()
             first = await _first(states, lambda s: s.step >= 1)
             assert first.agent in ("1", "2")
@@ -50,8 +50,12 @@ async def test_watch_and_move_a_region_of_a_live_run(tmp_path):
             # refusals come back as answers, nothing is sent and nothing breaks
             bent = await run.inject.add("bent", polygon=[(0, 0), (2, 0), (1, 0.5), (2, 2), (0, 2)])
             assert not bent.applied and "convex" in bent.reason
-            ghost = await run.inject.remove("no_such_region")
-            assert not ghost.applied and "no region named 'no_such_region'" in ghost.reason
+            ghost = await run.inject.remove("no_such_region")  # the env's own answer
+            assert not ghost.applied and "no region 'no_such_region'" in ghost.reason, ghost
+            taken = await run.inject.add("wp2", box=(0, 1, 0, 1))
+            assert not taken.applied and "exists already" in taken.reason, taken
+            away = await run.inject.add("far", box=(50, 51, 50, 51))
+            assert not away.applied and "outside the workspace" in away.reason, away
 
             plan = await _first(run.plans(), lambda p: p.from_step > first.step)
             assert plan.outputs.shape[1] == 2
@@ -76,8 +80,10 @@ def answer_step(run) -> int:  # type: ignore[no-untyped-def]
 
 @pytest.mark.asyncio
 async def test_connect_names_what_is_missing(tmp_path):
-    with pytest.raises(MtlplanError, match="has no connection.json"):
+    with pytest.raises(MtlplanError, match="connection.json does not exist"):
         async with connect(tmp_path):
             pass
-    with pytest.raises(MtlplanError, match="not a run folder"):
+    with pytest.raises(MtlplanError, match="does not exist"):
         await connect(tmp_path / "nowhere")
+    with pytest.raises(MtlplanError, match="run name"):
+        await connect(None, endpoint="tcp/127.0.0.1:1")

@@ -56,9 +56,17 @@ async def test_live_page_shows_robots_and_a_drag_moves_a_region(tmp_path):
             await page.drag(tuple(await page.evaluate("mtlView.screenOf(-1, -1)")),
                             tuple(await page.evaluate("mtlView.screenOf(0, 0)")))
             taken = await page.wait_for("mtlView.answers.find(a => a.region === 'wp2')", WAIT_S)
-            assert not taken["applied"] and "taken" in taken["reason"]
+            assert not taken["applied"] and "exists already" in taken["reason"]  # the env's reason
             shown = await page.evaluate("document.getElementById('answer').textContent")
-            assert "refused" in shown and "taken" in shown
+            assert "refused" in shown and "exists already" in shown
+            await page.evaluate("mtlView.setTool('move')")  # wp2 dragged far below the arena
+            await page.drag(tuple(await page.evaluate("mtlView.screenOf(...mtlView.regionCentre('wp2'))")),
+                            tuple(await page.evaluate("mtlView.screenOf(4, -9.8)")))
+            away = await page.wait_for("mtlView.answers.find(a => a.region === 'wp2' && a.kind === 'move')", WAIT_S)
+            assert not away["applied"] and "outside the workspace" in away["reason"], away
+            back = await page.wait_for("(c => c && Math.abs(c[1] + 3.5) < 0.01 && c)(mtlView.regionCentre('wp2'))",
+                                       WAIT_S)
+            assert back[0] == pytest.approx(4.0, abs=0.01)  # a refused drag snaps back
             await page.screenshot(tmp_path / "refused.png")
             assert not [c for c in page.console if c.startswith("exception")], page.console
     finally:

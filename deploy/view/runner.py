@@ -121,7 +121,7 @@ class LauncherView:
             return
         self.started = True
         try:
-            url = self.thread.start(launcher.keys.run, endpoint=launcher.endpoint)
+            url = self.thread.start(launcher.out_dir)  # its connection.json holds the run's credential
         except MtlplanError as err:
             print(f"mtlplan run: {err}; the run goes on without the view", file=sys.stderr, flush=True)
             return

@@ -317,7 +317,7 @@
     const li = document.createElement('li');
     const { step, kind, ...rest } = e;
     let detail = '';
-    if (kind === 'inject') { detail = `${rest.kind} ${rest.region}: ${rest.applied ? 'applied' : 'refused: ' + rest.reason}`; li.className = rest.applied ? 'inject-applied' : 'inject-refused'; }
+    if (kind === 'inject') { detail = `${rest.action} ${rest.region}: ${rest.applied ? 'applied' : 'refused: ' + rest.reason}`; li.className = rest.applied ? 'inject-applied' : 'inject-refused'; }
     else if (kind === 'regions_changed') detail = rest.cause || '';
     else if (kind === 'reassigned') detail = JSON.stringify(rest.assignment || {});
     else detail = Object.entries(rest).filter(([k]) => !['feasible_again_step', 'steps_to_feasible', 'regions'].includes(k)).map(([k, v]) => `${k}=${typeof v === 'object' ? JSON.stringify(v) : v}`).join(' ');
