@@ -276,7 +276,11 @@ class Run:
     async def open(self) -> Run:
         """Open the session, subscribe, and fetch what the run's queryables know (regions, plans, hub status)."""
         self._loop = asyncio.get_running_loop()
-        self._transport = await self._blocking(lambda: ZenohTransport(self.target.make_config()))
+        try:
+            self._transport = await self._blocking(lambda: ZenohTransport(self.target.make_config()))
+        except MtlplanError as err:
+            raise MtlplanError(f"connect: run {self.run}'s router at {self.target.endpoint} does not answer "
+                               f"(has the run ended?): {err}") from None
         t, k = self._transport, self.keys
         for key_expr, kind in ((k.all_states, "state"), (k.regions, "regions"), (k.all_plans, "plan"),
                                (k.all_controls, "control"), (k.hub_status, "hub_status"),

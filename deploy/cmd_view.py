@@ -1,10 +1,14 @@
-"""``mtlplan view [RECORD.json] [--run-dir DIR] [--port P]``: the browser view of a run, live or replayed."""
+"""``mtlplan view [RECORD.json | --run-dir DIR] [--port P]``: the browser view of a run, live or replayed.
+
+Without RECORD.json or ``--run-dir`` it attaches to the run started last from this folder (``runs/``).
+"""
 from __future__ import annotations
 
 import argparse
 import asyncio
 from pathlib import Path
 
+from deploy.rundir import newest_run_dir
 from deploy.shell import _run_name, exit_on_sigterm
 from spec.errors import MtlplanError
 from spec.scenario import Scenario, load_scenario
@@ -30,7 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "`mtlplan view runs/NAME/record.json` replays a finished run with a time slider.",
     )
     parser.add_argument("record", nargs="?", type=Path, help="a finished run's record.json to replay")
-    parser.add_argument("--run-dir", type=Path, default=None, metavar="DIR", help="the folder of a running run")
+    parser.add_argument("--run-dir", type=Path, default=None, metavar="DIR",
+                        help="the folder of a running run (default: the newest under runs/)")
     parser.add_argument("--run", type=_run_name, default=None, metavar="NAME",
                         help="attach by run name instead (with --connect ENDPOINT)")
     parser.add_argument("-e", "--connect", default=None, metavar="ENDPOINT", help="the run's router, with --run")
@@ -41,6 +46,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _scenario(args: argparse.Namespace) -> Scenario:
+    if args.run_dir is not None and not args.run_dir.is_dir():
+        raise MtlplanError(f"view: run folder {args.run_dir} does not exist")
     if args.scenario is not None:
         return load_scenario(args.scenario)
     if args.run_dir is not None and (args.run_dir / "scenario.toml").is_file():
@@ -67,11 +74,12 @@ def run(args: argparse.Namespace) -> int:
             if not args.record.is_file():
                 raise MtlplanError(f"view: {args.record} does not exist")
             asyncio.run(serve_replay(args.record, args.port, say))
-        elif live:
+        else:
+            if not live:
+                args.run_dir = newest_run_dir()  # the run started last from this folder
+                print(f"view: attaching to the newest run, {args.run_dir}", flush=True)
             target = args.run if args.run is not None else args.run_dir
             asyncio.run(serve_live(target, _scenario(args), args.port, args.connect, say))
-        else:
-            raise MtlplanError("view: give RECORD.json to replay, or --run-dir DIR to watch a running run")
     except KeyboardInterrupt:
         return 0
     return 0

@@ -58,14 +58,15 @@ def test_replay_snapshot_reads_a_record_and_names_what_is_not_one():
         replay_snapshot({"dt": 0.5}, "x.json")
 
 
-def test_view_command_errors_are_one_sentence(tmp_path, capsys):
+def test_view_command_errors_are_one_sentence(tmp_path, capsys, monkeypatch):
     assert main(["view", str(tmp_path / "missing.json")]) == 2
     assert "does not exist" in capsys.readouterr().err
     (tmp_path / "junk.json").write_text("[1, 2]")
     assert main(["view", str(tmp_path / "junk.json")]) == 2
     assert "not an mtlplan run record" in capsys.readouterr().err
+    monkeypatch.chdir(tmp_path)
     assert main(["view"]) == 2
-    assert "give RECORD.json" in capsys.readouterr().err
+    assert "no run started from this folder" in capsys.readouterr().err
     assert main(["view", "--run-dir", str(tmp_path)]) == 2
     assert "scenario" in capsys.readouterr().err
     assert main(["view", "--port", "70000", "x.json"]) == 2
