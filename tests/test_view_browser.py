@@ -8,7 +8,8 @@ import math
 import pytest
 
 from deploy.view.browser import Browser, find_browser
-from deploy.view.runner import serve_replay
+from deploy.view.model import replay_snapshot
+from deploy.view.server import ReplayFeed, ViewServer
 from view_live import start_run
 
 pytestmark = pytest.mark.skipif(find_browser() is None,
@@ -101,18 +102,16 @@ def _record() -> dict:
 
 @pytest.mark.asyncio
 async def test_replay_scrubbing_moves_the_robots(tmp_path):
-    path = tmp_path / "record.json"
-    path.write_text(json.dumps(_record()))
-    stop = asyncio.Event()
-    urls: list[str] = []
-    server = asyncio.create_task(serve_replay(path, 0, urls.append, stop.wait))
+    snapshot = replay_snapshot(_record())
+    for frame in snapshot["frames"]:  # a live env's sub-step path into step 1: a detour through (3, 2)
+        if frame[:2] == [1, "b"]:
+            frame.append([[3.0, 2.0], [2.0, 1.0]])
+    server = ViewServer(ReplayFeed(snapshot))
+    url = await server.start()
     try:
-        while not urls:
-            await asyncio.wait([server], timeout=0.05)
-            assert not server.done(), server.exception()
         async with Browser(tmp_path / "profile") as browser:
-            assert await browser.status_of(_base(urls[0]) + "/ws") == 403
-            page = await browser.open(urls[0])
+            assert await browser.status_of(_base(url) + "/ws") == 403
+            page = await browser.open(url)
             await page.wait_for("window.mtlView && mtlView.ready && mtlView.robotsDrawn().length === 2", WAIT_S)
             positions = []
             for t in (0, 2, 3.5):
@@ -126,11 +125,13 @@ async def test_replay_scrubbing_moves_the_robots(tmp_path):
             assert a35[0] == pytest.approx(3)  # dense motion between samples
             drawn = await page.evaluate("[...document.querySelectorAll('.robot-g circle')].map(c => +c.getAttribute('cx'))")
             assert sorted(drawn) == pytest.approx(sorted([3.0, -3.0]))  # the drawing follows the slider
-            centre = await page.wait_for("(c => c && c[1] < 0 && c)(mtlView.regionCentre('rock'))", WAIT_S)
-            assert centre == pytest.approx([1.5, -2.25])  # the region as moved at step 2
+            centre = await page.wait_for(  # the region as moved at step 2, once its animation is over
+                "(c => c && Math.hypot(c[0] - 1.5, c[1] + 2.25) < 1e-6 && c)(mtlView.regionCentre('rock'))", WAIT_S)
+            assert centre == pytest.approx([1.5, -2.25])
+            await page.evaluate("mtlView.seek(0.5)")
+            assert await page.evaluate("mtlView.poseOf('b').slice(0, 2)") == pytest.approx([3.0, 2.0])
             text = await page.evaluate("document.body.innerText")
             assert "contact" in text and "inject move rock" in text
             assert not [c for c in page.console if c.startswith("exception")], page.console
     finally:
-        stop.set()
-        await server
+        await server.stop()

@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import asyncio
 import json
+from types import SimpleNamespace
 
 import aiohttp
 import pytest
 
 from deploy.cli import main
-from deploy.view.model import replay_snapshot
+from deploy.view.model import frame_of, replay_snapshot
 from deploy.view.server import ReplayFeed, ViewServer
 from spec.errors import MtlplanError
 from test_view_browser import _record
@@ -42,6 +43,13 @@ async def test_token_guards_every_url_and_the_websocket_speaks_json():
                 assert refused["id"] == 7 and not refused["applied"] and "replay" in refused["reason"]
     finally:
         await server.stop()
+
+
+def test_a_frame_carries_the_sub_step_path_when_the_state_has_one():
+    plain = SimpleNamespace(step=3, agent="a", pose=(1.0, 2.0, 0.5))
+    assert frame_of(plain) == [3, "a", 1.0, 2.0, 0.5]
+    moving = SimpleNamespace(step=3, agent="a", pose=(1.0, 2.0, 0.5), path=((0.5, 1.5), (1.0, 2.0)))
+    assert frame_of(moving) == [3, "a", 1.0, 2.0, 0.5, [[0.5, 1.5], [1.0, 2.0]]]
 
 
 def test_replay_snapshot_reads_a_record_and_names_what_is_not_one():
