@@ -49,12 +49,12 @@ async def measure(scenario_path: Path, clock: str, workdir: Path) -> dict[str, o
         "--out", str(workdir / "run"), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
         stdin=asyncio.subprocess.DEVNULL, start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        first = await _line(proc, r"^run (\S+): .* zenoh router on (\S+)", 300)
+        await _line(proc, r"^run (\S+): .* zenoh router on (\S+)", 300)  # connection.json is written
         url = (await _line(proc, r"^view: open (\S+)", 300)).group(1)
         drain = asyncio.create_task(proc.stdout.read())  # type: ignore[union-attr]
         arrived: dict[int, float] = {}
         seen: dict[int, set[str]] = {}
-        async with connect(first.group(1), endpoint=first.group(2), source="measure") as run, \
+        async with connect(workdir / "run", source="measure") as run, \
                 Browser(workdir / "profile") as browser:
             page = await browser.open(url)
             await page.wait_for("window.mtlView && mtlView.ready", 120)
