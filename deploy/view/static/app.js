@@ -298,7 +298,7 @@
     const c = $('connection');
     const live = M.meta && M.meta.mode === 'live';
     c.textContent = !live ? 'record' : M.ended ? 'run finished' : V.connected ? 'connected' : 'disconnected';
-    c.className = 'badge ' + (!live || (V.connected && !M.ended) ? 'ok' : 'bad');
+    c.className = 'badge ' + (!live || M.ended || V.connected ? 'ok' : 'bad');
     if (live && !V.connected) $('tools').style.display = 'none';
   }
   function drawClock() {
@@ -319,6 +319,7 @@
     let detail = '';
     if (kind === 'inject') { detail = `${rest.action} ${rest.region}: ${rest.applied ? 'applied' : 'refused: ' + rest.reason}`; li.className = rest.applied ? 'inject-applied' : 'inject-refused'; }
     else if (kind === 'regions_changed') detail = rest.cause || '';
+    else if (kind === 'touching') detail = `agent ${rest.agent} in ${(rest.regions || []).join(', ')}`;
     else if (kind === 'reassigned') detail = JSON.stringify(rest.assignment || {});
     else detail = Object.entries(rest).filter(([k]) => !['feasible_again_step', 'steps_to_feasible', 'regions'].includes(k)).map(([k, v]) => `${k}=${typeof v === 'object' ? JSON.stringify(v) : v}`).join(' ');
     li.textContent = `[${step}] ${kind} ${detail}`;
