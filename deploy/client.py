@@ -453,12 +453,36 @@ class Run:
     # -- injects
 
     async def _inject(self, command: InjectCommand, timeout: float) -> InjectAnswer:
-        """Send ``command`` to the env (a query on ``env/inject``, in the executor) and return its answer."""
+        """Send ``command`` to the env (a query on ``env/inject``, in the executor) and return its answer.
+
+        When it was applied, :meth:`current_regions` shows it by the time this returns: the env's answer
+        and its regions update travel apart, so the update (revision >= the answer's) is awaited too.
+        """
         assert self._transport is not None
+        updates = self._stream("regions")  # before sending: the update may overtake the answer
         try:
-            return await self._blocking(send_inject, self._transport, self.keys, command, timeout)
-        except MtlplanError as err:  # nobody answered: the run has ended, or its env is restarting
-            return InjectAnswer(False, str(err), 0)
+            try:
+                answer = await self._blocking(send_inject, self._transport, self.keys, command, timeout)
+            except MtlplanError as err:  # nobody answered: the run has ended, or its env is restarting
+                return InjectAnswer(False, str(err), 0)
+            if answer.applied:
+                await self._caught_up(updates, answer.revision, timeout)
+            return answer
+        finally:
+            await updates.aclose()
+
+    async def _caught_up(self, updates: Stream[RegionsUpdate], revision: int, timeout: float) -> None:
+        """Wait until the regions of ``revision`` (or later) arrived; ask the env's queryable if they do not."""
+        async def scan() -> None:
+            while self.revision < revision:
+                await updates.__anext__()
+
+        try:
+            await asyncio.wait_for(scan(), min(timeout, 2.0))
+        except (asyncio.TimeoutError, StopAsyncIteration):
+            assert self._transport is not None
+            for key, payload in await self._blocking(self._transport.query, self.keys.regions, 2.0):
+                self._on_sample("regions", key, payload)
 
 
 _TYPES: dict[str, type] = {"state": AgentState, "regions": RegionsUpdate, "plan": PlanReport,

@@ -3,6 +3,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
+import signal
+import sys
+
+import aiohttp
 
 import numpy as np
 import pytest
@@ -61,6 +66,7 @@ async def test_watch_and_move_a_region_of_a_live_run(tmp_path):
             assert plan.outputs.shape[1] == 2
             later = await _first(states, lambda s: s.step >= answer_step(run) + 1)
             assert later.revision >= answer.revision  # the env's states carry the new regions revision
+            await _attach_view(live.out)
         assert run._transport is not None and run._transport.session.is_closed()
         async for _ in states:  # a stream ends when its run is closed
             pytest.fail("a closed run's stream still yields")
@@ -72,6 +78,29 @@ async def test_watch_and_move_a_region_of_a_live_run(tmp_path):
     moved = [h for h in record["regions_history"] if h["step"] > 0]
     assert moved, "the record has no regions change"
     assert any(e["kind"] == "regions_changed" and "pytest move wp1" in e["cause"] for e in record["events"])
+
+
+async def _attach_view(run_dir) -> None:  # type: ignore[no-untyped-def]
+    """``mtlplan view --run-dir`` joins the running run: its page's websocket streams the live run; SIGTERM ends it."""
+    view = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "deploy.cli", "view", "--run-dir", str(run_dir), stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.STDOUT, stdin=asyncio.subprocess.DEVNULL)
+    try:
+        url = None
+        while url is None:
+            line = (await asyncio.wait_for(view.stdout.readline(), WAIT_S)).decode()  # type: ignore[union-attr]
+            assert line, "mtlplan view ended before it printed its URL"
+            url = m.group(1) if (m := re.search(r"^view: open (\S+)", line)) else None
+        async with aiohttp.ClientSession() as http, http.ws_connect(url + "ws") as ws:
+            snapshot = await asyncio.wait_for(ws.receive_json(), WAIT_S)
+            assert snapshot["meta"]["mode"] == "live" and snapshot["meta"]["agents"] == ["1", "2"]
+            while not (delta := await asyncio.wait_for(ws.receive_json(), WAIT_S)).get("frames"):
+                pass
+            assert {frame[1] for frame in delta["frames"]} <= {"1", "2"}
+    finally:
+        view.send_signal(signal.SIGTERM)
+        code = await asyncio.wait_for(view.wait(), 30)  # closed its session: no hang
+    assert code == 143
 
 
 def answer_step(run) -> int:  # type: ignore[no-untyped-def]

@@ -10,11 +10,12 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
-#: two robots, a long enough real-time horizon to act on, wp1 to avoid (moving it makes robot 1 re-plan)
+#: two robots, a real-time horizon long enough to act on a loaded machine (the tests stop the run when done),
+#: wp1 to avoid (moving it makes robot 1 re-plan)
 SCENARIO = """
 name = "watch2"
 dt = 0.5
-horizon = 30.0
+horizon = 40.0
 rho = 0.05
 safety_radius = 0.3
 workspace = { x = [-10.0, 10.0], y = [-5.0, 5.0] }
@@ -31,11 +32,11 @@ v_max = 3.0
 [[agents]]
 id = "1"
 start = [-8.0, 2.0, 0.0, 0.0]
-spec = "G !wp1 & G[28,30] goal"
+spec = "G !wp1 & G[38,40] goal"
 [[agents]]
 id = "2"
 start = [-8.0, -2.0, 0.0, 0.0]
-spec = "G !wp2 & G[28,30] goal"
+spec = "G !wp2 & G[38,40] goal"
 """
 
 START_TIMEOUT_S = 90.0
