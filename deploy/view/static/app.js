@@ -10,7 +10,7 @@
   // ------------------------------------------------------------------ the run as the page knows it
   const M = {
     meta: null, track: {}, maxStep: -1, dense: {}, regions: [], plans: {}, agents: {},
-    hub: [], latency: {}, events: [], ended: false,
+    hub: [], latency: {}, events: [], ended: false, gone: {},
   };
   const V = {
     t: 0, follow: true, playing: false, lastTick: 0, tool: 'move', nextId: 1, pending: {},
@@ -59,12 +59,13 @@
 
   // ------------------------------------------------------------------ merging what arrives
   function reset() {
-    Object.assign(M, { meta: null, track: {}, maxStep: -1, dense: {}, regions: [], plans: {}, agents: {}, hub: [], latency: {}, events: [], ended: false });
+    Object.assign(M, { meta: null, track: {}, maxStep: -1, dense: {}, regions: [], plans: {}, agents: {}, hub: [], latency: {}, events: [], ended: false, gone: {} });
     V.shownRevision = null; V.shown = {}; V.regionsDrawn = null;
     $('events').textContent = '';
   }
   function merge(msg) {
     if (msg.meta) M.meta = msg.meta;
+    if ('ended' in msg) M.ended = msg.ended;
     for (const [k, a, x, y, th, path] of msg.frames || []) {
       (M.track[a] ||= [])[k] = path && path.length ? [x, y, th, path] : [x, y, th];
       if (k > M.maxStep) M.maxStep = k;
@@ -78,8 +79,10 @@
     Object.assign(M.agents, msg.agents || {});
     for (const h of msg.hub || []) M.hub.push(h);
     for (const [k, a, ms] of msg.latency || []) M.latency[k] = Math.max(M.latency[k] || 0, ms);
-    for (const e of msg.events || []) { M.events.push(e); logEvent(e); }
-    if ('ended' in msg) M.ended = msg.ended;
+    for (const e of msg.events || []) {
+      M.events.push(e); logEvent(e);
+      if (e.role === 'agent' && (e.kind === 'lost' || e.kind === 'joined')) M.gone[e.id] = e.kind === 'lost' && !M.ended;
+    }
     status();
   }
 
@@ -280,11 +283,11 @@
     if (hub) for (const [region, agent] of Object.entries(hub.assignment || {})) (task[agent] ||= []).push(region);
     for (const row of $('agents').tBodies[0].rows) {
       const a = row.dataset.agent, info = M.agents[a] || {};
-      row.cells[2].textContent = (info.status || '–') + (info.late ? ' (late)' : '');
+      row.cells[2].textContent = M.gone[a] ? 'lost' : (info.status || '–') + (info.late ? ' (late)' : '');
       row.cells[3].textContent = fmt(info.robustness);
       row.cells[4].textContent = info.replan_ms === null || info.replan_ms === undefined ? '–' : `${info.replan_ms.toFixed(0)} ms`;
       row.cells[5].textContent = (task[a] || []).join(', ');
-      row.className = info.status && info.status !== 'feasible' ? 'bad' : '';
+      row.className = M.gone[a] || (info.status && info.status !== 'feasible') ? 'bad' : '';
     }
     const chart = $('latency'); chart.textContent = '';
     const H = Math.max(1, (M.meta && M.meta.horizon) || M.maxStep), steps = Object.keys(M.latency).map(Number);
