@@ -63,6 +63,13 @@ def run(args: argparse.Namespace) -> int:
     if (args.run is None) != (args.connect is None):
         raise MtlplanError("view: --run NAME and --connect ENDPOINT go together")
 
+    if args.record is not None and not args.record.is_file():
+        raise MtlplanError(f"view: {args.record} does not exist")
+    if args.record is None and not live:
+        args.run_dir = newest_run_dir()  # the run started last from this folder
+        print(f"view: attaching to the newest run, {args.run_dir}", flush=True)
+    scenario = None if args.record is not None else _scenario(args)
+
     from deploy.view.runner import serve_live, serve_replay  # aiohttp only when a view is served
 
     def say(url: str) -> None:
@@ -71,15 +78,11 @@ def run(args: argparse.Namespace) -> int:
     exit_on_sigterm()  # SIGTERM unwinds like Ctrl-C: pages, server and zenoh session are closed
     try:
         if args.record is not None:
-            if not args.record.is_file():
-                raise MtlplanError(f"view: {args.record} does not exist")
             asyncio.run(serve_replay(args.record, args.port, say))
         else:
-            if not live:
-                args.run_dir = newest_run_dir()  # the run started last from this folder
-                print(f"view: attaching to the newest run, {args.run_dir}", flush=True)
+            assert scenario is not None
             target = args.run if args.run is not None else args.run_dir
-            asyncio.run(serve_live(target, _scenario(args), args.port, args.connect, say))
+            asyncio.run(serve_live(target, scenario, args.port, args.connect, say))
     except KeyboardInterrupt:
         return 0
     return 0
