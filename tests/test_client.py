@@ -116,3 +116,25 @@ async def test_connect_names_what_is_missing(tmp_path):
         await connect(tmp_path / "nowhere")
     with pytest.raises(MtlplanError, match="run name"):
         await connect(None, endpoint="tcp/127.0.0.1:1")
+
+
+@pytest.mark.asyncio
+async def test_a_stream_buffers_filters_and_ends(monkeypatch):
+    import deploy.client as client
+
+    monkeypatch.setattr(client, "STREAM_BUFFER", 3)
+    gone = []
+    stream = client.Stream(gone.append, accept=lambda n: n % 2 == 0)
+    for n in range(10):
+        stream._push(n)
+    assert stream.dropped == 2  # 0..8 even = 5 items, the buffer keeps the newest 3
+    assert [await stream.__anext__() for _ in range(3)] == [4, 6, 8]
+    waiting = asyncio.ensure_future(stream.__anext__())
+    await asyncio.sleep(0)
+    assert not waiting.done()  # nothing buffered: the reader waits without blocking the loop
+    stream._push(10)
+    assert await asyncio.wait_for(waiting, 5) == 10
+    await stream.aclose()
+    assert gone == [stream]
+    with pytest.raises(StopAsyncIteration):
+        await stream.__anext__()
