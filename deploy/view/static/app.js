@@ -15,7 +15,7 @@
   const V = {
     t: 0, follow: true, playing: false, lastTick: 0, tool: 'move', nextId: 1, pending: {},
     shownRevision: null, shown: {}, anim: null, drag: null, rubber: null, draft: [], dirty: true,
-    renderedAt: {}, colors: {}, avoid: new Set(), connected: false,
+    renderedAt: {}, lastComplete: -1, colors: {}, avoid: new Set(), connected: false,
   };
   window.mtlView = { M, V, renderedAt: V.renderedAt, ready: false, answers: [] };
 
@@ -350,8 +350,11 @@
     const animating = drawRegions(now);
     drawAgents(); drawTable(); drawClock();
     if (animating) V.dirty = true;
-    const stamp = Date.now();
-    for (let k = 0; k <= M.maxStep; k++) if (!(k in V.renderedAt)) V.renderedAt[k] = stamp;
+    // renderedAt[k]: when a frame holding every (live) robot's state of step k was first painted
+    const stamp = Date.now(), agents = m.agents.filter((a) => !M.gone[a]);
+    for (let k = V.lastComplete + 1; k <= M.maxStep && agents.every((a) => M.track[a] && M.track[a][k]); k++) {
+      V.renderedAt[k] = stamp; V.lastComplete = k;
+    }
   }
 
   // ------------------------------------------------------------------ editing with the mouse
