@@ -7,7 +7,7 @@ Both the live feed and a replay fill the same shape::
      "frames":  [[step, agent, x, y, theta, (path)], ...],  # executed poses (+ sub-step path into the step)
      "dense":   {agent: {"per_step": n, "points": [[x, y], ...]}},   # finer executed motion (replay)
      "regions": [{"step", "revision", "cause", "regions": {name: [[x, y], ...]}}],   # vertices, CCW
-     "plans":   {agent: {"from_step", "outputs": [[x, y], ...], "status", "robustness"}},
+     "plans":   {agent: {"from_step", "outputs": [[x, y], ...] from from_step on, "status", "robustness"}},
      "agents":  {agent: {"status", "robustness", "replan_ms", "step_ms", "late", "step"}},
      "hub":     [{"step", "robustness", "assignment", "note"}],
      "latency": [[step, agent, replan_ms], ...],
@@ -75,7 +75,8 @@ def regions_entry(update: RegionsUpdate) -> dict[str, Any]:
 
 
 def plan_entry(report: PlanReport) -> dict[str, Any]:
-    return {"from_step": report.from_step, "outputs": np.round(report.outputs[:, :2], 4).tolist(),
+    """The plan from its ``from_step`` on (``outputs[0]`` is the position planned for ``from_step``)."""
+    return {"from_step": report.from_step, "outputs": np.round(report.outputs[report.from_step:, :2], 4).tolist(),
             "status": report.status, "robustness": finite(report.robustness)}
 
 

@@ -15,9 +15,9 @@
   const V = {
     t: 0, follow: true, playing: false, lastTick: 0, tool: 'move', nextId: 1, pending: {},
     shownRevision: null, shown: {}, anim: null, drag: null, rubber: null, draft: [], dirty: true,
-    renderedAt: {}, lastComplete: -1, colors: {}, avoid: new Set(), connected: false,
+    renderedAt: {}, receivedAt: {}, lastRendered: -1, lastReceived: -1, colors: {}, avoid: new Set(), connected: false,
   };
-  window.mtlView = { M, V, renderedAt: V.renderedAt, ready: false, answers: [] };
+  window.mtlView = { M, V, renderedAt: V.renderedAt, receivedAt: V.receivedAt, ready: false, answers: [] };
 
   // ------------------------------------------------------------------ websocket
   const wsUrl = (location.protocol === 'https:' ? 'wss://' : 'ws://') + location.host + location.pathname.replace(/[^/]*$/, '') + 'ws';
@@ -69,6 +69,12 @@
     for (const [k, a, x, y, th, path] of msg.frames || []) {
       (M.track[a] ||= [])[k] = path && path.length ? [x, y, th, path] : [x, y, th];
       if (k > M.maxStep) M.maxStep = k;
+    }
+    if (msg.frames && msg.frames.length && M.meta) {  // receivedAt[k]: when every live robot's state of k was in
+      const stamp = Date.now(), agents = M.meta.agents.filter((a) => !M.gone[a]);
+      for (let k = V.lastReceived + 1; k <= M.maxStep && agents.every((a) => M.track[a] && M.track[a][k]); k++) {
+        V.receivedAt[k] = stamp; V.lastReceived = k;
+      }
     }
     if (msg.dense) Object.assign(M.dense, msg.dense);
     if (msg.regions && msg.regions.length) {
@@ -243,7 +249,7 @@
       const plan = M.plans[a];
       if (plan && (m.mode === 'live' ? V.follow : true)) {
         const from = m.mode === 'live' ? Math.max(plan.from_step, Math.floor(t)) : Math.floor(t);
-        e.plan.setAttribute('points', plan.outputs.slice(from).map((p) => `${p[0]},${-p[1]}`).join(' '));
+        e.plan.setAttribute('points', plan.outputs.slice(from - plan.from_step).map((p) => `${p[0]},${-p[1]}`).join(' '));
       } else e.plan.setAttribute('points', '');
       if (!pose) { e.g.setAttribute('display', 'none'); continue; }
       e.g.removeAttribute('display');
@@ -351,10 +357,9 @@
     drawAgents(); drawTable(); drawClock();
     if (animating) V.dirty = true;
     // renderedAt[k]: when a frame holding every (live) robot's state of step k was first painted
-    const stamp = Date.now(), agents = m.agents.filter((a) => !M.gone[a]);
-    for (let k = V.lastComplete + 1; k <= M.maxStep && agents.every((a) => M.track[a] && M.track[a][k]); k++) {
-      V.renderedAt[k] = stamp; V.lastComplete = k;
-    }
+    const stamp = Date.now();
+    for (let k = V.lastRendered + 1; k <= V.lastReceived; k++) V.renderedAt[k] = stamp;
+    V.lastRendered = V.lastReceived;
   }
 
   // ------------------------------------------------------------------ editing with the mouse
