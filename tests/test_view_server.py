@@ -80,3 +80,45 @@ def test_view_command_errors_are_one_sentence(tmp_path, capsys, monkeypatch):
     assert main(["view", "--port", "70000", "x.json"]) == 2
     assert "not a port number" in capsys.readouterr().err
     assert main(["run", "--view", "-1"]) == 2
+
+
+@pytest.mark.asyncio
+async def test_odd_requests_get_an_answer_each():
+    class Broken(ReplayFeed):
+        async def act(self, request):  # type: ignore[no-untyped-def]
+            raise RuntimeError("boom")
+
+    server = ViewServer(Broken(replay_snapshot(_record())))
+    url = await server.start()
+    try:
+        async with aiohttp.ClientSession() as http, http.ws_connect(url + "ws") as ws:
+            await asyncio.wait_for(ws.receive_json(), 10)  # the snapshot
+            await ws.send_json({"op": "inject", "id": 1, "kind": "add", "region": "x", "box": [0, 1, 0, 1]})
+            await ws.send_json(["not", "a", "request"])
+            answers = [await asyncio.wait_for(ws.receive_json(), 10) for _ in range(2)]
+            assert {a["id"] for a in answers} == {1, None} and not any(a["applied"] for a in answers)
+            assert any("boom" in a["reason"] for a in answers) and any("malformed" in a["reason"] for a in answers)
+    finally:
+        await server.stop()
+
+
+@pytest.mark.asyncio
+async def test_live_feed_refuses_malformed_edits_without_sending():
+    from deploy.view.server import LiveFeed
+
+    class Offline:  # the parts of a Run the feed's act() reads; an inject here would fail the test
+        revision = 3
+
+        class inject:  # noqa: N801
+            @staticmethod
+            async def move(*_a, **_k):  # type: ignore[no-untyped-def]
+                raise AssertionError("a malformed edit reached the inject path")
+
+            add = remove = move
+
+    feed = LiveFeed(Offline(), {"agents": []})  # type: ignore[arg-type]
+    for request in ({"kind": "grow", "region": "a"}, {"kind": "move", "region": 5},
+                    {"kind": "move", "region": "a", "to": ["x", 1]}, {"kind": "add", "region": "a", "box": {"x": 1}},
+                    {"kind": "move", "region": "a", "to": [float("nan"), 1]}):
+        answer = await feed.act(request)
+        assert not answer.applied and "malformed" in answer.reason, (request, answer)

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.client import connect
+from deploy.client import Run, connect
 from deploy.launcher import free_port
-from deploy.view.browser import Browser
+from deploy.view.browser import Browser, Page
 from spec.keys import Keys
 from spec.messages import PlanReport
 from spec.scenario import Scenario, load_scenario
@@ -100,20 +100,20 @@ def _summary(arrived: dict[int, float], page: dict[int, tuple[float, float]], n:
             "screenshot": str(workdir / "view.png")}
 
 
-async def _watch(run: object, page: object, n: int, horizon: int
+async def _watch(run: Run, page: Page, n: int, horizon: int
                  ) -> tuple[dict[int, float], dict[int, tuple[float, float]]]:
     """Arrival time of each complete step at the client, and when the page had it (received, painted)."""
     arrived: dict[int, float] = {}
     seen: dict[int, set[str]] = {}
-    async for state in run.states():  # type: ignore[attr-defined]
+    async for state in run.states():
         seen.setdefault(state.step, set()).add(state.agent)
         if len(seen[state.step]) == n and state.step not in arrived:
             arrived[state.step] = time.time()
             if state.step == horizon:
                 break
-    await page.wait_for(f"mtlView.renderedAt[{horizon}]", 60)  # type: ignore[attr-defined]
-    painted = {int(k): v / 1000.0 for k, v in (await page.evaluate("mtlView.renderedAt")).items()}  # type: ignore[attr-defined]
-    received = {int(k): v / 1000.0 for k, v in (await page.evaluate("mtlView.receivedAt")).items()}  # type: ignore[attr-defined]
+    await page.wait_for(f"mtlView.renderedAt[{horizon}]", 60)
+    painted = {int(k): v / 1000.0 for k, v in (await page.evaluate("mtlView.renderedAt")).items()}
+    received = {int(k): v / 1000.0 for k, v in (await page.evaluate("mtlView.receivedAt")).items()}
     return arrived, {k: (received.get(k, v), v) for k, v in painted.items()}
 
 

@@ -195,6 +195,7 @@ class ViewServer:
         self.port = port
         self.token = token or secrets.token_urlsafe(18)
         self._pages: set[asyncio.Queue[str | None]] = set()
+        self._answering: set[asyncio.Task[None]] = set()
         self._runner: web.AppRunner | None = None
         self.url = ""
 
@@ -266,7 +267,9 @@ class ViewServer:
             async for message in ws:
                 if message.type != WSMsgType.TEXT:
                     continue
-                asyncio.create_task(self._answer(message.data, outbox))
+                task = asyncio.create_task(self._answer(message.data, outbox))
+                self._answering.add(task)  # keep a reference until it is done (the loop holds only weak ones)
+                task.add_done_callback(self._answering.discard)
         finally:
             self._pages.discard(outbox)
             outbox.put_nowait(None)
@@ -291,5 +294,8 @@ class ViewServer:
             answer = await self.feed.act(request)
         except ValueError as err:  # json.JSONDecodeError is a ValueError
             answer = InjectAnswer(False, f"malformed request: {err}", 0)
+        except Exception as err:  # a bug must cost one answer, not the page
+            log.exception("view: request %.200r failed", text)
+            answer = InjectAnswer(False, f"the view could not carry it out ({type(err).__name__}: {err})"[:500], 0)
         outbox.put_nowait(json.dumps({"type": "answer", "id": request_id, "applied": answer.applied,
                                       "reason": answer.reason, "revision": answer.revision}))
