@@ -311,9 +311,9 @@
     if (live && !V.connected) $('tools').style.display = 'none';
   }
   function drawClock() {
-    const m = M.meta, k = Math.floor(V.t + 1e-9);
+    const m = M.meta, k = V.follow && m.mode === 'live' ? Math.max(0, M.maxStep) : Math.floor(V.t + 1e-9);
     const H = m.horizon || 0;
-    $('clock').textContent = `step ${k} / ${H} · t = ${(V.t * m.dt).toFixed(1)} s`;
+    $('clock').textContent = `step ${k} / ${H} · t = ${(k * m.dt).toFixed(1)} s`;
     $('step-label').textContent = `step ${V.t.toFixed(1)}`;
     const slider = $('slider');
     slider.max = String(m.mode === 'live' ? Math.max(0, M.maxStep) : H);
