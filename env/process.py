@@ -9,7 +9,9 @@ regions if they changed; publish every robot's state; collect the agents'
 one, in ``realtime`` until ``k+1`` steps of ``dt`` have passed since the start
 (a robot without a command coasts straight at its speed; that is counted;
 a robot whose agent's liveliness token is gone brakes to a stop,
-:mod:`env.watchdog`); then advance the pure :func:`env.world.step_world`.  In
+:mod:`env.watchdog`); then advance the :class:`env.world.World` (one pymunk
+space for the run).  Each state carries the robot's sub-step path and the
+contacts of the step that led to it.  In
 lockstep, while a control is missing, every state is sent again each
 ``RESEND_S`` (a put may be lost, a restarted hub needs a complete step;
 receivers ignore repeats, an agent answers with its control again).  After the
@@ -30,7 +32,7 @@ import numpy as np
 
 from env.resume import resumed_world
 from env.watchdog import brake_wheels
-from env.world import WorldState, apply_events, initial_world, set_regions, step_world
+from env.world import World, initial_world
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.health import StatsServer
@@ -71,7 +73,7 @@ class EnvProcess:
         self.clock = clock
         self.start_timeout_s = start_timeout_s
         self.step_timeout_s = step_timeout_s
-        self.world: WorldState = initial_world(scenario, slip=slip, seed=seed)
+        self.world = World(initial_world(scenario, slip=slip, seed=seed))
         self.counters = EnvCounters()
         self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
         self.alive_agents: set[str] = set()
@@ -152,7 +154,7 @@ class EnvProcess:
                 stats.publish_final()
                 time.sleep(FLUSH_S)  # let the last states leave before the session (and token) goes
                 break
-            self.world = step_world(self.world, self._collect_controls(k, t0))
+            self.world.advance(self._collect_controls(k, t0))
         return self.counters
 
     def _resume(self) -> int | None:
@@ -171,7 +173,7 @@ class EnvProcess:
             states[state.agent] = state
         if not states:
             return None
-        self.world = resumed_world(self.scenario, states, self.world.slip, self.world.seed)
+        self.world = World(resumed_world(self.scenario, states, self.world.slip, self.world.seed))
         deadline = time.monotonic() + self.start_timeout_s
         while not set(states) <= self.alive_agents and time.monotonic() < deadline:
             self._handle(timeout=0.1)
@@ -234,7 +236,7 @@ class EnvProcess:
     def _apply_due_changes(self) -> None:
         while not self.inbox.empty():
             self._handle(timeout=0)  # controls of a finished step are stale now
-        self.world, due = apply_events(self.world, self.scenario.events)
+        due = self.world.apply_events(self.scenario.events)
         causes = [f"scripted {e.kind} {e.region}" for e in due]
         for command in self.pending_injects:
             cause = self._inject(command)
@@ -254,7 +256,7 @@ class EnvProcess:
             del regions[command.region]
         else:
             regions[command.region] = command.polytope
-        self.world = set_regions(self.world, regions)
+        self.world.set_regions(regions)
         self.counters.injects_applied += 1
         return f"{command.source} {command.kind} {command.region}"
 
@@ -266,7 +268,10 @@ class EnvProcess:
     def _publish_states(self) -> None:
         w = self.world
         for agent_id, robot in w.robots.items():
-            state = AgentState(agent_id, w.step, w.time, robot.pose, robot.speed, w.revision, robot.touching)
+            contacts = tuple((c.time, c.kind, c.agent if c.other == agent_id else c.other, c.x, c.y)
+                             for c in robot.contacts)
+            state = AgentState(agent_id, w.step, w.time, robot.pose, robot.speed, w.revision, robot.touching,
+                               robot.path, contacts)
             self.transport.publish(self.keys.state(agent_id), encode(state))
 
     def _collect_controls(self, k: int, t0: float) -> dict[str, tuple[tuple[float, float], ...]]:

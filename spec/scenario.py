@@ -81,6 +81,8 @@ class Scenario:
     group_spec: str | None
     group_formula: Formula | None
     events: tuple[Event, ...]
+    #: regions that are physical obstacles (``solid = true``: static bodies in the environment)
+    solid: frozenset[str] = frozenset()
 
     @property
     def horizon_s(self) -> float:
@@ -330,17 +332,18 @@ class _Loader:
         rho = self.number(data, "rho", "", nonnegative=True)
         safety_radius = self.number(data, "safety_radius", "", nonnegative=True)
         workspace = self.box(self.table(data, "workspace", ""), "workspace")
-        regions = self.regions(data)
+        regions, solid = self.regions(data)
         dynamics = self.dynamics(data, dt)
         robot = self.robot(data)
         events = self.events(data, dt, horizon, regions)
         names = sorted(set(regions) | {e.region for e in events if e.kind == "add"})
         agents = self.agents(data, dynamics, workspace, safety_radius, names, dt)
         group_spec, group_formula = self.group(data, names, [a.id for a in agents], dt)
+        self.solid_starts(solid, regions, agents, dynamics, robot)
         return Scenario(
             name=name, source=self.source, dt=dt, horizon=horizon, rho=rho, safety_radius=safety_radius,
             workspace=workspace, regions=regions, dynamics=dynamics, robot=robot, agents=agents,
-            group_spec=group_spec, group_formula=group_formula, events=events,
+            group_spec=group_spec, group_formula=group_formula, events=events, solid=solid,
         )
 
     def region_name(self, name: str, where: str) -> None:
@@ -353,17 +356,36 @@ class _Loader:
             self.fail(where, f"{name!r} cannot be a region name: use letters, digits and '_', "
                              "not starting with a digit, and not a keyword (G, F, U, true, ...)")
 
-    def regions(self, data: Mapping[str, Any]) -> dict[str, Polytope]:
+    def regions(self, data: Mapping[str, Any]) -> tuple[dict[str, Polytope], frozenset[str]]:
+        """The regions and the names of the solid ones (``solid = true``)."""
         table = self.table(data, "regions", "", required=False) or {}
         regions: dict[str, Polytope] = {}
+        solid: set[str] = set()
         for name, body in table.items():
             where = _key("regions", name)
             self.region_name(name, where)
             if not isinstance(body, dict):
                 self.fail(where, f"must be a table with 'box' or 'polygon', got {_kind_of(body)}")
-            self.keys(body, _SHAPE_KEYS, where)
-            regions[name] = self.shape(body, where)
-        return regions
+            self.keys(body, (*_SHAPE_KEYS, "solid"), where)
+            regions[name] = self.shape({k: v for k, v in body.items() if k != "solid"}, where)
+            flag = body.get("solid", False)
+            if not isinstance(flag, bool):
+                self.fail(_key(where, "solid"), f"must be true or false, got {_kind_of(flag)}")
+            if flag:
+                solid.add(name)
+        return regions, frozenset(solid)
+
+    def solid_starts(self, solid: frozenset[str], regions: Mapping[str, Polytope],
+                     agents: Sequence[AgentConfig], dynamics: Dynamics, robot: Robot) -> None:
+        """No robot body may start inside or touching a solid region (the physics would throw it out)."""
+        for name in sorted(solid):
+            for index, agent in enumerate(agents):
+                position = dynamics.C @ agent.start
+                gap = -float(regions[name].signed_distance(position))
+                if gap < robot.radius:
+                    self.fail(_key(_key("regions", name), "solid"),
+                              f"robot {agent.id!r} (agents[{index}]) starts {'inside' if gap < 0 else 'touching'} "
+                              f"this solid region (its body of radius {robot.radius:g} m is {gap:.3g} m from it)")
 
     def dynamics(self, data: Mapping[str, Any], dt: float) -> Dynamics:
         table = self.table(data, "dynamics", "")

@@ -205,6 +205,10 @@ class AgentState:
     ``pose = (x, y, theta)``, ``speed`` = signed forward speed v; the flat state
     is ``(x, y, v cos theta, v sin theta)``.  ``revision`` is the regions
     revision in force at this step, ``touching`` the regions the body overlaps.
+    ``path`` holds the positions after each physics sub-step of the step that
+    ended here (the executed motion between samples; empty at step 0) and
+    ``contacts`` the contacts that began during it, each
+    ``(time, kind, other, x, y)`` with kind ``robot``/``wall``/``solid``.
     """
 
     agent: str
@@ -214,6 +218,8 @@ class AgentState:
     speed: float
     revision: int = 0
     touching: tuple[str, ...] = ()
+    path: tuple[tuple[float, float], ...] = ()
+    contacts: tuple[tuple[float, str, str, float, float], ...] = ()
 
     @property
     def flat(self) -> np.ndarray:
@@ -223,7 +229,9 @@ class AgentState:
     def to_dict(self) -> dict[str, Any]:
         return {"agent": self.agent, "step": self.step, "time": self.time,
                 "pose": [float(p) for p in self.pose], "speed": float(self.speed),
-                "revision": self.revision, "touching": list(self.touching)}
+                "revision": self.revision, "touching": list(self.touching),
+                "path": [[float(x), float(y)] for x, y in self.path],
+                "contacts": [[float(c[0]), c[1], c[2], float(c[3]), float(c[4])] for c in self.contacts]}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> AgentState:
@@ -237,7 +245,33 @@ class AgentState:
             speed=as_float(get(d, "speed", w), f"{w}.speed"),
             revision=as_int(get(d, "revision", w), f"{w}.revision", 0),
             touching=tuple(as_str(t, f"{w}.touching") for t in as_list(get(d, "touching", w), f"{w}.touching")),
+            path=_state_path(get(d, "path", w), f"{w}.path"),
+            contacts=tuple(_contact(c, f"{w}.contacts") for c in _bounded(get(d, "contacts", w), f"{w}.contacts")),
         )
+
+
+#: sub-steps (path points) and contacts one state may carry
+MAX_STATE_SUBSTEPS = 1000
+
+
+def _bounded(value: Any, where: str) -> list:
+    items = as_list(value, where)
+    if len(items) > MAX_STATE_SUBSTEPS:
+        raise WireError(f"{where}: {len(items)} entries, at most {MAX_STATE_SUBSTEPS}")
+    return items
+
+
+def _state_path(value: Any, where: str) -> tuple[tuple[float, float], ...]:
+    points = as_array(_bounded(value, where), where, 2, (None, 2))
+    return tuple((float(x), float(y)) for x, y in points)
+
+
+def _contact(value: Any, where: str) -> tuple[float, str, str, float, float]:
+    items = as_list(value, where)
+    if len(items) != 5:
+        raise WireError(f"{where}: a contact is [time, kind, other, x, y], got {len(items)} entries")
+    return (as_float(items[0], where), as_str(items[1], where), as_str(items[2], where),
+            as_float(items[3], where), as_float(items[4], where))
 
 
 @dataclass(frozen=True)

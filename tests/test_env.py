@@ -2,12 +2,19 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
-from env.world import RobotState, apply_events, initial_world, set_regions, step_world
+from env.world import SUBSTEPS, RobotState, World, initial_world
 from spec.geometry import Polytope
-from spec.scenario import default_scenario_path, load_scenario
+from spec.scenario import default_scenario_path, load_scenario, parse_scenario
 
 SCENARIO = load_scenario(default_scenario_path())
+
+
+def world_with(**robots: RobotState) -> World:
+    """The default scenario's world with some robots moved (the others stay at their starts)."""
+    state = initial_world(SCENARIO)
+    return World(replace(state, robots={**state.robots, **robots}))
 
 
 def test_initial_world_places_robots_at_their_starts():
@@ -17,62 +24,108 @@ def test_initial_world_places_robots_at_their_starts():
     assert world.step == 0 and world.revision == 0
 
 
-def test_step_is_pure_and_deterministic():
-    world = initial_world(SCENARIO)
+def test_step_is_deterministic_and_keeps_the_start_state():
+    start = initial_world(SCENARIO)
     wheels = {"1": ((1.0, 1.2),) * 5}
-    a, b = step_world(world, wheels), step_world(world, wheels)
-    assert a == b and world.step == 0 and a.step == 1
-    assert world.robots["1"].pose == (-8.0, 2.0, 0.0)  # the input is untouched
+    a, b = World(start).advance(wheels), World(start).advance(wheels)
+    assert a == b and start.step == 0 and a.step == 1
+    assert start.robots["1"].pose == (-8.0, 2.0, 0.0)  # the input is untouched
+    assert len(a.robots["1"].path) == SUBSTEPS and a.robots["1"].path[-1] == a.robots["1"].pose[:2]
 
 
 def test_wheel_speeds_move_and_turn_a_unicycle():
-    world = initial_world(SCENARIO)
     d = SCENARIO.robot.axle
     v, w = 1.0, 0.4
-    after = step_world(world, {"1": ((v + d * w, v - d * w),) * 10})
+    world = world_with(**{"1": RobotState((-8.0, 2.0, 0.0), v)})  # already driving at v
+    before = world.state
+    after = world.advance({"1": ((v + d * w, v - d * w),) * 10})
     x, y, th = after.robots["1"].pose
-    assert abs(th - w * SCENARIO.dt) < 1e-6
-    # arc of radius v/w
-    assert abs(x - (-8.0 + v / w * math.sin(w * SCENARIO.dt))) < 0.01
-    assert abs(y - (2.0 + v / w * (1 - math.cos(w * SCENARIO.dt)))) < 0.01
-    assert after.robots["2"].pose == world.robots["2"].pose  # no command, at rest: stays
+    h = SCENARIO.dt / SUBSTEPS
+    # the body has inertia: the first sub-step still goes straight, then it turns at w (an arc of radius v/w)
+    assert abs(th - w * (SCENARIO.dt - h)) < 1e-6
+    x0, y0 = -8.0 + v * h, 2.0
+    assert abs(x - (x0 + v / w * math.sin(th))) < 0.02  # sub-steps of 0.05 s: Euler's error
+    assert abs(y - (y0 + v / w * (1 - math.cos(th)))) < 0.02
+    assert after.robots["1"].speed == pytest.approx(v, abs=1e-3)
+    assert after.robots["2"].pose == before.robots["2"].pose  # no command, at rest: stays
 
 
-def test_robots_collide_instead_of_passing_through_each_other():
-    world = initial_world(SCENARIO)
-    robots = dict(world.robots)
-    robots["1"] = RobotState((0.0, 4.0, 0.0), 0.0)
-    robots["2"] = RobotState((0.5, 4.0, math.pi), 0.0)
-    world = replace(world, robots=robots)
-    for _ in range(4):
-        world = step_world(world, {"1": ((1.0, 1.0),) * 10, "2": ((1.0, 1.0),) * 10})
-    p1, p2 = np.array(world.robots["1"].pose[:2]), np.array(world.robots["2"].pose[:2])
-    assert np.linalg.norm(p1 - p2) >= 2 * SCENARIO.robot.radius - 0.02
+def test_robots_head_on_push_back_instead_of_passing_through_each_other():
+    world = world_with(**{"1": RobotState((0.0, 4.0, 0.0), 0.0), "2": RobotState((1.0, 4.0, math.pi), 0.0)})
+    closest, contacts = math.inf, []
+    for _ in range(6):
+        state = world.advance({"1": ((1.0, 1.0),) * 10, "2": ((1.0, 1.0),) * 10})
+        for p1, p2 in zip(state.robots["1"].path, state.robots["2"].path):
+            closest = min(closest, math.dist(p1, p2))
+        contacts += state.robots["1"].contacts
+    assert closest >= 2 * SCENARIO.robot.radius - 0.01
+    assert state.robots["1"].pose[0] < state.robots["2"].pose[0]  # still in their order: nobody passed
+    assert [(c.kind, c.agent, c.other) for c in contacts] == [("robot", "1", "2")]
+    assert 0.0 < contacts[0].time <= 3.0 and abs(contacts[0].x - 0.5) < 0.05 and abs(contacts[0].y - 4.0) < 1e-6
 
 
-def test_scripted_events_change_regions_at_their_step():
-    world = initial_world(SCENARIO)
+def test_a_robot_driven_into_a_wall_stops_there_and_the_contact_is_kept():
+    world = world_with(**{"1": RobotState((8.0, 0.0, 0.0), 0.0)})
+    contacts = []
+    for _ in range(8):  # 2 m/s for 4 s would take it to x = 16 without the wall at x = 10
+        state = world.advance({"1": ((2.0, 2.0),) * 10})
+        contacts += state.robots["1"].contacts
+        assert max(x for x, _ in state.robots["1"].path) <= 10.0 - SCENARIO.robot.radius + 0.01
+    assert state.robots["1"].pose[0] > 9.8
+    assert [(c.kind, c.other) for c in contacts] == [("wall", "wall")]
+    assert contacts[0].time == 1.0 and abs(contacts[0].x - 10.0) < 0.06  # 0.9 m at 2 m/s after 0.5 s of 8.9
+    assert 0.5 <= contacts[0].time <= 1.0
+
+
+def test_a_solid_region_stops_a_robot_a_sensor_does_not():
+    text = default_scenario_path().read_text().replace(
+        "[regions.unsafe]\nbox = { x = [-1.5, 1.5], y = [-2.0, 2.0] }",
+        "[regions.unsafe]\nbox = { x = [-1.5, 1.5], y = [-2.0, 2.0] }\nsolid = true")
+    scenario = parse_scenario(text)
+    assert scenario.solid == {"unsafe"}
+    state = initial_world(scenario)
+    start = {"1": RobotState((-3.0, 0.0, 0.0), 0.0), "2": RobotState((-3.0, 3.0, 0.0), 0.0)}
+    world = World(replace(state, robots={**state.robots, **start}))
+    for _ in range(6):
+        after = world.advance({"1": ((2.0, 2.0),) * 10, "2": ((2.0, 2.0),) * 10})
+    assert after.robots["1"].pose[0] == pytest.approx(-1.5 - scenario.robot.radius, abs=0.01)
+    assert after.robots["2"].pose[0] > 1.5  # far from the block: drove on
+    assert "unsafe" in after.robots["1"].touching
+    sensor = World(replace(initial_world(SCENARIO), robots={**state.robots, **start}))
+    for _ in range(6):
+        passed = sensor.advance({"1": ((2.0, 2.0),) * 10})
+    assert passed.robots["1"].pose[0] > 1.5  # the same region as a sensor is driven through
+
+
+def test_scripted_events_change_regions_at_their_step_in_the_same_space():
+    world = World(initial_world(SCENARIO))
+    space = world.space
     moves = {e.step: e for e in SCENARIO.events}
     for _ in range(max(moves) + 1):
-        world, applied = apply_events(world, SCENARIO.events)
+        applied = world.apply_events(SCENARIO.events)
         assert [e.step for e in applied] == ([world.step] if world.step in moves else [])
-        world = step_world(world, {})
+        world.advance({})
+    assert world.space is space and len(space.bodies) == 2 * len(SCENARIO.agents)
     assert "block" in world.regions
     assert not np.allclose(world.regions["wp1"].b, SCENARIO.regions["wp1"].b)
     assert world.revision == len(SCENARIO.events)
 
 
 def test_regions_are_sensors_that_report_touching():
-    world = initial_world(SCENARIO)
-    world = set_regions(world, {**world.regions, "pad": Polytope.box([-8.5, 1.5], [-7.5, 2.5])})
-    after = step_world(world, {})
+    world = World(initial_world(SCENARIO))
+    shapes = len(world.space.shapes)
+    world.set_regions({**world.regions, "pad": Polytope.box([-8.5, 1.5], [-7.5, 2.5])})
+    after = world.advance({})
     assert after.robots["1"].touching == ("pad",)
     assert after.robots["2"].touching == ()
+    assert len(world.space.shapes) == shapes + 1 and after.robots["1"].contacts == ()
+    world.set_regions({n: p for n, p in world.regions.items() if n != "pad"})
+    assert len(world.space.shapes) == shapes and world.advance({}).robots["1"].touching == ()
 
 
 def test_slip_perturbs_reproducibly():
     world = initial_world(SCENARIO, slip=0.2, seed=3)
     wheels = {"1": ((1.0, 1.0),) * 10}
-    a, b = step_world(world, wheels), step_world(world, wheels)
-    clean = step_world(initial_world(SCENARIO), wheels)
+    a, b = World(world).advance(wheels), World(world).advance(wheels)
+    clean = World(initial_world(SCENARIO)).advance(wheels)
     assert a == b and a.robots["1"].pose != clean.robots["1"].pose

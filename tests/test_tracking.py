@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.tracking import PRINTED_K, Tracker, design_tube, flat_to_unicycle, wheel_speeds, unicycle_from_wheels
-from env.world import initial_world, step_world
+from env.world import World, initial_world
 from spec.dynamics import flat_unicycle
 from spec.scenario import load_scenario, default_scenario_path
 from spec.wire import AgentState
@@ -77,7 +77,7 @@ def test_wheel_speeds_invert():
 
 def test_tracking_in_the_pymunk_world_stays_inside_a_small_tube():
     scenario = load_scenario(default_scenario_path())
-    world = initial_world(scenario)
+    world = World(initial_world(scenario))
     d = scenario.dynamics
     tube = design_tube(d.A, d.B, d.C)
     inputs = np.array([[1.0, 0.5]] * 4 + [[0.0, -0.8]] * 4 + [[-1.0, 0.3]] * 4)
@@ -91,6 +91,6 @@ def test_tracking_in_the_pymunk_world_stays_inside_a_small_tube():
         state = AgentState("1", k, world.time, robot.pose, robot.speed)
         command = tracker.command(k, state.flat, robot.pose[2], states, inputs)
         assert command.tube < 0.15
-        world = step_world(world, {"1": command.wheels})
+        world.advance({"1": command.wheels})
     final = world.robots["1"]
     assert np.linalg.norm(np.array(final.pose[:2]) - states[-1, :2]) < 0.1
