@@ -14,6 +14,10 @@ Zenoh callbacks only decode and enqueue.  The main thread:
   newest plan (re-plans are shifted one step ahead, see
   :meth:`_delay_compensated`; a plan that does not start at k while the hub is
   there is a missed deadline);
+- a plan whose status is not ``feasible`` (the search timed out, or the plan
+  failed the planner's final check) is reported but never tracked: the robot
+  keeps executing the last feasible plan (braking past its end), or, without
+  one, brakes to rest where it is; such controls carry status ``fallback``;
 - the same state again (the env asks again) -> the same control again;
 - after the state of step H the process ends.
 
@@ -63,7 +67,8 @@ class AgentProcess:
                                scenario.robot.axle, SUBSTEPS)
         self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
         self.malformed = 0
-        self.plan: PlanReport | None = None
+        self.plan: PlanReport | None = None  # the latest report (what the hub knows)
+        self.verified: PlanReport | None = None  # the latest feasible one: what the robot tracks
         self._plan_payload: bytes | None = None
         self.state: AgentState | None = None
         self.state_arrived = 0.0
@@ -188,6 +193,8 @@ class AgentProcess:
         self.replan_s[step] = self.replan_s.get(step, 0.0) + time.monotonic() - started
         if report is not None:
             self.plan = report
+            if report.status == "feasible":
+                self.verified = report
             self._plan_payload = encode(report)
             self.transport.publish(self.keys.plan(self.agent_id), self._plan_payload)
 
@@ -201,14 +208,16 @@ class AgentProcess:
         k = state.step
         if self.clock == "lockstep" and k not in self.settled_steps and self.hub_alive:
             return
-        plan = self.plan or self._hold(state)
+        fallback = self.plan is not None and self.plan is not self.verified
+        plan = self.verified or self._hold(state)
         command = self.tracker.command(k, state.flat, state.pose[2], plan.states, plan.inputs)
         self.applied[k] = command.accel
         control = Control(
             agent=self.agent_id, step=k, plan_step=plan.from_step, accel=(float(command.accel[0]), float(command.accel[1])),
             wheels=command.wheels, tube=command.tube, replan_s=self.replan_s.get(k),
-            step_s=time.monotonic() - self.state_arrived, late=(plan.from_step < k and self.hub_alive) or plan.status == "timeout",
-            status=plan.status, robustness=plan.robustness,
+            step_s=time.monotonic() - self.state_arrived,
+            late=(plan.from_step < k and self.hub_alive) or (self.plan is not None and self.plan.status == "timeout"),
+            status="fallback" if fallback else plan.status, robustness=plan.robustness,
         )
         self._last_control = encode(control)
         self.transport.publish(self.keys.control(self.agent_id), self._last_control)

@@ -6,6 +6,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from deploy.guarantee import check_margin, scenario_tube
 from spec.geometry import Polytope
 from spec.scenario import Scenario, default_scenario_path, load_scenario
 from spec.templates import describe_group
@@ -23,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario or default_scenario_path())
+    check_margin(scenario)
     print(summary(scenario))
     return 0
 
@@ -52,6 +54,14 @@ def _bounds(lo: np.ndarray, hi: np.ndarray) -> str:
     return " ".join(f"[{_num(a)}, {_num(b)}]" for a, b in zip(lo, hi))
 
 
+def _tube(scenario: Scenario) -> str:
+    bound = scenario_tube(scenario)
+    if bound is None:
+        return ""
+    return (f"; tracking tube bound {bound.delta:.3f} m, so rho >= "
+            f"{scenario.robot.radius + bound.delta:.3f} m is needed")
+
+
 def summary(scenario: Scenario) -> str:
     """The human-readable summary ``mtlplan check`` prints."""
     d = scenario.dynamics
@@ -59,14 +69,15 @@ def summary(scenario: Scenario) -> str:
         f"scenario  {scenario.name}  ({scenario.source})",
         f"timing    dt {_num(scenario.dt)} s, horizon {_num(scenario.horizon_s)} s = {scenario.horizon} steps",
         f"margins   rho {_num(scenario.rho)}, safety radius {_num(scenario.safety_radius)} m, "
-        f"robot radius {_num(scenario.robot.radius)} m, axle {_num(scenario.robot.axle)} m",
+        f"robot radius {_num(scenario.robot.radius)} m, axle {_num(scenario.robot.axle)} m{_tube(scenario)}",
         f"dynamics  {d.nx} states, {d.nu} inputs, {d.ny} outputs; input {_bounds(d.u_min, d.u_max)}; "
         f"state {_bounds(d.x_min, d.x_max)}",
         f"workspace {describe_region(scenario.workspace)}",
         f"regions   ({len(scenario.regions)})",
     ]
     width = max((len(name) for name in scenario.regions), default=0)
-    lines += [f"  {name:<{width}}  {describe_region(p)}" for name, p in scenario.regions.items()]
+    lines += [f"  {name:<{width}}  {describe_region(p)}{'  (solid)' if name in scenario.solid else ''}"
+              for name, p in scenario.regions.items()]
     lines.append(f"agents    ({len(scenario.agents)})")
     width = max(len(a.id) for a in scenario.agents)
     for agent in scenario.agents:

@@ -10,6 +10,7 @@ from agent.backend import HIGHS
 from agent.planner import ENCODINGS, MODES
 from deploy.record import json_number, plan_record
 from spec.errors import UnknownNameError
+from deploy.guarantee import check_margin
 from spec.scenario import Scenario, load_scenario
 
 
@@ -37,6 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    check_margin(scenario)
     options = PlannerOptions(encoding=args.encoding, mode=args.mode, solver=args.solver,
                              time_limit_s=args.time_limit, seed=args.seed, nonholonomic_guard=args.guard)
     options.check()

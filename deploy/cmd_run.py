@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from deploy.generate import generate_scenario
+from deploy.guarantee import check_margin
 from deploy.launcher import Launcher
 from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm
 from spec.errors import MtlplanError
@@ -40,9 +41,11 @@ def run(args: argparse.Namespace) -> int:
         path = out / "scenario.toml"
         path.write_text(generate_scenario(args.agents), encoding="utf-8")
         scenario = parse_scenario(path.read_text(encoding="utf-8"), str(path))
+        check_margin(scenario)
     else:
         path = Path(args.scenario) if args.scenario else default_scenario_path()
         scenario = load_scenario(path)  # a bad scenario leaves no output folder behind
+        check_margin(scenario)
         out.mkdir(parents=True, exist_ok=True)
     exit_on_sigterm()
     record = Launcher(scenario, path.resolve(), out, clock=args.clock, timeout_s=args.timeout,
@@ -53,20 +56,34 @@ def run(args: argparse.Namespace) -> int:
 
 
 def summarize(record: dict) -> bool:
-    """Print one line per agent and the group; True when every spec holds on the executed run."""
-    ok = bool(record["runtime"].get("complete"))
+    """Print one line per agent, the group and the verdict's failures; True when the run is satisfied on its
+    dense executed motion (:mod:`deploy.verdict`)."""
+    verdict = record["verdict"]
     for agent_id, data in record["agents"].items():
-        verdict = {True: "satisfied", False: "VIOLATED", None: "no spec"}[data["satisfied"]]
-        print(f"agent {agent_id}: {verdict} (robustness {data['robustness']}), last plan {data['status']}, "
-              f"{data['replans']} plans")
-        ok = ok and data["satisfied"] is not False
+        judged = verdict["agents"][agent_id]
+        word = {True: "satisfied", False: "VIOLATED", None: "no spec" if data["spec"] is None else "not judged"}[
+            judged["satisfied"]]
+        track = data.get("tracking") or {}
+        deviation = track.get("max_deviation_m")
+        tube = "" if deviation is None else f", tracked within {deviation:.3f} m (tube bound {track['bound_m']:.3f})"
+        print(f"agent {agent_id}: {word} (robustness {_m(judged['robustness'])}), last plan {data['status']}, "
+              f"{data['replans']} plans{tube}")
     group = record.get("group")
     if group:
-        print(f"group: {'satisfied' if group['satisfied'] else 'violated'} (robustness {group['robustness']}), "
+        judged = verdict["group"] or {"satisfied": None, "robustness": None}
+        print(f"group: {'satisfied' if judged['satisfied'] else 'VIOLATED'} (robustness {_m(judged['robustness'])}), "
               f"assignment {group['assignment'] or '-'}, {group['rounds']} hub rounds")
-        ok = ok and group["satisfied"]
     sep = record.get("min_separation")
     if sep is not None:
         print(f"closest approach between agents: {float(sep):.3f} m (safety radius {record['safety_radius']:g} m)")
+    print(f"contacts: {len(record.get('contacts', []))}")
     print(f"wall time {record['runtime']['wall_s']:.1f} s ({record['runtime']['clock']})")
+    for failure in verdict["failures"]:
+        print(f"NOT SATISFIED: {failure}")
+    ok = bool(record["runtime"].get("complete")) and verdict["satisfied"]
+    print("run satisfied on the executed motion (every physics sub-step)" if ok else "run NOT satisfied")
     return ok
+
+
+def _m(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f} m"

@@ -48,7 +48,7 @@ def generate_scenario(n_agents: int, seed: int = 0) -> str:
         f'name = "generated-{n_agents}-seed{seed}"',
         "dt = 0.5",
         "horizon = 20.0",
-        "rho = 0.05",
+        "rho = 0.31",
         "safety_radius = 0.3",
         "",
         f"workspace = {{ x = [-10.0, 10.0], y = [{-half:.2f}, {half:.2f}] }}",

@@ -26,6 +26,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from agent.tracking import design_tube
+from deploy.executed import aligned, dense_path, tracking_entry
+from deploy.guarantee import scenario_tube
+from deploy.verdict import judge
+from env.world import SUBSTEPS
 from spec.admission import admit, admit_token
 from spec.dynamics import Dynamics
 from spec.errors import WireError
@@ -137,7 +142,11 @@ class AgentLog:
     latencies: dict[int, float] = field(default_factory=dict)
     step_latencies: dict[int, float] = field(default_factory=dict)
     tube: dict[int, float] = field(default_factory=dict)
+    paths: dict[int, tuple[tuple[float, float], ...]] = field(default_factory=dict)  # step k: sub-steps to k
+    nominal: dict[int, np.ndarray] = field(default_factory=dict)  # step k: the tracked plan's states k, k+1
     plan: PlanReport | None = None
+    verified: PlanReport | None = None  # the latest feasible plan: what the agent tracks
+    in_fallback: bool = False
     replans: int = 0
     feasible: bool | None = None
     status_by_step: dict[int, str] = field(default_factory=dict)
@@ -161,6 +170,11 @@ class Recorder:
         self.step_done_at: dict[int, float] = {}
         self.progress: queue.Queue[int] = queue.Queue()
         self._assignment: dict[str, str] = {}
+        d = scenario.dynamics
+        self.tube = design_tube(d.A, d.B, d.C)
+        self.bound = scenario_tube(scenario)
+        self.contacts: dict[tuple, dict[str, Any]] = {}  # (time, agent, kind, other) -> contact entry
+        self.ended = False  # the state of step H arrived: processes leaving now is the normal end
 
     def attach(self, transport: Transport) -> None:
         transport.subscribe(self.keys.everything, self._on_sample)
@@ -184,7 +198,7 @@ class Recorder:
             log.warning("recorder dropped liveliness %s: %s", key, err)
             return
         step = self.latest_step()
-        if parsed.role not in ("agent", "hub", "env") or not 0 <= step < self.scenario.horizon:
+        if parsed.role not in ("agent", "hub", "env") or not 0 <= step < self.scenario.horizon or self.ended:
             return  # processes come before the first state and go after the last: not news
         kinds = {"agent": ("agent_joined", "agent_lost"), "hub": ("hub_back", "hub_lost"),
                  "env": ("env_back", "env_lost")}[parsed.role]
@@ -221,6 +235,18 @@ class Recorder:
             raise WireError(f"state of unknown agent {state.agent!r}")
         with self.lock:
             self.agents[state.agent].states[state.step] = state.flat
+            if state.path:
+                self.agents[state.agent].paths[state.step] = state.path
+            for when, kind, other, x, y in state.contacts:
+                pair = tuple(sorted((state.agent, other))) if kind == "robot" else (state.agent, other)
+                key = (round(when, 6), kind, *pair)
+                if key not in self.contacts:
+                    self.contacts[key] = {"time": when, "step": state.step - 1, "kind": kind,
+                                          "agents": list(pair) if kind == "robot" else [state.agent],
+                                          "other": pair[1] if kind == "robot" else other, "x": x, "y": y}
+                    self._event(state.step - 1, "contact", **self.contacts[key])
+            if state.step >= self.scenario.horizon:
+                self.ended = True
             complete = all(state.step in log_.states for log_ in self.agents.values())
             if complete:
                 self.step_done_at.setdefault(state.step, time.monotonic())
@@ -247,6 +273,18 @@ class Recorder:
                 agent.step_latencies[control.step] = control.step_s
             if control.late:
                 self._event(control.step, "deadline_missed", agent=control.agent, plan_step=control.plan_step)
+            tracked = agent.verified
+            if tracked is not None and tracked.from_step == control.plan_step and control.step + 1 < len(tracked.states):
+                agent.nominal[control.step] = tracked.states[control.step:control.step + 2]
+            fallback = control.status == "fallback"
+            if fallback != agent.in_fallback:
+                latest = agent.plan
+                self._event(control.step, "fallback" if fallback else "fallback_over", agent=control.agent,
+                            **({"plan_status": latest.status if latest else None,
+                                "detail": "the latest plan is not feasible: it is not executed; the robot keeps "
+                                          "to the last feasible plan, or brakes to rest without one"}
+                               if fallback else {}))
+                agent.in_fallback = fallback
 
     def _plan(self, report: PlanReport) -> None:
         if report.agent not in self.agents:
@@ -254,6 +292,8 @@ class Recorder:
         with self.lock:
             agent = self.agents[report.agent]
             agent.plan = report
+            if report.status == "feasible":
+                agent.verified = report
             agent.replans += 1
             agent.status_by_step[report.from_step] = report.status
             if agent.feasible is not None and agent.feasible != report.feasible:
@@ -287,6 +327,8 @@ class Recorder:
 
     def _hub_event(self, event: HubEvent) -> None:
         with self.lock:
+            if self.ended:
+                return  # after the last step the team leaves: no news (not a loss, no unsatisfiable task)
             self._event(event.step, event.kind, agents=list(event.agents), detail=event.detail, source="hub")
 
     # -- results
@@ -344,11 +386,21 @@ class Recorder:
                     robustness=math.inf if rob is None else rob,
                     iterations=plan.iterations if plan else 0, binaries=plan.binaries if plan else 0,
                     solve_s=plan.solve_s if plan else 0.0, explanation=plan.explanation if plan else None)
+                C = sc.dynamics.C
                 extra[cfg.id] = {
                     "satisfied": None if rob is None else bool(rob >= 0),
                     "replans": log_.replans,
-                    "tube": [log_.tube[k] for k in sorted(log_.tube)],
+                    "tube": [log_.tube.get(k) for k in range(sc.horizon)],
                     "planned_outputs": plan.outputs.tolist() if plan else None,
+                    "states": aligned(log_.states, sc.horizon + 1),
+                    "outputs": aligned({k: C @ s for k, s in log_.states.items()}, sc.horizon + 1),
+                    "inputs": aligned(log_.inputs, sc.horizon),
+                    "driven_steps": sorted(log_.inputs),
+                    "dense": {"per_step": SUBSTEPS,
+                              "outputs": dense_path(log_.states, log_.paths, sc.horizon, SUBSTEPS, C)},
+                    "tracking": None if self.bound is None else tracking_entry(
+                        log_.paths, log_.nominal, log_.states, log_.inputs, sc.dynamics, self.tube.P, self.bound,
+                        sc.dt, SUBSTEPS),
                 }
             group = None
             if sc.group_formula is not None:
@@ -363,6 +415,9 @@ class Recorder:
                     "hub_notes": sorted({h.note for h in self.hub.values()}),
                 }
             closest = _closest_approach(outputs) if complete else None
+            dense_closest = _closest_approach({a: np.array(e["dense"]["outputs"], float) for a, e in extra.items()}
+                                              ) if complete and all(
+                None not in e["dense"]["outputs"] for e in extra.values()) else None
             events = sorted(self.events, key=lambda e: e["step"])
             for event in events:
                 if event["kind"] == "regions_changed":
@@ -374,7 +429,12 @@ class Recorder:
                 record["agents"][agent_id].update(more)
             record.update({
                 "group": group,
-                "min_separation": json_number(closest),
+                "min_separation": json_number(dense_closest if dense_closest is not None else closest),
+                "contacts": sorted(self.contacts.values(), key=lambda c: (c["time"], c["agents"])),
+                "guarantee": {"robot_radius": sc.robot.radius,
+                              **({} if self.bound is None else {
+                                  "tube_bound_m": self.bound.delta, "rho_needed": sc.robot.radius + self.bound.delta,
+                                  "contraction": self.bound.contraction, "drift_bound": self.bound.drift})},
                 "regions_history": [{"step": s, "regions": {n: p.to_dict() for n, p in r.items()}}
                                     for s, r in history],
                 "latencies": {a: [log_.latencies.get(k) for k in range(sc.horizon)] for a, log_ in self.agents.items()},
@@ -389,6 +449,11 @@ class Recorder:
                             "stepping_s": (self.step_done_at[sc.horizon] - self.step_done_at[0]) if complete
                             and 0 in self.step_done_at and sc.horizon in self.step_done_at else None},
             })
+        record["verdict"] = judge(record).to_dict()
+        for agent_id, entry in record["verdict"]["agents"].items():
+            record["agents"][agent_id]["satisfied"] = entry["satisfied"]
+        if record["group"] is not None:
+            record["group"]["satisfied"] = record["verdict"]["group"]["satisfied"]
         return record
 
     def _with_counts(self, processes: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -413,6 +478,7 @@ def _settled_ok(recorder: "Recorder", step: int) -> bool:
 
 
 def _closest_approach(outputs: Mapping[str, np.ndarray]) -> float | None:
+    """The smallest distance between two agents' positions at the same sample (rows of ``outputs``)."""
     ids = list(outputs)
     best = None
     for i in range(len(ids)):

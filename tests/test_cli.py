@@ -20,7 +20,7 @@ SHIPPED = sorted(default_scenario_path().parent.glob("*.toml"))
 
 def _broken(tmp_path: Path) -> Path:
     path = tmp_path / "broken.toml"
-    path.write_text(default_scenario_path().read_text().replace("rho = 0.05", "rho = -1.0"))
+    path.write_text(default_scenario_path().read_text().replace("rho = 0.31", "rho = -1.0"))
     return path
 
 

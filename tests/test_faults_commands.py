@@ -41,7 +41,7 @@ def assert_one_sentence(result: subprocess.CompletedProcess, *phrases: str) -> N
 def test_bad_scenarios_and_agent_ids(tmp_path):
     text = DEFAULT.read_text()
     unknown_key = tmp_path / "unknown_key.toml"
-    unknown_key.write_text(text.replace("rho = 0.05", "rho = 0.05\nrhoo = 0.1"))
+    unknown_key.write_text(text.replace("rho = 0.31", "rho = 0.31\nrhoo = 0.1"))
     duplicate = tmp_path / "duplicate.toml"
     duplicate.write_text(text.replace('id = "2"', 'id = "1"'))
     results = run_all([

@@ -105,7 +105,7 @@ EVENT = "[[events]]\ntime = 3.0\n{body}\n\n[group]"
 BAD = [
     ("dt = 0.5", "dt = 0.5\ndtt = 1", "dtt", "did you mean 'dt'"),
     (AGENT2, AGENT2 + "\nstrat = [0, 0, 0, 0]", "agents[1].strat", "did you mean 'start'"),
-    ("rho = 0.05", 'rho = "big"', "rho", "must be a number, got a string"),
+    ("rho = 0.31", 'rho = "big"', "rho", "must be a number, got a string"),
     ("dt = 0.5\n", "", "dt", "missing (required)"),
     ("horizon = 20.0", "horizon = 20.2", "horizon", "not a multiple of dt"),
     (AGENT2, 'id = "1"', "agents[1].id", "duplicate agent id '1'"),

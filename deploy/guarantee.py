@@ -1,0 +1,36 @@
+"""What a scenario must leave room for so that the plan's guarantee holds for the real robot.
+
+The planner keeps the flat output ``rho`` away from every region it avoids
+(and inside every region it must reach).  The executed body of radius ``r``
+is within the tube bound ``delta`` of the plan's continuous motion
+(:func:`agent.tracking.tube_bound`), so it stays clear when
+``rho >= r + delta``.  ``check``, ``plan`` and ``run`` refuse a scenario
+whose ``rho`` is smaller.
+"""
+from __future__ import annotations
+
+from agent.tracking import TubeBound, design_tube, drift_bound, tube_bound
+from spec.errors import ScenarioError
+from spec.scenario import Scenario
+
+
+def scenario_tube(scenario: Scenario) -> TubeBound | None:
+    """The tube bound of the scenario's robot tracking its flat plans (None: a model the tracker does not drive,
+    i.e. states that are not ``[position, velocity]``)."""
+    d = scenario.dynamics
+    if d.nx != 2 * d.ny:
+        return None
+    return tube_bound(design_tube(d.A, d.B, d.C), scenario.dt, drift_bound(d.u_min, d.u_max, scenario.dt))
+
+
+def check_margin(scenario: Scenario) -> None:
+    """One sentence (a :class:`ScenarioError` on ``rho``) when rho cannot cover the body and the tube."""
+    bound = scenario_tube(scenario)
+    if bound is None:
+        return
+    needed = scenario.robot.radius + bound.delta
+    if scenario.rho < needed - 1e-9:
+        raise ScenarioError(scenario.source, "rho",
+                            f"{scenario.rho:g} m is too small for the robot: it must cover the body radius "
+                            f"{scenario.robot.radius:g} m plus the tracking tube bound {bound.delta:.3f} m, "
+                            f"so rho must be at least {needed:.3f} m")
