@@ -3,10 +3,14 @@
 Left: the workspace with the regions (unsafe red, goal green, waypoints violet,
 others grey), each with its rho-margin outline (dashed: shrunk for sets to
 reach, bloated for sets to avoid), regions that moved or vanished shown faded
-at their earlier places, and every agent's executed path with an ``o`` per
-sample, a cyan ``*`` at the start and a yellow ``*`` at the end.  Right, top:
-for each agent, the time intervals it spent inside each region.  Right,
-bottom: per-step re-planning latency of every agent (when the record has it).
+at their earlier places, and every agent's dense path (the executed motion
+at every physics sub-step for a run, the planned continuous motion for a
+plan; the sample path where the record has no dense one) as a line, the
+planned samples as dots, time labels along each path, a cyan ``*`` at the
+start, a yellow ``*`` at the end and a red ``x`` at every contact; the legend
+names every mark.  Right, top: for each agent, the time intervals it spent
+inside each region, with the region changes as dashed lines.  Right, bottom:
+per-step re-planning latency of every agent (when the record has it).
 """
 from __future__ import annotations
 
@@ -19,6 +23,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from matplotlib.lines import Line2D  # noqa: E402
 
 from spec.errors import MtlplanError  # noqa: E402
 from spec.geometry import Polytope  # noqa: E402
@@ -70,6 +76,26 @@ def _draw_region(ax: Any, name: str, poly: Polytope, rho: float, faded: bool = F
     centre = verts.mean(axis=0)
     ax.text(centre[0], centre[1], label or name, ha="center", va="center", fontsize=7 if faded else 8,
             color=colour, alpha=0.6 if faded else 1.0)
+
+
+def _points(values: Any) -> np.ndarray:
+    """``[[x, y] or None, ...]`` -> ``(N, 2)`` floats, NaN where a value is missing (a gap in the line)."""
+    rows = [[np.nan, np.nan] if v is None else list(v)[:2] for v in (values or [])]
+    return np.asarray(rows, dtype=float).reshape(-1, 2)
+
+
+#: seconds between two time labels along a path
+LABEL_EVERY_S = 5.0
+
+
+def _time_labels(ax: Any, path: np.ndarray, per_step: int, dt: float, colour: Any) -> None:
+    """Label the path's position every LABEL_EVERY_S seconds (samples ``j`` at ``j dt / per_step``)."""
+    every = max(1, int(round(LABEL_EVERY_S / dt * per_step)))
+    for j in range(every, len(path), every):
+        if np.all(np.isfinite(path[j])):
+            ax.plot(*path[j], "|", color=colour, ms=6, mew=1.2)
+            ax.annotate(f"{j * dt / per_step:g}s", path[j], textcoords="offset points", xytext=(3, -8),
+                        fontsize=6, color=colour)
 
 
 def _intervals(inside: np.ndarray) -> list[tuple[int, int]]:
@@ -124,15 +150,24 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
     cmap = plt.get_cmap("tab10")
     paths = {}
     for i, (agent_id, data) in enumerate(agents.items()):
-        outputs = np.asarray(data["outputs"], dtype=float).reshape(-1, 2)
-        if not len(outputs):
+        outputs = _points(data.get("outputs"))
+        if not len(outputs) or not np.isfinite(outputs).any():
             continue
         paths[agent_id] = outputs
         colour = cmap(i % 10)
-        ax.plot(outputs[:, 0], outputs[:, 1], "-o", ms=2.5, lw=1, color=colour, label=f"agent {agent_id}")
-        ax.plot(*outputs[0, :2], "*", color="cyan", ms=11, mec="k", mew=0.4)
-        ax.plot(*outputs[-1, :2], "*", color="yellow", ms=11, mec="k", mew=0.4)
-        ax.annotate(agent_id, outputs[0, :2], textcoords="offset points", xytext=(-10, 4), fontsize=8)
+        dense = data.get("dense") or {}
+        per_step = int(dense.get("per_step", 1))
+        line = _points(dense["outputs"]) if dense.get("outputs") else outputs
+        samples = _points(data["planned_outputs"]) if data.get("planned_outputs") else outputs
+        ax.plot(line[:, 0], line[:, 1], "-", lw=1.1, color=colour, label=f"agent {agent_id}")
+        ax.plot(samples[:, 0], samples[:, 1], "o", ms=2.2, color=colour, alpha=0.7)
+        _time_labels(ax, line, per_step if dense.get("outputs") else 1, dt, colour)
+        known = outputs[np.all(np.isfinite(outputs), axis=1)]
+        ax.plot(*known[0], "*", color="cyan", ms=11, mec="k", mew=0.4)
+        ax.plot(*known[-1], "*", color="yellow", ms=11, mec="k", mew=0.4)
+        ax.annotate(agent_id, known[0], textcoords="offset points", xytext=(-10, 4), fontsize=8)
+    for contact in record.get("contacts") or []:
+        ax.plot(contact["x"], contact["y"], "x", color="red", ms=9, mew=2)
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -142,14 +177,28 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
         title += f"   group: {group['spec']}"
     ax.set_title(title, fontsize=9)
     if paths:
-        ax.legend(fontsize=7, loc="best")
+        handles, _ = ax.get_legend_handles_labels()
+        marks = [
+            Line2D([], [], color="k", lw=1.1, label="path (executed, every physics sub-step)"
+                   if any(d.get("dense") for d in agents.values()) else "path"),
+            Line2D([], [], color="k", marker="o", ls="", ms=3, label="planned samples"),
+            Line2D([], [], color="k", marker="|", ls="", ms=6, label=f"time label (every {LABEL_EVERY_S:g} s)"),
+            Line2D([], [], color="cyan", marker="*", ls="", ms=10, mec="k", label="start"),
+            Line2D([], [], color="yellow", marker="*", ls="", ms=10, mec="k", label="end"),
+            Line2D([], [], color="grey", ls="--", lw=0.8, label=f"rho = {rho:g} m margin"),
+            Line2D([], [], color="grey", ls=":", lw=0.8, label="region before it changed"),
+        ]
+        if record.get("contacts"):
+            marks.append(Line2D([], [], color="red", marker="x", ls="", ms=8, mew=2, label="contact"))
+        ax.legend(handles=handles + marks, fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.12),
+                  ncol=4, framealpha=0.8)  # below the map: no region hidden behind it
 
     ax_t = fig.add_subplot(grid[0, 1])
     names = sorted({n for _, regs in history for n in regs})
     rows = []
     for agent_id, outputs in paths.items():
         for name in names:
-            inside = np.zeros(len(outputs), dtype=bool)
+            inside = np.zeros(len(outputs), dtype=bool)  # NaN rows (no sample) count as outside
             for j, (step, regions) in enumerate(history):
                 end = history[j + 1][0] if j + 1 < len(history) else len(outputs)
                 if name in regions:
@@ -164,9 +213,13 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
     ax_t.set_xlabel("time (s)")
     ax_t.set_title("time inside each region", fontsize=9)
     ax_t.grid(axis="x", alpha=0.3)
-    for event in record.get("events") or []:
-        if event.get("kind") == "regions_changed":
-            ax_t.axvline(float(event["step"]) * dt, color="k", lw=0.6, ls="--")
+    changes = [float(e["step"]) * dt for e in record.get("events") or [] if e.get("kind") == "regions_changed"]
+    for when in changes:
+        ax_t.axvline(when, color="k", lw=0.6, ls="--")
+    if changes:
+        ax_t.legend(handles=[Line2D([], [], color="k", lw=0.6, ls="--",
+                                    label="region change at " + ", ".join(f"{w:g} s" for w in changes))],
+                    fontsize=6, loc="lower right")
 
     if latencies:
         ax_l = fig.add_subplot(grid[1, 1])
