@@ -61,7 +61,7 @@ def summarize(record: dict) -> bool:
     verdict = record["verdict"]
     for agent_id, data in record["agents"].items():
         judged = verdict["agents"][agent_id]
-        word = {True: "satisfied", False: "VIOLATED", None: "no spec" if data["spec"] is None else "not judged"}[
+        word = {True: "satisfied", False: "VIOLATED", None: "no spec" if data["spec"] is None else "not judged (no complete motion)"}[
             judged["satisfied"]]
         track = data.get("tracking") or {}
         deviation = track.get("max_deviation_m")
@@ -80,6 +80,8 @@ def summarize(record: dict) -> bool:
     print(f"wall time {record['runtime']['wall_s']:.1f} s ({record['runtime']['clock']})")
     for failure in verdict["failures"]:
         print(f"NOT SATISFIED: {failure}")
+    for excused in verdict.get("excused", ()):
+        print(f"not counted: {excused}")
     ok = bool(record["runtime"].get("complete")) and verdict["satisfied"]
     print("run satisfied on the executed motion (every physics sub-step)" if ok else "run NOT satisfied")
     return ok

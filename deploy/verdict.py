@@ -11,9 +11,10 @@ samples per control step, sample ``j`` at ``j dt / per_step``):
 * no two robots came closer than ``safety_radius`` at any sample;
 * the record lists no contact (robot-robot, robot-wall, robot-solid).
 
-An agent that did not drive every step (lost, or joined late: ``driven_steps``)
-has its own spec left unjudged (``satisfied: null``); the group spec and the
-separation are judged on every robot's motion.  Each failure says what, which
+Every robot's motion is judged.  An agent that did not drive every step (lost,
+or joined late: ``driven_steps``) cannot answer for its own spec: a failure of
+it is reported (``excused``) but does not fail the run; the group spec, the
+separation and the contacts count for every robot.  Each failure says what, which
 agent, when and where.
 """
 from __future__ import annotations
@@ -54,13 +55,14 @@ class Verdict:
     group: Judged | None
     min_separation: float | None
     failures: Sequence[str] = field(default_factory=tuple)
+    excused: Sequence[str] = field(default_factory=tuple)
 
     @property
     def satisfied(self) -> bool:
         return not self.failures
 
     def to_dict(self) -> dict[str, Any]:
-        return {"satisfied": self.satisfied, "failures": list(self.failures),
+        return {"satisfied": self.satisfied, "failures": list(self.failures), "excused": list(self.excused),
                 "agents": {a: j.to_dict() for a, j in self.agents.items()},
                 "group": None if self.group is None else self.group.to_dict(),
                 "min_separation": self.min_separation}
@@ -79,6 +81,7 @@ def judge(record: Mapping[str, Any]) -> Verdict:
     names = sorted({name for _, regions in history for name in regions})
     steps = (len(next(iter(agents.values()))["dense"]["outputs"]) - 1) // n
     failures: list[str] = []
+    excused: list[str] = []
     paths: dict[str, np.ndarray] = {}
     for agent_id, entry in agents.items():
         samples = entry["dense"]["outputs"]
@@ -91,15 +94,16 @@ def judge(record: Mapping[str, Any]) -> Verdict:
     judged: dict[str, Judged] = {}
     for agent_id, entry in agents.items():
         text = entry.get("spec")
-        if text is None:
+        if text is None or not complete:
             judged[agent_id] = Judged(None)
-        elif sorted(entry.get("driven_steps", range(steps))) != list(range(steps)):
-            judged[agent_id] = Judged(None, failure="did not drive every step (lost or joined late): not judged")
-        elif complete:
-            formula = dense_formula(text, dt, n, _names(text, names), None, f"agents.{agent_id}.spec")
-            judged[agent_id] = _spec(formula, paths[agent_id], history, radius, dt / n, f"agent {agent_id}")
-            if judged[agent_id].failure:
-                failures.append(judged[agent_id].failure)
+            continue
+        formula = dense_formula(text, dt, n, _names(text, names), None, f"agents.{agent_id}.spec")
+        judged[agent_id] = _spec(formula, paths[agent_id], history, radius, dt / n, f"agent {agent_id}")
+        failure = judged[agent_id].failure
+        if failure and sorted(entry.get("driven_steps", range(steps))) != list(range(steps)):
+            excused.append(f"{failure} (its agent did not drive every step: lost or joined late)")
+        elif failure:
+            failures.append(failure)
     group = None
     group_entry = record.get("group")
     if group_entry and group_entry.get("spec") and complete:
@@ -122,7 +126,7 @@ def judge(record: Mapping[str, Any]) -> Verdict:
         else:
             what = f"touched {what}"
         failures.append(f"{who} {what} at t = {contact['time']:.2f} s at ({contact['x']:.2f}, {contact['y']:.2f})")
-    return Verdict(judged, group, separation, tuple(failures))
+    return Verdict(judged, group, separation, tuple(failures), tuple(excused))
 
 
 def _names(text: str, known: Sequence[str]) -> list[str]:

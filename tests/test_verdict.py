@@ -81,10 +81,11 @@ def test_a_contact_fails_the_run_and_an_unjudged_agent_does_not():
     contact = {"time": 3.2, "step": 6, "kind": "wall", "agents": ["1"], "other": "wall", "x": 10.0, "y": 1.0}
     verdict = judge(record({"1": line([0.0, 2.0], [7.0, 0.5])}, contacts=[contact]))
     assert verdict.failures == ("robot 1 touched the workspace wall at t = 3.20 s at (10.00, 1.00)",)
-    lost = record({"1": line([0.0, 0.0], [0.0, 0.5])})
-    lost["agents"]["1"]["driven_steps"] = [0, 1, 2]
+    lost = record({"1": line([0.0, 0.0], [0.0, 0.5])})  # never reaches the goal ..
+    lost["agents"]["1"]["driven_steps"] = [0, 1, 2]  # .. but its agent was gone after step 2
     verdict = judge(lost)
-    assert verdict.satisfied and verdict.agents["1"].satisfied is None
+    assert verdict.satisfied and verdict.agents["1"].satisfied is False
+    assert "'goal'" in verdict.excused[0] and "did not drive every step" in verdict.excused[0]
 
 
 def test_the_group_spec_is_judged_on_the_dense_paths():
@@ -108,7 +109,7 @@ def test_the_recorder_keeps_steps_aligned_across_a_gap_and_ignores_the_shutdown(
             if agent != "2" or not 5 <= k < 9:  # agent 2 is gone for steps 5..8
                 if k < h:
                     recorder._control(Control(agent, k, 0, (0.1, 0.0), ((0.0, 0.0),) * 10, 0.0))
-    recorder._on_alive("r/alive/agent/2", False)  # after the last step: leaving, not a loss
+    recorder._on_alive(Keys("r").alive("agent", "2"), False)  # after the last step: leaving, not a loss
     rec = recorder.build([], {"wall_s": 1.0, "clock": "lockstep"})
     two = rec["agents"]["2"]
     assert len(two["states"]) == h + 1 and len(two["inputs"]) == h and len(two["outputs"]) == h + 1
@@ -119,7 +120,9 @@ def test_the_recorder_keeps_steps_aligned_across_a_gap_and_ignores_the_shutdown(
     assert dense["per_step"] == 10 and len(dense["outputs"]) == 10 * h + 1
     assert dense["outputs"][15] == pytest.approx([1.5, 0.0])
     assert not [e for e in rec["events"] if e["kind"] in ("agent_lost", "team_changed")]
-    assert rec["verdict"]["agents"]["2"]["satisfied"] is None  # did not drive every step: not judged
+    verdict = rec["verdict"]  # the made-up path drives through `unsafe`: every robot fails, agent 2 is excused
+    assert verdict["agents"]["2"]["satisfied"] is False and any(e.startswith("agent 2:") for e in verdict["excused"])
+    assert any(f.startswith("agent 1:") for f in verdict["failures"])
 
 
 def test_a_margin_too_small_for_the_body_and_tube_is_refused_with_the_number_needed():
