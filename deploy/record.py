@@ -453,7 +453,8 @@ class Recorder:
         for agent_id, entry in record["verdict"]["agents"].items():
             record["agents"][agent_id]["satisfied"] = entry["satisfied"]
         if record["group"] is not None:
-            record["group"]["satisfied"] = record["verdict"]["group"]["satisfied"]
+            judged = record["verdict"]["group"]
+            record["group"]["satisfied"] = bool(judged and judged["satisfied"])
         return record
 
     def _with_counts(self, processes: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:

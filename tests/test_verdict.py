@@ -142,3 +142,64 @@ def test_a_solid_region_a_robot_starts_in_is_refused():
     with pytest.raises(ScenarioError, match=r"regions.wp1.solid: robot '1' \(agents\[0\]\) starts inside"):
         parse_scenario(text, "s.toml")
     assert math.isfinite(scenario_tube(SCENARIO).delta)
+
+
+class _Sent:
+    """A transport that keeps what is published."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, bytes]] = []
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.sent.append((key, payload))
+
+
+class _Core:
+    """An agent core whose every command answers with the next of ``reports``."""
+
+    def __init__(self, reports: list) -> None:
+        self.reports = reports
+
+    def handle(self, _command: object) -> object:
+        return self.reports.pop(0)
+
+
+def _report(status: str, speed: float):
+    from spec.messages import PlanReport
+    h = SCENARIO.horizon
+    states = np.zeros((h + 1, 4))
+    states[:, 0] = -8.0 + speed * SCENARIO.dt * np.arange(h + 1)
+    states[:, 1], states[:, 2] = 2.0, speed
+    return PlanReport("r", "1", 0, 0, status, states[:, :2], states, np.zeros((h, 2)), 0.1, 0.0, ())
+
+
+def test_a_plan_that_is_not_feasible_is_never_tracked():
+    from agent.process import AgentProcess
+    from spec.messages import HubCommand
+    from spec.wire import decode
+    transport = _Sent()
+    agent = AgentProcess(transport, "r", SCENARIO, "1", _Core([_report("feasible", 1.0), _report("timeout", -1.0)]))
+    agent.hub_alive = False  # lockstep without a hub: controls go at once
+    controls = []
+    for k, command in enumerate([True, True, False]):
+        if command:
+            agent._command(HubCommand("r", "1", k, ()))
+        agent.state = AgentState("1", k, k * DT, (-8.0 + k * DT, 2.0, 0.0), 1.0)
+        agent._maybe_control()
+        controls.append(decode(transport.sent[-1][1], Control))
+    assert [c.status for c in controls] == ["feasible", "fallback", "fallback"]
+    assert agent.plan.status == "timeout" and agent.verified.status == "feasible"
+    assert all(c.accel == pytest.approx((0.0, 0.0)) for c in controls)  # on the feasible plan: no correction
+
+
+def test_check_plan_and_run_refuse_a_margin_too_small_with_the_number(tmp_path, capsys, monkeypatch):
+    from deploy.cli import main
+    monkeypatch.chdir(tmp_path)  # `run` would make runs/ here
+    path = tmp_path / "thin.toml"
+    path.write_text(default_scenario_path().read_text().replace("rho = 0.31", "rho = 0.1"))
+    for command in ("check", "plan", "run"):
+        assert main([command, str(path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"mtlplan: error: {path}: rho: 0.1 m is too small") and err.endswith("at least 0.308 m")
+        assert "\n" not in err
+    assert not (tmp_path / "runs").exists()  # refused before any output folder
