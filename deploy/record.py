@@ -244,7 +244,9 @@ class Recorder:
                     self.contacts[key] = {"time": when, "step": state.step - 1, "kind": kind,
                                           "agents": list(pair) if kind == "robot" else [state.agent],
                                           "other": pair[1] if kind == "robot" else other, "x": x, "y": y}
-                    self._event(state.step - 1, "contact", **self.contacts[key])
+                    contact = self.contacts[key]
+                    self._event(state.step - 1, "contact", time=when, contact=kind, agents=contact["agents"],
+                                other=contact["other"], x=x, y=y)
             if state.step >= self.scenario.horizon:
                 self.ended = True
             complete = all(state.step in log_.states for log_ in self.agents.values())

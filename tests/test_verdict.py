@@ -203,3 +203,17 @@ def test_check_plan_and_run_refuse_a_margin_too_small_with_the_number(tmp_path, 
         assert err.startswith(f"mtlplan: error: {path}: rho: 0.1 m is too small") and err.endswith("at least 0.308 m")
         assert "\n" not in err
     assert not (tmp_path / "runs").exists()  # refused before any output folder
+
+
+def test_the_recorder_keeps_each_contact_once_with_time_and_place():
+    recorder = Recorder(Keys("r"), SCENARIO)
+    both = (1.25, "robot", "2", 0.5, 4.0)
+    recorder._state(AgentState("1", 3, 1.5, (0.4, 4.0, 0.0), 0.0, 0, (), (), (both,)))
+    recorder._state(AgentState("2", 3, 1.5, (0.6, 4.0, 0.0), 0.0, 0, (), (), ((1.25, "robot", "1", 0.5, 4.0),)))
+    recorder._state(AgentState("3", 4, 2.0, (9.85, 0.0, 0.0), 0.0, 0, (), (), ((1.9, "wall", "wall", 10.0, 0.0),)))
+    rec = recorder.build([], {"wall_s": 1.0, "clock": "lockstep"})
+    assert rec["contacts"] == [
+        {"time": 1.25, "step": 2, "kind": "robot", "agents": ["1", "2"], "other": "2", "x": 0.5, "y": 4.0},
+        {"time": 1.9, "step": 3, "kind": "wall", "agents": ["3"], "other": "wall", "x": 10.0, "y": 0.0}]
+    assert [e["kind"] for e in rec["events"]].count("contact") == 2
+    assert any("robot 1 and robot 2 touched each other at t = 1.25 s" in f for f in rec["verdict"]["failures"])
