@@ -66,6 +66,8 @@ def summarize(record: dict) -> bool:
         track = data.get("tracking") or {}
         deviation = track.get("max_deviation_m")
         tube = "" if deviation is None else f", tracked within {deviation:.3f} m (tube bound {track['bound_m']:.3f})"
+        if track.get("drift_within_assumption") is False:
+            tube += f"; drift {track['max_drift']:.3f} above the assumed {track['drift_bound']:.3f} per step"
         print(f"agent {agent_id}: {word} (robustness {_m(judged['robustness'])}), last plan {data['status']}, "
               f"{data['replans']} plans{tube}")
     group = record.get("group")

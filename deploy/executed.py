@@ -13,7 +13,8 @@ Per agent (``H`` steps, ``n`` physics sub-steps per step):
   path and the tracked plan's continuous curve over the steps whose plan is
   known, against ``bound_m`` (the tube bound delta of
   :func:`agent.tracking.tube_bound`); ``max_drift`` = ``max_k psi(x_{k+1} -
-  A x_k - B u_k)`` against its assumed bound ``drift_bound``.
+  A x_k - B u_k)`` against its assumed bound ``drift_bound`` (``drift_within_assumption``:
+  whether the tube bound's assumption held in this run).
 """
 from __future__ import annotations
 
@@ -82,4 +83,6 @@ def tracking_entry(paths: Mapping[int, Path], nominal: Mapping[int, np.ndarray],
     drift = max_drift(states, inputs, dynamics, P)
     return {"max_deviation_m": deviation, "max_deviation_step": step, "bound_m": bound.delta,
             "within_bound": None if deviation is None else deviation <= bound.delta,
-            "max_drift": drift, "drift_bound": bound.drift, "steps_compared": len(nominal)}
+            "max_drift": drift, "drift_bound": bound.drift,
+            "drift_within_assumption": None if drift is None else drift <= bound.drift,
+            "steps_compared": len(nominal)}

@@ -147,14 +147,15 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
         wv = _polytope(workspace, "workspace").vertices()
         ax.set_xlim(wv[:, 0].min(), wv[:, 0].max())
         ax.set_ylim(wv[:, 1].min(), wv[:, 1].max())
-    cmap = plt.get_cmap("tab10")
+    cmap = plt.get_cmap("tab10" if len(agents) <= 10 else "tab20")
+    colours = 10 if len(agents) <= 10 else 20
     paths = {}
     for i, (agent_id, data) in enumerate(agents.items()):
         outputs = _points(data.get("outputs"))
         if not len(outputs) or not np.isfinite(outputs).any():
             continue
         paths[agent_id] = outputs
-        colour = cmap(i % 10)
+        colour = cmap(i % colours)
         dense = data.get("dense") or {}
         per_step = int(dense.get("per_step", 1))
         line = _points(dense["outputs"]) if dense.get("outputs") else outputs
@@ -226,7 +227,7 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
         for i, (agent_id, values) in enumerate(latencies.items()):
             steps = [k for k, v in enumerate(values) if v is not None]
             ax_l.plot([k * dt for k in steps], [values[k] * 1000 for k in steps], ".-", lw=0.8, ms=3,
-                      color=cmap(i % 10), label=agent_id)
+                      color=cmap(i % colours), label=agent_id)
         ax_l.set_xlabel("time (s)")
         ax_l.set_ylabel("re-plan latency (ms)")
         ax_l.set_yscale("log")
