@@ -16,7 +16,7 @@ SCENARIO = """
 name = "watch2"
 dt = 0.5
 horizon = 40.0
-rho = 0.05
+rho = 0.31                    # covers the robot body and the tracking tube (mtlplan check says the minimum)
 safety_radius = 0.3
 workspace = { x = [-10.0, 10.0], y = [-5.0, 5.0] }
 [regions.goal]
