@@ -48,7 +48,8 @@ class AgentCore:
                             f"(agents: {', '.join(scenario.agent_ids)})")
         planner = AgentPlanner(agent_id, scenario.dynamics, config.start, config.formula, scenario.regions,
                                scenario.horizon, scenario.rho, config.cost_weights,
-                               options if options is not None else PlannerOptions(), workspace=scenario.workspace)
+                               (options if options is not None else PlannerOptions()).for_scenario(scenario),
+                               workspace=scenario.workspace)
         return cls(run, agent_id, planner, scenario.dynamics, config.start, scenario.horizon)
 
     def observe(self, step: int, state: np.ndarray) -> None:

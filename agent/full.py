@@ -12,6 +12,12 @@ sets: a node that must hold ("hard") or holds when an indicator ``g`` is 1
 * ``a U[I] b`` at k: a binary ``z_j`` per ``j in k+I`` with ``sum z >= g``, ``b`` at j soft in ``z_j``,
   ``a`` at i soft in ``h_i = max_{j > i} z_j`` (``h_i >= z_j``, continuous in [0, 1]).
 
+Continuous (DESIGN.md §7): the same with the windows of ``spec.semantics.engine``
+-- ``G`` also holds its argument over the segments between its samples, the lhs
+of ``U`` holds over the segments up to ``k'`` (the reach-avoid closing segment
+free), and a leaf over a segment is one requirement on the step's control points
+(one face binary per face for all of them).
+
 So: a binary for every step and predicate under ``!`` and for every step of
 every ``|``/``F``/``U``; reach rows need none in a hard context. The big-M
 values are the same tight per-face, per-step bounds as the lazy planner's.
@@ -30,6 +36,7 @@ from agent.requirements import (
 )
 from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until
 from spec.semantics import Leaf
+from spec.semantics.engine import is_reach_avoid
 
 Indicator = int | None  # None: the node must hold
 
@@ -37,9 +44,12 @@ Indicator = int | None  # None: the node must hold
 class FullEncoder:
     """Adds the rows and binaries of a formula to a trajectory program."""
 
-    def __init__(self, program: TrajectoryProgram, requirement, decided) -> None:
-        """``requirement(leaf) -> Requirement``; ``decided(leaf) -> bool | None`` (executed steps)."""
+    def __init__(self, program: TrajectoryProgram, requirement, decided, continuous: bool = False) -> None:
+        """``requirement(leaf) -> Requirement``; ``decided(leaf) -> bool | None`` (executed steps);
+        ``continuous``: every leaf the spec needs at two consecutive steps holds over the segment
+        between them (DESIGN.md §7, the windows of ``spec.semantics.engine``)."""
         self.program = program
+        self.continuous = continuous
         self.model = program.model
         self.requirement = requirement
         self.decided = decided
@@ -65,18 +75,51 @@ class FullEncoder:
         else:
             self.model.set_col_bounds(np.array([g]), np.zeros(1), np.zeros(1))
 
-    def _window(self, node: Formula, k: int) -> range:
-        return range(k + int(node.interval.lo), int(min(k + node.interval.hi, self.last)) + 1)
+    def _window(self, node: Formula, k: int, lo_extra: int = 0, hi_extra: int = 0) -> range:
+        return range(k + int(node.interval.lo) + lo_extra, int(min(k + node.interval.hi + hi_extra, self.last)) + 1)
 
-    def encode(self, node: Formula, k: int, g: Indicator = None) -> None:
-        """Make ``node`` hold at step k (``g`` None) or hold whenever ``g = 1``."""
+    def _segments(self, node: Formula, k: int, lo_extra: int = 0, hi_extra: int = 0) -> range:
+        """Segments (by first step) of the window, cut at the last segment ``H - 1``."""
+        return range(k + int(node.interval.lo) + lo_extra, int(min(k + node.interval.hi + hi_extra, self.last - 1)) + 1)
+
+    def _always_parts(self, node: Always, k: int, seg: bool) -> list[tuple[Formula, int, bool]]:
+        """What ``G`` requires at sample k (or over segment k): its samples and, continuous, its segments.
+
+        A leaf's segment holds at both its ends (they are control points), so
+        the samples a segment covers are not encoded again (no binaries twice).
+        """
+        arg = node.arg
+        samples = self._window(node, k, 0, 1 if seg else 0)
+        if not self.continuous:
+            return [(arg, j, False) for j in samples]
+        segments = self._segments(node, k, 0, 0 if seg else -1)
+        parts = [(arg, j, True) for j in segments]
+        covered = (set(segments) | {j + 1 for j in segments}) if isinstance(arg, (Prop, Not)) else set()
+        return parts + [(arg, j, False) for j in samples if j not in covered]
+
+    def _until_options(self, node: Until, k: int, seg: bool) -> list[tuple[tuple[Formula, int, bool], list]]:
+        """``a U b`` at k: each way to meet it, (rhs part, lhs parts), as in ``spec.semantics.engine``."""
+        lhs = node.lhs
+        if not self.continuous:
+            return [((node.rhs, j, False), [(lhs, i, False) for i in range(k, j)]) for j in self._window(node, k)]
+        if not seg:
+            if is_reach_avoid(node):  # the closing segment is free (DESIGN.md §7)
+                return [((node.rhs, j, False), [(lhs, i, False) for i in range(k, j)] + [(lhs, i, True) for i in range(k, j - 1)])
+                        for j in self._window(node, k)]
+            return [((node.rhs, j, False), [(lhs, i, True) for i in range(k, j)]) for j in self._window(node, k)]
+        out = [((node.rhs, j, False), [(lhs, i, True) for i in range(k, j)]) for j in self._window(node, k, 1)]
+        out += [((node.rhs, j, True), [(lhs, i, True) for i in range(k, j + 1)]) for j in self._segments(node, k)]
+        return out
+
+    def encode(self, node: Formula, k: int, g: Indicator = None, seg: bool = False) -> None:
+        """Make ``node`` hold at step k (over segment k if ``seg``) (``g`` None) or whenever ``g = 1``."""
         if isinstance(node, Const):
             if not node.value:
                 self._fail(g)
             return
         if isinstance(node, (Prop, Not)):
             prop, negated = (node.arg, True) if isinstance(node, Not) else (node, False)
-            leaf = Leaf(k, prop.name, negated, prop.agent)
+            leaf = Leaf(k, prop.name, negated, prop.agent, seg and k < self.last)
             known = self.decided(leaf)
             if known is not None:
                 if not known:
@@ -90,43 +133,48 @@ class FullEncoder:
             return
         if isinstance(node, And):
             for a in node.args:
-                self.encode(a, k, g)
+                self.encode(a, k, g, seg)
             return
         if isinstance(node, Always):
-            for j in self._window(node, k):
-                self.encode(node.arg, j, g)
+            for child, j, part_seg in self._always_parts(node, k, seg):
+                self.encode(child, j, g, part_seg)
             return
         if isinstance(node, (Or, Eventually)):
-            branches = [(a, k) for a in node.args] if isinstance(node, Or) else [(node.arg, j) for j in self._window(node, k)]
+            if isinstance(node, Or):
+                branches = [(a, k, seg) for a in node.args]
+            elif seg and self.continuous:
+                branches = [(node.arg, j, False) for j in self._window(node, k, 1)]
+                branches += [(node.arg, j, True) for j in self._segments(node, k)]
+            else:
+                branches = [(node.arg, j, False) for j in self._window(node, k)]
             if not branches:
                 self._fail(g)
                 return
             z = self._binaries(len(branches))
             self._at_least(z, g)
-            for (child, j), zj in zip(branches, z):
-                self.encode(child, j, int(zj))
+            for (child, j, part_seg), zj in zip(branches, z):
+                self.encode(child, j, int(zj), part_seg)
             return
         if isinstance(node, Until):
-            steps = list(self._window(node, k))
-            if not steps:
+            options = self._until_options(node, k, seg)
+            if not options:
                 self._fail(g)
                 return
-            z = self._binaries(len(steps))
+            z = self._binaries(len(options))
             self._at_least(z, g)
-            for j, zj in zip(steps, z):
-                self.encode(node.rhs, j, int(zj))
-            prefix = list(range(k, steps[-1]))
-            if prefix and not (isinstance(node.lhs, Const) and node.lhs.value):
-                h = self.model.add_columns(np.zeros(len(prefix)), np.ones(len(prefix)), np.zeros(len(prefix)))
-                blocks = []
-                for i, hi in zip(prefix, h):
-                    later = [zj for j, zj in zip(steps, z) if j > i]
-                    for zj in later:
-                        blocks.append(Rows(np.array([0.0]), np.array([math.inf]), np.array([0], np.int32),
-                                           np.array([hi, zj], np.int32), np.array([1.0, -1.0])))
-                if blocks:
-                    self.model.add_rows(Rows.stack(blocks))
-                for i, hi in zip(prefix, h):
-                    self.encode(node.lhs, i, int(hi))
+            users: dict[tuple[int, bool], list[int]] = {}
+            for ((rhs, j, rhs_seg), lhs_parts), zj in zip(options, z):
+                self.encode(rhs, j, int(zj), rhs_seg)
+                for _, i, part_seg in lhs_parts:
+                    users.setdefault((i, part_seg), []).append(int(zj))
+            if users and not (isinstance(node.lhs, Const) and node.lhs.value):
+                parts = sorted(users)
+                h = self.model.add_columns(np.zeros(len(parts)), np.ones(len(parts)), np.zeros(len(parts)))
+                blocks = [Rows(np.array([0.0]), np.array([math.inf]), np.array([0], np.int32),
+                               np.array([hi, zj], np.int32), np.array([1.0, -1.0]))
+                          for part, hi in zip(parts, h) for zj in users[part]]
+                self.model.add_rows(Rows.stack(blocks))
+                for (i, part_seg), hi in zip(parts, h):  # h_i = max of the z that need the lhs there
+                    self.encode(node.lhs, i, int(hi), part_seg)
             return
         raise TypeError(f"not an MTL node: {node!r}")

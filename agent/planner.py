@@ -22,22 +22,25 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from agent.backend import HIGHS, SolverSettings, check_solver, new_model
 from agent.full import FullEncoder
 from agent.program import TrajectoryProgram, check_start_and_weights
-from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach
-from agent.search import Counters, LazySearch, Outcome, Problem, guard_requirement, hub_requirement, spec_requirement
+from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach, control_points, is_quadratic
+from agent.search import (
+    ROBUSTNESS_TOL, Counters, LazySearch, Outcome, Problem, guard_requirement, hub_requirement, spec_requirement,
+)
 from spec.dynamics import Dynamics
 from spec.errors import ScenarioError, UnknownNameError, WireError
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
 from spec.mtl.ast import Formula, Prop
 from spec.scenario import Scenario
-from spec.semantics import Leaf, robustness, trajectory_leaves
+from spec.semantics import Leaf, critical, robustness, trajectory_leaves
+from spec.semantics.dense import DENSE_PER_STEP, curve_samples, scaled_formula
 
 ENCODINGS = ("lazy", "full")
 MODES = ("fast", "exact")
@@ -71,6 +74,12 @@ class PlannerOptions:
     time_limit_s: float | None = None
     seed: int = 0
     nonholonomic_guard: float | None = None
+    #: constraints at the samples only (today's discrete semantics) instead of over the whole motion
+    sampled: bool = False
+
+    def for_scenario(self, scenario: Scenario) -> "PlannerOptions":
+        """These options with the scenario's ``sampled = true`` applied (the flag or the key: either)."""
+        return replace(self, sampled=True) if getattr(scenario, "sampled", False) and not self.sampled else self
 
     def check(self) -> None:
         """Raise a clear error for any option that makes no sense."""
@@ -80,6 +89,8 @@ class PlannerOptions:
         if self.mode not in MODES:
             raise UnknownNameError("mode", str(self.mode), MODES, where)
         check_solver(self.solver)
+        if not isinstance(self.sampled, bool):
+            raise ScenarioError(where, "sampled", f"must be true or false, got {self.sampled!r}")
         if not (isinstance(self.threads, int) and self.threads >= 1):
             raise ScenarioError(where, "threads", f"must be a whole number >= 1, got {self.threads!r}")
         if self.time_limit_s is not None and not self.time_limit_s > 0:
@@ -137,7 +148,8 @@ class AgentPlanner:
                                   LAZY_MIP_OPTIONS if lazy else FULL_MIP_OPTIONS)
         start, weights = check_start_and_weights(dynamics, x0, cost_weights)
         self._problem = Problem(dynamics, start, formula, dict(regions), int(horizon), float(rho), weights,
-                                settings, workspace, options.nonholonomic_guard)
+                                settings, workspace, options.nonholonomic_guard,
+                                continuous=not options.sampled, quadratic=is_quadratic(dynamics))
         self._hub: list[tuple[HubConstraint, int]] = []
         self._hub_count = 0
         self._search: LazySearch | None = None
@@ -149,8 +161,9 @@ class AgentPlanner:
         for c in cs:
             if c.kind not in ("reach", "avoid"):
                 raise UnknownNameError("constraint kind", str(c.kind), ("reach", "avoid"), f"hub constraint {c.tag!r}")
-            if not 0 <= int(c.step) <= self._problem.horizon:
-                raise WireError(f"hub constraint {c.label!r}: step {c.step} is outside 0..{self._problem.horizon}")
+            last = self._problem.horizon - (1 if c.segment else 0)
+            if not 0 <= int(c.step) <= last:
+                raise WireError(f"hub constraint {c.label!r}: step {c.step} is outside 0..{last}")
             if c.polytope.dim != self._problem.dynamics.ny:
                 raise WireError(f"hub constraint {c.label!r}: a {c.polytope.dim}-D set for "
                                    f"{self._problem.dynamics.ny} outputs")
@@ -268,7 +281,7 @@ class AgentPlanner:
         first = 0 if p.frozen is None else p.frozen[0] + 1
         decided = _decided_leaves(p, first)
         if p.formula is not None:
-            FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided).encode(p.formula, 0)
+            FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided, p.continuous).encode(p.formula, 0)
         labels = []
         for req in self._hub_requirements():
             (add_reach if req.kind != AVOID else add_avoid_binaries)(program, req)
@@ -301,13 +314,18 @@ class AgentPlanner:
         else:
             states, inputs, cost = program.states(x), program.inputs(x), program.input_cost(x)
         outputs = states @ p.dynamics.C.T
-        if outcome.status == "feasible":
+        status, explanation = outcome.status, outcome.explanation
+        if status == "feasible":
+            failure = final_check(p, states)
+            if failure is not None:
+                status, explanation = "infeasible", failure
+        if status == "feasible":
             self._last_inputs = inputs.copy()
         rob = math.inf if p.formula is None else float(robustness(p.formula, outputs, p.regions))
         return PlanResult(
-            status=outcome.status, states=states, inputs=inputs, outputs=outputs, cost=cost, robustness=rob,
+            status=status, states=states, inputs=inputs, outputs=outputs, cost=cost, robustness=rob,
             iterations=counters.iterations, binaries=int(binaries), solve_s=time.monotonic() - t0,
-            explanation=outcome.explanation, constraints=labels,
+            explanation=explanation, constraints=labels,
             lp_solves=counters.lp_solves, milp_solves=counters.milp_solves,
         )
 
@@ -326,19 +344,57 @@ def _coast(dynamics: Dynamics, start: np.ndarray, horizon: int, frozen) -> np.nd
 
 
 def _decided_leaves(problem: Problem, first: int) -> Callable[[Leaf], bool | None]:
-    """Receding horizon, full encoding: a leaf at an executed step is a constant (held without margin)."""
+    """Receding horizon, full encoding: a leaf at an executed step (a segment with both ends executed)
+    is a constant (held without margin)."""
     if problem.frozen is None:
         return lambda leaf: None
-    executed = problem.frozen[1] @ problem.dynamics.C.T
-    _, base, _ = trajectory_leaves(executed, problem.regions, 0.0)
+    states = problem.frozen[1]
+    executed = states @ problem.dynamics.C.T
+    hull = control_points(problem.dynamics, states, problem.quadratic) if len(states) > 1 else None
+    _, base, _ = trajectory_leaves(executed, problem.regions, 0.0, hull)
 
     def decided(leaf: Leaf) -> bool | None:
-        if leaf.step >= first:
+        if leaf.step + int(leaf.segment) >= first:
             return None
-        values, _ = base(Prop(leaf.prop, leaf.agent), leaf.negated)
+        values, _ = base(Prop(leaf.prop, leaf.agent), leaf.negated, leaf.segment)
         return bool(values[leaf.step] >= 0)
 
     return decided
+
+
+def dense_motion(dynamics: Dynamics, states: np.ndarray, per_step: int = DENSE_PER_STEP) -> np.ndarray:
+    """The planning model's continuous motion ``(H * per_step + 1, ny)``, sample j at time ``j dt / per_step``:
+    the flat unicycle's Bezier curves, or the straight segments of any other model (DESIGN.md §7)."""
+    return curve_samples(control_points(dynamics, np.asarray(states, float), is_quadratic(dynamics)), per_step)
+
+
+def final_check(problem: Problem, states: np.ndarray) -> str | None:
+    """The returned plan against the local spec at margin rho, by ``spec.semantics`` (None: it holds).
+
+    Continuous: on the dense motion (:func:`dense_motion`, intervals ``DENSE_PER_STEP`` times
+    finer); ``sampled``: on the samples. The executed past (receding horizon) counts at margin 0,
+    as the search decided it, and so does the step that starts at the measured state (only its end
+    is the plan's).
+    """
+    formula = problem.formula
+    if formula is None:
+        return None
+    per_step = DENSE_PER_STEP if problem.continuous else 1
+    points = dense_motion(problem.dynamics, states, per_step) if per_step > 1 else states @ problem.dynamics.C.T
+    margin = np.full(len(points), problem.rho)
+    if problem.frozen is not None:  # the executed past and the motion that starts at the measured state
+        margin[: (problem.frozen[0] + 1) * per_step] = 0.0
+    crit = critical(scaled_formula(formula, per_step) if per_step > 1 else formula, points, problem.regions,
+                    margin, grid=per_step)
+    if crit.value >= -ROBUSTNESS_TOL:
+        return None
+    motion = "continuous motion" if per_step > 1 else "samples"
+    where = ""
+    if crit.leaf is not None:
+        verb = "outside of" if crit.leaf.negated else "inside"
+        where = f": {verb} {crit.leaf.prop} at {crit.leaf.step * problem.dynamics.dt / per_step:.2f} s"
+    return (f"the plan fails the final check on its {motion}: the spec holds with margin "
+            f"{crit.value + problem.rho:.3g} < rho = {problem.rho:g}{where}")
 
 
 def plan_agent(scenario: Scenario, agent_id: str, options: PlannerOptions = PlannerOptions()) -> PlanResult:
@@ -347,5 +403,6 @@ def plan_agent(scenario: Scenario, agent_id: str, options: PlannerOptions = Plan
     if agent is None:
         raise UnknownNameError("agent", str(agent_id), scenario.agent_ids, scenario.source)
     planner = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions,
-                           scenario.horizon, scenario.rho, agent.cost_weights, options, workspace=scenario.workspace)
+                           scenario.horizon, scenario.rho, agent.cost_weights, options.for_scenario(scenario),
+                           workspace=scenario.workspace)
     return planner.plan()

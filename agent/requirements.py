@@ -1,38 +1,79 @@
-"""MTL constraints at one step, and their rows (GetMTLconstraints, Alg. 6).
+"""MTL constraints at one step or over one step's motion, and their rows (GetMTLconstraints, Alg. 6).
 
-A :class:`Requirement` says "at step k, ``S x_k`` is inside (reach) / outside
-(avoid) the polytope ``{z : N z <= c}``", where ``S`` selects the outputs
-(``S = C``) or, for the non-holonomic guard, the velocities, and ``(N, c)``
-already carries the margin (``c = b - rho`` to reach, ``c = b + rho`` to avoid).
+A :class:`Requirement` says "``S_m x_{k_m}`` is inside (reach) / outside
+(avoid) the polytope ``{z : N z <= c + d_m}`` for every point m", where a
+point is a (step, selector, offset shift) triple: ``S = C`` and one point for
+a sample constraint; for a segment constraint (DESIGN.md §7) the control
+points of the step's curve -- flat unicycle ``C x_k``, ``(C + dt/2 [0 I]) x_k``,
+``C x_{k+1}``; otherwise ``C x_k``, ``C x_{k+1}`` -- and, for separation from
+another robot, shifts ``d_m`` that follow that robot's control points. ``S`` may
+also select the velocities (the non-holonomic guard). ``(N, c)`` already carries
+the margin (``c = b - rho`` to reach, ``c = b + rho`` to avoid).
 
-Encodings, all on a :class:`~agent.program.TrajectoryProgram`:
+Encodings, all on a :class:`~agent.program.TrajectoryProgram` (one row per point and face):
 
-* reach: ``N S x_k <= c`` (rows only);
-* avoid with one chosen face i: ``n_i S x_k >= c_i`` (one row);
-* avoid with binaries (eq. 4.4 with ``w = 1 - z``): ``n_i S x_k - M_i w_i >= c_i - M_i``,
+* reach: ``N S_m x <= c + d_m`` (rows only);
+* avoid with one chosen face i: ``n_i S_m x >= c_i + d_mi`` for every m: one face serves all points;
+* avoid with binaries (eq. 4.4 with ``w = 1 - z``): ``n_i S_m x - M_i w_i >= c_i + d_mi - M_i``,
   ``sum_i w_i >= g`` (``g = 1``, or an indicator of the full encoding), where
-  ``M_i = c_i - min n_i S x_k`` over the reachable box of step k: tight, per face and step;
+  ``M_i = max_m (c_i + d_mi - min n_i S_m x)`` over the reachable boxes: tight, per face and step;
 * elastic (eq. 4.5-4.6): the same with ``+- e`` on every row, ``e >= 0`` costed 1.
 """
 from __future__ import annotations
 
 import math
 from collections.abc import Hashable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from agent.backend import Rows
 from agent.program import TrajectoryProgram
+from spec.dynamics import Dynamics
 from spec.errors import GeometryError
+from spec.semantics.dense import QUADRATIC_MODELS, motion_model
 
 REACH, AVOID = "reach", "avoid"
 SPEC, HUB, GUARD = "spec", "hub", "guard"
 
 
 @dataclass(frozen=True, eq=False)
+class Point:
+    """Where a requirement holds: ``selector @ x_step``, with ``shift`` (per face) added to the offsets."""
+
+    step: int
+    selector: np.ndarray
+    shift: np.ndarray | None = None
+
+
+def segment_points(dynamics: Dynamics, step: int, quadratic: bool) -> tuple[Point, ...]:
+    """The control points of the motion over step ``step`` (DESIGN.md §7)."""
+    C = dynamics.C
+    if not quadratic:
+        return (Point(step, C), Point(step + 1, C))
+    ny = dynamics.ny
+    velocity = np.hstack([np.zeros((ny, dynamics.nx - ny)), np.eye(ny)])
+    return (Point(step, C), Point(step, C + 0.5 * dynamics.dt * velocity), Point(step + 1, C))
+
+
+def control_points(dynamics: Dynamics, states: np.ndarray, quadratic: bool) -> np.ndarray:
+    """The control points ``(H, m, ny)`` of every step's curve of a state trajectory ``(H+1, nx)``."""
+    points = segment_points(dynamics, 0, quadratic)
+    return np.stack([states[p.step: p.step + len(states) - 1] @ p.selector.T for p in points], axis=1)
+
+
+def is_quadratic(dynamics: Dynamics) -> bool:
+    """Whether the motion between samples is the flat unicycle's Bezier curve (else the straight segment)."""
+    return motion_model(dynamics) in QUADRATIC_MODELS
+
+
+@dataclass(frozen=True, eq=False)
 class Requirement:
-    """One constraint at one step, named in spec terms by ``label``."""
+    """One constraint, at one step or over one step's motion, named in spec terms by ``label``.
+
+    ``points`` empty: the one point ``(step, selector)``; else every point in it
+    (``step`` is then the first point's step: the step the constraint belongs to).
+    """
 
     key: Hashable
     kind: str
@@ -42,19 +83,44 @@ class Requirement:
     selector: np.ndarray
     label: str
     source: str
+    points: tuple[Point, ...] = ()
+    placed: tuple[tuple[int, np.ndarray, np.ndarray], ...] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        points = self.points or (Point(self.step, self.selector),)
+        placed = tuple((int(p.step), np.asarray(p.selector, float),
+                        self.offsets if p.shift is None else self.offsets + np.asarray(p.shift, float))
+                       for p in points)
+        object.__setattr__(self, "placed", placed)
 
     @property
     def faces(self) -> int:
         return len(self.offsets)
 
+    @property
+    def size(self) -> int:
+        """Points held (rows per face)."""
+        return len(self.placed)
+
+    @property
+    def last_step(self) -> int:
+        return max(k for k, _, _ in self.placed)
+
+    def point_margins(self, states: np.ndarray, step: int | None = None) -> np.ndarray:
+        """``c + d_m - N S_m x`` per point and face, (points, faces) (>= 0: inside that face's halfspace);
+        with ``step``: the same requirement moved to start at ``step`` (cut at the last state)."""
+        move = 0 if step is None else step - self.step
+        last = len(states) - 1
+        return np.stack([c - self.normals @ (S @ states[min(max(k + move, 0), last)]) for k, S, c in self.placed])
+
     def margins(self, states: np.ndarray, step: int | None = None) -> np.ndarray:
-        """``c - N S x_k`` per face at this step (or ``step``) of a state trajectory
-        (>= 0: inside that face's halfspace)."""
-        return self.offsets - self.normals @ (self.selector @ states[self.step if step is None else step])
+        """Per face, the worst point's margin ``max_m (c + d_m - N S_m x)`` (``<= 0``: every point is
+        outside through that face)."""
+        return self.point_margins(states, step).max(axis=0)
 
     def best_face(self, states: np.ndarray, step: int | None = None) -> int:
-        """The face the trajectory is farthest outside of at this step (or ``step``):
-        the natural side to stay out on."""
+        """The face the trajectory is farthest outside of at this step (or ``step``), all points
+        together: the natural side to stay out on."""
         return int(np.argmin(self.margins(states, step)))
 
 
@@ -64,10 +130,28 @@ def seconds(step: int, dt: float) -> str:
     return text + "0 s" if text.endswith(".") else text + " s"
 
 
+def _ranges(program: TrajectoryProgram, req: Requirement) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of ``N S_m x_{k_m}`` per point and face over the reachable boxes, (points, faces) each."""
+    got = [program.range_on(k, S, req.normals) for k, S, _ in req.placed]
+    return np.stack([g[0] for g in got]), np.stack([g[1] for g in got])
+
+
+def _offsets(req: Requirement) -> np.ndarray:
+    return np.stack([c for _, _, c in req.placed])
+
+
+def _rows(program: TrajectoryProgram, req: Requirement, lower: np.ndarray, upper: np.ndarray,
+          faces: slice = slice(None)) -> Rows:
+    """Rows ``lower[m] <= N[faces] S_m x_{k_m} <= upper[m]`` for every point m, point after point."""
+    return Rows.stack([program.rows_on(k, S, req.normals[faces], lo, hi)
+                       for (k, S, _), lo, hi in zip(req.placed, lower, upper)])
+
+
 def big_m(program: TrajectoryProgram, req: Requirement) -> np.ndarray:
-    """Per-face ``M_i = c_i - min n_i S x_k`` (avoid: the row holds for any reachable x_k when relaxed)."""
-    low, _ = program.range_on(req.step, req.selector, req.normals)
-    m = np.maximum(req.offsets - low, 0.0)
+    """Per-face ``M_i = max_m (c_i + d_mi - min n_i S_m x)`` (avoid: every row holds for any reachable
+    state when relaxed)."""
+    low, _ = _ranges(program, req)
+    m = np.maximum(_offsets(req) - low, 0.0).max(axis=0)
     if not np.all(np.isfinite(m)):
         raise GeometryError(
             f"cannot encode '{req.label}': the state at step {req.step} is unbounded in that direction; "
@@ -77,21 +161,22 @@ def big_m(program: TrajectoryProgram, req: Requirement) -> np.ndarray:
 
 
 def possible_faces(program: TrajectoryProgram, req: Requirement) -> list[int]:
-    """Faces whose outer halfspace ``n_i S x_k >= c_i`` meets the reachable box of step k."""
-    _, high = program.range_on(req.step, req.selector, req.normals)
-    return [i for i in range(req.faces) if high[i] >= req.offsets[i] - 1e-9]
+    """Faces whose outer halfspace ``n_i S_m x >= c_i + d_mi`` meets the reachable box of every point."""
+    _, high = _ranges(program, req)
+    ok = np.all(high >= _offsets(req) - 1e-9, axis=0)
+    return [i for i in range(req.faces) if ok[i]]
 
 
 def add_reach(program: TrajectoryProgram, req: Requirement) -> None:
-    """``N S x_k <= c``."""
-    program.model.add_rows(program.rows_on(req.step, req.selector, req.normals,
-                                           np.full(req.faces, -math.inf), req.offsets))
+    """``N S_m x <= c + d_m`` for every point."""
+    offsets = _offsets(req)
+    program.model.add_rows(_rows(program, req, np.full_like(offsets, -math.inf), offsets))
 
 
 def face_row(program: TrajectoryProgram, req: Requirement, face: int) -> Rows:
-    """``n_i S x_k >= c_i``: outside through face i."""
-    return program.rows_on(req.step, req.selector, req.normals[face:face + 1],
-                           req.offsets[face:face + 1], np.array([math.inf]))
+    """``n_i S_m x >= c_i + d_mi`` for every point m: outside through face i (one row per point)."""
+    offsets = _offsets(req)[:, face:face + 1]
+    return _rows(program, req, offsets, np.full_like(offsets, math.inf), slice(face, face + 1))
 
 
 def add_face(program: TrajectoryProgram, req: Requirement, face: int) -> None:
@@ -99,13 +184,21 @@ def add_face(program: TrajectoryProgram, req: Requirement, face: int) -> None:
 
 
 def change_face(program: TrajectoryProgram, req: Requirement, row: int, old: int, new: int) -> None:
-    """Turn the face row of ``req`` at model row ``row`` from face ``old`` to face ``new``, in place."""
-    program.model.change_row(row, face_row(program, req, old).index, face_row(program, req, new))
+    """Turn the face rows of ``req`` from model row ``row`` on from face ``old`` to face ``new``, in place."""
+    before, after = face_row(program, req, old), face_row(program, req, new)
+    for m in range(req.size):
+        program.model.change_row(row + m, _row(before, m).index, _row(after, m))
+
+
+def _row(rows: Rows, i: int) -> Rows:
+    ends = np.append(rows.starts[1:], len(rows.index))
+    part = slice(rows.starts[i], ends[i])
+    return Rows(rows.lower[i:i + 1], rows.upper[i:i + 1], np.array([0], np.int32), rows.index[part], rows.value[part])
 
 
 def add_avoid_binaries(program: TrajectoryProgram, req: Requirement, indicator: int | None = None,
                        elastic: int | None = None) -> np.ndarray:
-    """Face binaries ``w``: ``n_i S x_k - M_i w_i (+ e) >= c_i - M_i``, ``sum w >= 1`` (or ``>= g``).
+    """Face binaries ``w``: ``n_i S_m x - M_i w_i (+ e) >= c_i + d_mi - M_i``, ``sum w >= 1`` (or ``>= g``).
 
     Faces that no reachable state can use get ``w_i = 0`` (unless elastic: the stretch may need them).
     Returns the columns of ``w``.
@@ -117,12 +210,13 @@ def add_avoid_binaries(program: TrajectoryProgram, req: Requirement, indicator: 
         usable[:] = 0.0
         usable[possible_faces(program, req)] = 1.0
     w = model.add_columns(np.zeros(req.faces), usable, np.zeros(req.faces), integer=True)
-    rows = program.rows_on(req.step, req.selector, req.normals, req.offsets - m, np.full(req.faces, math.inf))
-    extra_cols = [w]
-    extra_vals = [-m]
+    offsets = _offsets(req)
+    rows = _rows(program, req, offsets - m, np.full_like(offsets, math.inf))
+    extra_cols = [np.tile(w, req.size)]
+    extra_vals = [np.tile(-m, req.size)]
     if elastic is not None:
-        extra_cols.append(np.full(req.faces, elastic))
-        extra_vals.append(np.ones(req.faces))
+        extra_cols.append(np.full(rows.count, elastic))
+        extra_vals.append(np.ones(rows.count))
     model.add_rows(_append_columns(rows, extra_cols, extra_vals))
     if indicator is None:
         model.add_rows(Rows(np.array([1.0]), np.array([math.inf]), np.array([0], np.int32), w, np.ones(req.faces)))
@@ -134,22 +228,24 @@ def add_avoid_binaries(program: TrajectoryProgram, req: Requirement, indicator: 
 
 
 def add_soft_reach(program: TrajectoryProgram, req: Requirement, indicator: int) -> None:
-    """``g = 1  =>  N S x_k <= c``: ``n_i S x_k + M_i g <= c_i + M_i``, ``M_i = max n_i S x_k - c_i``."""
-    _, high = program.range_on(req.step, req.selector, req.normals)
-    m = np.maximum(high - req.offsets, 0.0)
+    """``g = 1  =>  N S_m x <= c + d_m``: ``n_i S_m x + M g <= c + d + M``, ``M = max n_i S_m x - c - d``."""
+    _, high = _ranges(program, req)
+    offsets = _offsets(req)
+    m = np.maximum(high - offsets, 0.0)
     if not np.all(np.isfinite(m)):
         raise GeometryError(
             f"cannot encode '{req.label}' under a disjunction: the state at step {req.step} is unbounded; "
             "give the dynamics finite state bounds or a workspace"
         )
-    rows = program.rows_on(req.step, req.selector, req.normals, np.full(req.faces, -math.inf), req.offsets + m)
-    program.model.add_rows(_append_columns(rows, [np.full(req.faces, indicator)], [m]))
+    rows = _rows(program, req, np.full_like(offsets, -math.inf), offsets + m)
+    program.model.add_rows(_append_columns(rows, [np.full(rows.count, indicator)], [m.reshape(-1)]))
 
 
 def add_elastic_reach(program: TrajectoryProgram, req: Requirement, elastic: int) -> None:
-    """``N S x_k - e <= c`` (eq. 4.5)."""
-    rows = program.rows_on(req.step, req.selector, req.normals, np.full(req.faces, -math.inf), req.offsets)
-    program.model.add_rows(_append_columns(rows, [np.full(req.faces, elastic)], [-np.ones(req.faces)]))
+    """``N S_m x - e <= c + d_m`` (eq. 4.5)."""
+    offsets = _offsets(req)
+    rows = _rows(program, req, np.full_like(offsets, -math.inf), offsets)
+    program.model.add_rows(_append_columns(rows, [np.full(rows.count, elastic)], [-np.ones(rows.count)]))
 
 
 def _append_columns(rows: Rows, cols: list[np.ndarray], vals: list[np.ndarray]) -> Rows:

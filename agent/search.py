@@ -39,11 +39,11 @@ from agent.critical import CriticalPath, critical_path, root_value
 from agent.explain import explain_conflict, explain_exhausted, explain_unreachable
 from agent.program import TrajectoryProgram
 from agent.requirements import (
-    AVOID, GUARD, HUB, REACH, SPEC, Requirement, add_avoid_binaries, add_elastic_reach, add_face, add_reach,
-    change_face, possible_faces, seconds,
+    AVOID, GUARD, HUB, REACH, SPEC, Point, Requirement, add_avoid_binaries, add_elastic_reach, add_face, add_reach,
+    change_face, control_points, possible_faces, seconds, segment_points,
 )
 from spec.dynamics import Dynamics
-from spec.errors import GeometryError
+from spec.errors import GeometryError, WireError
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
 from spec.mtl.ast import Formula, Prop
@@ -101,15 +101,26 @@ class Problem:
     workspace: Polytope | None = None
     guard: float | None = None
     frozen: tuple[int, np.ndarray, np.ndarray] | None = None  # (step, executed states, past inputs)
+    continuous: bool = True  # constraints hold over each step's motion (DESIGN.md §7), not only at samples
+    quadratic: bool = True  # that motion is the flat unicycle's Bezier curve (else the straight segment)
 
 
 def _set_key(req: Requirement) -> tuple:
     """Which set a requirement keeps out of (or in): same rows, same set."""
-    return (req.kind, req.normals.tobytes(), req.offsets.tobytes(), req.selector.tobytes())
+    return (req.kind, req.normals.tobytes(), req.offsets.tobytes(), req.selector.tobytes(), req.size)
 
 
 def _same_set(a: Requirement, b: Requirement) -> bool:
     return _set_key(a) == _set_key(b)
+
+
+def _free(problem: Problem, points: tuple[Point, ...]) -> tuple[Point, ...]:
+    """Receding horizon: the segment from the measured state keeps only its free point(s) (its start and
+    first control point are the robot's; a drifted robot may have them inside a margin already)."""
+    if problem.frozen is None:
+        return points
+    anchor = problem.frozen[0]
+    return tuple(p for p in points if p.step > anchor) if points and points[0].step == anchor else points
 
 
 def spec_requirement(problem: Problem, leaf: Leaf) -> Requirement:
@@ -118,14 +129,18 @@ def spec_requirement(problem: Problem, leaf: Leaf) -> Requirement:
     region = problem.regions.get(leaf.prop)
     kind = AVOID if leaf.negated else REACH
     verb = "stay out of" if leaf.negated else "be in"
-    label = f"{verb} {leaf.prop} at {seconds(leaf.step, dt)}"
+    when = (f"from {seconds(leaf.step, dt)} to {seconds(leaf.step + 1, dt)}" if leaf.segment
+            else f"at {seconds(leaf.step, dt)}")
+    label = f"{verb} {leaf.prop} {when}"
     C = problem.dynamics.C
+    points = _free(problem, segment_points(problem.dynamics, leaf.step, problem.quadratic)) if leaf.segment else ()
     if region is None:  # a region that does not exist: 0 <= -1 (reach, impossible), 0 >= -1 (avoid, always)
         normals = np.zeros((1, C.shape[0]))
         offsets = np.array([-1.0])
-        return Requirement(leaf, kind, leaf.step, normals, offsets, C, label + f" ({leaf.prop} does not exist)", SPEC)
+        return Requirement(leaf, kind, leaf.step, normals, offsets, C, label + f" ({leaf.prop} does not exist)",
+                           SPEC, points)
     offsets = region.b + problem.rho if leaf.negated else region.b - problem.rho
-    return Requirement(leaf, kind, leaf.step, region.A, offsets, C, label, SPEC)
+    return Requirement(leaf, kind, leaf.step, region.A, offsets, C, label, SPEC, points)
 
 
 def hub_requirement(problem: Problem, constraint: HubConstraint, index: int) -> Requirement:
@@ -134,8 +149,17 @@ def hub_requirement(problem: Problem, constraint: HubConstraint, index: int) -> 
     avoid = constraint.kind == "avoid"
     offsets = poly.b + problem.rho if avoid else poly.b - problem.rho
     key = ("hub", constraint.tag, index)
+    points: tuple[Point, ...] = ()
+    if constraint.segment:  # over the step's motion, the set following the other robot's control points
+        shifts = constraint.shifts
+        base = segment_points(problem.dynamics, int(constraint.step), problem.quadratic)
+        if shifts is not None and len(shifts) != len(base):
+            raise WireError(f"hub constraint {constraint.label!r}: {len(shifts)} shifted points for a motion "
+                            f"with {len(base)} control points per step")
+        points = _free(problem, tuple(Point(p.step, p.selector, None if shifts is None else shifts[m])
+                                      for m, p in enumerate(base)))
     return Requirement(key, AVOID if avoid else REACH, int(constraint.step), poly.A, offsets,
-                       problem.dynamics.C, constraint.label, HUB)
+                       problem.dynamics.C, constraint.label, HUB, points)
 
 
 def guard_requirement(problem: Problem, step: int) -> Requirement:
@@ -305,7 +329,7 @@ class LazySearch:
 
     def evaluate(self, x: np.ndarray) -> "Evaluation":
         """The trajectory of ``x`` against the local spec (signed distances computed once)."""
-        return Evaluation(self, self.program.outputs(x))
+        return Evaluation(self, self.program.states(x))
 
     def blocked(self) -> set[Leaf]:
         """Leaves whose constraint would complete a set in NF (valued ±inf, Def. 4.5)."""
@@ -427,10 +451,10 @@ class LazySearch:
             return [spec_requirement(p, leaf)], []
 
         def violated(o: Leaf) -> bool:
-            return ev.leaf(o.prop, o.agent, o.negated)[o.step] < 0
+            return ev.leaf(o.prop, o.agent, o.negated, o.segment)[o.step] < 0
 
         same = {o.step for o in path.obligations
-                if (o.prop, o.negated, o.agent) == (leaf.prop, leaf.negated, leaf.agent)
+                if (o.prop, o.negated, o.agent, o.segment) == (leaf.prop, leaf.negated, leaf.agent, leaf.segment)
                 and o not in active and o not in blocked and violated(o)}
         steps = {leaf.step}
         if leaf.negated:  # the consecutive run of violating steps around the critical one
@@ -441,7 +465,7 @@ class LazySearch:
                     k += direction
         else:
             steps |= same
-        batch = [spec_requirement(p, Leaf(k, leaf.prop, leaf.negated, leaf.agent)) for k in sorted(steps)]
+        batch = [spec_requirement(p, Leaf(k, leaf.prop, leaf.negated, leaf.agent, leaf.segment)) for k in sorted(steps)]
         alternatives: list[list[Requirement]] = []
         seen = {(leaf.prop, leaf.negated)}
         for alt in sorted(path.alternatives, key=lambda a: -a.value):
@@ -523,9 +547,13 @@ class LazySearch:
         improved = False
         work = self._face_moves(None)
         tried: set[tuple[Hashable, int]] = set()
-        while work:
+        rescan = False  # something improved since the last scan of every chain
+        while work or rescan:
             if deadline is not None and time.monotonic() >= deadline:
                 break
+            if not work:  # a later move can make an earlier one pay: scan all chains again
+                work, rescan = self._face_moves(None), False
+                continue
             key, face = work.pop()
             entry = next((e for e in self.entries if e.req.key == key), None)
             if entry is None or entry.face is None or entry.face == face or (key, face) in tried:
@@ -537,7 +565,7 @@ class LazySearch:
             self.set_faces({key: face})
             trial = self.solve(deadline)
             if trial.status == "optimal" and trial.objective < sol.objective - 1e-7 * max(1.0, abs(sol.objective)):
-                sol, improved = trial, True
+                sol, improved, rescan = trial, True, True
                 tried = {(key, old)}
                 work.extend(self._face_moves(entry.req))
             else:
@@ -559,7 +587,7 @@ class LazySearch:
             for k, e in chain.items():
                 if around is not None and (not _same_set(e.req, around) or abs(k - around.step) > 1):
                     continue
-                if duals is not None and abs(duals[e.rows]) <= 1e-9:
+                if duals is not None and np.abs(duals[e.rows:e.rows + e.req.size]).max() <= 1e-9:
                     continue  # a face that does not bind: trading it for another cannot lower the cost
                 for j in (k - 1, k + 1):
                     if j in chain:
@@ -776,57 +804,72 @@ class Evaluation:
     """One trajectory against the spec on the margin sets: ``Dist(y_k, O(p) shrunk by rho)`` for
     ``p``, ``-Dist(y_k, O(p) bloated by rho)`` for ``!p`` (the sets the constraints use, so a
     value >= 0 is exactly what the rows guarantee); signed distances computed once per region.
+    Continuous mode adds the segment values on the control points of every step's curve
+    (``spec.semantics.robustness``'s hull values: >= 0 exactly when the segment rows hold).
 
     In receding horizon the executed steps are decided: a leaf there counts
-    ``+inf`` if it held on the original set and ``-inf`` if not.
+    ``+inf`` if it held on the original set and ``-inf`` if not (a segment: when both ends are executed).
     """
 
-    def __init__(self, search: LazySearch, outputs: np.ndarray) -> None:
+    def __init__(self, search: LazySearch, states: np.ndarray) -> None:
         shrunk, bloated = search.margin_sets()
+        problem = search.problem
         self.search = search
-        self.formula = search.problem.formula
-        self.n, self._inside, _ = trajectory_leaves(outputs, shrunk)
-        _, self._outside, _ = trajectory_leaves(outputs, bloated)
+        self.formula = problem.formula
+        self.continuous = problem.continuous
+        outputs = states @ problem.dynamics.C.T
+        hull = control_points(problem.dynamics, states, problem.quadratic) if self.continuous else None
+        self.n, self._inside, _ = trajectory_leaves(outputs, shrunk, hull=hull)
+        _, self._outside, _ = trajectory_leaves(outputs, bloated, hull=hull)
         self._decided = search.first_free_step
         if self._decided:
-            _, self._held, _ = trajectory_leaves(outputs[: self._decided], search.problem.regions)
-        self._cache: dict[tuple[str, str | None, bool], np.ndarray] = {}
+            past = slice(0, self._decided)
+            _, self._held, _ = trajectory_leaves(outputs[past], problem.regions,
+                                                 hull=None if hull is None else hull[: self._decided - 1])
+        self._cache: dict[tuple[str, str | None, bool, bool], np.ndarray] = {}
 
-    def leaf(self, name: str, agent: str | None, negated: bool) -> np.ndarray:
-        key = (name, agent, negated)
+    def leaf(self, name: str, agent: str | None, negated: bool, segment: bool = False) -> np.ndarray:
+        key = (name, agent, negated, segment)
         if key not in self._cache:
             prop = Prop(name, agent)
-            values = (self._outside if negated else self._inside)(prop, negated)[0].copy()
+            values = (self._outside if negated else self._inside)(prop, negated, segment)[0].copy()
             if self._decided:
-                held = self._held(prop, negated)[0]
-                values[: self._decided] = np.where(held >= 0, math.inf, -math.inf)
+                held = self._held(prop, negated, segment)[0]
+                values[: len(held)] = np.where(held >= 0, math.inf, -math.inf)
+                if segment and len(held) < len(values):  # the segment from the measured state: its free end
+                    values[len(held)] = self.leaf(name, agent, negated)[len(held) + 1]
             self._cache[key] = values
         return self._cache[key]
 
-    def _plain(self, prop: Prop, negated: bool) -> np.ndarray:
-        return self.leaf(prop.name, prop.agent, negated)
+    def _plain(self, prop: Prop, negated: bool):
+        v = self.leaf(prop.name, prop.agent, negated)
+        return (v, self.leaf(prop.name, prop.agent, negated, True)) if self.continuous else v
 
     def path(self) -> CriticalPath:
         """Root value and its critical path."""
-        return critical_path(self.formula, self.n, self._plain)
+        return critical_path(self.formula, self.n, self._plain, self.continuous)
 
     def value(self) -> float:
         """Root value: ``>= 0`` iff the spec holds with margin rho."""
-        return math.inf if self.formula is None else root_value(self.formula, self.n, self._plain)
+        return math.inf if self.formula is None else root_value(self.formula, self.n, self._plain, self.continuous)
 
     def valuation(self, blocked: set[Leaf]) -> CriticalPath:
         """The valuation with memory (Def. 4.5): ``/ R(k)``, ``±inf`` on blocked leaves (their sign)."""
         gaps = step_gaps(self.n, self.search.constrained_steps)
-        by_leaf: dict[tuple[str, bool], list[int]] = {}
+        by_leaf: dict[tuple[str, bool, bool], list[int]] = {}
         for b in blocked:
-            by_leaf.setdefault((b.prop, b.negated), []).append(b.step)
+            by_leaf.setdefault((b.prop, b.negated, b.segment), []).append(b.step)
 
-        def scaled(prop: Prop, negated: bool) -> np.ndarray:
-            values = self.leaf(prop.name, prop.agent, negated)
-            out = values / gaps
-            for k in by_leaf.get((prop.name, negated), ()):
-                if 0 <= k < self.n:
+        def one(prop: Prop, negated: bool, segment: bool) -> np.ndarray:
+            values = self.leaf(prop.name, prop.agent, negated, segment)
+            out = values / gaps[: len(values)]
+            for k in by_leaf.get((prop.name, negated, segment), ()):
+                if 0 <= k < len(values):
                     out[k] = math.inf if values[k] > 0 else -math.inf
             return out
 
-        return critical_path(self.formula, self.n, scaled)
+        def scaled(prop: Prop, negated: bool):
+            v = one(prop, negated, False)
+            return (v, one(prop, negated, True)) if self.continuous else v
+
+        return critical_path(self.formula, self.n, scaled, self.continuous)

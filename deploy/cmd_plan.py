@@ -5,12 +5,16 @@ import argparse
 import json
 import math
 
+from collections.abc import Mapping
+from typing import Any
+
 from agent import PlannerOptions, PlanResult, plan_agent
 from agent.backend import HIGHS
-from agent.planner import ENCODINGS, MODES
+from agent.planner import ENCODINGS, MODES, dense_motion
 from deploy.record import json_number, plan_record
 from spec.errors import UnknownNameError
 from spec.scenario import Scenario, load_scenario
+from spec.semantics.dense import DENSE_PER_STEP
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -31,6 +35,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0, help="solver random seed (default: 0)")
     parser.add_argument("--guard", type=float, default=None, metavar="D",
                         help="non-holonomic guard: never |vx| <= D and |vy| <= D (for unicycle execution)")
+    parser.add_argument("--sampled", action="store_true",
+                        help="constraints at the samples only (discrete-time semantics), not over the motion "
+                             "between them (also: sampled = true in the scenario)")
     parser.add_argument("--json", action="store_true", help="print the run record (JSON) instead of a summary")
     parser.set_defaults(func=run)
 
@@ -38,7 +45,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     options = PlannerOptions(encoding=args.encoding, mode=args.mode, solver=args.solver,
-                             time_limit_s=args.time_limit, seed=args.seed, nonholonomic_guard=args.guard)
+                             time_limit_s=args.time_limit, seed=args.seed, nonholonomic_guard=args.guard,
+                             sampled=args.sampled).for_scenario(scenario)
     options.check()
     if scenario.group_formula is not None and args.agent is None:
         return _plan_group(args, scenario, options)
@@ -47,7 +55,9 @@ def run(args: argparse.Namespace) -> int:
         raise UnknownNameError("agent", args.agent, scenario.agent_ids, scenario.source)
     results = {agent: plan_agent(scenario, agent, options) for agent in ids}
     if args.json:
-        print(json.dumps(plan_record(scenario, results)))
+        record = plan_record(scenario, results)
+        add_dense(record, scenario, results)
+        print(json.dumps(record))
     else:
         print(summary(scenario, results, options))
     return 0 if all(r.status == "feasible" for r in results.values()) else 1
@@ -60,6 +70,7 @@ def _plan_group(args: argparse.Namespace, scenario: Scenario, options: PlannerOp
     result = plan_group(scenario, GroupOptions(planner=options))
     if args.json:
         record = plan_record(scenario, result.reports)
+        add_dense(record, scenario, result.reports)
         record["group"] = {"spec": scenario.group_spec, "robustness": json_number(result.group_robustness),
                            "assignment": dict(result.assignment), "rounds": result.rounds,
                            "assignments_tried": result.assignments_tried}
@@ -72,13 +83,24 @@ def _plan_group(args: argparse.Namespace, scenario: Scenario, options: PlannerOp
     return 0 if result.satisfied else 1
 
 
+def add_dense(record: dict, scenario: Scenario, plans: Mapping[str, Any]) -> None:
+    """Per agent ``"dense": {"per_step": n, "outputs": [[x, y], ...]}``: the planning model's continuous
+    motion, sample j at time ``j dt / n`` (``H n + 1`` samples; the Bezier curves or segments of DESIGN.md §7)."""
+    for agent, plan in plans.items():
+        entry = record["agents"].get(agent)
+        if entry is not None:
+            dense = dense_motion(scenario.dynamics, plan.states, DENSE_PER_STEP)
+            entry["dense"] = {"per_step": DENSE_PER_STEP, "outputs": dense.tolist()}
+
+
 def _fmt(value: float) -> str:
     return f"{value:.3f}" if math.isfinite(value) else ("inf" if value > 0 else "-inf")
 
 
 def summary(scenario: Scenario, results: dict[str, PlanResult], options: PlannerOptions) -> str:
     """A few lines per agent: status, cost, robustness, effort; the explanation when infeasible."""
-    how = f"{options.encoding}" + (f"/{options.mode}" if options.encoding == "lazy" else "") + f", {options.solver}"
+    how = (f"{options.encoding}" + (f"/{options.mode}" if options.encoding == "lazy" else "") + f", {options.solver}"
+           + (", sampled" if options.sampled else ", continuous"))
     lines = [f"scenario {scenario.name}: H = {scenario.horizon} steps of {scenario.dt:g} s, rho = {scenario.rho:g} ({how})"]
     specs = {a.id: a.spec_text for a in scenario.agents}
     for agent, r in results.items():

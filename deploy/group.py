@@ -20,7 +20,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -89,7 +89,10 @@ class GroupRun:
     def __init__(self, scenario: Scenario, options: GroupOptions = GroupOptions()) -> None:
         self.scenario = scenario
         self.options = options
-        self.hub = HubCore(HubConfig.from_scenario(scenario, options.run), options.hub)
+        config = HubConfig.from_scenario(scenario, options.run)
+        if options.planner.sampled:  # the --sampled flag: the hub judges the samples only, like the agents
+            config = replace(config, continuous=False)
+        self.hub = HubCore(config, options.hub)
         self.agents = {a: AgentCore.from_scenario(options.run, scenario, a, options.planner)
                        for a in scenario.agent_ids}
         self._pool = ThreadPoolExecutor(options.threads) if options.threads > 1 else None

@@ -9,6 +9,13 @@ to one face of the square for the pair's whole run of close steps
 (:func:`keep_side`: linear rows, the side it is nearest to leaving through),
 and only if that fails sends the square itself (:func:`avoidance`: face
 binaries). The loop repeats until no pair is closer than ``r_s``.
+
+Continuous time (DESIGN.md §7): the relative motion of two robots over a step
+is again a Bezier curve (or segment) whose control points are the differences
+of theirs; the pair is apart over the step when those all lie on the outer side
+of one face of the square, so a conflict is a *segment* k without such a face
+(:func:`segment_conflicts`), and the yielder's constraint holds at every control
+point of its own curve, the square following the other's control points.
 """
 from __future__ import annotations
 
@@ -20,6 +27,7 @@ import numpy as np
 
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
+from spec.semantics.dense import curve_samples
 
 
 @dataclass(frozen=True)
@@ -30,6 +38,7 @@ class Conflict:
     second: str
     step: int
     distance: float
+    segment: bool = False  # over the motion from ``step`` to ``step + 1``
 
 
 def pairwise_distances(outputs: Mapping[str, np.ndarray], agents: Sequence[str]) -> np.ndarray:
@@ -52,6 +61,26 @@ def find_conflicts(outputs: Mapping[str, np.ndarray], agents: Sequence[str], rad
     return [Conflict(agents[l], agents[j], first_step + int(k), float(gaps[l, j, k])) for l, j, k in close]
 
 
+def segment_conflicts(hulls: Mapping[str, np.ndarray], agents: Sequence[str], radius: float,
+                      first_step: int, last_step: int) -> list[Conflict]:
+    """Every (pair, segment k) with ``first_step <= k <= last_step`` whose relative control points are not
+    all on the outer side of one face of the square ``[-r, r]^n``; ``distance`` is the least centre
+    distance over the segment's dense samples. ``hulls[a]`` are agent a's control points ``(H, m, n)``."""
+    last_step = min(last_step, len(next(iter(hulls.values()))) - 1) if hulls else last_step
+    if len(agents) < 2 or radius <= 0 or first_step > last_step:
+        return []
+    stacked = np.stack([np.asarray(hulls[a], dtype=float)[first_step:last_step + 1] for a in agents])
+    rel = stacked[:, None] - stacked[None, :]  # (L, L, K, m, n)
+    clearance = np.maximum(rel.min(axis=3), (-rel).min(axis=3)).max(axis=3)  # best face, all points
+    upper = np.triu(np.ones((len(agents), len(agents)), dtype=bool), 1)[:, :, None]
+    out = []
+    for l, j, k in np.argwhere((clearance < radius) & upper):
+        dense = curve_samples(rel[l, j, k][None], 10)
+        out.append(Conflict(agents[l], agents[j], first_step + int(k), float(np.linalg.norm(dense, axis=1).min()),
+                            segment=True))
+    return out
+
+
 def min_separation(outputs: Mapping[str, np.ndarray], agents: Sequence[str], first_step: int = 0) -> float:
     """The smallest pairwise distance over all steps from ``first_step`` (``inf`` for one agent)."""
     if len(agents) < 2:
@@ -68,17 +97,33 @@ def yielder(conflict: Conflict, robustness: Mapping[str, float], order: Sequence
     return b, a
 
 
+def _moving(poly: Polytope, rows: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Offset shifts (points, faces) of the rows ``rows`` of ``poly`` that follow ``points - points[0]``."""
+    shifts = np.zeros((len(points), len(poly.b)))
+    shifts[:, rows] = (points - points[0]) @ poly.A[rows].T
+    return shifts
+
+
+def _when(step: int, dt: float, segment: bool) -> str:
+    return f"from {step * dt:.1f} s to {(step + 1) * dt:.1f} s" if segment else f"at {step * dt:.1f} s"
+
+
 def avoidance(agent: str, other: str, step: int, other_position: np.ndarray, radius: float, dt: float,
               tag: str) -> HubConstraint:
-    """``agent`` stays out of the ``2 r_s`` square around ``other``'s predicted position at ``step``."""
-    centre = np.asarray(other_position, dtype=float)
+    """``agent`` stays out of the ``2 r_s`` square around ``other``'s predicted position at ``step``;
+    ``other_position`` (m, n): ``other``'s control points over the step (a segment constraint)."""
+    at = np.asarray(other_position, dtype=float)
+    segment = at.ndim == 2
+    centre = at[0] if segment else at
     square = Polytope.box(centre - radius, centre + radius)
     return HubConstraint(
         kind="avoid",
         step=step,
         polytope=square,
         tag=tag,
-        label=f"keep {radius:g} m from agent {other} at {step * dt:.1f} s (collision)",
+        label=f"keep {radius:g} m from agent {other} {_when(step, dt, segment)} (collision)",
+        segment=segment,
+        shifts=_moving(square, np.arange(len(square.b)), at) if segment else None,
     )
 
 
@@ -102,10 +147,13 @@ def keep_side(agent: str, other: str, step: int, other_position: np.ndarray, fac
 
     A ``reach`` constraint for ``workspace ∩ {s (y_i - c_i) >= r_s}``: linear rows, no
     binaries -- the square's disjunction decided in advance. Raises GeometryError when
-    that side leaves no room in the workspace.
+    that side leaves no room in the workspace. ``other_position`` (m, n): ``other``'s
+    control points over the step (a segment constraint; the side row follows them).
     """
     axis, sign = face
-    centre = np.asarray(other_position, dtype=float)
+    at = np.asarray(other_position, dtype=float)
+    segment = at.ndim == 2
+    centre = at[0] if segment else at
     row = np.zeros(workspace.dim)
     row[axis] = -sign
     side = Polytope(np.vstack([workspace.A, row]), np.append(workspace.b, -sign * centre[axis] - radius))
@@ -114,5 +162,8 @@ def keep_side(agent: str, other: str, step: int, other_position: np.ndarray, fac
         step=step,
         polytope=side,
         tag=tag,
-        label=f"keep {radius:g} m from agent {other} at {step * dt:.1f} s, {_SIDES.get(face, 'beside')} it (collision)",
+        label=(f"keep {radius:g} m from agent {other} {_when(step, dt, segment)}, "
+               f"{_SIDES.get(face, 'beside')} it (collision)"),
+        segment=segment,
+        shifts=_moving(side, np.array([len(side.b) - 1]), at) if segment else None,
     )

@@ -36,14 +36,17 @@ from typing import Any
 
 import numpy as np
 
-from hub.collisions import Conflict, avoidance, find_conflicts, keep_side, min_separation, side_faces, yielder
+from hub.collisions import (
+    Conflict, avoidance, find_conflicts, keep_side, min_separation, segment_conflicts, side_faces, yielder,
+)
 from hub.groupprops import GroupView, group_view
 from hub.typeii import Assignment, assignment_cost, assignment_map, ranked_assignments, rewrite
 from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.messages import AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions
 from spec.mtl.ast import And, Formula, to_text
-from spec.semantics import Leaf, robustness, valuation
+from spec.semantics import Leaf, critical, robustness, valuation
+from spec.semantics.dense import DENSE_PER_STEP, control_points, curve_samples, motion_model, scaled_formula
 from spec.templates import TypeI, classify_group
 from spec.wire import HubStatus
 
@@ -91,6 +94,10 @@ class HubConfig:
     group_formula: Formula | None
     group_spec: str | None = None
     workspace: Polytope | None = None
+    #: the group spec and separation hold over the motion between samples (DESIGN.md §7), not only at them
+    continuous: bool = True
+    #: that motion: "flat_unicycle" (Bezier curves from [p, v] states) or "linear" (segments)
+    model: str = "flat_unicycle"
 
     @classmethod
     def from_scenario(cls, scenario: Any, run: str = "local") -> HubConfig:
@@ -98,7 +105,8 @@ class HubConfig:
         return cls(run=run, agents=scenario.agent_ids, horizon=scenario.horizon, dt=scenario.dt,
                    rho=scenario.rho, safety_radius=scenario.safety_radius, regions=dict(scenario.regions),
                    group_formula=scenario.group_formula, group_spec=scenario.group_spec,
-                   workspace=scenario.workspace)
+                   workspace=scenario.workspace, continuous=not getattr(scenario, "sampled", False),
+                   model=motion_model(scenario.dynamics))
 
 
 @dataclass(frozen=True)
@@ -169,6 +177,7 @@ class HubCore:
         self._probes: dict[tuple[str, str, str], list[int]] = {}
         self._counter = 0
         self._last_failure: str | None = None
+        self._points: Mapping[str, np.ndarray] | None = None  # control points of the plans of the last collision step
         self._assigner: _Assigner | None = None
         self._view: GroupView | None = None
         if config.group_formula is not None:
@@ -292,7 +301,8 @@ class HubCore:
             return math.inf
         if len(self.reports) < len(self.agents):
             return -math.inf
-        return robustness(self.config.group_formula, {a: r.outputs for a, r in self.reports.items()}, self.regions)
+        return robustness(self.config.group_formula, {a: r.outputs for a, r in self.reports.items()}, self.regions,
+                          hull=self._hulls(self.reports))
 
     # ------------------------------------------------------------------ rounds
     def _new_cycle(self, step: int) -> None:
@@ -324,7 +334,7 @@ class HubCore:
 
     def _finish(self, status: str, explanation: str | None = None) -> list[HubCommand]:
         self._pending = defaultdict(list)
-        outputs = {a: r.outputs for a, r in self.reports.items()}
+        outputs = self._dense(self.reports) or {a: r.outputs for a, r in self.reports.items()}
         self.outcome = GroupOutcome(
             status=status,
             explanation=explanation,
@@ -339,6 +349,46 @@ class HubCore:
     def _outputs(self) -> dict[str, np.ndarray]:
         """Each agent's last feasible plan: what the hub coordinates on."""
         return {a: r.outputs for a, r in self._usable.items()}
+
+    def _hulls(self, reports: Mapping[str, PlanReport]) -> dict[str, np.ndarray] | None:
+        """Continuous mode: the control points ``(H, m, ny)`` of every step's curve of each plan."""
+        if not self.config.continuous:
+            return None
+        return {a: control_points(r.states, self.config.dt, self.config.model, r.outputs.shape[1])
+                for a, r in reports.items()}
+
+    def _dense(self, reports: Mapping[str, PlanReport]) -> dict[str, np.ndarray] | None:
+        """Continuous mode: each plan's motion, ``DENSE_PER_STEP`` samples per step."""
+        hulls = self._hulls(reports)
+        return None if hulls is None else {a: curve_samples(h, DENSE_PER_STEP) for a, h in hulls.items()}
+
+    def _verdict(self) -> str | None:
+        """The final check of the plans (None: they pass): the group spec at margin rho and the safety
+        radius, on the dense joint motion (continuous) or on the samples, from the current step on."""
+        reports = self._usable
+        if len(reports) < len(self.agents):
+            return None
+        dense = self._dense(reports)
+        per_step = DENSE_PER_STEP if dense is not None else 1
+        motion = dense if dense is not None else {a: r.outputs for a, r in reports.items()}
+        first = (self.step + 1) * per_step if self.step > 0 else 0
+        formula = self.config.group_formula
+        if formula is not None:
+            n = len(next(iter(motion.values())))
+            margin = np.full(n, self.config.rho)
+            margin[:first] = 0.0
+            crit = critical(scaled_formula(formula, per_step) if per_step > 1 else formula, motion, self.regions,
+                            margin, grid=per_step)
+            if crit.value < -1e-5:
+                when = "" if crit.leaf is None else f" ({crit.leaf.prop} at {crit.leaf.step * self.config.dt / per_step:.2f} s)"
+                return (f"the group plan fails the final check: group spec margin {crit.value + self.config.rho:.3g} "
+                        f"< rho = {self.config.rho:g}{when}")
+        radius = self.config.safety_radius
+        order = [a for a in self.agents if a in motion]
+        gap = min_separation({a: motion[a][first:] for a in order}, order) if first < n_samples(motion) else math.inf
+        if gap < radius - 1e-6:
+            return f"the group plan fails the final check: two robots come {gap:.3f} m apart (safety radius {radius:g} m)"
+        return None
 
     def _tag(self, prefix: str) -> str:
         self._counter += 1
@@ -494,18 +544,22 @@ class HubCore:
         if self._assigner is not None and self._assigner.current is None and not self._next_assignment():
             return self._give_up()
         outputs = self._outputs()
+        hulls = self._hulls(self._usable)
         group_ok = self.config.group_formula is None or robustness(self.config.group_formula, outputs,
-                                                                   self.regions) >= 0
+                                                                   self.regions, self.config.rho, hulls) >= -1e-5
         if not group_ok:
-            while not self._group_step(outputs):
+            while not self._group_step(outputs, hulls):
                 if not self._assignment_failed():
                     return self._give_up()
-        failure = self._collision_step(outputs, busy=set(self._pending))
+        failure = self._collision_step(outputs, hulls, busy=set(self._pending))
         if failure is not None:
             return self._finish("infeasible", failure)
-        return self._send() if self._pending else self._finish("satisfied")
+        if self._pending:
+            return self._send()
+        failure = self._verdict()
+        return self._finish("infeasible", failure) if failure is not None else self._finish("satisfied")
 
-    def _group_step(self, outputs: Mapping[str, np.ndarray]) -> bool:
+    def _group_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None = None) -> bool:
         """Constrain group critical leaves (Alg. 13, 13 and 20-22) for exactly the agents they name.
 
         Every violated conjunct of a top-level ``&`` must hold anyway, so each
@@ -520,10 +574,11 @@ class HubCore:
         steps = sorted(set().union(*(r.constrained_steps for r in self._usable.values())))
         regions = view.regions(self.regions)
         trajectories = view.trajectories(outputs)
+        joint_hulls = None if hulls is None else view.trajectories(hulls)
         parts = view.formula.args if isinstance(view.formula, And) and not self._one_leaf else (view.formula,)
         leaves: list[Leaf] = []
         for part in parts:
-            crit = valuation(part, trajectories, regions, steps, blocked)
+            crit = valuation(part, trajectories, regions, steps, blocked, self.config.rho, joint_hulls)
             if crit.value >= 0:
                 continue
             if crit.leaf is None or crit.value == -math.inf:
@@ -543,7 +598,8 @@ class HubCore:
             self._add(_Batch(tag, {a: (c,) for a, c in constraints.items()}, leaf=leaf))
         return True
 
-    def _collision_step(self, outputs: Mapping[str, np.ndarray], busy: set[str]) -> str | None:
+    def _collision_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None,
+                        busy: set[str]) -> str | None:
         """For each pair closer than the safety radius, constraints at its close steps for one agent (§6.6).
 
         Pairs with a ``busy`` agent (re-planning this round anyway, e.g. for a
@@ -560,7 +616,12 @@ class HubCore:
         last = self.config.horizon
         if self.options.collision_lookahead is not None:
             last = min(last, self.step + self.options.collision_lookahead)
-        conflicts = find_conflicts(outputs, [a for a in self.agents if a in outputs], radius, self.step + 1, last)
+        order = [a for a in self.agents if a in outputs]
+        if hulls is None:
+            conflicts = find_conflicts(outputs, order, radius, self.step + 1, last)
+        else:  # the motion over every step the plans can still change (from the next sample on)
+            conflicts = segment_conflicts(hulls, order, radius, self.step + 1, last - 1)
+        self._points = hulls
         by_pair: dict[tuple[str, str], list[Conflict]] = defaultdict(list)
         for conflict in conflicts:
             if conflict.first not in busy and conflict.second not in busy:
@@ -589,7 +650,13 @@ class HubCore:
     def _squares(self, who: str, other: str, close: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
                  tag: str) -> tuple[HubConstraint, ...]:
         radius, dt = self.config.safety_radius, self.config.dt
-        return tuple(avoidance(who, other, c.step, outputs[other][c.step], radius, dt, tag) for c in close)
+        return tuple(avoidance(who, other, c.step, self._where(other, c, outputs), radius, dt, tag) for c in close)
+
+    def _where(self, agent: str, conflict: Conflict, outputs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """``agent``'s position at the conflict's step, or its control points over the conflict's segment."""
+        if conflict.segment:
+            return self._points[agent][conflict.step]
+        return outputs[agent][conflict.step]
 
     def _sides(self, who: str, other: str, pair: tuple[str, str], close: Sequence[Conflict],
                outputs: Mapping[str, np.ndarray], tag: str) -> tuple[HubConstraint, ...]:
@@ -609,7 +676,7 @@ class HubCore:
             anchor = before if before > self.step else min(probed, key=lambda k: min(abs(k - c.step) for c in run))
             for face in side_faces(outputs[who][anchor], outputs[other][anchor]):
                 try:
-                    constraints.extend(keep_side(who, other, c.step, outputs[other][c.step], face, radius,
+                    constraints.extend(keep_side(who, other, c.step, self._where(other, c, outputs), face, radius,
                                                  workspace, dt, tag) for c in run)
                     break
                 except GeometryError:  # no room on that side within the workspace: next face
@@ -617,6 +684,10 @@ class HubCore:
             else:
                 constraints.extend(self._squares(who, other, run, outputs, tag))
         return tuple(constraints)
+
+
+def n_samples(motion: Mapping[str, np.ndarray]) -> int:
+    return len(next(iter(motion.values()))) if motion else 0
 
 
 def _runs(close: Sequence[Conflict]) -> list[list[Conflict]]:

@@ -49,8 +49,9 @@ class GroupView:
     joints: Mapping[str, JointProp]
 
     def trajectories(self, outputs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Each joint proposition's trajectory: its members' outputs side by side, (N, sum ny)."""
-        return {name: np.hstack([outputs[a] for a in joint.agents]) for name, joint in self.joints.items()}
+        """Each joint proposition's trajectory: its members' outputs side by side, (N, sum ny); also
+        their control points (H, m, ny) side by side, (H, m, sum ny) (the joint motion's curve)."""
+        return {name: np.concatenate([outputs[a] for a in joint.agents], axis=-1) for name, joint in self.joints.items()}
 
     def regions(self, regions: Mapping[str, Polytope]) -> dict[str, Polytope]:
         """Each joint proposition's set ``O(p_1) x ... x O(p_M)``; a missing region drops the joint set
@@ -64,27 +65,32 @@ class GroupView:
     def frozen_leaves(self, last_step: int) -> set[Leaf]:
         """Every leaf at steps ``0..last_step`` (the start state and the executed past: nothing changes them)."""
         occurrences = _leaf_kinds(self.formula)
-        return {Leaf(step, name, negated, name) for name, negated in occurrences for step in range(last_step + 1)}
+        samples = {Leaf(step, name, negated, name) for name, negated in occurrences for step in range(last_step + 1)}
+        return samples | {Leaf(step, name, negated, name, True) for name, negated in occurrences
+                          for step in range(last_step)}
 
     def constraints(self, leaf: Leaf, regions: Mapping[str, Polytope], dt: float, tag: str) -> dict[str, HubConstraint]:
         """The constraint each member of ``leaf``'s joint proposition gets: its own block at ``leaf.step``."""
         joint = self.joints[leaf.prop]
         t = leaf.step * dt
+        when = f"from {t:.1f} s to {t + dt:.1f} s" if leaf.segment else f"at {t:.1f} s"
         names = ", ".join(joint.agents)
         out = {}
         for agent, region in joint.members:
             if leaf.negated:
-                label = f"stay out of {region} at {t:.1f} s (group)"
+                label = f"stay out of {region} {when} (group)"
             elif len(joint.members) > 1:
-                label = f"be in {region} with agents {names} at {t:.1f} s (group)"
+                label = f"be in {region} with agents {names} {when} (group)"
             else:
-                label = f"be in {region} at {t:.1f} s (group)"
-            out[agent] = HubConstraint("avoid" if leaf.negated else "reach", leaf.step, regions[region], tag, label)
+                label = f"be in {region} {when} (group)"
+            out[agent] = HubConstraint("avoid" if leaf.negated else "reach", leaf.step, regions[region], tag, label,
+                                       segment=leaf.segment)
         return out
 
     def describe(self, leaf: Leaf, dt: float) -> str:
         """Human text of a group leaf, e.g. ``wp1@1 & wp2@3 at 5.0 s``."""
-        return f"{'!' if leaf.negated else ''}({leaf.prop}) at {leaf.step * dt:.1f} s"
+        when = f"from {leaf.step * dt:.1f} s to {(leaf.step + 1) * dt:.1f} s" if leaf.segment else f"at {leaf.step * dt:.1f} s"
+        return f"{'!' if leaf.negated else ''}({leaf.prop}) {when}"
 
 
 def _leaf_kinds(node: Formula) -> set[tuple[str, bool]]:

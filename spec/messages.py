@@ -93,6 +93,11 @@ class HubConstraint:
     in the agent's own output space, without margin: the planner shrinks (reach)
     or bloats (avoid) it by rho. ``tag`` groups constraints for dropping by prefix;
     ``label`` is the human text explanations quote.
+
+    ``segment``: over the whole motion of step ``step`` (to ``step + 1``), i.e. at
+    every control point of the agent's curve (DESIGN.md §7); ``shifts`` (points,
+    faces), if given, is added to the polytope's offsets at each control point
+    (a set that moves with another robot's control points: separation).
     """
 
     kind: str
@@ -100,6 +105,8 @@ class HubConstraint:
     polytope: Polytope
     tag: str
     label: str
+    segment: bool = False
+    shifts: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         _choice(self.kind, "HubConstraint.kind", CONSTRAINT_KINDS)
@@ -108,19 +115,37 @@ class HubConstraint:
         as_str(self.label, "HubConstraint.label")
         if not isinstance(self.polytope, Polytope):
             raise WireError(f"HubConstraint.polytope: expected a Polytope, got {type(self.polytope).__name__}")
+        if not isinstance(self.segment, (bool, np.bool_)):
+            raise WireError(f"HubConstraint.segment: expected true or false, got {type(self.segment).__name__}")
+        if self.shifts is not None:
+            if not self.segment:
+                raise WireError("HubConstraint.shifts: only a segment constraint has per-point shifts")
+            shifts = _frozen(self.shifts, "HubConstraint.shifts", (None, len(self.polytope.b)))
+            if not 2 <= len(shifts) <= 3:
+                raise WireError(f"HubConstraint.shifts: expected 2 or 3 control points, got {len(shifts)}")
+            object.__setattr__(self, "shifts", shifts)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "step": self.step, "polytope": polytope_out(self.polytope),
-                "tag": self.tag, "label": self.label}
+        out = {"kind": self.kind, "step": self.step, "polytope": polytope_out(self.polytope),
+               "tag": self.tag, "label": self.label, "segment": bool(self.segment)}
+        if self.shifts is not None:
+            out["shifts"] = array_out(self.shifts)
+        return out
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "HubConstraint") -> HubConstraint:
+        segment = d.get("segment", False) if isinstance(d, Mapping) else False
+        if not isinstance(segment, bool):
+            raise WireError(f"{where}.segment: expected true or false, got {type(segment).__name__}")
+        shifts = d.get("shifts") if isinstance(d, Mapping) else None
         return cls(
             kind=_choice(get(d, "kind", where), f"{where}.kind", CONSTRAINT_KINDS),
             step=as_int(get(d, "step", where), f"{where}.step", 0),
             polytope=as_polytope(get(d, "polytope", where), f"{where}.polytope"),
             tag=_name(get(d, "tag", where), f"{where}.tag"),
             label=as_str(get(d, "label", where), f"{where}.label"),
+            segment=segment,
+            shifts=None if shifts is None else as_array(shifts, f"{where}.shifts", 2),
         )
 
 

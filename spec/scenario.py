@@ -81,6 +81,8 @@ class Scenario:
     group_spec: str | None
     group_formula: Formula | None
     events: tuple[Event, ...]
+    #: plan with constraints at the samples only (``sampled = true``), not over the motion between them
+    sampled: bool = False
 
     @property
     def horizon_s(self) -> float:
@@ -131,7 +133,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
 
 _TOP_KEYS = (
     "name", "dt", "horizon", "rho", "safety_radius", "workspace", "regions", "dynamics", "robot",
-    "agents", "group", "events",
+    "agents", "group", "events", "sampled",
 )
 _SHAPE_KEYS = ("box", "polygon")
 _BOX_KEYS = ("x", "y")
@@ -337,10 +339,15 @@ class _Loader:
         names = sorted(set(regions) | {e.region for e in events if e.kind == "add"})
         agents = self.agents(data, dynamics, workspace, safety_radius, names, dt)
         group_spec, group_formula = self.group(data, names, [a.id for a in agents], dt)
+        sampled = self.get(data, "sampled", "", required=False)
+        if sampled is _MISSING:
+            sampled = False
+        elif not isinstance(sampled, bool):
+            self.fail("sampled", f"must be true or false, got {_kind_of(sampled)}")
         return Scenario(
             name=name, source=self.source, dt=dt, horizon=horizon, rho=rho, safety_radius=safety_radius,
             workspace=workspace, regions=regions, dynamics=dynamics, robot=robot, agents=agents,
-            group_spec=group_spec, group_formula=group_formula, events=events,
+            group_spec=group_spec, group_formula=group_formula, events=events, sampled=sampled,
         )
 
     def region_name(self, name: str, where: str) -> None:

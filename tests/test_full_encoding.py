@@ -38,10 +38,15 @@ def test_full_plans_satisfy_the_spec_with_margin(text: str) -> None:
 
 
 def test_binaries_per_step_and_predicate_and_per_disjunction() -> None:
-    _, r = plan("G !unsafe & G[8.5,10] goal", encoding="full")
+    _, r = plan("G !unsafe & G[8.5,10] goal", encoding="full", sampled=True)
     assert r.binaries == 4 * 21  # four faces at each of the 21 samples; reach rows need none
-    _, r = plan("G !unsafe & F[5.5,7.5] G[0,1.5] goal", encoding="full")
+    _, r = plan("G !unsafe & F[5.5,7.5] G[0,1.5] goal", encoding="full", sampled=True)
     assert r.binaries == 4 * 21 + 5  # plus one per instant of the F window
+    # continuous: four faces per segment for all three control points; the segments cover the samples
+    _, r = plan("G !unsafe & G[8.5,10] goal", encoding="full")
+    assert r.binaries == 4 * 20
+    _, r = plan("G !unsafe & F[5.5,7.5] G[0,1.5] goal", encoding="full")
+    assert r.binaries == 4 * 20 + 5
 
 
 @pytest.mark.parametrize("text", [

@@ -5,6 +5,8 @@ against the dynamics, not with the planner's own bookkeeping.
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -59,7 +61,8 @@ def test_phi1_and_phi2_plan_with_the_desired_robustness(scenario: Scenario, mode
 def test_phi1_lazy_cost_equals_the_full_encoding_optimum(mode: str) -> None:
     lazy = planner(PHI1, mode=mode).plan()
     full = planner(PHI1, encoding="full").plan()
-    assert full.status == "feasible" and full.binaries == 4 * (PHI1.horizon + 1)
+    # continuous: G !unsafe holds over the H segments (4 face binaries each), which cover every sample
+    assert full.status == "feasible" and full.binaries == 4 * PHI1.horizon
     assert lazy.cost == pytest.approx(full.cost, rel=1e-6)
     assert lazy.binaries < full.binaries
 
@@ -84,7 +87,9 @@ def test_goal_inside_the_unsafe_set_names_both_requirements(mode: str) -> None:
     scenario = variant("box = { x = [6.0, 9.0], y = [-2.0, 1.0] }", "box = { x = [-2.5, 0.5], y = [-1.5, 1.5] }")
     r = planner(scenario, mode=mode).plan()
     assert r.status == "infeasible"
-    assert "'be in goal at 8.5 s' and 'stay out of unsafe at 8.5 s'" in r.explanation
+    # continuous: the unsafe constraint that meets the goal at 8.5 s is a segment ending or starting there
+    assert re.search(r"'be in goal at 8\.5 s' and 'stay out of unsafe (at 8\.5 s|from 8\.0 s to 8\.5 s|"
+                     r"from 8\.5 s to 9\.0 s)'", r.explanation)
 
 
 TRAP_SCENE = parse_scenario(
@@ -239,7 +244,8 @@ def test_bad_start_and_weights_are_reported() -> None:
 
 def test_fast_mode_stays_with_lps_on_phi1() -> None:
     r = planner(PHI1).plan()
-    assert r.milp_solves == 0 and r.lp_solves <= 10
+    # continuous: the face search also rescans every chain after an improvement (one more LP or two)
+    assert r.milp_solves == 0 and r.lp_solves <= 12
 
 
 def test_fast_mode_takes_the_cheap_side_of_the_disjunction_in_hard1() -> None:

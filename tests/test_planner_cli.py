@@ -17,8 +17,11 @@ PHI1 = SCENARIOS / "phi1.toml"
 
 def test_plan_prints_a_summary(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["plan", str(PHI1)]) == 0
+    out = capsys.readouterr().out  # continuous: the curve between samples keeps out of unsafe too
+    assert "agent 1: feasible" in out and "cost 10.008" in out and "robustness 0.500" in out
+    assert main(["plan", str(PHI1), "--sampled"]) == 0
     out = capsys.readouterr().out
-    assert "agent 1: feasible" in out and "cost 9.160" in out and "robustness 0.500" in out
+    assert "agent 1: feasible" in out and "cost 9.160" in out and "sampled" in out
 
 
 @pytest.mark.parametrize("extra", [[], ["--encoding", "full"], ["--mode", "exact"]])
@@ -35,6 +38,9 @@ def test_plan_json_is_the_run_record(capsys: pytest.CaptureFixture[str], extra: 
     assert agent["status"] == "feasible" and agent["spec"] == scenario.agents[0].spec_text
     outputs = np.array(agent["outputs"])
     assert outputs.shape == (21, 2) and np.array(agent["inputs"]).shape == (20, 2)
+    dense = np.array(agent["dense"]["outputs"])
+    assert agent["dense"]["per_step"] == 10 and dense.shape == (201, 2)
+    assert np.allclose(dense[::10], outputs)  # sample j * per_step is the plan's sample j
     assert robustness(scenario.agents[0].formula, outputs, scenario.regions) >= scenario.rho - 1e-6
 
 

@@ -20,7 +20,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from spec.mtl.ast import Formula
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Interval, Not, Or, Prop, Until
 from spec.mtl.normal import compile_spec
 
 #: samples per control step of every dense record (the issue's minimum)
@@ -29,18 +29,33 @@ DENSE_PER_STEP = 10
 QUADRATIC_MODELS = ("flat_unicycle",)
 
 
-def control_points(states: np.ndarray, dt: float, model: str) -> np.ndarray:
-    """Control points ``(H, m, 2)`` of every step's curve from states ``(H+1, nx)``.
+def control_points(states: np.ndarray, dt: float, model: str, ny: int = 2) -> np.ndarray:
+    """Control points ``(H, m, ny)`` of every step's curve from states ``(H+1, nx)``.
 
-    ``m = 3`` for the flat unicycle (``[x, y, vx, vy]`` states), ``m = 2``
-    (the segment) otherwise; the positions are the first two state entries.
+    ``m = 3`` for the flat unicycle (``[position, velocity]`` states), ``m = 2``
+    (the segment) otherwise; the positions are the first ``ny`` state entries.
     """
     states = np.asarray(states, float)
-    p = states[:, :2]
+    p = states[:, :ny]
     if model in QUADRATIC_MODELS:
-        middle = p[:-1] + 0.5 * dt * states[:-1, 2:4]
+        middle = p[:-1] + 0.5 * dt * states[:-1, ny:2 * ny]
         return np.stack([p[:-1], middle, p[1:]], axis=1)
     return np.stack([p[:-1], p[1:]], axis=1)
+
+
+def motion_model(dynamics) -> str:
+    """``"flat_unicycle"`` when the model is a double integrator ``[p, v]`` with the input held over
+    the step (its motion is the Bezier curve), else ``"linear"`` (the straight segment)."""
+    ny, nx, dt = dynamics.ny, dynamics.nx, dynamics.dt
+    if nx != 2 * ny:
+        return "linear"
+    eye, zero = np.eye(ny), np.zeros((ny, ny))
+    A = np.block([[eye, dt * eye], [zero, eye]])
+    B = np.vstack([0.5 * dt * dt * eye, dt * eye])
+    C = np.hstack([eye, zero])
+    same = (dynamics.B.shape == B.shape and np.allclose(dynamics.A, A) and np.allclose(dynamics.B, B)
+            and np.allclose(dynamics.C, C))
+    return "flat_unicycle" if same else "linear"
 
 
 def dense_outputs(states: np.ndarray, dt: float, per_step: int = DENSE_PER_STEP,
@@ -52,7 +67,13 @@ def dense_outputs(states: np.ndarray, dt: float, per_step: int = DENSE_PER_STEP,
     """
     if per_step < 1:
         raise ValueError(f"per_step must be at least 1, got {per_step}")
-    points = control_points(states, dt, model)
+    return curve_samples(control_points(states, dt, model), per_step)
+
+
+def curve_samples(points: np.ndarray, per_step: int = DENSE_PER_STEP) -> np.ndarray:
+    """Samples ``(H * per_step + 1, n)`` of the Bezier curves (3 control points) or segments (2)
+    with control points ``(H, m, n)``; the last sample is the last curve's end."""
+    points = np.asarray(points, float)
     s = (np.arange(per_step) / per_step)[None, :, None]
     if points.shape[1] == 3:
         p0, p1, p2 = points[:, 0:1], points[:, 1:2], points[:, 2:3]
@@ -60,8 +81,29 @@ def dense_outputs(states: np.ndarray, dt: float, per_step: int = DENSE_PER_STEP,
     else:
         p0, p1 = points[:, 0:1], points[:, 1:2]
         inner = (1 - s) * p0 + s * p1
-    last = np.asarray(states, float)[-1:, :2]
-    return np.vstack([inner.reshape(-1, 2), last])
+    return np.vstack([inner.reshape(-1, points.shape[2]), points[-1:, -1]])
+
+
+def scaled_formula(formula: Formula, factor: int) -> Formula:
+    """A formula with intervals in steps, re-expressed in steps ``factor`` times finer (for a dense
+    trajectory with ``factor`` samples per step)."""
+    def visit(node: Formula) -> Formula:
+        if isinstance(node, (Const, Prop, Not)):
+            return node
+        if isinstance(node, And):
+            return And(tuple(visit(a) for a in node.args))
+        if isinstance(node, Or):
+            return Or(tuple(visit(a) for a in node.args))
+        interval = Interval(node.interval.lo * factor, node.interval.hi * factor)
+        if isinstance(node, Always):
+            return Always(visit(node.arg), interval)
+        if isinstance(node, Eventually):
+            return Eventually(visit(node.arg), interval)
+        if isinstance(node, Until):
+            return Until(visit(node.lhs), visit(node.rhs), interval)
+        raise TypeError(f"not a PNF MTL node: {node!r}")
+
+    return visit(formula)
 
 
 def dense_formula(text: str, dt: float, per_step: int, regions: Iterable[str],

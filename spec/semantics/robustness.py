@@ -16,6 +16,13 @@ Every value carries its witness: the leaf (step, proposition, agent) whose
 value the min/max chain passed up. At ``k = 0`` that is the critical pair of
 Prop. 4.3. Ties go to the earliest step, then the leftmost sub-formula.
 
+Continuous time (DESIGN.md §7): given ``hull``, the control points of every
+step's curve (``spec.semantics.dense.control_points``), every leaf also gets a
+segment value -- reach: ``min`` over the control points of ``Dist``; avoid:
+``max`` over the faces of ``min`` over the control points of ``a_i P - b_i`` --
+and :mod:`spec.semantics.engine` combines both into a lower bound of the
+robustness of the whole motion. The critical leaf may then be a segment leaf.
+
 Leaf values are pluggable (:class:`LeafValues`), so the same recursion gives
 robustness (single agent or group) and the valuation with memory.
 """
@@ -29,21 +36,15 @@ import numpy as np
 
 from spec.errors import UnknownNameError
 from spec.geometry import Polytope
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until
+from spec.mtl.ast import Formula, Prop
+from spec.semantics.engine import Leaf, Semantics, critical_leaf
 
 Trajectory = np.ndarray | Mapping[str, np.ndarray]
-#: leaf values for (proposition, negated): values (N,) and the agent index (N,) that attains them (-1: none)
-LeafValues = Callable[[Prop, bool], tuple[np.ndarray, np.ndarray]]
-
-
-@dataclass(frozen=True)
-class Leaf:
-    """A proposition at a time step: where a planner constraint can go."""
-
-    step: int
-    prop: str
-    negated: bool
-    agent: str | None = None
+#: leaf values for (proposition, negated[, segment]): values (N,) (segments: (N-1,)) and the agent index
+#: that attains them (-1: none)
+LeafValues = Callable[..., tuple[np.ndarray, np.ndarray]]
+#: control points of every step's curve: (N-1, m, n), or one such array per agent
+Hull = np.ndarray | Mapping[str, np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -70,107 +71,6 @@ class Critical:
         return None if self.leaf is None else self.leaf.agent
 
 
-@dataclass
-class _Signal:
-    """Values over steps with their witnesses (step, leaf id, agent index; -1 = none)."""
-
-    value: np.ndarray
-    step: np.ndarray
-    leaf: np.ndarray
-    agent: np.ndarray
-
-    def take(self, rows: np.ndarray, cols: np.ndarray | None = None) -> "_Signal":
-        pick = (lambda a: a[rows]) if cols is None else (lambda a: a[rows, cols])
-        return _Signal(pick(self.value), pick(self.step), pick(self.leaf), pick(self.agent))
-
-
-def _stack(signals: Sequence[_Signal]) -> _Signal:
-    return _Signal(*(np.stack([getattr(s, f) for s in signals]) for f in ("value", "step", "leaf", "agent")))
-
-
-class _Evaluator:
-    def __init__(self, n_steps: int, leaf_values: LeafValues) -> None:
-        self.n = n_steps
-        self.leaf_values = leaf_values
-        self.leaves: list[tuple[str, bool]] = []
-
-    def constant(self, value: float) -> _Signal:
-        none = np.full(self.n, -1)
-        return _Signal(np.full(self.n, value), none, none.copy(), none.copy())
-
-    def visit(self, node: Formula) -> _Signal:
-        if isinstance(node, Const):
-            return self.constant(math.inf if node.value else -math.inf)
-        if isinstance(node, (Prop, Not)):
-            negated = isinstance(node, Not)
-            prop = node.arg if negated else node
-            if not isinstance(prop, Prop):
-                raise ValueError("formula is not in positive normal form; call spec.mtl.pnf first")
-            values, agents = self.leaf_values(prop, negated)
-            self.leaves.append((prop.name, negated))
-            leaf_id = np.full(self.n, len(self.leaves) - 1)
-            return _Signal(np.asarray(values, dtype=float), np.arange(self.n), leaf_id, agents)
-        if isinstance(node, (And, Or)):
-            stacked = _stack([self.visit(a) for a in node.args])
-            pick = np.argmin if isinstance(node, And) else np.argmax
-            return stacked.take(pick(stacked.value, axis=0), np.arange(self.n))
-        if isinstance(node, (Always, Eventually)):
-            return self.window(self.visit(node.arg), node.interval.lo, node.interval.hi, isinstance(node, Always))
-        if isinstance(node, Until):
-            return self.until(self.visit(node.lhs), self.visit(node.rhs), node.interval.lo, node.interval.hi)
-        raise TypeError(f"not an MTL node: {node!r}")
-
-    def window(self, sig: _Signal, lo: float, hi: float, minimum: bool) -> _Signal:
-        """min (G) or max (F) of ``sig`` over ``[k+lo, k+hi]`` cut at the end."""
-        n = self.n
-        lo = int(lo)
-        width = int(min(hi, n - 1)) - lo + 1
-        if width <= 0:
-            return self.constant(math.inf if minimum else -math.inf)
-        cols = np.arange(n)[:, None] + lo + np.arange(width)[None, :]
-        valid = cols <= n - 1
-        cols = np.minimum(cols, n - 1)
-        identity = math.inf if minimum else -math.inf
-        values = np.where(valid, sig.value[cols], identity)
-        best = (np.argmin if minimum else np.argmax)(values, axis=1)
-        picked_cols = cols[np.arange(n), best]
-        out = sig.take(picked_cols)
-        empty = ~valid[np.arange(n), best]
-        if empty.any():
-            out.value[empty] = identity
-            out.step[empty] = out.leaf[empty] = out.agent[empty] = -1
-        return out
-
-    def until(self, lhs: _Signal, rhs: _Signal, lo: float, hi: float) -> _Signal:
-        """max over k' in [k+lo, k+hi] of min(rhs(k'), min of lhs over [k, k'))."""
-        n = self.n
-        rows = np.arange(n)
-        prefix = self.constant(math.inf)  # min of lhs over [k, k+j) for the current j
-        best = self.constant(-math.inf)
-        last = min(hi, n - 1)
-        for j in range(0, int(last) + 1):
-            target = rows + j
-            inside = target <= n - 1
-            if j >= lo:
-                at = np.minimum(target, n - 1)
-                cand = rhs.take(at)
-                lhs_smaller = prefix.value < cand.value
-                cand = _merge(lhs_smaller, prefix, cand)
-                cand.value[~inside] = -math.inf
-                better = cand.value > best.value
-                best = _merge(better, cand, best)
-            prev = np.minimum(target, n - 1)
-            step_in = lhs.take(prev)
-            smaller = (step_in.value < prefix.value) & inside
-            prefix = _merge(smaller, step_in, prefix)
-        return best
-
-
-def _merge(mask: np.ndarray, a: _Signal, b: _Signal) -> _Signal:
-    """Element-wise ``a if mask else b``."""
-    return _Signal(*(np.where(mask, getattr(a, f), getattr(b, f)) for f in ("value", "step", "leaf", "agent")))
-
-
 def _region_distance(regions: Mapping[str, Polytope], name: str, points: np.ndarray) -> np.ndarray:
     region = regions.get(name)
     if region is None:
@@ -178,16 +78,33 @@ def _region_distance(regions: Mapping[str, Polytope], name: str, points: np.ndar
     return region.signed_distance(points)
 
 
+def _hull_values(regions: Mapping[str, Polytope], name: str, hull: np.ndarray, negated: bool) -> np.ndarray:
+    """Per segment, a lower bound of ``Dist`` (reach) or ``-Dist`` (avoid) over the hull of its control points."""
+    region = regions.get(name)
+    segments, m = hull.shape[0], hull.shape[1]
+    if region is None:
+        return np.full(segments, math.inf if negated else -math.inf)
+    if not negated:  # Dist is concave on a convex set: its minimum over the hull is at a control point
+        if segments == 0:
+            return np.zeros(0)
+        return region.signed_distance(hull.reshape(segments * m, -1)).reshape(segments, m).min(axis=1)
+    faces = hull @ region.A.T - region.b  # (segments, m, f): -Dist >= max_i (a_i y - b_i) on the whole hull
+    return faces.min(axis=1).max(axis=1)
+
+
 def trajectory_leaves(
-    traj: Trajectory, regions: Mapping[str, Polytope], margin: float = 0.0
+    traj: Trajectory, regions: Mapping[str, Polytope], margin: float | np.ndarray = 0.0, hull: Hull | None = None
 ) -> tuple[int, LeafValues, list[str]]:
     """Leaf values ``±Dist - margin`` for one trajectory (N, n) or a group {agent: (N, n)}.
 
     In a group, ``p@a`` reads agent ``a``; a bare ``p`` is ``max_a Dist(y^a, O(p))``
     ("some agent is in p") and its witness is the arg-max agent.
+    ``leaf_values(prop, negated, segment=True)`` gives the segment values of
+    ``hull`` (required then) minus ``margin``. ``margin`` may be one number per sample.
     Returns the number of steps, the leaf function and the agent order.
     """
-    cache: dict[tuple[str, str | None], tuple[np.ndarray, np.ndarray]] = {}
+    cache: dict[tuple[str, str | None, bool, bool], tuple[np.ndarray, np.ndarray]] = {}
+    margin = np.asarray(margin, dtype=float)
     if isinstance(traj, Mapping):
         agents = list(traj)
         arrays = {a: np.atleast_2d(np.asarray(traj[a], dtype=float)) for a in agents}
@@ -196,58 +113,93 @@ def trajectory_leaves(
             raise ValueError(f"group trajectories differ in length: {sorted(lengths)}")
         n = lengths.pop()
 
-        def distance(prop: Prop) -> tuple[np.ndarray, np.ndarray]:
+        def one(agent: str, name: str, negated: bool, segment: bool) -> np.ndarray:
+            if segment:
+                return _hull_values(regions, name, np.asarray(hull[agent], dtype=float), negated)
+            dist = _region_distance(regions, name, arrays[agent])
+            return -dist if negated else dist
+
+        def value(prop: Prop, negated: bool, segment: bool) -> tuple[np.ndarray, np.ndarray]:
             if prop.agent is not None:
                 if prop.agent not in arrays:
                     raise UnknownNameError("agent", prop.agent, agents, "group trajectories")
-                return _region_distance(regions, prop.name, arrays[prop.agent]), np.full(n, agents.index(prop.agent))
-            every = np.stack([_region_distance(regions, prop.name, arrays[a]) for a in agents])
-            who = np.argmax(every, axis=0)
-            return every[who, np.arange(n)], who
+                values = one(prop.agent, prop.name, negated, segment)
+                return values, np.full(len(values), agents.index(prop.agent))
+            every = np.stack([one(a, prop.name, negated, segment) for a in agents])
+            who = (np.argmin if negated else np.argmax)(every, axis=0)
+            return every[who, np.arange(every.shape[1])], who
     else:
         agents = []
         points = np.atleast_2d(np.asarray(traj, dtype=float))
         n = len(points)
 
-        def distance(prop: Prop) -> tuple[np.ndarray, np.ndarray]:
-            return _region_distance(regions, prop.name, points), np.full(n, -1)
+        def value(prop: Prop, negated: bool, segment: bool) -> tuple[np.ndarray, np.ndarray]:
+            if segment:
+                values = _hull_values(regions, prop.name, np.asarray(hull, dtype=float), negated)
+            else:
+                dist = _region_distance(regions, prop.name, points)
+                values = -dist if negated else dist
+            return values, np.full(len(values), -1)
 
-    def leaf_values(prop: Prop, negated: bool) -> tuple[np.ndarray, np.ndarray]:
-        key = (prop.name, prop.agent)
+    def leaf_values(prop: Prop, negated: bool, segment: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        key = (prop.name, prop.agent, negated, segment)
         if key not in cache:
-            cache[key] = distance(prop)
-        dist, who = cache[key]
-        return (-dist if negated else dist) - margin, who
+            if segment and hull is None:
+                raise ValueError("segment values need the control points (hull)")
+            values, who = value(prop, negated, segment)
+            cut = margin if margin.ndim == 0 else margin[: len(values)]
+            cache[key] = (values - cut, who)
+        return cache[key]
 
     return n, leaf_values, agents
 
 
-def evaluate(formula: Formula, n: int, leaf_values: LeafValues, agents: Sequence[str] = ()) -> Critical:
-    """The root value at k = 0 and its critical leaf, for any leaf values (robustness, valuation, ...)."""
-    evaluator = _Evaluator(n, leaf_values)
-    sig = evaluator.visit(formula)
-    if sig.step[0] < 0:
-        return Critical(float(sig.value[0]), None)
-    name, negated = evaluator.leaves[sig.leaf[0]]
-    agent = agents[sig.agent[0]] if sig.agent[0] >= 0 else None
-    return Critical(float(sig.value[0]), Leaf(int(sig.step[0]), name, negated, agent))
+def evaluate(formula: Formula, n: int, leaf_values: LeafValues, agents: Sequence[str] = (),
+             continuous: bool = False, grid: int = 1) -> Critical:
+    """The root value at k = 0 and its critical leaf, for any leaf values (robustness, valuation, ...).
+
+    ``continuous``: ``leaf_values(prop, negated, True)`` gives segment values too
+    (DESIGN.md §7); ``grid``: samples per control step of a dense trajectory
+    (the reach-avoid closing rule of :mod:`spec.semantics.engine`).
+    """
+    def leaves(prop: Prop, negated: bool):
+        v = leaf_values(prop, negated)[0]
+        return (v, leaf_values(prop, negated, True)[0]) if continuous else v
+
+    value, leaf = critical_leaf(formula, n, leaves, continuous, grid)
+    if leaf is None:
+        return Critical(value, None)
+    if leaf.agent is None and agents:
+        who = leaf_values(Prop(leaf.prop, None), leaf.negated, leaf.segment)[1]
+        if who[leaf.step] >= 0:
+            leaf = Leaf(leaf.step, leaf.prop, leaf.negated, agents[who[leaf.step]], leaf.segment)
+    return Critical(value, leaf)
 
 
-def robustness_signal(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope], margin: float = 0.0) -> np.ndarray:
-    """``[[formula]](k) - margin`` for every step k."""
-    n, leaves, agents = trajectory_leaves(traj, regions, margin)
-    return _Evaluator(n, leaves).visit(formula).value
+def robustness_signal(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope], margin: float = 0.0,
+                      hull: Hull | None = None) -> np.ndarray:
+    """``[[formula]](k) - margin`` for every step k (with ``hull``: the continuous lower bound)."""
+    n, base, _ = trajectory_leaves(traj, regions, margin, hull)
+    continuous = hull is not None
+    leaves = (lambda p, neg: (base(p, neg)[0], base(p, neg, True)[0])) if continuous else (lambda p, neg: base(p, neg)[0])
+    return Semantics(n, leaves, continuous)(formula)[0]
 
 
-def critical(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope], margin: float = 0.0) -> Critical:
-    """Robustness at k = 0 (minus ``margin``) and the critical pair that attains it."""
-    n, leaves, agents = trajectory_leaves(traj, regions, margin)
-    return evaluate(formula, n, leaves, agents)
+def critical(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope], margin: float | np.ndarray = 0.0,
+             hull: Hull | None = None, grid: int = 1) -> Critical:
+    """Robustness at k = 0 (minus ``margin``) and the critical pair that attains it.
+
+    ``hull``: the control points of every step's curve (continuous semantics);
+    ``grid``: ``traj`` is a dense trajectory with that many samples per control step.
+    """
+    n, leaves, agents = trajectory_leaves(traj, regions, margin, hull)
+    return evaluate(formula, n, leaves, agents, hull is not None, grid)
 
 
-def robustness(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope], margin: float = 0.0) -> float:
+def robustness(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope], margin: float | np.ndarray = 0.0,
+               hull: Hull | None = None, grid: int = 1) -> float:
     """``[[formula]](0) - margin``; the trajectory satisfies the formula iff ``robustness >= 0``."""
-    return critical(formula, traj, regions, margin).value
+    return critical(formula, traj, regions, margin, hull, grid).value
 
 
 RegionHistory = Sequence[tuple[int, Mapping[str, Polytope]]]
@@ -271,7 +223,7 @@ def critical_over_time(
         if start < n and end > start:
             segments.append((start, min(end, n), trajectory_leaves(traj, regions, margin)[1]))
 
-    def leaf_values(prop: Prop, negated: bool) -> tuple[np.ndarray, np.ndarray]:
+    def leaf_values(prop: Prop, negated: bool, segment: bool = False) -> tuple[np.ndarray, np.ndarray]:
         values, who = np.full(n, -math.inf if not negated else math.inf), np.full(n, -1)
         for start, end, leaves in segments:
             v, w = leaves(prop, negated)
@@ -307,25 +259,28 @@ def valuation(
     constrained_steps: Collection[int] = (),
     blocked: Collection[Leaf] = frozenset(),
     margin: float = 0.0,
+    hull: Hull | None = None,
 ) -> Critical:
     """Valuation with memory (Def. 4.5, eq. 4.7) and its critical leaf.
 
     Same recursion as robustness, but leaf ``(k, p)`` is worth
     ``(±Dist(y_k, O(p)) - margin) / R(k)``, or ``±inf`` (its sign) when the leaf is
     ``blocked``: adding its constraint would complete a forbidden set (NF).
+    A segment leaf (with ``hull``) is scaled by the gap of its first step.
     """
-    n, base, agents = trajectory_leaves(traj, regions, margin)
+    n, base, agents = trajectory_leaves(traj, regions, margin, hull)
     gaps = step_gaps(n, constrained_steps)
-    blocked_by_leaf: dict[tuple[str, bool], list[tuple[int, str | None]]] = {}
+    blocked_by_leaf: dict[tuple[str, bool, bool], list[tuple[int, str | None]]] = {}
     for leaf in blocked:
-        blocked_by_leaf.setdefault((leaf.prop, leaf.negated), []).append((leaf.step, leaf.agent))
+        blocked_by_leaf.setdefault((leaf.prop, leaf.negated, leaf.segment), []).append((leaf.step, leaf.agent))
 
-    def leaf_values(prop: Prop, negated: bool) -> tuple[np.ndarray, np.ndarray]:
-        values, who = base(prop, negated)
-        scaled = values / gaps
-        for step, agent in blocked_by_leaf.get((prop.name, negated), ()):
-            if 0 <= step < n and (agent is None or agent == prop.agent or (who[step] >= 0 and agents[who[step]] == agent)):
+    def leaf_values(prop: Prop, negated: bool, segment: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        values, who = base(prop, negated, segment)
+        scaled = values / gaps[: len(values)]
+        for step, agent in blocked_by_leaf.get((prop.name, negated, segment), ()):
+            if 0 <= step < len(values) and (agent is None or agent == prop.agent
+                                            or (who[step] >= 0 and agents[who[step]] == agent)):
                 scaled[step] = math.inf if values[step] > 0 else -math.inf
         return scaled, who
 
-    return evaluate(formula, n, leaf_values, agents)
+    return evaluate(formula, n, leaf_values, agents, hull is not None)

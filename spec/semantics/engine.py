@@ -1,0 +1,401 @@
+"""The one engine of robust MTL semantics: values of every node, the critical path, sampled or continuous.
+
+Every node of a PNF formula (intervals in steps) gets two signals over the
+samples ``k = 0 .. n-1``:
+
+* ``V[k]``: its value at sample k;
+* ``W[k]`` (continuous mode only): a sound lower bound of its value at every
+  time of the segment ``[k, k+1]`` (DESIGN.md §7). ``W[n-1] = V[n-1]`` (the
+  segment after the last sample has length zero).
+
+Leaves come from the caller: ``V`` the sample values, ``W`` a hull value (e.g.
+reach: the least depth over the control points of the step's curve; avoid: the
+best face over all of them).  Combinators, with windows cut at ``n - 1``::
+
+    &, |              min / max of both signals
+    G[a,b]   V[t] = min(V[t+a..t+b],   W[t+a..t+b-1])   W[t] = min(V[t+a..t+b+1], W[t+a..t+b])
+    F[a,b]   V[t] = max V[t+a..t+b]                     W[t] = max(V[t+a+1..t+b], W[t+a..t+b])
+    U[a,b]   V[t] = max_{k'} min(V_rhs[k'], lhs over segments t..k'-1)
+             W[t] = max(max_{k' in [t+a+1, t+b]} min(V_rhs[k'], W_lhs[t..k'-1]),
+                        max_{j in [t+a, t+b]} min(W_rhs[j], W_lhs[t..j]))
+
+The reach-avoid pattern ``(!p) U[0,b] ... p ...`` (every leaf of the lhs is a
+negated proposition that the rhs requires) leaves its closing segment free:
+lhs at the samples ``t..k'-1`` and on the segments ``t..k'-2`` only (before the
+first entry into p the robot is outside p by definition).  In sampled mode
+(``V`` only, the discrete semantics of DESIGN.md §1) the same pattern on a
+trajectory sampled ``grid`` times per control step (a dense check) leaves the
+lhs free after the last control sample before ``k'``.
+
+Ties go to the earliest step (a sample before its segment), then the leftmost
+sub-formula.  :func:`critical_path` also returns the obligations of the
+critical branch and the alternatives at each disjunction (fast mode's lookahead).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until
+
+#: leaf values: V (n,) in sampled mode, or (V (n,), W (n-1,)) in continuous mode
+LeafFunction = Callable[[Prop, bool], "np.ndarray | tuple[np.ndarray, np.ndarray | None]"]
+
+INF = math.inf
+
+
+@dataclass(frozen=True)
+class Leaf:
+    """A proposition at a time step (``segment``: over the segment from ``step`` to ``step + 1``)."""
+
+    step: int
+    prop: str
+    negated: bool
+    agent: str | None = None
+    segment: bool = False
+
+
+@dataclass(frozen=True)
+class Alternative:
+    """The best leaf of a branch not taken at a disjunction, and that branch's value."""
+
+    value: float
+    leaf: Leaf
+
+
+@dataclass
+class CriticalPath:
+    value: float
+    leaf: Leaf | None
+    obligations: list[Leaf] = field(default_factory=list)
+    alternatives: list[Alternative] = field(default_factory=list)
+
+
+def _leaf_names(node: Formula) -> list[tuple[str, bool]]:
+    if isinstance(node, Prop):
+        return [(node.name, False)]
+    if isinstance(node, Not):
+        return [(node.arg.name, True)]
+    if isinstance(node, (And, Or)):
+        return [x for a in node.args for x in _leaf_names(a)]
+    if isinstance(node, (Always, Eventually)):
+        return _leaf_names(node.arg)
+    if isinstance(node, Until):
+        return _leaf_names(node.lhs) + _leaf_names(node.rhs)
+    return []
+
+
+def is_reach_avoid(node: Until) -> bool:
+    """``(!p & ..) U[0,b] (.. p ..)``: every lhs leaf negated, each named positively in the rhs."""
+    if int(node.interval.lo) != 0:
+        return False
+    lhs = _leaf_names(node.lhs)
+    wanted = {name for name, negated in _leaf_names(node.rhs) if not negated}
+    return bool(lhs) and all(negated and name in wanted for name, negated in lhs)
+
+
+def _slide(values: np.ndarray, lo: float, hi: float, minimum: bool) -> np.ndarray:
+    """``out[t] = min/max values[t+lo .. t+hi]`` cut at the end (the identity when empty)."""
+    n = len(values)
+    identity = INF if minimum else -INF
+    out = np.full(n, identity)
+    lo = int(lo)
+    if lo > n - 1 or hi < lo:
+        return out
+    pick = np.minimum if minimum else np.maximum
+    if hi >= n - 1:  # [t+lo, end]: a running extremum from the end
+        tail = pick.accumulate(values[::-1])[::-1]
+        out[: n - lo] = tail[lo:]
+        return out
+    for j in range(lo, int(hi) + 1):
+        out[: n - j] = pick(out[: n - j], values[j:])
+    return out
+
+
+def _shift(values: np.ndarray, j: int, fill: float) -> np.ndarray:
+    """``out[t] = values[t + j]`` (``fill`` past the end)."""
+    out = np.full(len(values), fill)
+    if j < len(values):
+        out[: len(values) - j] = values[j:]
+    return out
+
+
+class Semantics:
+    """Values ``(V, W)`` of every node, computed once (``W`` is None in sampled mode)."""
+
+    def __init__(self, n: int, leaves: LeafFunction, continuous: bool = False, grid: int = 1) -> None:
+        self.n = n
+        self.leaves = leaves
+        self.continuous = continuous
+        self.grid = max(int(grid), 1)
+        self.memo: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self.pattern: dict[int, bool] = {}
+
+    def __call__(self, node: Formula) -> tuple[np.ndarray, np.ndarray | None]:
+        key = id(node)
+        if key not in self.memo:
+            self.memo[key] = self._compute(node)
+        return self.memo[key]
+
+    def value(self, node: Formula, t: int, segment: bool = False) -> float:
+        v, w = self(node)
+        return float((w if segment else v)[t])
+
+    def reach_avoid(self, node: Until) -> bool:
+        key = id(node)
+        if key not in self.pattern:
+            self.pattern[key] = is_reach_avoid(node)
+        return self.pattern[key]
+
+    def _leaf(self, node: Formula) -> tuple[np.ndarray, np.ndarray | None]:
+        prop, negated = (node.arg, True) if isinstance(node, Not) else (node, False)
+        if not isinstance(prop, Prop):
+            raise ValueError("formula is not in positive normal form; call spec.mtl.pnf first")
+        got = self.leaves(prop, negated)
+        v, w = (got, None) if isinstance(got, np.ndarray) else got
+        v = np.asarray(v, dtype=float)
+        if not self.continuous:
+            return v, None
+        if w is None:
+            raise ValueError(f"continuous semantics need segment values for {prop.name!r}")
+        return v, np.append(np.asarray(w, dtype=float)[: self.n - 1], v[-1:])
+
+    def _compute(self, node: Formula) -> tuple[np.ndarray, np.ndarray | None]:
+        n, cont = self.n, self.continuous
+        if isinstance(node, Const):
+            v = np.full(n, INF if node.value else -INF)
+            return v, (v.copy() if cont else None)
+        if isinstance(node, (Prop, Not)):
+            return self._leaf(node)
+        if isinstance(node, (And, Or)):
+            parts = [self(a) for a in node.args]
+            reduce = np.min if isinstance(node, And) else np.max
+            v = reduce(np.stack([p[0] for p in parts]), axis=0)
+            return v, (reduce(np.stack([p[1] for p in parts]), axis=0) if cont else None)
+        lo, hi = node.interval.lo, node.interval.hi
+        if isinstance(node, Always):
+            av, aw = self(node.arg)
+            if not cont:
+                return _slide(av, lo, hi, True), None
+            v = np.minimum(_slide(av, lo, hi, True), _slide(aw, lo, hi - 1, True))
+            w = np.minimum(_slide(av, lo, hi + 1, True), _slide(aw, lo, hi, True))
+            return v, w
+        if isinstance(node, Eventually):
+            av, aw = self(node.arg)
+            v = _slide(av, lo, hi, False)
+            if not cont:
+                return v, None
+            return v, np.maximum(_slide(av, lo + 1, hi, False), _slide(aw, lo, hi, False))
+        if isinstance(node, Until):
+            return self._until(node)
+        raise TypeError(f"not an MTL node: {node!r}")
+
+    def _until(self, node: Until) -> tuple[np.ndarray, np.ndarray | None]:
+        n, cont = self.n, self.continuous
+        lv, lw = self(node.lhs)
+        rv, rw = self(node.rhs)
+        lo, last = int(node.interval.lo), int(min(node.interval.hi, n - 1))
+        pattern = self.reach_avoid(node)
+        rows = np.arange(n)
+        v = np.full(n, -INF)
+        w = np.full(n, -INF) if cont else None
+        prefix_v = np.full(n, INF)   # min lv[t .. t+j-1]
+        prefix_w = np.full(n, INF)   # min lw[t .. t+j-1]
+        before_w = np.full(n, INF)   # min lw[t .. t+j-2]
+        grid_cover = self._grid_cover(lv, last) if (pattern and not cont and self.grid > 1) else None
+        for j in range(0, last + 1):
+            inside = rows + j <= n - 1
+            if not cont:
+                cover = prefix_v if grid_cover is None else grid_cover[:, j]
+            elif pattern:
+                cover = np.minimum(prefix_v, before_w)
+            else:
+                cover = prefix_w
+            if j >= lo:
+                cand = np.where(inside, np.minimum(_shift(rv, j, -INF), cover), -INF)
+                v = np.maximum(v, cand)
+                if cont:
+                    seg = np.minimum(_shift(rw, j, -INF), np.minimum(prefix_w, _shift(lw, j, INF)))
+                    w = np.maximum(w, np.where(inside, seg, -INF))
+                    if j >= lo + 1:
+                        w = np.maximum(w, np.where(inside, np.minimum(_shift(rv, j, -INF), prefix_w), -INF))
+            before_w = prefix_w.copy()
+            prefix_v = np.minimum(prefix_v, _shift(lv, j, INF))
+            if cont:
+                prefix_w = np.minimum(prefix_w, _shift(lw, j, INF))
+        return v, w
+
+    def _grid_cover(self, lv: np.ndarray, last: int) -> np.ndarray:
+        """``cover[t, j] = min lv[t .. e]``, ``e = max(t, last control sample before t+j)`` (j >= 1)."""
+        n, g = self.n, self.grid
+        running = np.empty((n, last + 1))
+        current = np.full(n, INF)
+        for m in range(last + 1):
+            current = np.minimum(current, _shift(lv, m, INF))
+            running[:, m] = current
+        rows = np.arange(n)[:, None]
+        js = np.arange(last + 1)[None, :]
+        ends = np.maximum(((rows + js - 1) // g) * g, rows) - rows
+        cover = running[rows, np.clip(ends, 0, last)]
+        cover[:, 0] = INF
+        return cover
+
+
+# a branch: (node, t, segment) or, for Until, (node, t, segment, k, rhs_segment) =
+# "rhs at k (its segment if rhs_segment) and lhs over what covers [t, k)"
+Branch = tuple
+
+
+def _leaf_of(node: Formula, step: int, segment: bool, n: int) -> Leaf:
+    prop, negated = (node.arg, True) if isinstance(node, Not) else (node, False)
+    return Leaf(step, prop.name, negated, prop.agent, segment and step < n - 1)
+
+
+class _Walker:
+    def __init__(self, sem: Semantics) -> None:
+        self.s = sem
+        self.n = sem.n
+
+    def _cut(self, t: int, lo: float, hi: float) -> range:
+        return range(t + int(lo), int(min(t + hi, self.n - 1)) + 1)
+
+    def value(self, branch: Branch) -> float:
+        if len(branch) == 3:
+            node, t, seg = branch
+            return self.s.value(node, t, seg)
+        parts = self.conjuncts(branch)
+        return min(self.value(b) for b in parts)
+
+    def _timed(self, node: Formula, samples: range, segments: range) -> list[Branch]:
+        """Samples and segments of ``node`` in time order (a sample before its segment)."""
+        out = [(node, k, False) for k in samples] + [(node, k, True) for k in segments]
+        return sorted(out, key=lambda b: (b[1], b[2]))
+
+    def conjuncts(self, branch: Branch) -> list[Branch]:
+        """What a conjunctive branch requires together (And, G, an Until branch); rhs first for Until."""
+        s = self.s
+        if len(branch) == 5:
+            node, t, seg, k, rhs_seg = branch
+            rhs = (node.rhs, k, rhs_seg)
+            if not s.continuous:
+                if s.reach_avoid(node) and s.grid > 1 and k > t:
+                    end = max(t, ((k - 1) // s.grid) * s.grid)
+                    return [rhs] + [(node.lhs, j, False) for j in range(t, end + 1)]
+                return [rhs] + [(node.lhs, j, False) for j in range(t, k)]
+            if rhs_seg:
+                return [rhs] + [(node.lhs, j, True) for j in range(t, k + 1)]
+            if s.reach_avoid(node) and not seg:
+                return [rhs] + self._timed(node.lhs, range(t, k), range(t, k - 1))
+            return [rhs] + [(node.lhs, j, True) for j in range(t, k)]
+        node, t, seg = branch
+        if isinstance(node, And):
+            return [(a, t, seg) for a in node.args]
+        lo, hi = node.interval.lo, node.interval.hi  # Always
+        if not s.continuous:
+            return [(node.arg, k, False) for k in self._cut(t, lo, hi)]
+        if seg:
+            return self._timed(node.arg, self._cut(t, lo, hi + 1), self._cut(t, lo, hi))
+        return self._timed(node.arg, self._cut(t, lo, hi), self._cut(t, lo, hi - 1))
+
+    def options(self, node: Formula, t: int, seg: bool) -> list[Branch]:
+        """The branches of a disjunctive node (Or, F, U) at step t, in tie order."""
+        s = self.s
+        if isinstance(node, Or):
+            return [(a, t, seg) for a in node.args]
+        lo, hi = node.interval.lo, node.interval.hi
+        if isinstance(node, Eventually):
+            if not seg:
+                return [(node.arg, k, False) for k in self._cut(t, lo, hi)]
+            return self._timed(node.arg, self._cut(t, lo + 1, hi), self._cut(t, lo, hi))
+        if not seg:
+            return [(node, t, False, k, False) for k in self._cut(t, lo, hi)]
+        out = [(node, t, True, k, False) for k in self._cut(t, lo + 1, hi)]
+        out += [(node, t, True, k, True) for k in self._cut(t, lo, hi)]
+        return sorted(out, key=lambda b: (b[3], b[4]))
+
+    def descend(self, branch: Branch, decisions: list[tuple[list[Branch], int]]) -> Leaf | None:
+        """Follow the min/max chain from ``branch`` to its leaf, noting each disjunction passed."""
+        while True:
+            if len(branch) == 5:
+                parts = self.conjuncts(branch)
+                lhs = [self.value(b) for b in parts[1:]]
+                # the rhs is the witness unless the lhs cover is strictly smaller
+                if lhs and min(lhs) < self.value(parts[0]):
+                    branch = parts[1 + int(np.argmin(lhs))]
+                else:
+                    branch = parts[0]
+                continue
+            node, t, seg = branch
+            if isinstance(node, (Prop, Not)):
+                return _leaf_of(node, t, seg, self.n)
+            if isinstance(node, Const):
+                return None
+            if isinstance(node, (And, Always)):
+                parts = self.conjuncts(branch)
+                if not parts:
+                    return None
+                branch = parts[int(np.argmin([self.value(b) for b in parts]))]
+                continue
+            opts = self.options(node, t, seg)
+            if not opts:
+                return None
+            chosen = int(np.argmax([self.value(b) for b in opts]))
+            decisions.append((opts, chosen))
+            branch = opts[chosen]
+
+    def obligations(self, branch: Branch, like: Leaf) -> list[Leaf]:
+        """Every leaf on ``like``'s proposition (and sign) that ``branch`` requires through ``&``,
+        ``G`` (and its own Until split) alone."""
+        out: list[Leaf] = []
+        stack = [branch]
+        while stack:
+            current = stack.pop()
+            if len(current) == 3:
+                node, t, seg = current
+                if isinstance(node, (Prop, Not)):
+                    leaf = _leaf_of(node, t, seg, self.n)
+                    if (leaf.prop, leaf.negated, leaf.agent) == (like.prop, like.negated, like.agent):
+                        out.append(leaf)
+                    continue
+                if not isinstance(node, (And, Always)):
+                    continue
+            stack.extend(self.conjuncts(current))
+        return out
+
+
+def root_value(formula: Formula, n: int, leaves: LeafFunction, continuous: bool = False, grid: int = 1) -> float:
+    """The value at step 0 alone."""
+    return float(Semantics(n, leaves, continuous, grid)(formula)[0][0])
+
+
+def critical_leaf(formula: Formula, n: int, leaves: LeafFunction, continuous: bool = False,
+                  grid: int = 1) -> tuple[float, Leaf | None]:
+    """Root value at step 0 and the leaf the min/max chain ends at."""
+    sem = Semantics(n, leaves, continuous, grid)
+    value = float(sem(formula)[0][0])
+    return value, _Walker(sem).descend((formula, 0, False), [])
+
+
+def critical_path(formula: Formula, n: int, leaves: LeafFunction, continuous: bool = False) -> CriticalPath:
+    """Root value at step 0, the critical leaf, the obligations of its branch and the alternatives."""
+    sem = Semantics(n, leaves, continuous)
+    walker = _Walker(sem)
+    decisions: list[tuple[list[Branch], int]] = []
+    leaf = walker.descend((formula, 0, False), decisions)
+    path = CriticalPath(float(sem(formula)[0][0]), leaf)
+    if leaf is None:
+        return path
+    opts, chosen = decisions[-1] if decisions else ([(formula, 0, False)], 0)
+    path.obligations = walker.obligations(opts[chosen], leaf)
+    for opts, chosen in decisions:
+        for i, branch in enumerate(opts):
+            value = walker.value(branch)
+            if i == chosen or value == -INF:
+                continue
+            alt_leaf = walker.descend(branch, [])
+            if alt_leaf is not None:
+                path.alternatives.append(Alternative(value, alt_leaf))
+    return path
