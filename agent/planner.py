@@ -384,10 +384,10 @@ def final_check(problem: Problem, states: np.ndarray) -> str | None:
     margin = np.full(len(points), problem.rho)
     if problem.frozen is not None:  # the executed past and the motion that starts at the measured state
         margin[: (problem.frozen[0] + 1) * per_step] = 0.0
-    crit = critical(scaled_formula(formula, per_step) if per_step > 1 else formula, points, problem.regions,
-                    margin, grid=per_step)
-    if crit.value >= -ROBUSTNESS_TOL:
+    judged = scaled_formula(formula, per_step) if per_step > 1 else formula
+    if robustness(judged, points, problem.regions, margin, grid=per_step) >= -ROBUSTNESS_TOL:
         return None
+    crit = critical(judged, points, problem.regions, margin, grid=per_step)
     motion = "continuous motion" if per_step > 1 else "samples"
     where = ""
     if crit.leaf is not None:

@@ -31,7 +31,6 @@ from agent.backend import Rows
 from agent.program import TrajectoryProgram
 from spec.dynamics import Dynamics
 from spec.errors import GeometryError
-from spec.semantics.dense import QUADRATIC_MODELS, motion_model
 
 REACH, AVOID = "reach", "avoid"
 SPEC, HUB, GUARD = "spec", "hub", "guard"
@@ -47,13 +46,13 @@ class Point:
 
 
 def segment_points(dynamics: Dynamics, step: int, quadratic: bool) -> tuple[Point, ...]:
-    """The control points of the motion over step ``step`` (DESIGN.md §7)."""
+    """The control points of the motion over step ``step`` (DESIGN.md §7): ``C x_k``, ``C (A + I)/2 x_k``
+    (the flat unicycle's ``p_k + dt/2 v_k``), ``C x_{k+1}``; or the segment's two ends."""
     C = dynamics.C
     if not quadratic:
         return (Point(step, C), Point(step + 1, C))
-    ny = dynamics.ny
-    velocity = np.hstack([np.zeros((ny, dynamics.nx - ny)), np.eye(ny)])
-    return (Point(step, C), Point(step, C + 0.5 * dynamics.dt * velocity), Point(step + 1, C))
+    middle = C @ (dynamics.A + np.eye(dynamics.nx)) / 2
+    return (Point(step, C), Point(step, middle), Point(step + 1, C))
 
 
 def control_points(dynamics: Dynamics, states: np.ndarray, quadratic: bool) -> np.ndarray:
@@ -63,8 +62,20 @@ def control_points(dynamics: Dynamics, states: np.ndarray, quadratic: bool) -> n
 
 
 def is_quadratic(dynamics: Dynamics) -> bool:
-    """Whether the motion between samples is the flat unicycle's Bezier curve (else the straight segment)."""
-    return motion_model(dynamics) in QUADRATIC_MODELS
+    """Whether the motion between samples is a quadratic Bezier curve (else the straight segment is taken).
+
+    It is when the model is the exact discretisation of ``x' = F x + G u`` with the input held,
+    ``F^2 = 0`` (``A = I + dt F``) and ``C G = 0`` (the input bends the outputs, never moves them
+    directly): the flat unicycle, and stacks of it (the centralised team). Then ``y(t)`` is
+    quadratic on each step with control points ``C x_k``, ``C (A + I)/2 x_k``, ``C x_{k+1}``.
+    ``C G = 0`` reads ``C (3I - A) B = 0`` (``G = (3I - A) B / (2 dt)``).
+    """
+    A, B, C = dynamics.A, dynamics.B, dynamics.C
+    eye = np.eye(dynamics.nx)
+    scale = max(1.0, float(np.abs(A).max()), float(np.abs(B).max()))
+    nilpotent = np.allclose((A - eye) @ (A - eye), 0.0, atol=1e-12 * scale)
+    bends = np.allclose(C @ (3 * eye - A) @ B, 0.0, atol=1e-12 * scale)
+    return bool(nilpotent and bends and not np.allclose(A, eye))
 
 
 @dataclass(frozen=True, eq=False)

@@ -5,12 +5,16 @@ windows keep their place at the end of the horizon: ``phi1 = G !unsafe &
 G[T-1.5,T] goal``, ``phi2 = G !unsafe & F[T-4.5,T-2.5] G[0,1.5] goal`` with
 ``T = H dt``) and ``scenarios/hard1.toml`` (three obstacles, ``F (goalA |
 goalB)``, H = 40). Every time is one fresh planner, model build and all
-solves included, in this process. Per HiGHS seed, the full encoding and the
-exact lazy mode run once and the fast mode ``--repeats`` times (its median
-pairs with them);
-the table shows medians over seeds, the median of the per-seed ratios
-full/lazy, iterations, binaries and the objective values. Every plan is
-checked with ``spec.semantics`` (robustness >= rho).
+solves included, in this process. Methods: ``fast`` (lazy, fast mode),
+``exact`` (lazy, exact mode) and ``full`` (the full encoding), all in
+continuous time (DESIGN.md §7), and ``sampled`` (lazy fast mode with
+constraints at the samples only). Per HiGHS seed every method runs
+``--repeats`` times (the same protocol for all; the per-seed median counts);
+the table shows medians over seeds, the medians of the per-seed ratios
+full/lazy and fast/sampled (what continuous time costs the lazy planner),
+iterations, binaries and the objective values. Every plan is checked with
+``spec.semantics`` (robustness >= rho), the continuous ones on their dense
+motion (``spec.semantics.dense``).
 """
 from __future__ import annotations
 
@@ -26,9 +30,11 @@ from agent import AgentPlanner, PlannerOptions, PlanResult
 from spec.mtl import compile_spec
 from spec.scenario import Scenario, load_scenario
 from spec.semantics import robustness
+from spec.semantics.dense import DENSE_PER_STEP, dense_outputs, motion_model, scaled_formula
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
-METHODS = ("fast", "exact", "full")
+METHODS = ("fast", "sampled", "exact", "full")
+DEFAULT_METHODS = ("fast", "sampled", "full")
 
 
 @dataclass(frozen=True)
@@ -67,12 +73,12 @@ CASES = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=3, metavar="N", help="HiGHS random seeds 0..N-1 (default: 3)")
-    parser.add_argument("--repeats", type=int, default=5, metavar="R",
-                        help="runs of the fast lazy mode per seed (default: 5); exact and full run once per seed")
+    parser.add_argument("--repeats", type=int, default=3, metavar="R",
+                        help="runs of every method per seed (default: 3)")
     parser.add_argument("--cases", nargs="*", default=None, metavar="NAME",
                         help="only the cases whose name starts with one of these (e.g. phi1 'phi2 H=20' hard1)")
-    parser.add_argument("--methods", nargs="*", choices=METHODS, default=list(METHODS),
-                        help="which planners to run (default: all three)")
+    parser.add_argument("--methods", nargs="*", choices=METHODS, default=list(DEFAULT_METHODS),
+                        help="which planners to run (default: fast sampled full)")
     parser.add_argument("--time-limit", type=float, default=120.0, metavar="S",
                         help="budget per planner call; a plan that runs out is reported, not feasible (default: 120 s)")
 
@@ -85,8 +91,8 @@ class Sample:
 
 def _plan(scenario: Scenario, method: str, seed: int, limit: float) -> Sample:
     agent = scenario.agents[0]
-    encoding, mode = ("full", "fast") if method == "full" else ("lazy", method)
-    options = PlannerOptions(encoding=encoding, mode=mode, seed=seed, time_limit_s=limit)
+    encoding, mode = ("full", "fast") if method == "full" else ("lazy", "fast" if method == "sampled" else method)
+    options = PlannerOptions(encoding=encoding, mode=mode, seed=seed, time_limit_s=limit, sampled=method == "sampled")
     t0 = time.perf_counter()
     planner = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions,
                            scenario.horizon, scenario.rho, agent.cost_weights, options, workspace=scenario.workspace)
@@ -104,14 +110,28 @@ def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: flo
     _plan(scenario, "fast", 0, limit)  # warm-up: first-call costs in numpy and HiGHS are not planning
     for seed in range(seeds):
         for method in methods[seed % len(methods):] + methods[: seed % len(methods)]:
-            runs = repeats if method == "fast" else 1
-            samples = [_plan(scenario, method, seed, limit) for _ in range(runs)]
+            samples = [_plan(scenario, method, seed, limit) for _ in range(repeats)]
             per_seed[method].append(statistics.median(s.seconds for s in samples))
             result = samples[-1].result
             last[method] = result
-            ok &= result.status == "feasible" and robustness(agent.formula, result.outputs, scenario.regions) >= scenario.rho - 1e-6
-    ratios = {m: [f / t for f, t in zip(per_seed["full"], per_seed[m])] for m in methods if m != "full" and "full" in methods}
+            ok &= result.status == "feasible" and _meets(scenario, result, method != "sampled")
+    ratios = {f"full/{m}": [f / t for f, t in zip(per_seed["full"], per_seed[m])]
+              for m in methods if m != "full" and "full" in methods}
+    if "fast" in methods and "sampled" in methods:
+        ratios["fast/sampled"] = [c / s for c, s in zip(per_seed["fast"], per_seed["sampled"])]
     return {"case": case.name, "times": per_seed, "ratios": ratios, "results": last, "ok": ok}
+
+
+def _meets(scenario: Scenario, result: PlanResult, continuous: bool) -> bool:
+    """robustness >= rho on the samples, and (continuous) on the dense motion of the planning model."""
+    agent = scenario.agents[0]
+    if robustness(agent.formula, result.outputs, scenario.regions) < scenario.rho - 1e-6:
+        return False
+    if not continuous:
+        return True
+    dense = dense_outputs(result.states, scenario.dt, DENSE_PER_STEP, motion_model(scenario.dynamics))
+    formula = scaled_formula(agent.formula, DENSE_PER_STEP)
+    return robustness(formula, dense, scenario.regions, grid=DENSE_PER_STEP) >= scenario.rho - 1e-5
 
 
 def _ms(seconds: list[float]) -> str:
@@ -119,7 +139,10 @@ def _ms(seconds: list[float]) -> str:
 
 
 def header(methods: list[str]) -> str:
-    ratios = "".join(f"{'full/' + m:>11}" for m in methods if m != "full" and "full" in methods)
+    names = [f"full/{m}" for m in methods if m != "full" and "full" in methods]
+    if "fast" in methods and "sampled" in methods:
+        names.append("fast/sampled")
+    ratios = "".join(f"{n:>13}" for n in names)
     head = (f"{'case':<11}" + "".join(f"{m + ' ms':>10}" for m in methods) + ratios
             + f"  {'iterations':>10}  {'binaries':>14}  {'objective':>22}  {'gap %':>12}  ok")
     return head + "\n" + "-" * len(head)
@@ -128,7 +151,7 @@ def header(methods: list[str]) -> str:
 def line(row: dict, methods: list[str]) -> str:
     res = row["results"]
     text = f"{row['case']:<11}" + "".join(f" {_ms(row['times'][m])}" for m in methods)
-    text += "".join(f"{statistics.median(row['ratios'][m]):11.1f}" for m in row["ratios"])
+    text += "".join(f"{statistics.median(row['ratios'][m]):13.2f}" for m in row["ratios"])
     text += "  " + f"{'/'.join(str(res[m].iterations) for m in methods):>10}"
     text += "  " + f"{'/'.join(str(res[m].binaries) for m in methods):>14}"
     text += "  " + f"{'/'.join(f'{res[m].cost:.3f}' for m in methods):>22}"
@@ -146,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
         row = measure(case, args.seeds, args.repeats, methods, args.time_limit)
         print(line(row, methods), flush=True)
         ok &= row["ok"]
-    print(f"(columns per method: {'/'.join(methods)}; times are medians over seeds of one fresh planner each, "
-          "model build and all solves; ratios are medians of per-seed ratios; gap = lazy cost / full optimum - 1)")
+    print(f"(columns per method: {'/'.join(methods)}; fast/exact/full: continuous time, sampled: lazy fast at the "
+          "samples only; times are medians over seeds of the per-seed median of one fresh planner each, "
+          "model build and all solves; ratios are medians of per-seed ratios; gap = cost / full optimum - 1)")
     return 0 if ok else 1

@@ -46,7 +46,9 @@ from spec.geometry import Polytope
 from spec.messages import AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions
 from spec.mtl.ast import And, Formula, to_text
 from spec.semantics import Leaf, critical, robustness, valuation
-from spec.semantics.dense import DENSE_PER_STEP, control_points, curve_samples, motion_model, scaled_formula
+from spec.semantics.dense import (
+    DENSE_PER_STEP, QUADRATIC_MODELS, control_points, curve_samples, motion_model, scaled_formula,
+)
 from spec.templates import TypeI, classify_group
 from spec.wire import HubStatus
 
@@ -354,6 +356,8 @@ class HubCore:
         """Continuous mode: the control points ``(H, m, ny)`` of every step's curve of each plan."""
         if not self.config.continuous:
             return None
+        if self.config.model not in QUADRATIC_MODELS:  # the straight segments between the output samples
+            return {a: np.stack([r.outputs[:-1], r.outputs[1:]], axis=1) for a, r in reports.items()}
         return {a: control_points(r.states, self.config.dt, self.config.model, r.outputs.shape[1])
                 for a, r in reports.items()}
 
@@ -377,9 +381,11 @@ class HubCore:
             n = len(next(iter(motion.values())))
             margin = np.full(n, self.config.rho)
             margin[:first] = 0.0
-            crit = critical(scaled_formula(formula, per_step) if per_step > 1 else formula, motion, self.regions,
-                            margin, grid=per_step)
-            if crit.value < -1e-5:
+            judged = scaled_formula(formula, per_step) if per_step > 1 else formula
+            crit = None
+            if robustness(judged, motion, self.regions, margin, grid=per_step) < -1e-5:
+                crit = critical(judged, motion, self.regions, margin, grid=per_step)
+            if crit is not None:
                 when = "" if crit.leaf is None else f" ({crit.leaf.prop} at {crit.leaf.step * self.config.dt / per_step:.2f} s)"
                 return (f"the group plan fails the final check: group spec margin {crit.value + self.config.rho:.3g} "
                         f"< rho = {self.config.rho:g}{when}")

@@ -266,8 +266,23 @@ class _Walker:
         if len(branch) == 3:
             node, t, seg = branch
             return self.s.value(node, t, seg)
-        parts = self.conjuncts(branch)
-        return min(self.value(b) for b in parts)
+        return self._until_value(*branch)
+
+    def _until_value(self, node: Until, t: int, seg: bool, k: int, rhs_seg: bool) -> float:
+        """The value of an Until branch: the minimum over :meth:`conjuncts`, by slices."""
+        s = self.s
+        lv, lw = s(node.lhs)
+        rv, rw = s(node.rhs)
+        least = lambda a, lo, hi: float(a[lo:hi].min()) if hi > lo else INF  # noqa: E731
+        if not s.continuous:
+            if s.reach_avoid(node) and s.grid > 1 and k > t:
+                return min(float(rv[k]), least(lv, t, max(t, ((k - 1) // s.grid) * s.grid) + 1))
+            return min(float(rv[k]), least(lv, t, k))
+        if rhs_seg:
+            return min(float(rw[k]), least(lw, t, k + 1))
+        if s.reach_avoid(node) and not seg:
+            return min(float(rv[k]), least(lv, t, k), least(lw, t, k - 1))
+        return min(float(rv[k]), least(lw, t, k))
 
     def _timed(self, node: Formula, samples: range, segments: range) -> list[Branch]:
         """Samples and segments of ``node`` in time order (a sample before its segment)."""
@@ -328,6 +343,9 @@ class _Walker:
                 else:
                     branch = parts[0]
                 continue
+            if len(branch) == 3 and isinstance(branch[0], (Prop, Not)):
+                node, t, seg = branch
+                return _leaf_of(node, t, seg, self.n)
             node, t, seg = branch
             if isinstance(node, (Prop, Not)):
                 return _leaf_of(node, t, seg, self.n)

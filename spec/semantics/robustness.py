@@ -198,8 +198,12 @@ def critical(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope]
 
 def robustness(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytope], margin: float | np.ndarray = 0.0,
                hull: Hull | None = None, grid: int = 1) -> float:
-    """``[[formula]](0) - margin``; the trajectory satisfies the formula iff ``robustness >= 0``."""
-    return critical(formula, traj, regions, margin, hull, grid).value
+    """``[[formula]](0) - margin``; the trajectory satisfies the formula iff ``robustness >= 0``
+    (the value of :func:`critical`, without looking for the leaf)."""
+    n, base, _ = trajectory_leaves(traj, regions, margin, hull)
+    continuous = hull is not None
+    leaves = (lambda p, neg: (base(p, neg)[0], base(p, neg, True)[0])) if continuous else (lambda p, neg: base(p, neg)[0])
+    return float(Semantics(n, leaves, continuous, grid)(formula)[0][0])
 
 
 RegionHistory = Sequence[tuple[int, Mapping[str, Polytope]]]
