@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent.backend import Rows
-from agent.program import TrajectoryProgram
+from agent.program import TrajectoryProgram, interval_map
 from spec.dynamics import Dynamics
 from spec.errors import GeometryError
 
@@ -96,6 +96,10 @@ class Requirement:
     source: str
     points: tuple[Point, ...] = ()
     placed: tuple[tuple[int, np.ndarray, np.ndarray], ...] = field(init=False, repr=False)
+    #: per point: its step (P,), ``N S_m`` (P, faces, nx), its offsets ``c + d_m`` (P, faces)
+    point_steps: np.ndarray = field(init=False, repr=False)
+    point_rows: np.ndarray = field(init=False, repr=False)
+    point_offsets: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         points = self.points or (Point(self.step, self.selector),)
@@ -103,6 +107,9 @@ class Requirement:
                         self.offsets if p.shift is None else self.offsets + np.asarray(p.shift, float))
                        for p in points)
         object.__setattr__(self, "placed", placed)
+        object.__setattr__(self, "point_steps", np.array([k for k, _, _ in placed], dtype=int))
+        object.__setattr__(self, "point_rows", np.stack([np.asarray(self.normals, float) @ S for _, S, _ in placed]))
+        object.__setattr__(self, "point_offsets", np.stack([c for _, _, c in placed]))
 
     @property
     def faces(self) -> int:
@@ -121,8 +128,8 @@ class Requirement:
         """``c + d_m - N S_m x`` per point and face, (points, faces) (>= 0: inside that face's halfspace);
         with ``step``: the same requirement moved to start at ``step`` (cut at the last state)."""
         move = 0 if step is None else step - self.step
-        last = len(states) - 1
-        return np.stack([c - self.normals @ (S @ states[min(max(k + move, 0), last)]) for k, S, c in self.placed])
+        at = states[np.clip(self.point_steps + move, 0, len(states) - 1)]  # (P, nx)
+        return self.point_offsets - np.einsum("pfn,pn->pf", self.point_rows, at)
 
     def margins(self, states: np.ndarray, step: int | None = None) -> np.ndarray:
         """Per face, the worst point's margin ``max_m (c + d_m - N S_m x)`` (``<= 0``: every point is
@@ -143,19 +150,28 @@ def seconds(step: int, dt: float) -> str:
 
 def _ranges(program: TrajectoryProgram, req: Requirement) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of ``N S_m x_{k_m}`` per point and face over the reachable boxes, (points, faces) each."""
-    got = [program.range_on(k, S, req.normals) for k, S, _ in req.placed]
+    lo, hi = program.box_lo[req.point_steps], program.box_hi[req.point_steps]  # (P, nx)
+    rows = req.point_rows
+    if np.isfinite(lo).all() and np.isfinite(hi).all():
+        positive, negative = np.maximum(rows, 0.0), np.minimum(rows, 0.0)
+        return (np.einsum("pfn,pn->pf", positive, lo) + np.einsum("pfn,pn->pf", negative, hi),
+                np.einsum("pfn,pn->pf", positive, hi) + np.einsum("pfn,pn->pf", negative, lo))
+    got = [interval_map(m, a, b) for m, a, b in zip(rows, lo, hi)]
     return np.stack([g[0] for g in got]), np.stack([g[1] for g in got])
 
 
 def _offsets(req: Requirement) -> np.ndarray:
-    return np.stack([c for _, _, c in req.placed])
+    return req.point_offsets
 
 
 def _rows(program: TrajectoryProgram, req: Requirement, lower: np.ndarray, upper: np.ndarray,
           faces: slice = slice(None)) -> Rows:
     """Rows ``lower[m] <= N[faces] S_m x_{k_m} <= upper[m]`` for every point m, point after point."""
-    return Rows.stack([program.rows_on(k, S, req.normals[faces], lo, hi)
-                       for (k, S, _), lo, hi in zip(req.placed, lower, upper)])
+    matrix = req.point_rows[:, faces]  # (P, F, nx)
+    count, width = matrix.shape[0] * matrix.shape[1], matrix.shape[2]
+    columns = np.repeat(program.x_cols[req.point_steps], matrix.shape[1], axis=0)  # (P * F, nx)
+    return Rows.from_dense(matrix.reshape(count, width), columns, np.asarray(lower, float).reshape(-1),
+                           np.asarray(upper, float).reshape(-1))
 
 
 def big_m(program: TrajectoryProgram, req: Requirement) -> np.ndarray:
