@@ -27,6 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--timeout", type=float, default=900.0, metavar="S",
                         help="give up after S seconds (default 900)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--sampled", action="store_true",
+                        help="plan with constraints at the samples only (writes DIR/scenario.toml with sampled = true)")
     parser.set_defaults(func=run)
 
 
@@ -44,6 +46,11 @@ def run(args: argparse.Namespace) -> int:
         path = Path(args.scenario) if args.scenario else default_scenario_path()
         scenario = load_scenario(path)  # a bad scenario leaves no output folder behind
         out.mkdir(parents=True, exist_ok=True)
+    if args.sampled and not scenario.sampled:  # every process reads the scenario file: give them one that says so
+        text = "sampled = true\n" + path.read_text(encoding="utf-8")
+        path = out / "scenario.toml"
+        path.write_text(text, encoding="utf-8")
+        scenario = parse_scenario(text, str(path))
     exit_on_sigterm()
     record = Launcher(scenario, path.resolve(), out, clock=args.clock, timeout_s=args.timeout,
                       quiet=args.quiet).run()

@@ -352,6 +352,14 @@ class HubCore:
         """Each agent's last feasible plan: what the hub coordinates on."""
         return {a: r.outputs for a, r in self._usable.items()}
 
+    def _margin(self) -> np.ndarray:
+        """The margin the group spec is held to per step: rho from the next step on; 0 for the executed
+        past and the step that starts at the measured state (decided, as the agents decide them)."""
+        margin = np.full(self.config.horizon + 1, self.config.rho)
+        if self.step > 0:
+            margin[: self.step + 1] = 0.0
+        return margin
+
     def _hulls(self, reports: Mapping[str, PlanReport]) -> dict[str, np.ndarray] | None:
         """Continuous mode: the control points ``(H, m, ny)`` of every step's curve of each plan."""
         if not self.config.continuous:
@@ -552,7 +560,7 @@ class HubCore:
         outputs = self._outputs()
         hulls = self._hulls(self._usable)
         group_ok = self.config.group_formula is None or robustness(self.config.group_formula, outputs,
-                                                                   self.regions, self.config.rho, hulls) >= -1e-5
+                                                                   self.regions, self._margin(), hulls) >= -1e-5
         if not group_ok:
             while not self._group_step(outputs, hulls):
                 if not self._assignment_failed():
@@ -584,7 +592,7 @@ class HubCore:
         parts = view.formula.args if isinstance(view.formula, And) and not self._one_leaf else (view.formula,)
         leaves: list[Leaf] = []
         for part in parts:
-            crit = valuation(part, trajectories, regions, steps, blocked, self.config.rho, joint_hulls)
+            crit = valuation(part, trajectories, regions, steps, blocked, self._margin(), joint_hulls)
             if crit.value >= 0:
                 continue
             if crit.leaf is None or crit.value == -math.inf:

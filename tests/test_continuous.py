@@ -267,3 +267,44 @@ def test_random_team_scenes_hold_on_their_dense_motion_and_keep_apart() -> None:
                                   "flat_unicycle") >= -TOL, seed
         assert dense_separation(states, scenario.dt, "flat_unicycle") >= scenario.safety_radius - 1e-6, seed
     assert satisfied >= 8
+
+
+# ----------------------------------------------------------------------------- the switch and the wire
+
+def test_the_sampled_scenario_key_and_the_option_give_the_sample_only_plan() -> None:
+    from agent import plan_agent
+    from spec.errors import ScenarioError
+
+    text = (SCENARIOS / "phi1.toml").read_text()
+    keyed = parse_scenario("sampled = true\n" + text, "<phi1 sampled>")
+    assert keyed.sampled and not load_scenario(SCENARIOS / "phi1.toml").sampled
+    by_key = plan_agent(keyed, "1")
+    by_option = plan_agent(load_scenario(SCENARIOS / "phi1.toml"), "1", PlannerOptions(sampled=True))
+    continuous = plan_agent(load_scenario(SCENARIOS / "phi1.toml"), "1")
+    assert by_key.cost == pytest.approx(by_option.cost) and by_key.cost < continuous.cost - 0.5
+    with pytest.raises(ScenarioError, match="sampled"):
+        parse_scenario("sampled = 1\n" + text, "<bad>")
+
+
+def test_a_segment_hub_constraint_survives_the_wire_and_holds_at_every_control_point() -> None:
+    import msgpack
+
+    from spec.messages import HubConstraint
+
+    scenario = load_scenario(SCENARIOS / "phi1.toml")
+    agent = scenario.agents[0]
+    square = Polytope.box([-1.0, 0.5], [1.0, 2.5])
+    shifts = np.array([[0.0] * 4, [0.2, 0.1, -0.2, -0.1], [0.4, 0.2, -0.4, -0.2]])
+    sent = HubConstraint("avoid", 8, square, "collision/1/", "keep clear", segment=True, shifts=shifts)
+    got = HubConstraint.from_dict(msgpack.unpackb(msgpack.packb(sent.to_dict())))
+    assert got.segment and np.array_equal(got.shifts, shifts)
+    with pytest.raises(Exception, match="shifts"):
+        HubConstraint("avoid", 8, square, "collision/1/", "keep clear", shifts=shifts)
+    p = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions, scenario.horizon,
+                     scenario.rho, agent.cost_weights, workspace=scenario.workspace)
+    p.add_constraints([got])
+    r = p.plan()
+    assert r.status == "feasible"
+    points = control_points(r.states, scenario.dt, "flat_unicycle")[8]  # (3, 2): the curve over step 8
+    margins = points @ square.A.T - (square.b + scenario.rho + shifts)  # per point and face
+    assert (margins >= -1e-6).all(axis=0).any()  # one face keeps all three points out (the moving square)
