@@ -13,6 +13,7 @@ these boxes, per step, never from a magic number.
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 
@@ -139,6 +140,8 @@ class TrajectoryProgram:
         self.base_rows = model.num_rows
         self.frozen_until = 0
         self.box_lo, self.box_hi = reachable_boxes(dynamics, start, H, self.limits)
+        #: per requirement, what only depends on it and this program (rows of a face, reachable ranges)
+        self.cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
     def _dynamics_rows(self) -> Rows:
         """``x_{k+1} - A x_k - B p_k + B n_k = 0`` for ``k = 0..H-1``."""
@@ -173,6 +176,7 @@ class TrajectoryProgram:
         lo, hi = reachable_boxes(d, executed[-1], self.horizon - step, self.limits)
         self.box_lo = np.vstack([executed[:-1], lo])
         self.box_hi = np.vstack([executed[:-1], hi])
+        self.cache.clear()
 
     def rows_on(self, k: int, selector: np.ndarray, normals: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Rows:
         """Rows ``lower <= normals @ selector @ x_k <= upper``."""

@@ -148,8 +148,20 @@ def seconds(step: int, dt: float) -> str:
     return text + "0 s" if text.endswith(".") else text + " s"
 
 
+def _cached(program: TrajectoryProgram, req: Requirement, what: Hashable, make):
+    """``make()``, computed once per requirement and program."""
+    entry = program.cache.setdefault(req, {})
+    if what not in entry:
+        entry[what] = make()
+    return entry[what]
+
+
 def _ranges(program: TrajectoryProgram, req: Requirement) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of ``N S_m x_{k_m}`` per point and face over the reachable boxes, (points, faces) each."""
+    return _cached(program, req, "ranges", lambda: _compute_ranges(program, req))
+
+
+def _compute_ranges(program: TrajectoryProgram, req: Requirement) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = program.box_lo[req.point_steps], program.box_hi[req.point_steps]  # (P, nx)
     rows = req.point_rows
     if np.isfinite(lo).all() and np.isfinite(hi).all():
@@ -202,8 +214,11 @@ def add_reach(program: TrajectoryProgram, req: Requirement) -> None:
 
 def face_row(program: TrajectoryProgram, req: Requirement, face: int) -> Rows:
     """``n_i S_m x >= c_i + d_mi`` for every point m: outside through face i (one row per point)."""
-    offsets = _offsets(req)[:, face:face + 1]
-    return _rows(program, req, offsets, np.full_like(offsets, math.inf), slice(face, face + 1))
+    def make() -> Rows:
+        offsets = _offsets(req)[:, face:face + 1]
+        return _rows(program, req, offsets, np.full_like(offsets, math.inf), slice(face, face + 1))
+
+    return _cached(program, req, ("face", face), make)
 
 
 def add_face(program: TrajectoryProgram, req: Requirement, face: int) -> None:
