@@ -103,7 +103,6 @@ def _plan(scenario: Scenario, method: str, seed: int, limit: float) -> Sample:
 def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: float) -> dict:
     """Per method: per-seed median times and the last result; per lazy mode: per-seed ratios."""
     scenario = case.build()
-    agent = scenario.agents[0]
     per_seed: dict[str, list[float]] = {m: [] for m in methods}
     last: dict[str, PlanResult] = {}
     ok = True

@@ -317,7 +317,6 @@ class _Walker:
 
     def options(self, node: Formula, t: int, seg: bool) -> list[Branch]:
         """The branches of a disjunctive node (Or, F, U) at step t, in tie order."""
-        s = self.s
         if isinstance(node, Or):
             return [(a, t, seg) for a in node.args]
         lo, hi = node.interval.lo, node.interval.hi
