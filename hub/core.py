@@ -40,15 +40,14 @@ from hub.collisions import (
     Conflict, avoidance, find_conflicts, keep_side, min_separation, segment_conflicts, side_faces, yielder,
 )
 from hub.groupprops import GroupView, group_view
+from hub.verdict import dense_plans, final_check, plan_hulls
 from hub.typeii import Assignment, assignment_cost, assignment_map, ranked_assignments, rewrite
 from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.messages import AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions
 from spec.mtl.ast import And, Formula, to_text
-from spec.semantics import Leaf, critical, robustness, valuation
-from spec.semantics.dense import (
-    DENSE_PER_STEP, QUADRATIC_MODELS, control_points, curve_samples, motion_model, scaled_formula,
-)
+from spec.semantics import Leaf, robustness, valuation
+from spec.semantics.dense import motion_model
 from spec.templates import TypeI, classify_group
 from spec.wire import HubStatus
 
@@ -361,48 +360,15 @@ class HubCore:
         return margin
 
     def _hulls(self, reports: Mapping[str, PlanReport]) -> dict[str, np.ndarray] | None:
-        """Continuous mode: the control points ``(H, m, ny)`` of every step's curve of each plan."""
-        if not self.config.continuous:
-            return None
-        if self.config.model not in QUADRATIC_MODELS:  # the straight segments between the output samples
-            return {a: np.stack([r.outputs[:-1], r.outputs[1:]], axis=1) for a, r in reports.items()}
-        return {a: control_points(r.states, self.config.dt, self.config.model, r.outputs.shape[1])
-                for a, r in reports.items()}
+        return plan_hulls(self.config, reports)
 
     def _dense(self, reports: Mapping[str, PlanReport]) -> dict[str, np.ndarray] | None:
-        """Continuous mode: each plan's motion, ``DENSE_PER_STEP`` samples per step."""
-        hulls = self._hulls(reports)
-        return None if hulls is None else {a: curve_samples(h, DENSE_PER_STEP) for a, h in hulls.items()}
+        return dense_plans(self.config, reports)
 
     def _verdict(self) -> str | None:
-        """The final check of the plans (None: they pass): the group spec at margin rho and the safety
-        radius, on the dense joint motion (continuous) or on the samples, from the current step on."""
-        reports = self._usable
-        if len(reports) < len(self.agents):
+        if len(self._usable) < len(self.agents):
             return None
-        dense = self._dense(reports)
-        per_step = DENSE_PER_STEP if dense is not None else 1
-        motion = dense if dense is not None else {a: r.outputs for a, r in reports.items()}
-        first = (self.step + 1) * per_step if self.step > 0 else 0
-        formula = self.config.group_formula
-        if formula is not None:
-            n = len(next(iter(motion.values())))
-            margin = np.full(n, self.config.rho)
-            margin[:first] = 0.0
-            judged = scaled_formula(formula, per_step) if per_step > 1 else formula
-            crit = None
-            if robustness(judged, motion, self.regions, margin, grid=per_step) < -1e-5:
-                crit = critical(judged, motion, self.regions, margin, grid=per_step)
-            if crit is not None:
-                when = "" if crit.leaf is None else f" ({crit.leaf.prop} at {crit.leaf.step * self.config.dt / per_step:.2f} s)"
-                return (f"the group plan fails the final check: group spec margin {crit.value + self.config.rho:.3g} "
-                        f"< rho = {self.config.rho:g}{when}")
-        radius = self.config.safety_radius
-        order = [a for a in self.agents if a in motion]
-        gap = min_separation({a: motion[a][first:] for a in order}, order) if first < n_samples(motion) else math.inf
-        if gap < radius - 1e-6:
-            return f"the group plan fails the final check: two robots come {gap:.3f} m apart (safety radius {radius:g} m)"
-        return None
+        return final_check(self.config, self.regions, self._usable, self.step)
 
     def _tag(self, prefix: str) -> str:
         self._counter += 1
@@ -698,10 +664,6 @@ class HubCore:
             else:
                 constraints.extend(self._squares(who, other, run, outputs, tag))
         return tuple(constraints)
-
-
-def n_samples(motion: Mapping[str, np.ndarray]) -> int:
-    return len(next(iter(motion.values()))) if motion else 0
 
 
 def _runs(close: Sequence[Conflict]) -> list[list[Conflict]]:

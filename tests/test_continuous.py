@@ -308,3 +308,24 @@ def test_a_segment_hub_constraint_survives_the_wire_and_holds_at_every_control_p
     points = control_points(r.states, scenario.dt, "flat_unicycle")[8]  # (3, 2): the curve over step 8
     margins = points @ square.A.T - (square.b + scenario.rho + shifts)  # per point and face
     assert (margins >= -1e-6).all(axis=0).any()  # one face keeps all three points out (the moving square)
+
+
+def test_the_hub_final_check_names_a_collision_between_the_samples() -> None:
+    """Two robots swap places side by side: apart at every sample, through each other in between."""
+    from types import SimpleNamespace
+
+    from hub.core import HubConfig
+    from hub.verdict import final_check
+
+    scenario = load_scenario(SCENARIOS / "reach3.toml")
+    config = HubConfig.from_scenario(scenario)
+    dt = scenario.dt
+    # agent 1 goes right, agent 2 left, 1 m apart at the samples, both at x = 0 at t = dt / 2
+    one = np.array([[-0.5, 0.0, 2.0, 0.0], [0.5, 0.0, 2.0, 0.0], [1.5, 0.0, 2.0, 0.0]])
+    two = np.array([[0.5, 0.0, -2.0, 0.0], [-0.5, 0.0, -2.0, 0.0], [-1.5, 0.0, -2.0, 0.0]])
+    reports = {a: SimpleNamespace(states=s, outputs=s[:, :2]) for a, s in (("1", one), ("2", two))}
+    two_agents = HubConfig(config.run, ("1", "2"), 2, dt, config.rho, 0.3, config.regions, None)
+    message = final_check(two_agents, config.regions, reports, 0)
+    assert message and "agents 1 and 2 come 0.000 m apart" in message and f"{dt / 2:.2f} s" in message
+    sampled = HubConfig(config.run, ("1", "2"), 2, dt, config.rho, 0.3, config.regions, None, continuous=False)
+    assert final_check(sampled, config.regions, reports, 0) is None  # the samples alone see nothing
