@@ -142,14 +142,14 @@ def header(methods: list[str]) -> str:
     if "fast" in methods and "sampled" in methods:
         names.append("fast/sampled")
     ratios = "".join(f"{n:>13}" for n in names)
-    head = (f"{'case':<11}" + "".join(f"{m + ' ms':>10}" for m in methods) + ratios
+    head = (f"{'case':<11}" + "".join(f"{m + ' ms':>11}" for m in methods) + ratios
             + f"  {'iterations':>10}  {'binaries':>14}  {'objective':>22}  {'gap %':>12}  ok")
     return head + "\n" + "-" * len(head)
 
 
 def line(row: dict, methods: list[str]) -> str:
     res = row["results"]
-    text = f"{row['case']:<11}" + "".join(f" {_ms(row['times'][m])}" for m in methods)
+    text = f"{row['case']:<11}" + "".join(f"  {_ms(row['times'][m])}" for m in methods)
     text += "".join(f"{statistics.median(row['ratios'][m]):13.2f}" for m in row["ratios"])
     text += "  " + f"{'/'.join(str(res[m].iterations) for m in methods):>10}"
     text += "  " + f"{'/'.join(str(res[m].binaries) for m in methods):>14}"
