@@ -37,6 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="no per-run credential: every local process may join, read and steer the run "
                              "(the default admits only holders of the run folder's connection.json)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--sampled", action="store_true",
+                        help="plan with constraints at the samples only (writes DIR/scenario.toml with sampled = true)")
     parser.set_defaults(func=run)
 
 
@@ -58,6 +60,11 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         if not (out / "scenario.toml").exists():
             shutil.copyfile(path, out / "scenario.toml")  # the run folder alone tells what ran (mtlplan view)
+    if args.sampled and not scenario.sampled:  # every process reads the scenario file: give them one that says so
+        text = "sampled = true\n" + path.read_text(encoding="utf-8")
+        path = out / "scenario.toml"
+        path.write_text(text, encoding="utf-8")
+        scenario = parse_scenario(text, str(path))
     exit_on_sigterm()
     clock = args.clock or ("realtime" if args.view is not None else "lockstep")
     view = None
