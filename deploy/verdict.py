@@ -29,7 +29,7 @@ import numpy as np
 from spec.errors import MtlplanError
 from spec.geometry import Polytope
 from spec.mtl import parse
-from spec.mtl.ast import Formula, Prop, props
+from spec.mtl.ast import Formula, Not, Prop, children, props
 from spec.semantics import Critical, evaluate, trajectory_leaves
 from spec.semantics.dense import dense_formula
 
@@ -164,22 +164,40 @@ def _spec(formula: Formula, traj: np.ndarray | Mapping[str, np.ndarray],
 def body_robustness(formula: Formula, traj: np.ndarray | Mapping[str, np.ndarray],
                     history: Sequence[tuple[int, Mapping[str, Polytope]]], radius: float) -> Critical:
     """Robustness with regions changing at the (dense) steps of ``history``; a negated leaf is
-    ``-Dist - radius`` (the body of ``radius`` clear of the region), a positive one ``Dist``."""
+    ``-Dist - radius`` (the body of ``radius`` clear of the region), a positive one ``Dist``.
+
+    A region the formula also asks to be *in* (the waypoint of ``(!p) U p``) is judged by the
+    centre on both sides: the body necessarily touches such a region before the centre enters it.
+    """
     n, _, agents = trajectory_leaves(traj, history[0][1])
+    targets = reached_regions(formula)
     segments = []
     for j, (start, regions) in enumerate(history):
         end = history[j + 1][0] if j + 1 < len(history) else n
         if start < n and end > start:
             segments.append((start, min(end, n), trajectory_leaves(traj, regions)[1]))
 
-    def leaf_values(prop: Prop, negated: bool) -> tuple[np.ndarray, np.ndarray]:
+    def leaf_values(prop: Prop, negated: bool, segment: bool = False) -> tuple[np.ndarray, np.ndarray]:
         values, who = np.full(n, math.inf if negated else -math.inf), np.full(n, -1)
-        for start, end, leaves in segments:
+        for start, end, leaves in segments:  # sampled semantics: the dense samples are the motion
             v, w = leaves(prop, negated)
             values[start:end], who[start:end] = v[start:end], w[start:end]
-        return (values - radius if negated else values), who
+        return (values - radius if negated and prop.name not in targets else values), who
 
     return evaluate(formula, n, leaf_values, agents)
+
+
+def reached_regions(formula: Formula) -> set[str]:
+    """Names of the propositions that occur un-negated in a PNF formula (regions to be in)."""
+    out: set[str] = set()
+    stack = [formula]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, Prop):
+            out.add(node.name)
+        elif not isinstance(node, Not):
+            stack.extend(children(node))
+    return out
 
 
 def _separation(paths: Mapping[str, np.ndarray], safety_radius: float, h: float) -> tuple[float, str | None]:

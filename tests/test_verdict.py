@@ -217,3 +217,19 @@ def test_the_recorder_keeps_each_contact_once_with_time_and_place():
         {"time": 1.9, "step": 3, "kind": "wall", "agents": ["3"], "other": "wall", "x": 10.0, "y": 0.0}]
     assert [e["kind"] for e in rec["events"]].count("contact") == 2
     assert any("robot 1 and robot 2 touched each other at t = 1.25 s" in f for f in rec["verdict"]["failures"])
+
+
+def test_reach_avoid_judges_the_waypoint_by_the_centre_and_pure_obstacles_by_the_body():
+    """``(!wp) U wp``: the body touches wp before the centre enters it, so wp is judged by the
+    centre; an obstacle the spec never asks to be in is still judged by the body."""
+    from deploy.verdict import body_robustness
+    from spec.mtl.normal import compile_spec
+
+    wp = Polytope.box([2.0, -1.0], [4.0, 1.0])
+    rock = Polytope.box([0.0, 0.05], [1.0, 2.0])
+    path = np.column_stack([np.linspace(0.0, 3.0, 61), np.zeros(61)])  # enters wp at x = 2, passes rock 0.05 away
+    regions = {"wp": wp, "rock": rock}
+    reach_avoid = compile_spec("(!wp) U[0,6] wp", 0.1, regions)
+    assert body_robustness(reach_avoid, path, [(0, regions)], radius=0.1).value >= 0.0
+    avoid = compile_spec("G !rock & F wp", 0.1, regions)
+    assert body_robustness(avoid, path, [(0, regions)], radius=0.1).value < 0.0  # the body (r = 0.1) grazes rock
