@@ -156,6 +156,7 @@ class HubCore:
         self.events: list[dict[str, Any]] = []
         self.total_rounds = 0
         self._usable: dict[str, PlanReport] = {}  # last feasible report per agent
+        self.parked: dict[str, np.ndarray] = {}  # robots nobody drives: predicted outputs (H+1, ny), obstacles
         self._pending: dict[str, list] = defaultdict(list)
         self._cycle_rounds = 0
         self._waiting: set[str] = set()
@@ -555,12 +556,17 @@ class HubCore:
         run (linear rows). After failures: the other agent does the same,
         then each in turn avoids every square of the run (face binaries).
         Returns the explanation when a pair is left where neither can yield.
+        A robot in :attr:`parked` (its agent is gone) is an obstacle on its predicted path: the live agent
+        of such a pair always yields.
         """
         radius = self.config.safety_radius
         last = self.config.horizon
         if self.options.collision_lookahead is not None:
             last = min(last, self.step + self.options.collision_lookahead)
-        conflicts = find_conflicts(outputs, [a for a in self.agents if a in outputs], radius, self.step + 1, last)
+        standing = {a: path for a, path in self.parked.items() if a not in self.agents}
+        outputs = {**outputs, **standing}
+        order = (*self.agents, *standing)
+        conflicts = find_conflicts(outputs, [a for a in order if a in outputs], radius, self.step + 1, last)
         by_pair: dict[tuple[str, str], list[Conflict]] = defaultdict(list)
         for conflict in conflicts:
             if conflict.first not in busy and conflict.second not in busy:
@@ -572,8 +578,10 @@ class HubCore:
                 times = ", ".join(f"{c.step * self.config.dt:.1f}" for c in close)
                 return f"agents {pair[0]} and {pair[1]} cannot keep {radius:g} m apart at {times} s: neither can yield"
             swap, how = _LEVELS[level]
-            who, other = yielder(close[0], priority, self.agents)
+            who, other = yielder(close[0], priority, order)
             if swap:
+                who, other = other, who
+            if who in standing:  # a robot nobody drives cannot yield
                 who, other = other, who
             tag = self._tag(COLLISION_TAG)
             if how == "squares":
