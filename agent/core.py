@@ -71,6 +71,10 @@ class AgentCore:
                 return self._replan(command.round, action)
         return None
 
+    def executed_past(self, step: int) -> np.ndarray:
+        """``x_0..x_step`` as this agent knows them (see :meth:`_executed`)."""
+        return self._executed(step)
+
     def _executed(self, step: int) -> np.ndarray:
         """``x_0..x_step``: observed states where known, else the last plan's."""
         planned = self.last.states if self.last is not None else np.tile(self.x0, (step + 1, 1))

@@ -166,11 +166,12 @@ class AgentProcess:
         the tube then only has to absorb the physics' drift over one step.
         """
         replan = command.replan
-        if (self.clock != "realtime" or replan is None or replan.executed_states is None
+        if (self.clock != "realtime" or replan is None
                 or replan.from_step not in self.applied or replan.from_step >= self.scenario.horizon):
             return command
         d = self.scenario.dynamics
-        past = replan.executed_states
+        # a restarted hub does not know the whole past: then the agent's own is the one to extend
+        past = replan.executed_states if replan.executed_states is not None else self.core.executed_past(replan.from_step)
         predicted = d.A @ past[-1] + d.B @ self.applied[replan.from_step]
         shifted = Replan(replan.from_step + 1, np.vstack([past, predicted]), replan.deadline_s)
         return HubCommand(command.run, command.agent, command.round, command.actions[:-1] + (shifted,))

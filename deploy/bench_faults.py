@@ -1,15 +1,25 @@
-"""``mtlplan bench faults``: reliability while agents and the hub are killed and restarted at random moments.
+"""``mtlplan bench faults``: reliability while agents and the hub are killed, and under hostile load.
 
-Each of ``--runs`` runs executes the scenario (default ``scenarios/faults6.toml``:
-six robots, a Type II task) with ``mtlplan run``'s launcher, in realtime so
-that an outage spans steps.  A seeded :class:`FaultDrill` kills ``--faults``
-targets (an agent or the hub, drawn at random) with SIGKILL, each at a random
-step of the first half of the run, and restarts it (same id, same flags) after a random outage; once, early
-on, it throws ``--garbage`` bad payloads at every subscribed key.  Per run and
-in total it prints: faults injected, whether the run ended satisfied (every
-agent's spec and the group spec on the executed record), messages dropped as
-malformed (and how many the drill sent), the membership events the record
-holds, and the orphan processes left behind (must be 0).
+Each of ``--runs`` runs per clock (``--clock lockstep|realtime|both``, default
+both) executes the scenario (default ``scenarios/faults6.toml``: six robots, a
+Type II task) with ``mtlplan run``'s launcher.  A seeded :class:`FaultDrill`
+kills ``--faults`` targets with SIGKILL, each at a random step of the first
+half of the run: an agent (restarted by the drill, same id and flags, after a
+random outage, or left dead with ``--no-restart``) or, a share ``--hub-share``
+of the time, the hub (restarted by the launcher itself).  In realtime runs it
+also throws, from step 1 on and from a thread of its own, ``--garbage`` bad
+payloads at every subscribed key and ``--oversized`` 4 MB ``RegionsUpdate`` s
+(the issue's attack: lists of 199,999 zeros).
+
+Per fault it prints the time from the kill to: the loss being *noticed* (the
+victim's liveliness token gone), the *reassignment* (the hub's
+``team_changed`` without the agent, or the restarted hub's ``resumed``), and
+the agents being *on time* again (the first control after the last late one
+since the kill; in lockstep, the first control of a later step).  Per run:
+whether it ended satisfied (complete, the specs of every agent still driven at
+the end, the group spec), the deadlines missed, messages dropped, membership
+events, orphan processes.  Exit status 1 if any run is unsatisfied or leaves
+orphans.
 """
 from __future__ import annotations
 
@@ -20,67 +30,148 @@ import json
 import os
 import random
 import signal
+import statistics
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgpack
+
 from deploy.fuzz import garbage, subscribers
 from deploy.launcher import Child, Launcher, Recorder
 from deploy.lifeline import survivors
-from spec.errors import MtlplanError
+from spec.admission import admit_token
+from spec.errors import MtlplanError, WireError
+from spec.health import HubEvent
+from spec.keys import Keys
 from spec.scenario import Scenario, load_scenario
-from spec.transport import ZenohTransport, build_config
+from spec.transport import ZenohTransport
+from spec.wire import Control, decode
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "faults6.toml"
-#: the first fault comes after this step (the garbage burst goes out at step 1 and is counted first)
+#: the first fault comes after this step (the hostile burst starts at step 1)
 FIRST_FAULT_STEP = 4
-#: a kill is followed by a restart after an outage drawn uniformly from this range (seconds)
+#: a killed agent is restarted after an outage drawn uniformly from this range (seconds)
 OUTAGE_S = (0.5, 3.0)
-#: the share of faults that kill the hub (the others kill an agent drawn at random)
-HUB_SHARE = 0.3
 MEMBERSHIP_EVENTS = ("process_died", "agent_lost", "agent_joined", "hub_lost", "hub_back", "team_changed",
                      "reassigned", "resumed", "task_unsatisfiable", "task_restored")
 
 
 @dataclass
 class Fault:
-    """Kill ``target`` ("hub" or an agent id) once the run reaches ``step``; restart it ``outage_s`` later."""
+    """Kill ``target`` ("hub" or an agent id) once the run reaches ``step``; an agent is restarted
+    ``outage_s`` later (None: never), the hub by the launcher."""
 
     target: str
     step: int
-    outage_s: float
+    outage_s: float | None
     killed_at: float | None = None
+    killed_step: int | None = None
     victim: Child | None = None
     restarted: bool = False
+    done: bool = False
+    times: dict[str, float | None] = field(default_factory=dict)
 
 
-def plan_faults(rng: random.Random, scenario: Scenario, count: int) -> list[Fault]:
+def plan_faults(rng: random.Random, scenario: Scenario, count: int, hub_share: float,
+                restart: bool) -> list[Fault]:
     """``count`` faults at increasing random steps in ``FIRST_FAULT_STEP .. H / 2`` (while a lost role can
-    still be taken over in time); the hub (share :data:`HUB_SHARE`) or an agent at random."""
+    still be taken over in time); the hub (share ``hub_share``) or an agent at random."""
     last = max(FIRST_FAULT_STEP, scenario.horizon // 2)
     steps = sorted(rng.randint(FIRST_FAULT_STEP, last) for _ in range(count))
-    return [Fault("hub" if rng.random() < HUB_SHARE else rng.choice(scenario.agent_ids), step,
-                  rng.uniform(*OUTAGE_S)) for step in steps]
+    faults = []
+    for step in steps:
+        hub = rng.random() < hub_share
+        faults.append(Fault("hub" if hub else rng.choice(scenario.agent_ids), step,
+                            None if hub or not restart else rng.uniform(*OUTAGE_S)))
+    return faults
+
+
+class Timeline:
+    """What a session of the drill's own sees, with arrival times: tokens, hub events, controls."""
+
+    def __init__(self, transport: ZenohTransport, keys: Keys, scenario: Scenario) -> None:
+        self.keys, self.scenario = keys, scenario
+        self.lock = threading.Lock()
+        self.tokens: list[tuple[float, str, bool]] = []  # (t, "agent/3" | "hub/hub", alive)
+        self.events: list[tuple[float, HubEvent]] = []
+        self.controls: list[tuple[float, str, int, bool]] = []  # (t, agent, step, late)
+        transport.subscribe_liveliness(keys.all_alive(), self._alive, history=False)
+        transport.subscribe(keys.hub_event, self._event)
+        transport.subscribe(keys.all_controls, self._control)
+
+    def _alive(self, key: str, up: bool) -> None:
+        try:
+            parsed = self.keys.parse(key)
+            admit_token(parsed, self.scenario)
+        except WireError:
+            return
+        with self.lock:
+            self.tokens.append((time.monotonic(), f"{parsed.role}/{parsed.ident}", up))
+
+    def _event(self, _key: str, payload: bytes) -> None:
+        try:
+            event = decode(payload, HubEvent)
+        except WireError:
+            return
+        with self.lock:
+            self.events.append((time.monotonic(), event))
+
+    def _control(self, _key: str, payload: bytes) -> None:
+        try:
+            control = decode(payload, Control)
+        except WireError:
+            return
+        with self.lock:
+            self.controls.append((time.monotonic(), control.agent, control.step, control.late))
+
+    def measure(self, fault: Fault, until: float) -> dict[str, float | None]:
+        """Seconds from the kill to noticed / reassigned / on time (None: not seen before ``until``)."""
+        k = fault.killed_at
+        who = "hub/hub" if fault.target == "hub" else f"agent/{fault.target}"
+        with self.lock:
+            noticed = next((t for t, w, up in self.tokens if w == who and not up and t >= k), None)
+            if fault.target == "hub":
+                moved = next((t for t, e in self.events if e.kind == "resumed" and t >= k), None)
+            else:
+                moved = next((t for t, e in self.events if e.kind == "team_changed" and t >= k
+                              and fault.target not in e.agents), None)
+            window = [(t, step, late) for t, _a, step, late in self.controls if k <= t < until]
+        late = [t for t, _step, is_late in window if is_late]
+        if late:
+            on_time = next((t for t, _step, is_late in window if t > late[-1] and not is_late), None)
+        else:
+            on_time = next((t for t, step, _late in window if step > (fault.killed_step or 0)), None)
+        return {name: None if t is None else t - k for name, t in
+                (("noticed", noticed), ("reassigned", moved), ("on_time", on_time))}
 
 
 @dataclass
 class FaultDrill:
-    """The launcher's tick hook: one garbage burst at step 1, then the faults one after another."""
+    """The launcher's tick hook: the hostile burst from step 1 (realtime), then the faults one after another."""
 
     faults: list[Fault]
     garbage_per_key: int
+    oversized: int
     seed: int
     sent: int = 0
     expected_drops: int = 0
     log: list[str] = field(default_factory=list)
-    _burst_done: bool = False
+    timeline: Timeline | None = None
+    _session: ZenohTransport | None = None
+    _burst: threading.Thread | None = None
 
     def __call__(self, launcher: Launcher, recorder: Recorder) -> None:
+        if self._session is None:
+            self._session = ZenohTransport(launcher.client_config())
+            self.timeline = Timeline(self._session, launcher.keys, launcher.scenario)
         step = recorder.latest_step()
-        if not self._burst_done and step >= 1:
-            self._burst(launcher)
-        fault = next((f for f in self.faults if not f.restarted), None)
+        if self._burst is None and step >= 1 and (self.garbage_per_key or self.oversized):
+            self._burst = threading.Thread(target=self._hostile, args=(launcher,), name="hostile", daemon=True)
+            self._burst.start()
+        fault = next((f for f in self.faults if not f.done), None)
         if fault is None:
             return
         now = time.monotonic()
@@ -88,34 +179,52 @@ class FaultDrill:
             victim = next((c for c in reversed(launcher.children) if (c.role, c.ident) == _who(fault.target)
                            and c.proc.poll() is None), None)
             if victim is None:  # already gone (the run is ending)
-                fault.restarted = True
+                fault.done = True
                 return
             os.kill(victim.proc.pid, signal.SIGKILL)
-            fault.killed_at, fault.victim = now, victim
+            fault.killed_at, fault.killed_step, fault.victim = now, step, victim
             self.log.append(f"step {step}: killed {fault.target} (pid {victim.proc.pid})")
-        elif fault.killed_at is not None and now >= fault.killed_at + fault.outage_s:
-            fault.restarted = True
+        elif fault.killed_at is not None and fault.outage_s is not None and now >= fault.killed_at + fault.outage_s:
+            fault.done = fault.restarted = True
             if step < launcher.scenario.horizon:
                 child = launcher.respawn(fault.victim)
                 self.log.append(f"step {step}: restarted {fault.target} (pid {child.proc.pid}) "
                                 f"after {fault.outage_s:.1f} s")
+        elif fault.killed_at is not None and fault.outage_s is None and now >= fault.killed_at + OUTAGE_S[1]:
+            fault.done = True  # the hub's restart is the launcher's; an agent left dead stays dead
 
-    def _burst(self, launcher: Launcher) -> None:
-        """Every subscribed key gets ``garbage_per_key`` bad payloads, from a session of our own."""
-        self._burst_done = True
-        if self.garbage_per_key <= 0:
-            return
+    def _hostile(self, launcher: Launcher) -> None:
+        """Bad payloads at every subscribed key, then the oversized ones, from the drill's session."""
         who = subscribers(launcher.keys, launcher.scenario)
-        config = build_config(connect=[launcher.endpoint], mode="client", multicast_scouting=False)
-        with ZenohTransport(config) as transport:
+        try:
             for key, payload in garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed):
-                transport.publish(key, payload)
+                self._session.publish(key, payload)
                 self.sent += 1
                 self.expected_drops += len(who[key])
+            attack = issue_attack()
+            for _ in range(self.oversized):
+                self._session.publish(launcher.keys.regions, attack)
+                self.sent += 1
+                self.expected_drops += len(who[launcher.keys.regions])
+        except Exception as err:  # the run ended under us: the session is closing
+            self.log.append(f"hostile burst stopped: {type(err).__name__}")
+
+    def close(self) -> None:
+        if self._burst is not None:
+            self._burst.join(timeout=10)
+        if self._session is not None:
+            self._session.close()
 
     @property
     def injected(self) -> int:
         return sum(f.killed_at is not None for f in self.faults)
+
+
+def issue_attack() -> bytes:
+    """The issue's hostile payload: a 4 MB RegionsUpdate of 20 lists of 199,999 zeros."""
+    body = {"step": 1, "time": 0.5, "revision": 1, "cause": "hostile",
+            "regions": {f"r{i}": {"A": [0] * 199_999, "b": [0]} for i in range(20)}}
+    return msgpack.packb({"v": 1, "type": "RegionsUpdate", "body": body})
 
 
 def _who(target: str) -> tuple[str, str]:
@@ -123,16 +232,29 @@ def _who(target: str) -> tuple[str, str]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--runs", type=int, default=3, metavar="N", help="number of runs (default 3)")
-    parser.add_argument("--faults", type=int, default=3, metavar="K", help="kills per run (default 3)")
+    parser.add_argument("--runs", type=int, default=2, metavar="N", help="runs per clock (default 2)")
+    parser.add_argument("--faults", type=int, default=2, metavar="K", help="kills per run (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the fault schedule (default 0)")
+    parser.add_argument("--hub-share", type=float, default=0.3, metavar="P",
+                        help="share of the kills that hit the hub (default 0.3; 0 for agent kills only)")
+    parser.add_argument("--no-restart", action="store_true", help="leave killed agents dead")
     parser.add_argument("--garbage", type=int, default=20, metavar="G",
-                        help="bad payloads per subscribed key, once per run (default 20)")
+                        help="realtime runs: bad payloads per subscribed key (default 20)")
+    parser.add_argument("--oversized", type=int, default=8, metavar="M",
+                        help="realtime runs: 4 MB hostile RegionsUpdates (default 8)")
     parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario (default faults6)")
-    parser.add_argument("--lockstep", dest="clock", action="store_const", const="lockstep", default="realtime",
-                        help="lockstep clock instead of realtime (outages then span few steps)")
+    parser.add_argument("--clock", choices=("lockstep", "realtime", "both"), default="both",
+                        help="which clocks to run (default both)")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="keep the runs' records here (default runs/bench-faults-<time>)")
+
+
+def _satisfied(record: dict[str, Any] | None, failure: str | None, dead: set[str]) -> bool:
+    """Complete, every agent still driven at the end meets its spec, and the group spec holds."""
+    if record is None or failure is not None or not record["runtime"]["complete"]:
+        return False
+    agents_ok = all(a["satisfied"] is not False for name, a in record["agents"].items() if name not in dead)
+    return agents_ok and (record["group"] is None or bool(record["group"]["satisfied"]))
 
 
 def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock: str) -> dict[str, Any]:
@@ -145,40 +267,68 @@ def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock:
             record = launcher.run()
         except MtlplanError as err:
             failure = str(err).splitlines()[0]
+        ended = time.monotonic()
+        drill.close()
     if record is None and (out / "record.json").is_file():
         record = json.loads((out / "record.json").read_text(encoding="utf-8"))
     time.sleep(1.0)  # lifelines poll every 0.5 s: give stragglers the time they are allowed
     orphans = survivors(c.proc.pid for c in launcher.children)
-    satisfied = record is not None and failure is None and bool(record["runtime"]["complete"]) and all(
-        a["satisfied"] is not False for a in record["agents"].values()) and (
-        record["group"] is None or bool(record["group"]["satisfied"]))
+    killed = [f for f in drill.faults if f.killed_at is not None]
+    for i, fault in enumerate(killed):
+        until = killed[i + 1].killed_at if i + 1 < len(killed) else ended
+        fault.times = drill.timeline.measure(fault, until) if drill.timeline else {}
+    dead = {f.target for f in killed if f.target != "hub" and not f.restarted}
     events = {} if record is None else {k: sum(e["kind"] == k for e in record["events"]) for k in MEMBERSHIP_EVENTS}
-    return {"faults": drill.injected, "satisfied": satisfied, "failure": failure,
+    missed = None if record is None else sum(e["kind"] == "deadline_missed" for e in record["events"])
+    return {"faults": drill.injected, "satisfied": _satisfied(record, failure, dead), "failure": failure,
             "dropped": None if record is None else record["runtime"]["dropped_messages"]["total"],
             "expected": drill.expected_drops, "sent": drill.sent, "orphans": len(orphans), "events": events,
-            "log": drill.log}
+            "missed": missed, "log": drill.log, "killed": killed}
+
+
+def _seconds(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f} s"
 
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     out = args.out or Path("runs") / f"bench-faults-{time.strftime('%Y%m%d-%H%M%S')}"
+    clocks = ("lockstep", "realtime") if args.clock == "both" else (args.clock,)
+    print(f"bench faults: {args.runs} run(s) per clock ({', '.join(clocks)}) of {scenario.name} "
+          f"({len(scenario.agents)} agents), {args.faults} kills each (hub share {args.hub_share:g}), seed "
+          f"{args.seed}; realtime runs also get {args.garbage} bad payloads per key and {args.oversized} "
+          f"4 MB payloads; records in {out}")
     rows = []
-    print(f"bench faults: {args.runs} runs of {scenario.name} ({len(scenario.agents)} agents, {args.clock}), "
-          f"{args.faults} kills each, seed {args.seed}; records in {out}")
-    for i in range(args.runs):
-        rng = random.Random(args.seed * 1000 + i)
-        drill = FaultDrill(plan_faults(rng, scenario, args.faults), args.garbage, seed=args.seed * 1000 + i)
-        row = one_run(scenario, args.scenario, out / f"run-{i}", drill, args.clock)
-        rows.append(row)
-        events = ", ".join(f"{k} {v}" for k, v in row["events"].items() if v)
-        print(f"run {i}: faults {row['faults']}, {'satisfied' if row['satisfied'] else 'NOT satisfied'}, "
-              f"dropped {row['dropped']} (expected {row['expected']} from {row['sent']} sent), "
-              f"orphans {row['orphans']}" + (f", failure: {row['failure']}" if row["failure"] else ""))
-        for line in row["log"]:
-            print(f"    {line}")
-        print(f"    events: {events or '-'}")
+    for clock in clocks:
+        for i in range(args.runs):
+            seed = args.seed * 1000 + i
+            rng = random.Random(seed)
+            hostile = clock == "realtime"
+            drill = FaultDrill(plan_faults(rng, scenario, args.faults, args.hub_share, not args.no_restart),
+                               args.garbage if hostile else 0, args.oversized if hostile else 0, seed=seed)
+            row = one_run(scenario, args.scenario, out / f"{clock}-{i}", drill, clock)
+            rows.append(row)
+            events = ", ".join(f"{k} {v}" for k, v in row["events"].items() if v)
+            print(f"{clock} run {i}: faults {row['faults']}, {'satisfied' if row['satisfied'] else 'NOT satisfied'}, "
+                  f"deadlines missed {row['missed']}, dropped {row['dropped']} (expected {row['expected']} from "
+                  f"{row['sent']} sent), orphans {row['orphans']}"
+                  + (f", failure: {row['failure']}" if row["failure"] else ""))
+            for line in row["log"]:
+                print(f"    {line}")
+            for fault in row["killed"]:
+                t = fault.times
+                print(f"    kill {fault.target} at step {fault.killed_step}: noticed {_seconds(t.get('noticed'))}, "
+                      f"reassigned {_seconds(t.get('reassigned'))}, on time {_seconds(t.get('on_time'))}")
+            print(f"    events: {events or '-'}")
     total = {k: sum(r[k] or 0 for r in rows) for k in ("faults", "dropped", "expected", "sent", "orphans")}
+    kills = [f for r in rows for f in r["killed"]]
     print(f"\nruns {len(rows)}  faults injected {total['faults']}  runs satisfied "
-          f"{sum(r['satisfied'] for r in rows)}/{len(rows)}  messages dropped as malformed {total['dropped']} "
+          f"{sum(r['satisfied'] for r in rows)}/{len(rows)}  messages dropped {total['dropped']} "
           f"(of {total['expected']} deliveries of {total['sent']} bad payloads)  orphan processes {total['orphans']}")
-    return 0 if total["orphans"] == 0 else 1
+    for name in ("noticed", "reassigned", "on_time"):
+        seen = [f.times[name] for f in kills if f.times.get(name) is not None]
+        if seen:
+            print(f"  {name.replace('_', ' '):<10} median {statistics.median(seen):.2f} s, max {max(seen):.2f} s "
+                  f"({len(seen)} of {len(kills)} kills)")
+    ok = total["orphans"] == 0 and all(r["satisfied"] for r in rows)
+    return 0 if ok else 1

@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
 
+from deploy.lifeline import exit_on_sigterm, watch_parent
 from spec.errors import MtlplanError
 
 COMMANDS = (
@@ -41,13 +43,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``mtlplan`` with ``argv`` (default: the process arguments); returns the exit code."""
-    parser = build_parser()
+    """Run ``mtlplan`` with ``argv`` (default: the process arguments); returns the exit code.
+
+    Ctrl-C and SIGTERM end any command with one line (``mtlplan: interrupted`` / ``mtlplan: stopped by
+    SIGTERM``) and exit 130 / 143, also while it is still starting up.
+    """
+    watch_parent()  # a launcher's child: gone with its launcher, even while still importing
     try:
-        args = parser.parse_args(argv)
-    except SystemExit as done:  # --help, or a usage error argparse has already reported
-        return int(done.code or 0)
-    try:
+        exit_on_sigterm()
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as done:  # --help, or a usage error argparse has already reported
+            if isinstance(done.code, int) and done.code > 128:
+                raise
+            return int(done.code or 0)
         return int(args.func(args))
     except MtlplanError as err:
         print(f"mtlplan: error: {err}", file=sys.stderr)
@@ -59,6 +69,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mtlplan: interrupted", file=sys.stderr)
         return 130
+    except SystemExit as stop:
+        if isinstance(stop.code, int) and stop.code > 128:
+            print(f"mtlplan: stopped by {signal.Signals(stop.code - 128).name}", file=sys.stderr)
+            return stop.code
+        raise
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from deploy.shell import add_process_arguments, scenario_of, serve
+from deploy.shell import add_process_arguments, finite_at_least_zero, scenario_of, serve
 from env.process import EnvProcess
 from spec.transport import Transport
 
@@ -15,7 +15,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "(scripted events and injected changes), and keep the clock.",
     )
     add_process_arguments(parser)
-    parser.add_argument("--slip", type=float, default=0.0,
+    parser.add_argument("--slip", type=finite_at_least_zero, default=0.0,
                         help="wheel slip: each wheel speed is scaled by 1 + SLIP * N(0,1) (default 0)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the wheel slip (default 0)")
     parser.set_defaults(func=run)

@@ -50,6 +50,8 @@ log = logging.getLogger("mtlplan.launcher")
 STATS_POLL_S = 1.0
 #: a crashed env is restarted this many times (it resumes from the agents' last states), then the run fails
 ENV_RESTARTS = 2
+#: a crashed hub is restarted this many times (it recovers the agents' plans); then the agents go on alone
+HUB_RESTARTS = 2
 #: a token lost this shortly before the process's final counts arrive was a normal end, not a loss
 FAREWELL_S = 2.0
 
@@ -496,10 +498,10 @@ class Launcher:
     def _watch(self, recorder: Recorder, env: Child, started: float, transport: Transport) -> str | None:
         """Print progress until the env ends; an env that keeps crashing or the timeout ends the run early.
 
-        A crashed agent or hub is reported (which and why, also as a ``process_died`` event) and the
-        run goes on: the hub re-assigns a lost agent's roles, agents execute their plans while the hub
-        is gone.  A crashed env is restarted (at most :data:`ENV_RESTARTS` times) and picks the world up
-        from the agents' last states.  Every :data:`STATS_POLL_S` the processes' dropped-message counts are queried.
+        A crashed agent is reported (which and why, also as a ``process_died`` event) and the run goes
+        on: the hub re-assigns its roles.  A crashed hub is restarted (at most :data:`HUB_RESTARTS` times;
+        the agents execute their plans meanwhile) and takes over from the agents' plans.  A crashed env is
+        restarted (at most :data:`ENV_RESTARTS` times) and picks the world up from the agents' last states.  Every :data:`STATS_POLL_S` the processes' dropped-message counts are queried.
         """
         next_poll = time.monotonic() + STATS_POLL_S
         while True:
@@ -512,13 +514,15 @@ class Launcher:
             for child in list(self.children):
                 rc = child.proc.poll()
                 if rc not in (None, 0) and child.proc.pid not in reported:
-                    restart = child.role == "env" and sum(c["role"] == "env" for c in self.crashed) < ENV_RESTARTS
+                    bound = {"env": ENV_RESTARTS, "hub": HUB_RESTARTS}.get(child.role, 0)
+                    restart = sum(c["role"] == child.role for c in self.crashed) < bound
                     report = self._crashed(child, rc, recorder, "restarting it" if restart
                                            else "the run goes on without it" if child.role != "env" else "")
-                    if child.role == "env":
-                        if not restart:
-                            return report
-                        env = self.respawn(child)  # it resumes from the agents' last states
+                    if child.role == "env" and not restart:
+                        return report
+                    if restart:
+                        again = self.respawn(child)  # it resumes from what the others know
+                        env = again if child.role == "env" else env
             if time.monotonic() >= next_poll:
                 self._poll_stats(transport, recorder)
                 next_poll = time.monotonic() + STATS_POLL_S

@@ -26,11 +26,27 @@ def child_environment() -> dict[str, str]:
     return {**os.environ, PARENT_ENV: str(os.getpid()), "PYTHONUNBUFFERED": "1"}
 
 
+_watching = False
+
+
+def _terminate(signum: int, _frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
+def exit_on_sigterm() -> None:
+    """SIGTERM unwinds like Ctrl-C (closing sessions, stopping children) and exits 143 (the CLI says so)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
+
+
 def watch_parent() -> None:
-    """If started by a launcher (``MTLPLAN_PARENT_PID``), SIGTERM ourselves when it is gone."""
+    """If started by a launcher (``MTLPLAN_PARENT_PID``), SIGTERM ourselves when it is gone (once per process;
+    the CLI calls it first thing, so that a child still importing on a loaded machine goes too)."""
+    global _watching
     wanted = os.environ.get(PARENT_ENV)
-    if not wanted or not wanted.isdigit():
+    if _watching or not wanted or not wanted.isdigit():
         return
+    _watching = True
     parent = int(wanted)
 
     def poll() -> None:

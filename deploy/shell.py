@@ -12,17 +12,16 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from types import FrameType
 
 import zenoh
 
-from deploy.lifeline import watch_parent
+from deploy.lifeline import exit_on_sigterm, watch_parent  # noqa: F401  (exit_on_sigterm: re-exported)
 from deploy.rundir import RunInfo, read_run_info
 from spec.errors import MtlplanError
+from spec.health import summarise_drops
 from spec.keys import check_name
 from spec.scenario import Scenario, default_scenario_path, load_scenario
 from spec.transport import Transport, ZenohTransport, add_connection_arguments, config_from_args
@@ -79,6 +78,17 @@ def positive_seconds(text: str) -> float:
     return value
 
 
+def finite_at_least_zero(text: str) -> float:
+    """argparse type for a finite number >= 0 (``nan``, ``inf`` and negatives are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 def add_process_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", help=f"scenario TOML file (default: {default_scenario_path()})")
     parser.add_argument("--run", type=_run_name, default=DEFAULT_RUN,
@@ -115,22 +125,18 @@ def scenario_of(args: argparse.Namespace) -> Scenario:
     return load_scenario(args.scenario or default_scenario_path())
 
 
-def _terminate(signum: int, _frame: FrameType | None) -> None:
-    raise SystemExit(128 + signum)
-
-
-def exit_on_sigterm() -> None:
-    """SIGTERM unwinds like Ctrl-C (closing sessions, stopping children) and exits 143."""
-    signal.signal(signal.SIGTERM, _terminate)
-
-
 def serve(args: argparse.Namespace, body: Callable[[Transport], None]) -> int:
     """Run ``body`` on a zenoh session built from the connection flags; the session is always closed."""
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format=f"%(asctime)s {args.command} %(levelname)s %(message)s")
+    drops = None if args.verbose else summarise_drops()  # -v: every drop on its own line
     exit_on_sigterm()
     watch_parent()
     config = session_config(args)
-    with ZenohTransport(config) as transport:
-        body(transport)
+    try:
+        with ZenohTransport(config) as transport:
+            body(transport)
+    finally:
+        if drops is not None:
+            drops.flush()
     return 0

@@ -38,6 +38,7 @@ from env.resume import resumed_world
 from env.watchdog import brake_wheels
 from env.world import WorldState, apply_events, initial_world, set_regions, step_world
 from spec.admission import admit_token, receive
+from spec.caps import MAX_LIVE_REGIONS
 from spec.errors import MtlplanError, WireError
 from spec.health import StatsServer
 from spec.keys import Keys
@@ -54,8 +55,6 @@ RESEND_S = 1.0
 FLUSH_S = 0.3
 #: at most this many asked-for changes wait for the next step; more are rejected at once
 MAX_PENDING_INJECTS = 64
-#: regions a run may add live beyond the scenario's own (RegionsUpdate caps count on it)
-MAX_LIVE_REGIONS = 32
 
 Reply = Callable[[bytes], None]
 

@@ -15,17 +15,28 @@ as soon as its session's link drops, within the 1 s lease at worst).
 
 :meth:`Membership.take` adopts the new team and returns the
 :class:`spec.health.HubEvent` s that tell the run about it.
+
+A lost agent's robot stays in the world: the env brakes it straight ahead at
+the deceleration ``a`` (:mod:`env.watchdog`), so from a state with position
+``p``, heading ``theta`` and speed ``v`` at step ``k`` it is at
+``p + sign(v) min(|v| t - a t^2 / 2, v^2 / (2 a)) (cos theta, sin theta)`` at
+``t = (j - k) dt``; :func:`braking_path` gives that path, which the hub core
+treats as an obstacle (:attr:`hub.core.HubCore.parked`) until the agent is back.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
+
+import numpy as np
 
 from hub.core import HubConfig, HubCore, HubOptions
 from hub.typeii import instances
 from spec.health import HubEvent
 from spec.mtl.ast import Formula, props
 from spec.templates import TypeI, classify_group
+from spec.wire import AgentState
 
 
 @dataclass(frozen=True)
@@ -94,3 +105,18 @@ class Membership:
     def core_for(self, team: Team, options: HubOptions) -> HubCore:
         """A hub core that coordinates ``team`` only."""
         return HubCore(replace(self.config, agents=team.agents, group_formula=team.group_formula), options)
+
+
+def braking_path(state: AgentState, decel: float, dt: float, horizon: int) -> np.ndarray:
+    """Outputs ``(H+1, 2)`` of a robot braking from ``state`` (see the module docstring); steps before
+    ``state.step`` hold its position then."""
+    x, y, theta = state.pose
+    v = state.speed
+    t = np.clip(np.arange(horizon + 1) - state.step, 0, None) * dt
+    if decel > 0:
+        stop = abs(v) / decel
+        travelled = np.where(t < stop, abs(v) * t - 0.5 * decel * t ** 2, abs(v) * stop - 0.5 * decel * stop ** 2)
+    else:
+        travelled = abs(v) * t
+    travelled = math.copysign(1.0, v) * travelled
+    return np.column_stack([x + travelled * math.cos(theta), y + travelled * math.sin(theta)])

@@ -32,7 +32,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from hub.core import HubConfig, HubCore, HubOptions
-from hub.membership import Membership
+from hub.membership import Membership, braking_path
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
@@ -178,12 +178,20 @@ class HubProcess:
         return {a: np.array([past[k] for k in range(step + 1)]) for a, past in self.executed.items()
                 if all(k in past for k in range(step + 1))}
 
+    def _parked(self, step: int) -> dict[str, np.ndarray]:
+        """Where the robots of agents outside the team will brake to (obstacles for the team), from ``step``."""
+        states = self.states.get(step, {})
+        decel = float(np.min(np.abs(np.concatenate([self.scenario.dynamics.u_min, self.scenario.dynamics.u_max]))))
+        return {a: braking_path(s, decel, self.scenario.dt, self.scenario.horizon) for a, s in states.items()
+                if a not in self.core.agents}
+
     def _begin(self, step: int) -> None:
         if self.membership.changed:
             self._change_team(step)
             return
         self.core.options = self.step_options  # the open-loop plan had no deadline; executed steps do
-        executed = self._executed_until(step)
+        self.core.parked = self._parked(step)
+        executed = {a: past for a, past in self._executed_until(step).items() if a in self.core.agents}
         unknown = [a for a in self.core.agents if a not in executed]  # a restarted hub missed some states
         self._send(self.core.begin_step(step, self._regions_at(step), executed, own_past=unknown))
 
@@ -195,6 +203,7 @@ class HubProcess:
         old = self.core
         self.core = self.membership.core_for(team, self.step_options if step > 0 or self.clock == "realtime"
                                              else old.options)
+        self.core.parked = self._parked(step)
         self._send(self.core.resume(step, self._regions_at(step) or old.regions, self._executed_until(step),
                                     self.last_reports, old.round))
         self._announce(events)
@@ -234,6 +243,7 @@ class HubProcess:
         team, events = self.membership.take(step)
         self.core = self.membership.core_for(team, self.step_options if step > 0 or self.clock == "realtime"
                                              else HubOptions())
+        self.core.parked = self._parked(step)
         self._send(self.core.resume(step, regions, self._executed_until(step), recovered,
                                     max(r.round for r in recovered.values())))
         self._announce([HubEvent(step, "resumed", team.agents, f"restarted hub took over at step {step} from "

@@ -17,6 +17,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from spec.caps import face_cap, limits_for, region_cap
 from spec.errors import GeometryError, WireError
 from spec.geometry import Polytope
 from spec.keys import Keys, ParsedKey
@@ -37,11 +38,13 @@ MAX_REVISION = 10**9
 
 
 def receive(payload: bytes, cls: type[T], scenario: Scenario, keys: Keys, key: str | None = None) -> T:
-    """Decode ``payload`` as ``cls`` and :func:`admit` it (checked against ``key``'s id when given).
+    """Decode ``payload`` as ``cls`` within the caps of ``cls`` in this scenario (:mod:`spec.caps`: checked
+    on the raw size and while unpacking, before any per-number work) and :func:`admit` it (checked
+    against ``key``'s id when given).
 
     Raises :class:`WireError` naming what is wrong; every subscriber drops and counts on that.
     """
-    message = decode(payload, cls)
+    message = decode(payload, cls, limits_for(cls.__name__, scenario))
     admit(message, scenario, keys.run, None if key is None else keys.parse(key).ident)
     return message
 
@@ -103,6 +106,8 @@ def _accel_bound(scenario: Scenario) -> float:
 
 
 def _polytope(poly: Polytope, scenario: Scenario, where: str) -> None:
+    if poly.A.shape[0] > face_cap(scenario):
+        raise WireError(f"{where}: {poly.A.shape[0]} faces, at most {face_cap(scenario)} in this run")
     ny = scenario.dynamics.C.shape[0]
     if poly.dim != ny:
         raise WireError(f"{where}: a {poly.dim}-D polytope in a {ny}-D output space")
@@ -114,6 +119,8 @@ def _polytope(poly: Polytope, scenario: Scenario, where: str) -> None:
 
 
 def _region_map(regions: Mapping[str, Polytope], scenario: Scenario, where: str) -> None:
+    if len(regions) > region_cap(scenario):
+        raise WireError(f"{where}: {len(regions)} regions, this run holds at most {region_cap(scenario)}")
     for name, poly in regions.items():
         _region_name(name, where)
         _polytope(poly, scenario, f"{where}[{name}]")

@@ -14,10 +14,19 @@ process killed with SIGKILL keeps the count last queried).
 task can no longer be met with the agents alive (``task_unsatisfiable``) or
 can again (``task_restored``), a restarted hub took over from the plans it
 recovered (``resumed``).
+
+:class:`DropSummary` keeps a flood of bad payloads from flooding the console:
+the per-message "dropped ..." log lines become one summary line per second
+(per process) with the counts by reason.
 """
 from __future__ import annotations
 
+import logging
 import os
+import re
+import threading
+import time
+from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -114,3 +123,80 @@ class StatsServer:
 
     def publish_final(self) -> None:
         self.transport.publish(self.key, encode(self.stats(final=True)))
+
+
+#: one summary line per this many seconds at most
+DROP_SUMMARY_S = 1.0
+_NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
+
+
+def drop_reason(text: str) -> str:
+    """A drop's reason without its numbers, so that drops of one kind count together."""
+    return _NUMBER.sub("N", text)[:100]
+
+
+class DropSummary(logging.Filter):
+    """A logging filter: "dropped ..." records are counted by reason; at most one passes per
+    ``period_s``, rewritten as the summary of everything dropped since the last one.  :meth:`flush`
+    logs what is left (call it when the process ends)."""
+
+    def __init__(self, period_s: float = DROP_SUMMARY_S, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__()
+        self.period_s = period_s
+        self.clock = clock
+        self.counts: Counter[str] = Counter()
+        self._last: float | None = None
+        self._since: float | None = None
+        self._lock = threading.Lock()
+        self._target: logging.Logger | None = None
+
+    @staticmethod
+    def is_drop(record: logging.LogRecord) -> bool:
+        return isinstance(record.msg, str) and "dropped" in record.msg and not getattr(record, "drop_summary", False)
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not self.is_drop(record):
+            return True
+        reason = drop_reason(str(record.args[-1]) if record.args else record.getMessage())
+        with self._lock:
+            now = self.clock()
+            self.counts[reason] += 1
+            self._since = now if self._since is None else self._since
+            if self._last is not None and now - self._last < self.period_s:
+                return False
+            self._last = now
+            record.msg, record.args = self._summary(now), ()
+        self._target = self._target or logging.getLogger(record.name)
+        return True
+
+    def _summary(self, now: float) -> str:
+        total = sum(self.counts.values())
+        parts = "; ".join(f"{count} x {reason}" for reason, count in self.counts.most_common(5))
+        more = len(self.counts) - 5
+        span = now - (self._since if self._since is not None else now)
+        self.counts.clear()
+        self._since = None
+        return (f"dropped {total} message{'s' if total != 1 else ''} in {span:.1f} s: {parts}"
+                + (f"; {more} other reasons" if more > 0 else ""))
+
+    def flush(self, logger: logging.Logger | None = None) -> None:
+        """Log the counts not summarised yet (one line), on ``logger`` or the one drops came from."""
+        with self._lock:
+            if not self.counts:
+                return
+            line = self._summary(self.clock())
+            self._last = self.clock()
+        (logger or self._target or logging.getLogger("mtlplan")).warning(line, extra={"drop_summary": True})
+
+
+def summarise_drops(handlers: list[logging.Handler] | None = None) -> DropSummary:
+    """Attach one :class:`DropSummary` to ``handlers`` (default: the root logger's, made if there are none)."""
+    if handlers is None:
+        root = logging.getLogger()
+        if not root.handlers:
+            logging.basicConfig(level=logging.WARNING, format="%(name)s %(levelname)s %(message)s")
+        handlers = root.handlers
+    summary = DropSummary()
+    for handler in handlers:
+        handler.addFilter(summary)
+    return summary

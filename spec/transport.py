@@ -165,14 +165,76 @@ def _open_failure(text: str) -> str:
     return f"cannot open zenoh session: {text}"
 
 
+#: a client that has not reached its router after this long says so (and again every RETRY_NOTICE_S)
+FIRST_NOTICE_S = 1.0
+RETRY_NOTICE_S = 5.0
+#: one connection attempt of a client lasts at most this long (then it is tried again)
+ATTEMPT_MS = 1000
+
+
+def _opened_in_thread(config: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open`` on a helper thread while this one waits in short sleeps: a signal handler (Ctrl-C,
+    SIGTERM) runs at once instead of after zenoh's connect timeout.  Raises what ``zenoh.open`` raised."""
+    outcome: list[Any] = []
+    worker = threading.Thread(target=lambda: outcome.append(_try_open(config)), name="zenoh-open", daemon=True)
+    worker.start()
+    while worker.is_alive():
+        worker.join(0.05)
+    if isinstance(outcome[0], BaseException):
+        raise outcome[0]
+    return outcome[0]
+
+
+def _try_open(config: zenoh.Config) -> zenoh.Session | BaseException:
+    try:
+        return zenoh.open(config)
+    except BaseException as exc:  # handed to the waiting thread
+        return exc
+
+
+def _json_setting(config: zenoh.Config, key: str) -> Any:
+    try:
+        return json.loads(config.get_json(key))
+    except (zenoh.ZError, ValueError, TypeError):
+        return None
+
+
+def open_session(config: zenoh.Config, patience_s: float = DEFAULT_CONNECT_TIMEOUT_S) -> zenoh.Session:
+    """Open a zenoh session; a client that cannot reach its router says so within a few seconds, keeps
+    trying (one attempt per :data:`ATTEMPT_MS`) for ``patience_s`` and then gives up with one sentence.
+    A signal stops the waiting at once."""
+    endpoints = _json_setting(config, "connect/endpoints") or []
+    if _json_setting(config, "mode") != "client" or not endpoints:
+        try:
+            return _opened_in_thread(config)
+        except zenoh.ZError as exc:
+            raise MtlplanError(_open_failure(_zerror_text(exc))) from None
+    config.insert_json5("connect/timeout_ms", str(ATTEMPT_MS))
+    where = ", ".join(map(str, endpoints))
+    started = time.monotonic()
+    next_notice = started + FIRST_NOTICE_S
+    while True:
+        try:
+            return _opened_in_thread(config)
+        except zenoh.ZError as exc:
+            text = _zerror_text(exc)
+            if "nable to connect" not in text:  # not a missing router: a bad config, a refused credential...
+                raise MtlplanError(_open_failure(text)) from None
+        now = time.monotonic()
+        if now - started >= patience_s:
+            raise MtlplanError(f"cannot reach the zenoh router at {where} within {patience_s:.0f} s "
+                               "(is the run still going, and is this its credential?)")
+        if now >= next_notice:
+            log.warning("no zenoh router answers at %s yet (%.0f s); still trying for %.0f s more "
+                        "(Ctrl-C stops)", where, now - started, patience_s - (now - started))
+            next_notice = now + RETRY_NOTICE_S
+
+
 class ZenohTransport:
     """:class:`Transport` on one zenoh session; ``close()`` undeclares everything and closes it."""
 
-    def __init__(self, config: zenoh.Config) -> None:
-        try:
-            self.session = zenoh.open(config)
-        except zenoh.ZError as exc:
-            raise MtlplanError(_open_failure(_zerror_text(exc))) from None
+    def __init__(self, config: zenoh.Config, patience_s: float = DEFAULT_CONNECT_TIMEOUT_S) -> None:
+        self.session = open_session(config, patience_s)
         self._handles: list[Any] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._lock = threading.Lock()

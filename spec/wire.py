@@ -35,6 +35,22 @@ MAX_POLYTOPE_DIM = 64
 MAX_REGIONS = 1024
 
 
+@dataclass(frozen=True)
+class Limits:
+    """What one payload may hold: its size in bytes, items per container, characters per string.
+
+    :func:`decode` checks the size before unpacking and hands the other two to msgpack, which
+    enforces them while unpacking; per-type limits derived from a scenario: :mod:`spec.caps`.
+    """
+
+    max_bytes: int = MAX_PAYLOAD_BYTES
+    max_items: int = MAX_ITEMS
+    max_string: int = MAX_PAYLOAD_BYTES
+
+
+DEFAULT_LIMITS = Limits()
+
+
 class WireMessage(Protocol):
     def to_dict(self) -> dict[str, Any]: ...
 
@@ -423,17 +439,23 @@ def encode(message: WireMessage) -> bytes:
     return data
 
 
-def decode(data: bytes, expected: type[M] | tuple[type, ...] | None = None) -> M:
-    """Envelope bytes -> message (of ``expected`` type(s) if given); any defect -> WireError."""
+def decode(data: bytes, expected: type[M] | tuple[type, ...] | None = None, limits: Limits = DEFAULT_LIMITS) -> M:
+    """Envelope bytes -> message (of ``expected`` type(s) if given); any defect -> WireError.
+
+    ``limits`` are checked before any per-number work: the size first, the rest while unpacking.
+    """
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise WireError(f"payload is {type(data).__name__}, not bytes")
-    if len(data) > MAX_PAYLOAD_BYTES:
-        raise WireError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    size = min(limits.max_bytes, MAX_PAYLOAD_BYTES)
+    if len(data) > size:
+        what = "" if expected is None or isinstance(expected, tuple) else f" for a {expected.__name__}"
+        raise WireError(f"payload of {len(data)} bytes exceeds the {size}-byte cap{what}")
+    items = min(limits.max_items, MAX_ITEMS)
     try:
         envelope = msgpack.unpackb(
             bytes(data), raw=False, strict_map_key=True, use_list=True,
-            max_str_len=MAX_PAYLOAD_BYTES, max_bin_len=MAX_PAYLOAD_BYTES,
-            max_array_len=MAX_ITEMS, max_map_len=MAX_ITEMS, max_ext_len=0,
+            max_str_len=min(limits.max_string, size), max_bin_len=size,
+            max_array_len=items, max_map_len=items, max_ext_len=0,
         )
     except Exception as exc:  # msgpack raises several unrelated exception types
         raise WireError(f"payload is not valid msgpack ({type(exc).__name__}: {exc})"[:300]) from None

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import random
 import signal
 import threading
 import time
@@ -10,6 +11,7 @@ import pytest
 
 from faults_live import SCENARIOS, LiveRun, events, record_of, respawn
 from spec.scenario import load_scenario
+from spec.health import HubEvent
 from spec.wire import HubStatus, decode
 
 pytestmark = pytest.mark.slow
@@ -22,7 +24,9 @@ class Watch:
         self.lock = threading.Lock()
         self.tokens: list[tuple[float, str, bool]] = []
         self.status: HubStatus | None = None
+        self.hub_events: list[HubEvent] = []
         session = run.session()
+        session.subscribe(run.keys.hub_event, lambda _key, payload: self.hub_events.append(decode(payload, HubEvent)))
         session.subscribe_liveliness(run.keys.all_alive(), self._alive, history=False)
         session.subscribe(run.keys.hub_status, self._status)
 
@@ -32,6 +36,15 @@ class Watch:
 
     def _status(self, _key: str, payload: bytes) -> None:
         self.status = decode(payload, HubStatus)
+
+    def team_is(self, agents: list[str], timeout_s: float = 120.0) -> None:
+        """Wait until the hub announces that it coordinates exactly ``agents``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(e.kind == "team_changed" and list(e.agents) == agents for e in list(self.hub_events)):
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"the hub never coordinated {agents}: {self.hub_events}")
 
     def lost_after(self, who: str, since: float, timeout_s: float = 3.0) -> float:
         """Seconds from ``since`` until ``who``'s token went away."""
@@ -50,7 +63,7 @@ def kill(pid: int) -> float:
     return time.monotonic()
 
 
-def test_a_killed_agent_is_replaced_and_rejoins_and_a_killed_hub_resyncs(tmp_path):
+def test_a_killed_agent_is_replaced_and_rejoins(tmp_path):
     scenario = load_scenario(SCENARIOS / "faults6.toml")
     out = tmp_path / "out"
     run = LiveRun(str(SCENARIOS / "faults6.toml"), "--realtime", "--out", str(out), cwd=tmp_path)
@@ -64,15 +77,10 @@ def test_a_killed_agent_is_replaced_and_rejoins_and_a_killed_hub_resyncs(tmp_pat
         assert watch.lost_after(f"agent/{victim}", kill(pid)) < 1.0  # noticed within the 1 s lease
         time.sleep(1.0)
         restarted.append(respawn(command, tmp_path, tmp_path / "agent-again.log"))
-        run.wait_for_step(13)
-        hub = run.child("hub")
-        hub_command = run.command_of(hub)
-        assert watch.lost_after("hub/hub", kill(hub)) < 1.0
-        time.sleep(1.0)
-        restarted.append(respawn(hub_command, tmp_path, tmp_path / "hub-again.log"))
+        watch.team_is(list(scenario.agent_ids))  # back in the team
         code = run.finish()
         for proc in restarted:
-            assert proc.wait(timeout=30) == 0, (tmp_path / "hub-again.log").read_text()
+            assert proc.wait(timeout=30) == 0, (tmp_path / "agent-again.log").read_text()
     finally:
         for proc in restarted:
             if proc.poll() is None:
@@ -90,7 +98,25 @@ def test_a_killed_agent_is_replaced_and_rejoins_and_a_killed_hub_resyncs(tmp_pat
     assert teams[0]["agents"] == [a for a in scenario.agent_ids if a != victim] and teams[0]["step"] >= lost["step"]
     assert any(victim in e["agents"] for e in events(record, "reassigned") if e["step"] <= joined["step"])
     assert any(e["agents"] == list(scenario.agent_ids) for e in teams if e["step"] >= joined["step"])
-    # the hub: lost, back, resumed from the agents' plans, and coordinating every step again
+
+
+def test_a_killed_hub_is_restarted_by_the_launcher_and_the_agents_are_on_time_again(tmp_path):
+    """(The hub used to be started again by hand here: on a loaded machine that hub could come up after
+    the run had ended, find no agent and wait 120 s for them -- the flaky 30 s timeout.)"""
+    scenario = load_scenario(SCENARIOS / "reach3.toml")
+    out = tmp_path / "out"
+    run = LiveRun(str(SCENARIOS / "reach3.toml"), "--realtime", "--out", str(out), cwd=tmp_path)
+    watch = Watch(run)
+    run.wait_for_step(2)
+    hub = run.child("hub")
+    assert watch.lost_after("hub/hub", kill(hub)) < 1.0
+    code = run.finish()
+    assert code == 0, "\n".join(run.lines[-12:] + run.errors[-5:])
+    errors = "\n".join(run.errors)
+    assert f"hub hub (pid {hub}) was killed by SIGKILL" in errors and "restarting it" in errors
+    record = record_of(out)
+    assert record["runtime"]["complete"] and record["group"]["satisfied"]
+    assert all(a["satisfied"] for a in record["agents"].values())
     (hub_lost,) = events(record, "hub_lost")
     (hub_back,) = events(record, "hub_back")
     (resumed,) = events(record, "resumed")
@@ -98,18 +124,56 @@ def test_a_killed_agent_is_replaced_and_rejoins_and_a_killed_hub_resyncs(tmp_pat
     assert f"from the {len(scenario.agents)} plans the agents reported" in resumed["detail"]
     after = [h for h in record["hub"] if h["step"] > resumed["step"]]
     assert after and all(h["released"] for h in after) and sum(h["rounds"] for h in after) >= len(after)
-    assert not [e for e in events(record, "deadline_missed") if hub_lost["step"] < e["step"] < hub_back["step"]]
+    missed = events(record, "deadline_missed")
+    assert not [e for e in missed if hub_lost["step"] < e["step"] < hub_back["step"]]
+    # on time again within two steps of the take-over (a restarted hub does not know the executed past:
+    # the agents shift its re-plans one step ahead from their own)
+    late = [e for e in missed if e["step"] > resumed["step"] + 2]
+    assert not late, late[:5]
 
 
-def test_agents_keep_executing_their_plans_while_the_hub_is_gone(tmp_path):
+def test_a_killed_hub_is_restarted_while_the_agents_keep_executing_their_plans(tmp_path):
     out = tmp_path / "out"
     run = LiveRun(str(SCENARIOS / "reach3.toml"), "--out", str(out), cwd=tmp_path)
     run.wait_for_step(2)
-    kill(run.child("hub"))
+    hub = run.child("hub")
+    kill(hub)
     assert run.finish() == 0, "\n".join(run.lines[-12:] + run.errors[-5:])
+    assert f"hub hub (pid {hub}) was killed by SIGKILL" in "\n".join(run.errors)
     record = record_of(out)
     (lost,) = events(record, "hub_lost")
-    assert lost["step"] < record["runtime"]["steps"] and not events(record, "hub_back")
+    assert lost["step"] < record["runtime"]["steps"]
+    assert sum(p["role"] == "hub" for p in record["processes"]) == 2  # the launcher started it again
     assert record["runtime"]["complete"] and record["group"]["satisfied"]
     assert all(a["satisfied"] for a in record["agents"].values())
-    assert max(h["step"] for h in record["hub"]) <= lost["step"] + 1  # no hub verdicts after it died
+    back = events(record, "hub_back")
+    if back:  # the run may end before the new hub is up (lockstep runs fast without the hub)
+        silent = [h for h in record["hub"] if lost["step"] + 1 < h["step"] < back[0]["step"]]
+        assert not silent  # no hub verdicts while it was gone
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_lockstep_goes_on_when_an_agent_is_killed_at_a_random_step(tmp_path, seed):
+    scenario = load_scenario(SCENARIOS / "reach3.toml")
+    rng = random.Random(seed)
+    step, victim = rng.randint(1, scenario.horizon // 2), rng.choice(scenario.agent_ids)
+    out = tmp_path / "out"
+    run = LiveRun(str(SCENARIOS / "reach3.toml"), "--out", str(out), cwd=tmp_path)
+    watch = Watch(run)
+    run.wait_for_step(step)
+    pid = run.child("agent", victim)
+    killed = kill(pid)
+    assert watch.lost_after(f"agent/{victim}", killed) < 1.0
+    code = run.finish(timeout_s=240)
+    # 0 or 1: whether a run whose agent died (its own spec unmet) is a success is the verdict's business
+    assert code in (0, 1), "\n".join(run.lines[-12:] + run.errors[-5:])
+    record = record_of(out)
+    assert record["runtime"]["complete"]
+    survivors = [a for a in scenario.agent_ids if a != victim]
+    assert all(record["agents"][a]["satisfied"] is not False for a in survivors)
+    assert record["group"]["satisfied"]  # reach3's Type II task needs two robots: the survivors take it
+    (lost,) = events(record, "agent_lost")
+    assert lost["agents"] == [victim]
+    team = [e for e in events(record, "team_changed") if e.get("source") == "hub"]
+    assert team and team[0]["agents"] == survivors
+    assert record["min_separation"] >= 0.9 * scenario.safety_radius  # the parked robot is an obstacle too

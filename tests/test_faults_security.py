@@ -35,8 +35,8 @@ INTRUDER = textwrap.dedent('''
     keys, scenario = Keys(run), load_scenario(scenario_path)
     report = {}
     try:
-        ZenohTransport(build_config(connect=[endpoint], mode="client", multicast_scouting=False,
-                                    connect_timeout_s=2.0)).close()
+        ZenohTransport(build_config(connect=[endpoint], mode="client", multicast_scouting=False),
+                       patience_s=2.0).close()
         report["client_opened"] = True
     except MtlplanError as err:
         report["client_opened"], report["client_error"] = False, str(err)
