@@ -34,6 +34,7 @@ from deploy.plot import plot_record
 from deploy.record import json_number, plan_record
 from deploy.rundir import RunInfo, prepare_run
 from spec.admission import admit, admit_token
+from spec.caps import limits_for
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
 from spec.health import HubEvent, ProcessStats
@@ -161,7 +162,7 @@ class Recorder:
             if parsed.kind not in handlers:
                 return  # commands to agents or the env: not part of the record
             cls, handle = handlers[parsed.kind]
-            message = decode(payload, cls)
+            message = decode(payload, cls, limits_for(cls.__name__, self.scenario))  # cheap rejection first
             admit(message, self.scenario, self.keys.run, None if parsed.kind == "stats" else parsed.ident)
             handle(message)
         except WireError as err:

@@ -174,12 +174,19 @@ ATTEMPT_MS = 1000
 
 def _opened_in_thread(config: zenoh.Config) -> zenoh.Session:
     """``zenoh.open`` on a helper thread while this one waits in short sleeps: a signal handler (Ctrl-C,
-    SIGTERM) runs at once instead of after zenoh's connect timeout.  Raises what ``zenoh.open`` raised."""
+    SIGTERM) runs at once instead of after zenoh's connect timeout, and the process ends within one
+    attempt (:data:`ATTEMPT_MS`).  Raises what ``zenoh.open`` raised."""
     outcome: list[Any] = []
     worker = threading.Thread(target=lambda: outcome.append(_try_open(config)), name="zenoh-open", daemon=True)
     worker.start()
-    while worker.is_alive():
-        worker.join(0.05)
+    try:
+        while worker.is_alive():
+            worker.join(0.05)
+    except BaseException:  # a signal: let zenoh end this attempt (at most ATTEMPT_MS), exiting under it aborts
+        worker.join(ATTEMPT_MS / 1000 + 0.5)
+        if outcome and isinstance(outcome[0], zenoh.Session):
+            outcome[0].close()
+        raise
     if isinstance(outcome[0], BaseException):
         raise outcome[0]
     return outcome[0]

@@ -1,9 +1,12 @@
 """Bad commands: exit code 2 and one clear sentence each, checked on the real command line."""
 from __future__ import annotations
 
+import queue
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -109,3 +112,49 @@ def test_inject_checks_before_connecting_and_reports_the_envs_verdict(tmp_path):
     assert_one_sentence(results[6], "inject remove: takes no --to")
     assert_one_sentence(results[7], "no run started from this folder")
     assert sorted((c.kind, c.region) for c in received) == [("move", "wp1"), ("remove", "nowhere")]
+
+
+def _stderr_lines(proc: subprocess.Popen) -> "queue.Queue[str]":
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in proc.stderr], daemon=True).start()
+    return lines
+
+
+def test_a_client_without_its_router_says_so_and_a_signal_stops_it_at_once(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"  # nobody listens there
+    proc = subprocess.Popen([*MTLPLAN, "inject", "remove", "wp1", "--run", "x", "-e", endpoint, "-m", "client"],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = _stderr_lines(proc)
+        first = lines.get(timeout=120)  # start-up on a loaded machine; then within ~1 s of trying
+        assert f"no zenoh router answers at {endpoint} yet" in first and "still trying" in first, first
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 143
+        rest = "".join(iter(lambda: lines.get(timeout=5), "mtlplan: stopped by SIGTERM\n"))
+        assert "Traceback" not in rest
+    finally:
+        proc.kill()
+
+
+def _wait_until_caught(pid: int, sig: int, timeout_s: float = 60.0) -> None:
+    """Until process ``pid`` has a handler for ``sig`` (Linux: the SigCgt mask of /proc/PID/status)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status = Path(f"/proc/{pid}/status").read_text()
+        caught = int(next(line for line in status.splitlines() if line.startswith("SigCgt:")).split()[1], 16)
+        if caught >> (sig - 1) & 1:
+            return
+        time.sleep(0.005)
+    raise AssertionError(f"process {pid} installed no handler for signal {sig} within {timeout_s} s")
+
+
+@pytest.mark.parametrize("sig, code, line", [(signal.SIGINT, 130, "mtlplan: interrupted"),
+                                             (signal.SIGTERM, 143, "mtlplan: stopped by SIGTERM")])
+def test_a_signal_during_start_up_ends_the_run_with_one_line(tmp_path, sig, code, line):
+    proc = subprocess.Popen([*MTLPLAN, "run", "--out", str(tmp_path / "out")], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_until_caught(proc.pid, signal.SIGTERM)  # the CLI's first act; its imports take a second or more
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == line, err

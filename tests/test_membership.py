@@ -83,3 +83,34 @@ def test_a_core_for_the_live_team_takes_over():
     for agent in ("1", "3"):  # the others keep their own specs
         config = next(a for a in scenario.agents if a.id == agent)
         assert robustness(config.formula, core.reports[agent].outputs, scenario.regions) >= 0
+
+
+def test_a_lost_agents_braking_robot_is_an_obstacle_the_others_avoid():
+    import numpy as np
+
+    from hub.membership import braking_path
+    from spec.wire import AgentState
+
+    path = braking_path(AgentState("2", 4, 2.0, (1.0, 2.0, 0.0), 3.0), decel=2.0, dt=0.5, horizon=20)
+    assert np.allclose(path[:5], [1.0, 2.0])  # before its state: where it was
+    assert np.allclose(path[-1], [1.0 + 3.0 ** 2 / (2 * 2.0), 2.0])  # stopped after v^2 / 2a
+    assert np.all(np.diff(path[:, 0]) >= 0)
+
+    scenario = parse_scenario(REACH3, "test")
+    cfg = HubConfig.from_scenario(scenario, run="m")
+    agents = {a: AgentCore.from_scenario("m", scenario, a) for a in scenario.agent_ids}
+    first = HubCore(cfg)
+    settle(first, agents, first.start())
+    members = Membership(cfg)
+    for agent in ("1", "3"):  # agent 2 is gone; its robot stands where agent 1 means to pass
+        members.update(agent, True)
+    team, _ = members.take(0)
+    core = members.core_for(team, HubOptions())
+    standing = first.reports["1"].outputs[scenario.horizon // 2]
+    core.parked = {"2": np.tile(standing, (scenario.horizon + 1, 1))}
+    settle(core, agents, core.resume(0, scenario.regions, {}, first.reports, first.round))
+    assert core.outcome.status == "satisfied"
+    gap = np.linalg.norm(core.reports["1"].outputs[1:] - standing, axis=1).min()
+    assert gap >= scenario.safety_radius - 1e-6
+    assert any(e["kind"] == "collision_avoidance" and any("2" in pair[:2] for pair in e["pairs"])
+               for e in core.events)
