@@ -137,16 +137,6 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     )
 
 
-def connection_argv(connect: list[str], mode: str = "client", multicast: bool = False) -> list[str]:
-    """The flags that make a child process join a session at ``connect`` (used by the launcher)."""
-    argv = ["--mode", mode]
-    for endpoint in connect:
-        argv += ["--connect", endpoint]
-    if not multicast:
-        argv.append("--no-multicast-scouting")
-    return argv
-
-
 def _zerror_text(exc: BaseException) -> str:
     """Zenoh's error text without its Rust wrapping (``Json5Err(Message { msg: "..." })``, source paths)."""
     text = str(exc)

@@ -92,3 +92,26 @@ def test_the_env_answers_every_inject_with_the_truth():
     assert decode(encode(answers["good"]), InjectAnswer) == answers["good"]
     assert env.counters.injects_applied == 1
     bus.stop()
+
+
+def test_send_inject_over_zenoh_with_a_transport_or_a_bare_session(tmp_path):
+    from deploy.launcher import free_port
+    from spec.transport import ZenohTransport
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    info, router_config = prepare_run(tmp_path, "zinject", endpoint, secure=True)
+    keys = Keys("zinject")
+    asked: list[InjectCommand] = []
+
+    def env_answer(_key: str, payload: bytes, reply) -> None:
+        asked.append(decode(payload, InjectCommand))
+        threading.Timer(0.2, reply, args=(encode(InjectAnswer(True, "applied at step 4", 3)),)).start()  # later
+
+    with ZenohTransport(router_config) as env, ZenohTransport(info.zenoh_config()) as tool:
+        env.responder(keys.inject, env_answer)
+        command = InjectCommand("remove", "wp1", None)
+        assert send_inject(tool, keys, command, timeout_s=10.0) == InjectAnswer(True, "applied at step 4", 3)
+        assert send_inject(tool.session, keys, command, timeout_s=10.0).revision == 3
+        with pytest.raises(MtlplanError, match="no environment of run 'other' answered"):
+            send_inject(tool, Keys("other"), command, timeout_s=0.5)
+    assert len(asked) == 2
