@@ -14,8 +14,9 @@ payloads at every subscribed key and ``--oversized`` 4 MB ``RegionsUpdate`` s
 Per fault it prints the time from the kill to: the loss being *noticed* (the
 victim's liveliness token gone), the *reassignment* (the hub's
 ``team_changed`` without the agent, or the restarted hub's ``resumed``), and
-the agents being *on time* again (the first control after the last late one
-since the kill; in lockstep, the first control of a later step).  Per run:
+the other agents being *on time* again (the first of their controls after the
+last late one since the kill and before the next; without a late one, the
+first control of a later step: in lockstep, the step went on).  Per run:
 whether it ended satisfied (complete, the specs of every agent still driven at
 the end, the group spec), the deadlines missed, messages dropped, membership
 events, orphan processes.  Exit status 1 if any run is unsatisfied or leaves
@@ -43,6 +44,7 @@ from deploy.fuzz import garbage, subscribers
 from deploy.launcher import Child, Launcher, Recorder
 from deploy.lifeline import survivors
 from spec.admission import admit_token
+from spec.caps import limits_for
 from spec.errors import MtlplanError, WireError
 from spec.health import HubEvent
 from spec.keys import Keys
@@ -113,7 +115,7 @@ class Timeline:
 
     def _event(self, _key: str, payload: bytes) -> None:
         try:
-            event = decode(payload, HubEvent)
+            event = decode(payload, HubEvent, limits_for("HubEvent", self.scenario))
         except WireError:
             return
         with self.lock:
@@ -121,7 +123,7 @@ class Timeline:
 
     def _control(self, _key: str, payload: bytes) -> None:
         try:
-            control = decode(payload, Control)
+            control = decode(payload, Control, limits_for("Control", self.scenario))
         except WireError:
             return
         with self.lock:
@@ -138,7 +140,8 @@ class Timeline:
             else:
                 moved = next((t for t, e in self.events if e.kind == "team_changed" and t >= k
                               and fault.target not in e.agents), None)
-            window = [(t, step, late) for t, _a, step, late in self.controls if k <= t < until]
+            window = [(t, step, late) for t, agent, step, late in self.controls  # the survivors' controls
+                      if k <= t < until and agent != fault.target]
         late = [t for t, _step, is_late in window if is_late]
         if late:
             on_time = next((t for t, _step, is_late in window if t > late[-1] and not is_late), None)
