@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import time
 from pathlib import Path
 
@@ -9,6 +10,7 @@ from deploy.generate import generate_scenario
 from deploy.launcher import Launcher
 from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm, positive_seconds
 from spec.errors import MtlplanError
+from spec.health import summarise_drops
 from spec.scenario import default_scenario_path, load_scenario, parse_scenario
 
 
@@ -48,8 +50,13 @@ def run(args: argparse.Namespace) -> int:
         scenario = load_scenario(path)  # a bad scenario leaves no output folder behind
         out.mkdir(parents=True, exist_ok=True)
     exit_on_sigterm()
-    record = Launcher(scenario, path.resolve(), out, clock=args.clock, timeout_s=args.timeout,
-                      quiet=args.quiet, secure=not args.open).run()
+    logging.basicConfig(level=logging.WARNING, format="mtlplan run: %(message)s")
+    drops = summarise_drops()  # a flood of bad payloads: one line per second, not one per payload
+    try:
+        record = Launcher(scenario, path.resolve(), out, clock=args.clock, timeout_s=args.timeout,
+                          quiet=args.quiet, secure=not args.open).run()
+    finally:
+        drops.flush()
     ok = summarize(record)
     print(f"wrote {out / 'record.json'} and {out / 'paths.png'}")
     return 0 if ok else 1

@@ -72,7 +72,11 @@ class CaptureTransport:
         self.queryables[key] = handler
         return _Handle()
 
-    def query(self, key_expr, timeout_s=1.0):
+    def responder(self, key, handler):
+        self.queryables[key] = handler
+        return _Handle()
+
+    def query(self, key_expr, timeout_s=1.0, payload=None):
         return []
 
     def wait_matching(self, key, timeout_s):
