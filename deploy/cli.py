@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -25,20 +26,33 @@ COMMANDS = (
     "deploy.cmd_env",
     "deploy.cmd_router",
     "deploy.cmd_inject",
+    "deploy.cmd_view",
     "deploy.cmd_plot",
     "deploy.cmd_plan",
     "deploy.cmd_bench",
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_name(module: str) -> str:
+    """``deploy.cmd_run`` -> ``run``: every sub-command lives in ``deploy/cmd_<name>.py``."""
+    return module.rsplit(".cmd_", 1)[1]
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole parser, or (``only``) the parser of one sub-command alone.
+
+    Building one sub-command imports only its module, so a process started as
+    ``mtlplan agent`` does not load the plotting, physics and benchmark code
+    of the others (start-up time and memory per process).
+    """
     parser = argparse.ArgumentParser(
         prog="mtlplan",
         description="Plan motion for teams of robots that provably meet Metric Temporal Logic tasks.",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
-        importlib.import_module(name).register(subparsers)
+        if only is None or command_name(name) == only:
+            importlib.import_module(name).register(subparsers)
     return parser
 
 
@@ -51,7 +65,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     watch_parent()  # a launcher's child: gone with its launcher, even while still importing
     try:
         exit_on_sigterm()
-        parser = build_parser()
+        argv = list(sys.argv[1:] if argv is None else argv)
+        known = {command_name(name) for name in COMMANDS}
+        parser = build_parser(argv[0] if argv and argv[0] in known else None)
         try:
             args = parser.parse_args(argv)
         except SystemExit as done:  # --help, or a usage error argparse has already reported
@@ -62,6 +78,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MtlplanError as err:
         print(f"mtlplan: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (``mtlplan plan --json | head``): end quietly, as cat does
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's last flush does not fail again
+        return 0
     except OSError as err:
         where = f": {err.filename}" if err.filename else ""
         print(f"mtlplan: error: {err.strerror or err}{where}", file=sys.stderr)
