@@ -15,8 +15,9 @@ never per-number Python work.  The caps follow from the scenario
 - a ``HubCommand``: that many constraints (each a polytope of at most
   :func:`face_cap` faces), one regions update, an executed past of ``H+1``
   states;
-- a ``Control``: at most :data:`MAX_WHEEL_SUBSTEPS` wheel pairs; the small
-  messages (states, statuses, stats, events, inject answers) a few KiB.
+- a ``Control``: at most :data:`MAX_WHEEL_SUBSTEPS` wheel pairs; an
+  ``AgentState`` as many sub-step path points and contacts; the small
+  messages (statuses, stats, events, inject answers) a few KiB.
 
 Each byte cap adds generous slack over the msgpack size of the largest honest
 message (a float costs 9 bytes).
@@ -70,13 +71,18 @@ def limits_for(name: str, scenario: Scenario) -> Limits:
     n = len(scenario.agents)
     caps = {  # name: (bytes, largest container)
         "RegionsUpdate": (region_map + TEXT_BYTES, max(regions, faces)),
-        "AgentState": (SMALL_BYTES + regions * NAME_BYTES, max(regions, 3)),
+        # the pose, the regions touched, the sub-step path and the contacts (each at most MAX_WHEEL_SUBSTEPS)
+        "AgentState": (SMALL_BYTES + regions * NAME_BYTES + MAX_WHEEL_SUBSTEPS * (2 * FLOAT_BYTES + 2)
+                       + MAX_WHEEL_SUBSTEPS * (3 * FLOAT_BYTES + 2 * NAME_BYTES + 1),
+                       max(regions, 3, MAX_WHEEL_SUBSTEPS)),
         "Control": (SMALL_BYTES + MAX_WHEEL_SUBSTEPS * (2 * FLOAT_BYTES + 1), MAX_WHEEL_SUBSTEPS),
         "InjectCommand": (SMALL_BYTES + _polytope_bytes(faces, ny), faces),
         "HubStatus": (TEXT_BYTES + regions * 2 * NAME_BYTES, regions),
         "PlanReport": (trajectory + (h + 1) * FLOAT_BYTES + constraints * LABEL_BYTES + 2 * TEXT_BYTES,
                        max(constraints, h + 1)),
-        "HubCommand": (constraints * (_polytope_bytes(faces, ny) + LABEL_BYTES + NAME_BYTES) + region_map
+        # per constraint: its polytope, per-point offsets of a segment constraint (<= 3 x faces), label, tag
+        "HubCommand": (constraints * (_polytope_bytes(faces, ny) + 3 * faces * FLOAT_BYTES + LABEL_BYTES + NAME_BYTES)
+                       + region_map
                        + (h + 1) * nx * FLOAT_BYTES + TEXT_BYTES, max(constraints, regions, faces, h + 1)),
         "ProcessStats": (SMALL_BYTES, 64),
         "HubEvent": (TEXT_BYTES + n * NAME_BYTES, max(n, 8)),
