@@ -245,6 +245,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="realtime runs: bad payloads per subscribed key (default 20)")
     parser.add_argument("--oversized", type=int, default=8, metavar="M",
                         help="realtime runs: 4 MB hostile RegionsUpdates (default 8)")
+    parser.add_argument("--baseline", action="store_true",
+                        help="also one realtime run without faults or hostile payloads, to compare deadlines missed")
     parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario (default faults6)")
     parser.add_argument("--clock", choices=("lockstep", "realtime", "both"), default="both",
                         help="which clocks to run (default both)")
@@ -293,6 +295,20 @@ def _seconds(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f} s"
 
 
+def _print_row(title: str, row: dict[str, Any]) -> None:
+    events = ", ".join(f"{k} {v}" for k, v in row["events"].items() if v)
+    print(f"{title}: faults {row['faults']}, {'satisfied' if row['satisfied'] else 'NOT satisfied'}, "
+          f"deadlines missed {row['missed']}, dropped {row['dropped']} (expected {row['expected']} from "
+          f"{row['sent']} sent), orphans {row['orphans']}" + (f", failure: {row['failure']}" if row["failure"] else ""))
+    for line in row["log"]:
+        print(f"    {line}")
+    for fault in row["killed"]:
+        t = fault.times
+        print(f"    kill {fault.target} at step {fault.killed_step}: noticed {_seconds(t.get('noticed'))}, "
+              f"reassigned {_seconds(t.get('reassigned'))}, on time {_seconds(t.get('on_time'))}")
+    print(f"    events: {events or '-'}")
+
+
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     out = args.out or Path("runs") / f"bench-faults-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -305,24 +321,15 @@ def run(args: argparse.Namespace) -> int:
     for clock in clocks:
         for i in range(args.runs):
             seed = args.seed * 1000 + i
-            rng = random.Random(seed)
             hostile = clock == "realtime"
-            drill = FaultDrill(plan_faults(rng, scenario, args.faults, args.hub_share, not args.no_restart),
-                               args.garbage if hostile else 0, args.oversized if hostile else 0, seed=seed)
-            row = one_run(scenario, args.scenario, out / f"{clock}-{i}", drill, clock)
-            rows.append(row)
-            events = ", ".join(f"{k} {v}" for k, v in row["events"].items() if v)
-            print(f"{clock} run {i}: faults {row['faults']}, {'satisfied' if row['satisfied'] else 'NOT satisfied'}, "
-                  f"deadlines missed {row['missed']}, dropped {row['dropped']} (expected {row['expected']} from "
-                  f"{row['sent']} sent), orphans {row['orphans']}"
-                  + (f", failure: {row['failure']}" if row["failure"] else ""))
-            for line in row["log"]:
-                print(f"    {line}")
-            for fault in row["killed"]:
-                t = fault.times
-                print(f"    kill {fault.target} at step {fault.killed_step}: noticed {_seconds(t.get('noticed'))}, "
-                      f"reassigned {_seconds(t.get('reassigned'))}, on time {_seconds(t.get('on_time'))}")
-            print(f"    events: {events or '-'}")
+            faults = plan_faults(random.Random(seed), scenario, args.faults, args.hub_share, not args.no_restart)
+            drill = FaultDrill(faults, args.garbage if hostile else 0, args.oversized if hostile else 0, seed=seed)
+            rows.append(one_run(scenario, args.scenario, out / f"{clock}-{i}", drill, clock))
+            _print_row(f"{clock} run {i}", rows[-1])
+    if args.baseline:  # the same realtime run, untouched: what "no more deadlines missed" compares with
+        rows.append(one_run(scenario, args.scenario, out / "realtime-baseline", FaultDrill([], 0, 0, args.seed),
+                            "realtime"))
+        _print_row("realtime baseline (no faults, no hostile payloads)", rows[-1])
     total = {k: sum(r[k] or 0 for r in rows) for k in ("faults", "dropped", "expected", "sent", "orphans")}
     kills = [f for r in rows for f in r["killed"]]
     print(f"\nruns {len(rows)}  faults injected {total['faults']}  runs satisfied "
