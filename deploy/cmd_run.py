@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import shutil
 import time
 from pathlib import Path
@@ -12,6 +13,7 @@ from deploy.guarantee import check_margin
 from deploy.launcher import Launcher
 from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm, positive_seconds
 from spec.errors import MtlplanError
+from spec.health import summarise_drops
 from spec.scenario import default_scenario_path, load_scenario, parse_scenario
 
 
@@ -66,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
         path.write_text(text, encoding="utf-8")
         scenario = parse_scenario(text, str(path))
     exit_on_sigterm()
+    logging.basicConfig(level=logging.WARNING, format="mtlplan run: %(message)s")
+    drops = summarise_drops()  # a flood of bad payloads: one line per second, not one per payload
     clock = args.clock or ("realtime" if args.view is not None else "lockstep")
     view = None
     if args.view is not None:
@@ -76,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         record = Launcher(scenario, path.resolve(), out, clock=clock, timeout_s=args.timeout,
                           quiet=args.quiet, secure=not args.open, on_tick=view.on_tick if view else None).run()
     finally:
+        drops.flush()
         if view is not None:
             view.stop()
     ok = summarize(record)

@@ -32,6 +32,7 @@ from deploy.guarantee import scenario_tube
 from deploy.verdict import judge
 from env.world import SUBSTEPS
 from spec.admission import admit, admit_token
+from spec.caps import limits_for
 from spec.dynamics import Dynamics
 from spec.errors import WireError
 from spec.geometry import Polytope
@@ -222,7 +223,7 @@ class Recorder:
             if parsed.kind not in handlers:
                 return  # commands to agents or the env: not part of the record
             cls, handle = handlers[parsed.kind]
-            message = decode(payload, cls)
+            message = decode(payload, cls, limits_for(cls.__name__, self.scenario))  # cheap rejection first
             admit(message, self.scenario, self.keys.run, None if parsed.kind == "stats" else parsed.ident)
             handle(message)
         except WireError as err:

@@ -81,6 +81,15 @@ def segment_conflicts(hulls: Mapping[str, np.ndarray], agents: Sequence[str], ra
     return out
 
 
+def straight_hull(path: np.ndarray, points: int) -> np.ndarray:
+    """Control points ``(H, points, n)`` of straight motion along ``path`` (H+1, n): each step's
+    segment ``[p_k, p_{k+1}]``, as ``points`` evenly spaced points (a Bezier curve with evenly spaced
+    control points on a line moves along that line), so it mixes with the plans' hulls."""
+    path = np.asarray(path, dtype=float)
+    s = np.linspace(0.0, 1.0, points)[None, :, None]
+    return (1 - s) * path[:-1, None, :] + s * path[1:, None, :]
+
+
 def min_separation(outputs: Mapping[str, np.ndarray], agents: Sequence[str], first_step: int = 0) -> float:
     """The smallest pairwise distance over all steps from ``first_step`` (``inf`` for one agent)."""
     if len(agents) < 2:

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from hub.collisions import (
-    Conflict, avoidance, find_conflicts, keep_side, min_separation, segment_conflicts, side_faces, yielder,
+    Conflict, avoidance, find_conflicts, keep_side, min_separation, segment_conflicts, side_faces, straight_hull, yielder,
 )
 from hub.groupprops import GroupView, group_view
 from hub.verdict import dense_plans, final_check, plan_hulls
@@ -165,6 +165,7 @@ class HubCore:
         self.events: list[dict[str, Any]] = []
         self.total_rounds = 0
         self._usable: dict[str, PlanReport] = {}  # last feasible report per agent
+        self.parked: dict[str, np.ndarray] = {}  # robots nobody drives: predicted outputs (H+1, ny), obstacles
         self._pending: dict[str, list] = defaultdict(list)
         self._cycle_rounds = 0
         self._waiting: set[str] = set()
@@ -591,15 +592,21 @@ class HubCore:
         run (linear rows). After failures: the other agent does the same,
         then each in turn avoids every square of the run (face binaries).
         Returns the explanation when a pair is left where neither can yield.
+        A robot in :attr:`parked` (its agent is gone) is an obstacle on its predicted path: the live agent
+        of such a pair always yields.
         """
         radius = self.config.safety_radius
         last = self.config.horizon
         if self.options.collision_lookahead is not None:
             last = min(last, self.step + self.options.collision_lookahead)
-        order = [a for a in self.agents if a in outputs]
+        standing = {a: path for a, path in self.parked.items() if a not in self.agents}
+        outputs = {**outputs, **standing}
+        order = [a for a in (*self.agents, *standing) if a in outputs]
         if hulls is None:
             conflicts = find_conflicts(outputs, order, radius, self.step + 1, last)
         else:  # the motion over every step the plans can still change (from the next sample on)
+            points = next(iter(hulls.values())).shape[1] if hulls else 2
+            hulls = {**hulls, **{a: straight_hull(path, points) for a, path in standing.items()}}
             conflicts = segment_conflicts(hulls, order, radius, self.step + 1, last - 1)
         self._points = hulls
         by_pair: dict[tuple[str, str], list[Conflict]] = defaultdict(list)
@@ -613,8 +620,10 @@ class HubCore:
                 times = ", ".join(f"{c.step * self.config.dt:.1f}" for c in close)
                 return f"agents {pair[0]} and {pair[1]} cannot keep {radius:g} m apart at {times} s: neither can yield"
             swap, how = _LEVELS[level]
-            who, other = yielder(close[0], priority, self.agents)
+            who, other = yielder(close[0], priority, order)
             if swap:
+                who, other = other, who
+            if who in standing:  # a robot nobody drives cannot yield
                 who, other = other, who
             tag = self._tag(COLLISION_TAG)
             if how == "squares":
