@@ -153,6 +153,17 @@ class AgentLog:
     status_by_step: dict[int, str] = field(default_factory=dict)
 
 
+def live_changes(cause: str) -> list[tuple[str, str, str]]:
+    """The live (not scripted) changes named in a regions update's cause, ``"SOURCE KIND REGION"``
+    parts joined by ``"; "`` (e.g. ``"view move wp1; scripted add block"``): (source, kind, region)."""
+    out = []
+    for part in cause.split("; "):
+        words = part.split(" ", 2)
+        if len(words) == 3 and words[0] != "scripted":
+            out.append((words[0], words[1], words[2]))
+    return out
+
+
 class Recorder:
     """Collects the run from the network (callbacks only take a lock and append)."""
 
@@ -262,6 +273,9 @@ class Recorder:
             if update.revision > 0:
                 self._event(update.step, "regions_changed", cause=update.cause, revision=update.revision,
                             regions=sorted(update.regions))
+                for source, action, region in live_changes(update.cause):
+                    self._event(update.step, "inject", source=source, action=action, region=region,
+                                revision=update.revision)
 
     def _control(self, control: Control) -> None:
         if control.agent not in self.agents:

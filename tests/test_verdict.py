@@ -233,3 +233,16 @@ def test_reach_avoid_judges_the_waypoint_by_the_centre_and_pure_obstacles_by_the
     assert body_robustness(reach_avoid, path, [(0, regions)], radius=0.1).value >= 0.0
     avoid = compile_spec("G !rock & F wp", 0.1, regions)
     assert body_robustness(avoid, path, [(0, regions)], radius=0.1).value < 0.0  # the body (r = 0.1) grazes rock
+
+
+def test_every_live_change_of_the_regions_is_an_inject_event_and_scripted_ones_are_not():
+    from spec.wire import RegionsUpdate
+
+    recorder = Recorder(Keys("r"), SCENARIO)
+    regions = dict(SCENARIO.regions)
+    recorder._regions(RegionsUpdate(0, 0.0, 0, regions, "start"))
+    recorder._regions(RegionsUpdate(6, 3.0, 1, regions, "view move wp1; scripted add block; inject remove wp2"))
+    injects = [e for e in recorder.events if e["kind"] == "inject"]
+    assert [(e["step"], e["source"], e["action"], e["region"], e["revision"]) for e in injects] == [
+        (6, "view", "move", "wp1", 1), (6, "inject", "remove", "wp2", 1)]
+    assert [e["kind"] for e in recorder.events].count("regions_changed") == 1
