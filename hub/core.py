@@ -404,14 +404,23 @@ class HubCore:
     # ------------------------------------------------------------------ failures
     def _recover(self, failed: Sequence[str]) -> bool:
         """Undo what made agents infeasible (pending for the next round); False if the cycle ended."""
+        # what each failed agent got and held before any undo: partners failing on one shared group leaf
+        # must each see it (the first undo would leave the next with nothing new, as if its own spec failed)
+        sent = {a: [self._batches[t] for t in self._sent.get(a, []) if t in self._batches] for a in failed}
+        holding = {a: [b for b in self._batches.values() if a in b.constraints] for a in failed}
+        handled: set[str] = set()
         for agent in failed:
             report = self.reports[agent]
             why = report.explanation or report.status
             if agent not in self._usable:
                 self._finish("infeasible", f"agent {agent} cannot meet its own spec: {why}")
                 return False
-            new = [self._batches[t] for t in self._sent.get(agent, []) if t in self._batches]
-            held = [b for b in self._batches.values() if agent in b.constraints]
+            new = [b for b in sent[agent] if b.tag not in handled]
+            held = [b for b in holding[agent] if b.tag not in handled]
+            if not new and any(b.tag in handled for b in sent[agent]):
+                self._pending.setdefault(agent, [])  # its partner's failure already undid what it got
+                continue
+            handled.update(b.tag for b in new)
             squares = [b for b in held if not b.is_group]
             groups = [b for b in new if b.is_group]
             self._pending.setdefault(agent, [])  # the failed agent re-plans in any case

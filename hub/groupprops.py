@@ -15,6 +15,11 @@ The rewritten formula names each joint proposition ``pi`` as both region and
 polytope. The critical leaf then carries the step and the joint proposition
 whose members each get "be in my block of ``pi`` at step k" (or "stay out of
 p" for a negated one).
+
+The renaming hides the reach-avoid pattern from the names (``!wp1@1`` against
+``wp1@1 & wp2@3``), so an ``Until`` that was the pattern before it is kept as
+:class:`spec.semantics.engine.ReachAvoidUntil`: its closing segment stays free,
+as in the group spec the plans are judged on (DESIGN.md §7).
 """
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ from spec.geometry import Polytope
 from spec.messages import HubConstraint
 from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, to_text
 from spec.semantics import Leaf
+from spec.semantics.engine import ReachAvoidUntil, is_reach_avoid
 
 
 @dataclass(frozen=True)
@@ -145,8 +151,9 @@ def group_view(formula: Formula) -> GroupView:
             return Always(visit(node.arg), node.interval)
         if isinstance(node, Eventually):
             return Eventually(visit(node.arg), node.interval)
-        if isinstance(node, Until):
-            return Until(visit(node.lhs), visit(node.rhs), node.interval)
+        if isinstance(node, Until):  # joint names hide the reach-avoid pattern: keep it (DESIGN.md §7)
+            until = ReachAvoidUntil if is_reach_avoid(node) else Until
+            return until(visit(node.lhs), visit(node.rhs), node.interval)
         raise TypeError(f"not a PNF MTL node: {to_text(node)}")
 
     return GroupView(visit(formula), joints)

@@ -10,7 +10,8 @@ from hub.typeii import cost_matrix, instances, ranked_assignments, rewrite
 from spec.geometry import Polytope
 from spec.errors import FormulaError
 from spec.mtl import compile_spec, to_text
-from spec.semantics import critical, robustness
+from spec.messages import PlanReport
+from spec.semantics import critical, robustness, valuation
 from spec.templates import classify_group
 
 REGIONS = {
@@ -109,3 +110,47 @@ def test_group_spec_outside_every_template_is_refused_naming_them():
     config = HubConfig("r", AGENTS, 6, 1.0, 0.05, 0.3, REGIONS, spec("G F wp1", agents=None))
     with pytest.raises(FormulaError, match="reachability.*reach-avoid.*sequencing"):
         HubCore(config)
+
+
+def _segments(outputs: np.ndarray) -> np.ndarray:
+    """Control points of straight motion between the samples, (H, 2, 2)."""
+    return np.stack([outputs[:-1], outputs[1:]], axis=1)
+
+
+def test_joint_view_of_reach_avoid_leaves_the_closing_segment_free_like_the_original():
+    """Regression (reachavoid3 at rho 0.31): joint names hid the pattern, so the hub's valuation asked
+    agent 1 to stay out of wp1 on the very segment that ends inside wp1 -- a leaf no plan can meet."""
+    formula = spec("(!wp1 & !wp2) U[0,4] G[0,1] (wp1 & wp2)", agents=None)
+    view = group_view(rewrite(classify_group(formula), (("1", "2"),), AGENTS))
+    enter = lambda xs: np.array([[x, 0.5] for x in xs])  # noqa: E731
+    outputs = {"1": enter([-3, -2, -1, 0.5, 0.5, 0.5]), "2": enter([8, 7, 6, 4.5, 4.5, 4.5]), "3": still(2.5, 5.0)}
+    hulls = {a: _segments(y) for a, y in outputs.items()}
+    assert robustness(formula, outputs, REGIONS, hull=hulls) > 0
+    crit = valuation(view.formula, view.trajectories(outputs), view.regions(REGIONS), hull=view.trajectories(hulls))
+    assert crit.value >= 0, crit.leaf
+
+
+def _report(agent: str, round_: int, outputs: np.ndarray, feasible: bool = True) -> PlanReport:
+    n = len(outputs)
+    states = np.hstack([outputs, np.zeros((n, 2))])
+    return PlanReport("r", agent, round_, 0, "feasible" if feasible else "infeasible", outputs, states,
+                      np.zeros((n - 1, 2)), 0.0, 0.0, (), None if feasible else "infeasible: cannot hold")
+
+
+def test_partners_failing_on_one_group_leaf_block_it_and_the_hub_moves_on():
+    """Regression: the first failed partner's undo left the second with nothing new, so the hub ended with
+    'agent 2 cannot meet its own spec' though only the shared group leaf had failed."""
+    formula = spec("F[0,5] (wp1@1 & wp2@2)")
+    config = HubConfig("r", AGENTS, 5, 1.0, 0.05, 0.3, REGIONS, formula, continuous=False)
+    hub = HubCore(config)
+    far = {"1": still(-3.0, 5.0), "2": still(8.0, 5.0), "3": still(2.5, -5.0)}
+    commands = hub.start()
+    for command in commands:
+        commands_next = hub.on_report(_report(command.agent, command.round, far[command.agent]))
+    leaf_round = {c.agent for c in commands_next}
+    assert leaf_round == {"1", "2"}
+    for command in commands_next:
+        later = hub.on_report(_report(command.agent, command.round, far[command.agent], feasible=False))
+    assert hub.outcome is None, hub.outcome.explanation  # not given up: another step is tried
+    assert {c.agent for c in later} == {"1", "2"}
+    assert [e["kind"] for e in hub.events].count("group_backtrack") == 1

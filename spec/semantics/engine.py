@@ -88,8 +88,20 @@ def _leaf_names(node: Formula) -> list[tuple[str, bool]]:
     return []
 
 
+@dataclass(frozen=True)
+class ReachAvoidUntil(Until):
+    """An ``Until`` known to be the reach-avoid pattern though its names do not show it.
+
+    The hub's joint propositions (``hub.groupprops``) rename ``!wp1@1`` and
+    ``wp1@1 & wp2@3`` apart; the formula they were rewritten from is the
+    pattern, and its closing segment stays free in the rewritten one too.
+    """
+
+
 def is_reach_avoid(node: Until) -> bool:
     """``(!p & ..) U[0,b] (.. p ..)``: every lhs leaf negated, each named positively in the rhs."""
+    if isinstance(node, ReachAvoidUntil):
+        return True
     if int(node.interval.lo) != 0:
         return False
     lhs = _leaf_names(node.lhs)
