@@ -102,13 +102,21 @@ def test_a_lost_agents_braking_robot_is_an_obstacle_the_others_avoid():
     first = HubCore(cfg)
     settle(first, agents, first.start())
     members = Membership(cfg)
-    for agent in ("1", "3"):  # agent 2 is gone; its robot stands where agent 1 means to pass
+    for agent in ("1", "3"):  # agent 2 is gone
         members.update(agent, True)
     team, _ = members.take(0)
-    core = members.core_for(team, HubOptions())
-    standing = first.reports["1"].outputs[scenario.horizon // 2]
-    core.parked = {"2": np.tile(standing, (scenario.horizon + 1, 1))}
-    settle(core, agents, core.resume(0, scenario.regions, {}, first.reports, first.round))
+
+    def resumed(parked: dict[str, np.ndarray]) -> HubCore:
+        planners = {a: AgentCore.from_scenario("m", scenario, a) for a in scenario.agent_ids}
+        settle(first, planners, first.start())
+        core = members.core_for(team, HubOptions())
+        core.parked = parked
+        settle(core, planners, core.resume(0, scenario.regions, {}, first.reports, first.round))
+        return core
+
+    alone = resumed({})  # where agent 1 means to pass once the team is 1 and 3: agent 2's robot stands there
+    standing = alone.reports["1"].outputs[scenario.horizon // 2]
+    core = resumed({"2": np.tile(standing, (scenario.horizon + 1, 1))})
     assert core.outcome.status == "satisfied"
     gap = np.linalg.norm(core.reports["1"].outputs[1:] - standing, axis=1).min()
     assert gap >= scenario.safety_radius - 1e-6

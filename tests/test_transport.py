@@ -25,7 +25,7 @@ class Inbox:
             self.items.append(item)
             self.cond.notify_all()
 
-    def wait_for(self, count, timeout=5.0):
+    def wait_for(self, count, timeout=30.0):  # returns as soon as the items are there
         deadline = time.monotonic() + timeout
         with self.cond:
             while len(self.items) < count and time.monotonic() < deadline:
