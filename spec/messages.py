@@ -28,7 +28,7 @@ import numpy as np
 
 from spec.errors import WireError
 from spec.geometry import Polytope
-from spec.wire import array_out, as_array, as_int, as_polytope, as_regions, as_str, get, polytope_out
+from spec.wire import array_out, as_array, as_bool, as_int, as_polytope, as_regions, as_str, get, polytope_out
 
 __all__ = [
     "HubConstraint", "AddConstraints", "DropConstraints", "UpdateRegions", "Replan", "HubCommand", "PlanReport",
@@ -432,9 +432,7 @@ class InjectAnswer:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> InjectAnswer:
         w = "InjectAnswer"
-        applied = get(d, "applied", w)
-        if not isinstance(applied, bool):
-            raise WireError(f"{w}.applied: expected true/false, got {type(applied).__name__}")
+        applied = as_bool(get(d, "applied", w), f"{w}.applied")
         reason = as_str(get(d, "reason", w), f"{w}.reason")
         if len(reason) > MAX_REASON_CHARS:
             raise WireError(f"{w}.reason: {len(reason)} characters, at most {MAX_REASON_CHARS}")
