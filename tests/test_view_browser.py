@@ -76,6 +76,8 @@ async def test_live_page_shows_robots_and_a_drag_moves_a_region(tmp_path):
     record = json.loads((live.out / "record.json").read_text())
     moved = [e for e in record["events"] if e["kind"] == "regions_changed" and "view move wp1" in e["cause"]]
     assert moved, record["events"]
+    assert any(e["kind"] == "inject" and (e["source"], e["action"], e["region"]) == ("view", "move", "wp1")
+               for e in record["events"]), record["events"]
     after = [h for h in record["regions_history"] if h["step"] >= moved[0]["step"]]
     assert after and "wp1" in after[0]["regions"]
 
