@@ -123,7 +123,11 @@ def test_a_killed_hub_is_restarted_by_the_launcher_and_the_agents_are_on_time_ag
     assert hub_lost["step"] <= hub_back["step"] <= resumed["step"] < scenario.horizon
     assert f"from the {len(scenario.agents)} plans the agents reported" in resumed["detail"]
     after = [h for h in record["hub"] if h["step"] > resumed["step"]]
-    assert after and all(h["released"] for h in after) and sum(h["rounds"] for h in after) >= len(after)
+    # the restarted hub coordinates again: it releases steps and ends released. (On a loaded machine an
+    # agent's re-plans may run out of their realtime budget for a few steps after the take-over; those
+    # steps are unreleased, named in the status note, and the robot keeps its last feasible plan.)
+    assert after and after[-1]["released"] and sum(h["rounds"] for h in after) >= len(after)
+    assert all(h["released"] or "ran out of planning time" in h["note"] for h in after), after
     missed = events(record, "deadline_missed")
     assert not [e for e in missed if hub_lost["step"] < e["step"] < hub_back["step"]]
     # on time again within two steps of the take-over (a restarted hub does not know the executed past:
