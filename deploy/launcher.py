@@ -26,7 +26,6 @@ from typing import Any, TextIO
 import zenoh
 
 from deploy.lifeline import child_environment
-from deploy.plot import plot_record
 from deploy.record import Recorder
 from deploy.rundir import RunInfo, prepare_run
 from spec.errors import MtlplanError
@@ -163,6 +162,8 @@ class Launcher:
              "interrupted": None if interrupted is None else _signal_name(interrupted), "crashed": self.crashed},
         )
         (self.out_dir / "record.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
+        from deploy.plot import plot_record  # matplotlib only once the run is over: the children start sooner
+
         plot_record(record, self.out_dir / "paths.png")
         if interrupted is not None:
             _release_signals(held)
