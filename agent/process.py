@@ -14,10 +14,15 @@ Zenoh callbacks only decode and enqueue.  The main thread:
   newest plan (re-plans are shifted one step ahead, see
   :meth:`_delay_compensated`; a plan that does not start at k while the hub is
   there is a missed deadline);
-- a plan whose status is not ``feasible`` (the search timed out, or the plan
-  failed the planner's final check) is reported but never tracked: the robot
-  keeps executing the last feasible plan (braking past its end), or, without
-  one, brakes to rest where it is; such controls carry status ``fallback``;
+- the robot tracks the plan the hub last released (:class:`HubStatus` with
+  ``released``: checked with the team's for the group spec and separation on
+  the joint motion); a newer plan the hub has not released -- a round cut short
+  by a dead hub, re-plans out of time, a restarted hub catching up -- or one
+  whose status is not ``feasible`` (timed out, or failed the planner's final
+  check) is reported but not tracked; before any release, and after a change
+  of the regions until the next, the latest feasible plan is tracked, and
+  without one the robot brakes to rest where it is; such
+  controls carry status ``fallback``;
 - the same state again (the env asks again) -> the same control again;
 - after the state of step H the process ends.
 
@@ -41,7 +46,7 @@ from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.health import StatsServer
 from spec.keys import Keys
-from spec.messages import HubCommand, PlanReport, Replan
+from spec.messages import HubCommand, PlanReport, Replan, UpdateRegions
 from spec.scenario import Scenario
 from spec.transport import DataCallback, Transport
 from spec.wire import AgentState, Control, HubStatus, encode
@@ -68,7 +73,8 @@ class AgentProcess:
         self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
         self.malformed = 0
         self.plan: PlanReport | None = None  # the latest report (what the hub knows)
-        self.verified: PlanReport | None = None  # the latest feasible one: what the robot tracks
+        self.verified: PlanReport | None = None  # the latest feasible one
+        self.released: PlanReport | None = None  # the one the hub last released with the team's: what the robot tracks
         self._plan_payload: bytes | None = None
         self.state: AgentState | None = None
         self.state_arrived = 0.0
@@ -136,6 +142,8 @@ class AgentProcess:
                     self._command(command)
             elif kind == "status":
                 self.settled_steps.add(item.step)  # type: ignore[attr-defined]
+                if item.released:  # type: ignore[attr-defined]
+                    self.released = self.verified
             elif kind == "hub":
                 self.hub_alive = bool(item)
             elif (kind == "state" and self._last_control is not None and self.state is not None
@@ -184,6 +192,8 @@ class AgentProcess:
     def _command(self, command: HubCommand) -> None:
         started = time.monotonic()
         command = self._delay_compensated(command)
+        if any(isinstance(action, UpdateRegions) for action in command.actions):
+            self.released = None  # it was checked in the old world: the newest feasible plan knows the new one
         try:
             report = self.core.handle(command)
         except MtlplanError as err:  # a well-formed command that makes no sense here: drop it, keep going
@@ -209,8 +219,8 @@ class AgentProcess:
         k = state.step
         if self.clock == "lockstep" and k not in self.settled_steps and self.hub_alive:
             return
-        fallback = self.plan is not None and self.plan is not self.verified
-        plan = self.verified or self._hold(state)
+        plan = self._tracked() or self._hold(state)
+        fallback = self.plan is not None and self.plan is not plan
         command = self.tracker.command(k, state.flat, state.pose[2], plan.states, plan.inputs)
         self.applied[k] = command.accel
         control = Control(
@@ -223,6 +233,15 @@ class AgentProcess:
         self._last_control = encode(control)
         self.transport.publish(self.keys.control(self.agent_id), self._last_control)
         self.sent_steps.add(k)
+
+    def _tracked(self) -> PlanReport | None:
+        """The plan the robot executes: the one the hub last released together with the team's (checked for
+        the group spec and separation on the joint motion), so that a round the hub did not finish -- the hub
+        died, re-planning ran out of time, a restarted hub is still catching up -- never puts an unchecked
+        plan on the road.  Before any release (the first plans, or a hub that never releases) the latest
+        feasible plan, and so after a change of the regions until the hub releases again (a plan checked
+        in the old world may run into a new obstacle; the newest feasible one was planned in the new one)."""
+        return self.released or self.verified
 
     def _hold(self, state: AgentState) -> PlanReport:
         """A plan that stays at the current position at rest from ``state.step`` on (tracking it brakes;

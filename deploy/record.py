@@ -146,7 +146,7 @@ class AgentLog:
     paths: dict[int, tuple[tuple[float, float], ...]] = field(default_factory=dict)  # step k: sub-steps to k
     nominal: dict[int, np.ndarray] = field(default_factory=dict)  # step k: the tracked plan's states k, k+1
     plan: PlanReport | None = None
-    verified: PlanReport | None = None  # the latest feasible plan: what the agent tracks
+    feasible_from: dict[int, PlanReport] = field(default_factory=dict)  # from step s: the latest feasible plan from s
     in_fallback: bool = False
     replans: int = 0
     feasible: bool | None = None
@@ -290,16 +290,17 @@ class Recorder:
                 agent.step_latencies[control.step] = control.step_s
             if control.late:
                 self._event(control.step, "deadline_missed", agent=control.agent, plan_step=control.plan_step)
-            tracked = agent.verified
-            if tracked is not None and tracked.from_step == control.plan_step and control.step + 1 < len(tracked.states):
+            tracked = agent.feasible_from.get(control.plan_step)  # the plan the control came from
+            if tracked is not None and control.step + 1 < len(tracked.states):
                 agent.nominal[control.step] = tracked.states[control.step:control.step + 2]
             fallback = control.status == "fallback"
             if fallback != agent.in_fallback:
                 latest = agent.plan
                 self._event(control.step, "fallback" if fallback else "fallback_over", agent=control.agent,
                             **({"plan_status": latest.status if latest else None,
-                                "detail": "the latest plan is not feasible: it is not executed; the robot keeps "
-                                          "to the last feasible plan, or brakes to rest without one"}
+                                "detail": "the latest plan is not executed (not feasible, or not released by the hub "
+                                          "with the team's): the robot keeps to the plan the hub last released, "
+                                          "else the last feasible one, or brakes to rest without one"}
                                if fallback else {}))
                 agent.in_fallback = fallback
 
@@ -310,7 +311,7 @@ class Recorder:
             agent = self.agents[report.agent]
             agent.plan = report
             if report.status == "feasible":
-                agent.verified = report
+                agent.feasible_from[report.from_step] = report
             agent.replans += 1
             agent.status_by_step[report.from_step] = report.status
             if agent.feasible is not None and agent.feasible != report.feasible:

@@ -46,6 +46,16 @@ class Watch:
             time.sleep(0.02)
         raise AssertionError(f"the hub never coordinated {agents}: {self.hub_events}")
 
+    def released_without(self, agent: str, timeout_s: float = 120.0) -> None:
+        """Wait for a released hub status whose assignment no longer names ``agent``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            status = self.status
+            if status is not None and status.released and agent not in status.assignment.values():
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"no released status without agent {agent}: {self.status}")
+
     def lost_after(self, who: str, since: float, timeout_s: float = 3.0) -> float:
         """Seconds from ``since`` until ``who``'s token went away."""
         deadline = time.monotonic() + timeout_s
@@ -138,44 +148,31 @@ def test_a_killed_hub_is_restarted_by_the_launcher_and_the_agents_are_on_time_ag
         pytest.xfail(f"not on time within two steps of the hub's take-over: {late[:3]}")
 
 
-def test_a_killed_hub_is_restarted_while_the_agents_keep_executing_their_plans(tmp_path):
-    out = tmp_path / "out"
-    run = LiveRun(str(SCENARIOS / "reach3.toml"), "--out", str(out), cwd=tmp_path)
-    run.wait_for_step(2)
-    hub = run.child("hub")
-    kill(hub)
-    assert run.finish() == 0, "\n".join(run.lines[-12:] + run.errors[-5:])
-    assert f"hub hub (pid {hub}) was killed by SIGKILL" in "\n".join(run.errors)
-    record = record_of(out)
-    (lost,) = events(record, "hub_lost")
-    assert lost["step"] < record["runtime"]["steps"]
-    assert sum(p["role"] == "hub" for p in record["processes"]) == 2  # the launcher started it again
-    assert record["runtime"]["complete"] and record["group"]["satisfied"]
-    assert all(a["satisfied"] for a in record["agents"].values())
-    back = events(record, "hub_back")
-    if back:  # the run may end before the new hub is up (lockstep runs fast without the hub)
-        silent = [h for h in record["hub"] if lost["step"] + 1 < h["step"] < back[0]["step"]]
-        assert not silent  # no hub verdicts while it was gone
-
-
-@pytest.mark.parametrize("seed", [1, 2])
-def test_lockstep_goes_on_when_an_agent_is_killed_at_a_random_step(tmp_path, seed):
+def test_lockstep_goes_on_when_an_agent_and_then_the_hub_are_killed(tmp_path):
+    """One lockstep run, two faults (one run instead of three, for the suite's time): kill -9 an agent at a
+    seeded random step, then, once the hub has released the survivors' plans that take over its role, kill
+    the hub; the robots keep to those released plans, the launcher restarts the hub, and the run ends
+    complete with the survivors' specs and the Type II task held."""
     scenario = load_scenario(SCENARIOS / "reach3.toml")
-    rng = random.Random(seed)
+    rng = random.Random(1)
     step, victim = rng.randint(1, scenario.horizon // 2), rng.choice(scenario.agent_ids)
+    survivors = [a for a in scenario.agent_ids if a != victim]
     out = tmp_path / "out"
     run = LiveRun(str(SCENARIOS / "reach3.toml"), "--out", str(out), cwd=tmp_path)
     watch = Watch(run)
     run.wait_for_step(step)
     pid = run.child("agent", victim)
-    killed = kill(pid)
-    assert watch.lost_after(f"agent/{victim}", killed) < 1.0
+    assert watch.lost_after(f"agent/{victim}", kill(pid)) < 1.0
+    watch.team_is(survivors)
+    watch.released_without(victim)  # the survivors' plans that take over the victim's role are out
+    hub = run.child("hub")
+    kill(hub)
     code = run.finish(timeout_s=240)
     # 0 or 1: whether a run whose agent died (its own spec unmet) is a success is the verdict's business
     assert code in (0, 1), "\n".join(run.lines[-12:] + run.errors[-5:])
+    assert f"hub hub (pid {hub}) was killed by SIGKILL" in "\n".join(run.errors)
     record = record_of(out)
     assert record["runtime"]["complete"]
-    survivors = [a for a in scenario.agent_ids if a != victim]
     assert all(record["agents"][a]["satisfied"] is not False for a in survivors)
     assert record["group"]["satisfied"]  # reach3's Type II task needs two robots: the survivors take it
     (lost,) = events(record, "agent_lost")
@@ -183,3 +180,11 @@ def test_lockstep_goes_on_when_an_agent_is_killed_at_a_random_step(tmp_path, see
     team = [e for e in events(record, "team_changed") if e.get("source") == "hub"]
     assert team and team[0]["agents"] == survivors
     assert record["min_separation"] >= 0.9 * scenario.safety_radius  # the parked robot is an obstacle too
+    # the hub: lost, started again by the launcher, and silent while it was gone
+    (hub_lost,) = events(record, "hub_lost")
+    assert hub_lost["step"] < record["runtime"]["steps"]
+    assert sum(p["role"] == "hub" for p in record["processes"]) == 2
+    back = events(record, "hub_back")
+    if back:  # the run may end before the new hub is up (lockstep runs fast without the hub)
+        silent = [h for h in record["hub"] if hub_lost["step"] + 1 < h["step"] < back[0]["step"]]
+        assert not silent

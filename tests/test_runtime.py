@@ -77,6 +77,7 @@ def test_realtime_run_with_a_live_inject_from_another_terminal(tmp_path):
         proc.kill()
     record = check_record(out)
     added = [e for e in record["events"] if e["kind"] == "regions_changed" and "rock" in e["regions"]]
-    assert added and added[0]["cause"] == "inject add rock" and added[0]["step"] >= 4
+    # (on a loaded machine the inject may land on the step of a scripted change: one update, both causes)
+    assert added and "inject add rock" in added[0]["cause"].split("; ") and added[0]["step"] >= 4
     assert record["runtime"]["clock"] == "realtime"
     assert record["runtime"]["wall_s"] >= SCENARIO.horizon * SCENARIO.dt
