@@ -10,12 +10,18 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from deploy.rundir import read_run_info
+from spec.geometry import Polytope
+from spec.scenario import default_scenario_path, load_scenario
+from spec.semantics import critical_over_time
 from spec.keys import Keys
 from spec.transport import ZenohTransport, build_config
 
 MTLPLAN = [sys.executable, "-m", "deploy.cli"]
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+DEFAULT = load_scenario(default_scenario_path())
 
 
 def children_of(pid: int) -> dict[int, str]:
@@ -128,3 +134,22 @@ def respawn(command: list[str], cwd: Path, log: Path) -> subprocess.Popen:
     return subprocess.Popen(command, cwd=cwd, stdout=log.open("w"), stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, start_new_session=True)
 
+
+def check_record(out: Path) -> dict:
+    """The record of a default-scenario run in ``out``: every spec and the group hold on the executed outputs
+    over the regions as they changed, one process per role, every process ended with 0."""
+    record = json.loads((out / "record.json").read_text())
+    assert (out / "paths.png").stat().st_size > 10_000
+    history = [(h["step"], {n: Polytope.from_dict(p) for n, p in h["regions"].items()})
+               for h in record["regions_history"]]
+    outputs = {a: np.array(d["outputs"]) for a, d in record["agents"].items()}
+    assert set(outputs) == set(DEFAULT.agent_ids)
+    for agent in DEFAULT.agents:
+        assert outputs[agent.id].shape == (DEFAULT.horizon + 1, 2)
+        assert critical_over_time(agent.formula, outputs[agent.id], history).value >= 0, agent.id
+    assert critical_over_time(DEFAULT.group_formula, outputs, history).value >= 0
+    roles = sorted(p["role"] for p in record["processes"])
+    assert roles == ["agent"] * len(DEFAULT.agents) + ["env", "hub"]
+    assert len({p["pid"] for p in record["processes"]}) == len(roles)
+    assert all(p["returncode"] == 0 for p in record["processes"])
+    return record

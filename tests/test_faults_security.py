@@ -5,7 +5,8 @@ knows the run's name and endpoint but not its credential: as a zenoh client it
 cannot even open a session; as a peer it opens one, but hears nothing of the
 run and what it publishes (a forged goal, forged wheel commands, an inject)
 reaches nobody.  ``mtlplan inject`` with no flags, from the same folder, finds
-the run and is applied.
+the run and is applied; a bad one is refused with the environment's reason.
+The run is the default scenario in real time, judged from its record.
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import textwrap
 
 import pytest
 
-from faults_live import MTLPLAN, SCENARIOS, LiveRun, events, record_of
+from faults_live import DEFAULT, MTLPLAN, SCENARIOS, LiveRun, check_record, events
 
 pytestmark = pytest.mark.slow
 
@@ -67,8 +68,8 @@ INTRUDER = textwrap.dedent('''
 
 
 def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_path):
-    scenario = SCENARIOS / "reach3.toml"
-    run = LiveRun(str(scenario), "--realtime", cwd=tmp_path)  # no --out: the run folder goes under ./runs
+    scenario = SCENARIOS / "default.toml"
+    run = LiveRun("--realtime", cwd=tmp_path)  # no scenario, no --out: the default, its folder under ./runs
     try:
         assert run.info is not None and run.info.secure
         folder = run.info.folder
@@ -79,8 +80,12 @@ def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_p
         intruder = subprocess.Popen([sys.executable, "-c", INTRUDER, run.run, run.endpoint, str(scenario)],
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                     env={**os.environ, "PYTHONPATH": str(SCENARIOS.parent)})
+        bad = subprocess.Popen([*MTLPLAN, "inject", "move", "wp9", "--to", "0", "0"], cwd=tmp_path,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # side by side
         injected = subprocess.run([*MTLPLAN, "inject", "add", "rock", "--box", "-1", "1", "-4.5", "-3.5"],
                                   cwd=tmp_path, capture_output=True, text=True, timeout=90)
+        refused = subprocess.CompletedProcess(bad.args, 0, *bad.communicate(timeout=90))
+        refused.returncode = bad.returncode
         out, err = intruder.communicate(timeout=90)
         assert intruder.returncode == 0, err[-2000:]
         report = json.loads(out.strip().splitlines()[-1])
@@ -92,9 +97,15 @@ def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_p
     assert report["routers"] == 0 and report["heard"] == [] and report["alive"] == [], report
     assert report["answers"] == 0, report
     assert injected.returncode == 0 and "applied: add rock" in injected.stdout, injected.stderr
+    assert refused.returncode == 2 and "unknown region 'wp9'" in refused.stderr, refused.stderr
     assert code == 0, "\n".join(run.lines[-12:] + run.errors[-5:])
-    record = record_of(folder)
-    changes = events(record, "regions_changed")
-    assert [e["cause"] for e in changes] == ["inject add rock"], changes
-    assert all(c["cause"] != "forged" for c in changes)
+    record = check_record(folder)  # every spec and the group hold on the executed path, every process ended well
+    assert record["runtime"]["clock"] == "realtime"
+    assert record["runtime"]["wall_s"] >= DEFAULT.horizon * DEFAULT.dt
+    # the scripted changes and the inject, nothing forged (on a loaded machine the inject may share the
+    # update of a scripted change: one update, both causes)
+    causes = [part for e in events(record, "regions_changed") for part in e["cause"].split("; ")]
+    assert sorted(causes) == ["inject add rock", "scripted add block", "scripted move wp1"], causes
+    (added,) = [e for e in events(record, "regions_changed") if "inject add rock" in e["cause"].split("; ")]
+    assert added["step"] >= 2
     assert record["runtime"]["dropped_messages"]["total"] == 0  # nothing of the stranger even arrived
