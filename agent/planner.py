@@ -200,8 +200,11 @@ class AgentPlanner:
 
         Exact mode keeps its constraints on the new sets (the warm start of the
         next MILP); fast mode starts afresh, since the faces it committed to
-        belonged to the old geometry.
+        belonged to the old geometry. The same sets again (a restarted hub
+        sends the regions it found) change nothing: the search stays warm.
         """
+        if _same_regions(self._problem.regions, regions):
+            return
         self._problem.regions = dict(regions)
         search = self._search
         if search is None:
@@ -328,6 +331,12 @@ class AgentPlanner:
             explanation=explanation, constraints=labels,
             lp_solves=counters.lp_solves, milp_solves=counters.milp_solves,
         )
+
+
+def _same_regions(a: Mapping[str, Polytope], b: Mapping[str, Polytope]) -> bool:
+    """The same names with the same ``A x <= b`` sets."""
+    return set(a) == set(b) and all(a[n].A.shape == b[n].A.shape and np.array_equal(a[n].A, b[n].A)
+                                    and np.array_equal(a[n].b, b[n].b) for n in a)
 
 
 def _coast(dynamics: Dynamics, start: np.ndarray, horizon: int, frozen) -> np.ndarray:

@@ -178,6 +178,9 @@ class HubCore:
         self._levels: dict[tuple[str, str], int] = {}
         self._probes: dict[tuple[str, str, str], list[int]] = {}
         self._counter = 0
+        self._tag_base = ""  # a take-over's tags differ from those of the hub before it (see resume)
+        #: agent -> tag prefixes of the constraints a previous hub gave it, kept at a take-over (see resume)
+        self._inherited: dict[str, set[str]] = {}
         self._last_failure: str | None = None
         self._points: Mapping[str, np.ndarray] | None = None  # control points of the plans of the last collision step
         self._assigner: _Assigner | None = None
@@ -244,15 +247,26 @@ class HubCore:
         return self._coordinate()
 
     def resume(self, step: int, regions: Mapping[str, Polytope], executed: Mapping[str, np.ndarray],
-               reports: Mapping[str, PlanReport], last_round: int) -> list[HubCommand]:
+               reports: Mapping[str, PlanReport], last_round: int, keep_constraints: bool = False) -> list[HubCommand]:
         """Take over at executed step ``step``: a restarted hub, or a new team after an agent was lost or came back.
 
         ``reports`` are the agents' current plans (recovered from them); a
         feasible one stands in for its agent if the first re-plan fails.
         Rounds go on after ``last_round``, so late answers to older rounds are
-        ignored. Every agent drops all hub constraints it holds (this core did
-        not make them) and re-plans its own spec from its executed past
-        (``executed`` where known, else its own); the loop goes on from there.
+        ignored. Every agent re-plans from its executed past (``executed``
+        where known, else its own); the loop goes on from there.
+
+        A new team (``keep_constraints`` false) makes every agent drop all hub
+        constraints it holds: they coordinated another team. A restarted hub
+        of the same team keeps them (``keep_constraints``): they are the
+        coordination the recovered plans already meet, so the agents re-plan
+        warm, as on any step, instead of re-planning alone and having the
+        group and collision constraints found again under the realtime budget
+        (which made them late for several steps). This core cannot undo them
+        one by one: an agent drops all of them when it fails with nothing of
+        this core's to blame, and everyone does when the regions or the
+        assignment change; this core's tags start after ``last_round`` so they
+        never name an old constraint.
         """
         self.round = max(self.round, last_round)
         self.regions = dict(regions)
@@ -262,9 +276,14 @@ class HubCore:
                 if report.feasible:
                     self._usable[agent] = report
         self._new_cycle(step)
+        if keep_constraints:
+            self._tag_base = f"{last_round}-"
         for agent in self.agents:
-            self._pending[agent] += [DropConstraints(GROUP_TAG), DropConstraints(COLLISION_TAG),
-                                     UpdateRegions(dict(regions))]
+            if keep_constraints:
+                self._inherited[agent] = {GROUP_TAG, COLLISION_TAG}
+            else:
+                self._pending[agent] += [DropConstraints(GROUP_TAG), DropConstraints(COLLISION_TAG)]
+            self._pending[agent].append(UpdateRegions(dict(regions)))
             if agent in executed:
                 self._executed[agent] = np.asarray(executed[agent], dtype=float)
         return self._send()
@@ -373,7 +392,7 @@ class HubCore:
 
     def _tag(self, prefix: str) -> str:
         self._counter += 1
-        return f"{prefix}{self._counter}/"
+        return f"{prefix}{self._tag_base}{self._counter}/"
 
     def _add(self, batch: _Batch) -> None:
         self._batches[batch.tag] = batch
@@ -396,6 +415,10 @@ class HubCore:
             if batch.is_group and group or not batch.is_group and collision:
                 holders.update((a, GROUP_TAG if batch.is_group else COLLISION_TAG) for a in batch.constraints)
                 del self._batches[tag]
+        for agent, prefixes in self._inherited.items():
+            dropped = {p for p in prefixes if p == GROUP_TAG and group or p == COLLISION_TAG and collision}
+            holders.update((agent, p) for p in dropped)
+            prefixes -= dropped
         for agent, prefix in sorted(holders):
             self._pending[agent].append(DropConstraints(prefix))
         if group:
@@ -426,6 +449,9 @@ class HubCore:
             groups = [b for b in new if b.is_group]
             self._pending.setdefault(agent, [])  # the failed agent re-plans in any case
             if not new:  # old constraints no longer fit (new regions, drift of the executed past): re-derive
+                if self._inherited.get(agent):  # those of the hub before this one: drop them all
+                    self._pending[agent] += [DropConstraints(prefix) for prefix in sorted(self._inherited.pop(agent))]
+                    continue
                 if not held:
                     self._finish("infeasible", f"agent {agent} cannot meet its own spec: {why}")
                     return False

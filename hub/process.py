@@ -244,8 +244,10 @@ class HubProcess:
         self.core = self.membership.core_for(team, self.step_options if step > 0 or self.clock == "realtime"
                                              else HubOptions())
         self.core.parked = self._parked(step)
+        # the whole team again: the agents keep the coordination of the hub before (see HubCore.resume)
         self._send(self.core.resume(step, regions, self._executed_until(step), recovered,
-                                    max(r.round for r in recovered.values())))
+                                    max(r.round for r in recovered.values()),
+                                    keep_constraints=set(team.agents) == set(self.scenario.agent_ids)))
         self._announce([HubEvent(step, "resumed", team.agents, f"restarted hub took over at step {step} from "
                                  f"the {len(recovered)} plans the agents reported"), *events])
         return step

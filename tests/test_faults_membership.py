@@ -131,11 +131,10 @@ def test_a_killed_hub_is_restarted_by_the_launcher_and_the_agents_are_on_time_ag
     missed = events(record, "deadline_missed")
     assert not [e for e in missed if hub_lost["step"] < e["step"] < hub_back["step"]]
     # on time again within two steps of the take-over (a restarted hub does not know the executed past:
-    # the agents shift its re-plans one step ahead from their own)
+    # the agents shift its re-plans one step ahead from their own; they keep the coordination they hold,
+    # so the re-plans are warm and within the realtime budget)
     late = [e for e in missed if e["step"] > resumed["step"] + 2]
-    if late:  # known defect (issue 10, open): with continuous-time planning an agent's re-plans after the
-        # take-over outrun the realtime budget for several steps (reach3: agent 2, steps 7-13), so it is late
-        pytest.xfail(f"not on time within two steps of the hub's take-over: {late[:3]}")
+    assert not late, f"not on time within two steps of the hub's take-over: {late[:3]}"
 
 
 def test_a_killed_hub_is_restarted_while_the_agents_keep_executing_their_plans(tmp_path):

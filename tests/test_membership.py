@@ -122,3 +122,30 @@ def test_a_lost_agents_braking_robot_is_an_obstacle_the_others_avoid():
     assert gap >= scenario.safety_radius - 1e-6
     assert any(e["kind"] == "collision_avoidance" and any("2" in pair[:2] for pair in e["pairs"])
                for e in core.events)
+
+
+def test_a_restarted_hub_of_the_whole_team_keeps_the_coordination_the_agents_hold():
+    """(Dropping it made every agent re-plan alone and the hub find the group and collision constraints
+    again under the realtime budget: agents late for several steps after a hub restart.)"""
+    from spec.messages import DropConstraints, UpdateRegions
+
+    scenario = parse_scenario(REACH3, "test")
+    cfg = HubConfig.from_scenario(scenario, run="m")
+    agents = {a: AgentCore.from_scenario("m", scenario, a) for a in scenario.agent_ids}
+    first = HubCore(cfg)
+    settle(first, agents, first.start())
+    held = {a: [c.tag for c, _ in agents[a].planner._hub] for a in scenario.agent_ids}
+    assert any(held.values())  # the group task put constraints on some agents
+    restarted = HubCore(cfg, HubOptions())
+    commands = restarted.resume(0, scenario.regions, {}, first.reports, first.round, keep_constraints=True)
+    assert all(not isinstance(x, DropConstraints) for c in commands for x in c.actions)
+    asked = settle(restarted, agents, commands)
+    assert sorted(asked) == sorted(scenario.agent_ids)  # one round: the plans met everything already
+    assert restarted.outcome.status == "satisfied" and restarted.round == first.round + 1
+    assert {a: [c.tag for c, _ in agents[a].planner._hub] for a in scenario.agent_ids} == held
+    # new regions: the inherited constraints go (this core cannot tell which of them still fit)
+    moved = dict(scenario.regions, wp1=scenario.regions["wp1"].translate((0.0, -0.5)))
+    commands = restarted.begin_step(1, moved, {a: agents[a].last.states[:2] for a in scenario.agent_ids})
+    dropped = {(c.agent, x.tag_prefix) for c in commands for x in c.actions if isinstance(x, DropConstraints)}
+    assert dropped == {(a, p) for a in scenario.agent_ids for p in ("group/", "collision/")}
+    assert all(any(isinstance(x, UpdateRegions) for x in c.actions) for c in commands)

@@ -183,6 +183,15 @@ def test_moved_regions_are_planned_around() -> None:
     assert robustness(PHI1.agents[0].formula, r.outputs, moved) >= PHI1.rho - 1e-6
 
 
+def test_the_same_regions_again_keep_the_search_warm() -> None:
+    p = planner(PHI1)
+    first = p.plan()
+    p.update_regions({name: Polytope(r.A.copy(), r.b.copy()) for name, r in PHI1.regions.items()})
+    again = p.plan()
+    assert again.status == "feasible" and again.iterations == 1  # the constraints found before still hold it
+    assert again.constraints == first.constraints
+
+
 @pytest.mark.parametrize("mode", MODES)
 def test_nonholonomic_guard_keeps_the_robot_moving(mode: str) -> None:
     r = planner(PHI1, mode=mode, nonholonomic_guard=0.2).plan()
