@@ -31,8 +31,7 @@ from deploy.executed import aligned, dense_path, tracking_entry
 from deploy.guarantee import scenario_tube
 from deploy.verdict import judge
 from env.world import SUBSTEPS
-from spec.admission import admit, admit_token
-from spec.caps import limits_for
+from spec.admission import admit_token, admitted
 from spec.dynamics import Dynamics
 from spec.errors import WireError
 from spec.geometry import Polytope
@@ -42,7 +41,7 @@ from spec.messages import PlanReport
 from spec.scenario import Scenario
 from spec.semantics import critical_over_time
 from spec.transport import Transport
-from spec.wire import AgentState, Control, HubStatus, RegionsUpdate, decode
+from spec.wire import AgentState, Control, HubStatus, RegionsUpdate
 
 log = logging.getLogger("mtlplan.launcher")
 
@@ -234,8 +233,8 @@ class Recorder:
             if parsed.kind not in handlers:
                 return  # commands to agents or the env: not part of the record
             cls, handle = handlers[parsed.kind]
-            message = decode(payload, cls, limits_for(cls.__name__, self.scenario))  # cheap rejection first
-            admit(message, self.scenario, self.keys.run, None if parsed.kind == "stats" else parsed.ident)
+            message = admitted(payload, cls, self.scenario, self.keys.run,  # cheap rejection first
+                               None if parsed.kind == "stats" else parsed.ident)
             handle(message)
         except WireError as err:
             with self.lock:

@@ -44,9 +44,107 @@ def receive(payload: bytes, cls: type[T], scenario: Scenario, keys: Keys, key: s
 
     Raises :class:`WireError` naming what is wrong; every subscriber drops and counts on that.
     """
-    message = decode(payload, cls, limits_for(cls.__name__, scenario))
-    admit(message, scenario, keys.run, None if key is None else keys.parse(key).ident)
+    return admitted(payload, cls, scenario, keys.run, None if key is None else keys.parse(key).ident)
+
+
+def admitted(payload: bytes, cls: type[T], scenario: Scenario, run: str, key_ident: str | None = None) -> T:
+    """:func:`receive` for a caller that knows the run and the key's agent id (or has none: ``None``).
+
+    The order keeps a hostile payload cheap: the raw size, then msgpack's limits while unpacking, then
+    :func:`screen` on the unpacked body (who, which run and step, how many regions, faces and
+    constraints: no number converted yet), then the conversion and :func:`admit`.
+    """
+    message = decode(payload, cls, limits_for(cls.__name__, scenario),
+                     lambda kind, body: screen(kind, body, scenario, run, key_ident))
+    admit(message, scenario, run, key_ident)
     return message
+
+
+def screen(cls: type, body: Mapping, scenario: Scenario, run: str, key_ident: str | None = None) -> None:
+    """The checks of :func:`admit` that need no converted number, on an unpacked body of type ``cls``.
+
+    Only what is well-typed is judged here (a wrong type is left to the conversion, which names it),
+    and nothing here accepts: :func:`admit` still checks the converted message in full.
+    """
+    if cls not in _ADMITTED:
+        return
+    name = cls.__name__
+    agent = body.get("agent")
+    if isinstance(agent, str):
+        known_agent(agent, scenario, name)
+        if key_ident is not None and key_ident != agent:
+            raise WireError(f"{name} of agent {agent!r} arrived on agent {key_ident!r}'s key")
+    message_run = body.get("run")
+    if isinstance(message_run, str) and message_run != run:
+        raise WireError(f"{name} of run {message_run[:64]!r}, this is run {run!r}")
+    for field in ("step", "from_step"):
+        value = body.get(field)
+        if type(value) is int:
+            _step(value, scenario, f"{name}.{field}")
+    if cls is RegionsUpdate:
+        _raw_regions(body.get("regions"), scenario, "RegionsUpdate.regions")
+    elif cls is InjectCommand:
+        _raw_polytope(body.get("polytope"), scenario, "InjectCommand.polytope")
+    elif cls is PlanReport:
+        h = scenario.horizon
+        for field, rows in (("outputs", h + 1), ("states", h + 1), ("inputs", h)):
+            value = body.get(field)
+            if isinstance(value, list) and len(value) != rows:
+                raise WireError(f"PlanReport.{field}: {len(value)} rows, expected {rows}")
+    elif cls is HubCommand:
+        _raw_actions(body.get("actions"), scenario)
+
+
+#: the message types :func:`admit` checks (the others are small and need nothing of the run)
+_ADMITTED = (AgentState, Control, PlanReport, HubCommand, HubStatus, RegionsUpdate, InjectCommand)
+
+
+def _raw_polytope(value: object, scenario: Scenario, where: str) -> None:
+    """Faces and dimension of an unpacked ``{"A": rows, "b": [...]}``, before any LP or array."""
+    rows = value.get("A") if isinstance(value, Mapping) else None
+    if not isinstance(rows, list):
+        return
+    if len(rows) > face_cap(scenario):
+        raise WireError(f"{where}: {len(rows)} faces, at most {face_cap(scenario)} in this run")
+    ny = scenario.dynamics.C.shape[0]
+    if any(isinstance(row, list) and len(row) != ny for row in rows):
+        raise WireError(f"{where}: a polytope of another dimension in a {ny}-D output space")
+
+
+def _raw_regions(value: object, scenario: Scenario, where: str) -> None:
+    if not isinstance(value, Mapping):
+        return
+    if len(value) > region_cap(scenario):
+        raise WireError(f"{where}: {len(value)} regions, this run holds at most {region_cap(scenario)}")
+    for name, poly in value.items():
+        if isinstance(name, str):
+            _region_name(name, where)
+            _raw_polytope(poly, scenario, f"{where}[{name}]")
+
+
+def _raw_actions(value: object, scenario: Scenario) -> None:
+    if not isinstance(value, list):
+        return
+    count = 0
+    for i, action in enumerate(value):
+        if not isinstance(action, Mapping):
+            continue
+        where = f"HubCommand.actions[{i}]"
+        constraints = action.get("constraints")
+        if isinstance(constraints, list):
+            count += len(constraints)
+            if count > _max_constraints(scenario):
+                raise WireError(f"HubCommand: more than {_max_constraints(scenario)} constraints in one command is absurd")
+            for j, constraint in enumerate(constraints):
+                if isinstance(constraint, Mapping):
+                    step = constraint.get("step")
+                    if type(step) is int:
+                        _step(step, scenario, f"{where}.constraints[{j}]")
+                    _raw_polytope(constraint.get("polytope"), scenario, f"{where}.constraints[{j}].polytope")
+        _raw_regions(action.get("regions"), scenario, f"{where}.regions")
+        step = action.get("from_step")
+        if type(step) is int:
+            _step(step, scenario, f"{where}.from_step")
 
 
 def admit(message: object, scenario: Scenario, run: str, key_ident: str | None = None) -> None:

@@ -24,6 +24,8 @@ message (a float costs 9 bytes).
 """
 from __future__ import annotations
 
+from weakref import WeakKeyDictionary
+
 from spec.scenario import Scenario
 from spec.wire import Limits
 
@@ -38,17 +40,28 @@ LABEL_BYTES = 256  # a constraint's label ("keep 0.3 m from agent 2 at 3.5 s (co
 TEXT_BYTES = 16 * 1024  # an explanation, a note, a cause
 SMALL_BYTES = 4096
 
+# per scenario (a frozen object, hashed by identity), computed on first use
+_LIMITS: WeakKeyDictionary[Scenario, dict[str, Limits]] = WeakKeyDictionary()
+_REGION_CAP: WeakKeyDictionary[Scenario, int] = WeakKeyDictionary()
+_FACE_CAP: WeakKeyDictionary[Scenario, int] = WeakKeyDictionary()
+
 
 def region_cap(scenario: Scenario) -> int:
     """The most regions a run can hold at once: the scenario's, its events' additions, the live ones."""
-    named = set(scenario.regions) | {e.region for e in scenario.events if e.kind == "add"}
-    return len(named) + MAX_LIVE_REGIONS
+    cap = _REGION_CAP.get(scenario)
+    if cap is None:
+        named = set(scenario.regions) | {e.region for e in scenario.events if e.kind == "add"}
+        cap = _REGION_CAP[scenario] = len(named) + MAX_LIVE_REGIONS
+    return cap
 
 
 def face_cap(scenario: Scenario) -> int:
     """The most faces one region may have: a live one's, or the scenario's largest."""
-    polys = [*scenario.regions.values(), *(e.polytope for e in scenario.events if e.polytope is not None)]
-    return max([MAX_LIVE_FACES, *(p.A.shape[0] for p in polys)])
+    cap = _FACE_CAP.get(scenario)
+    if cap is None:
+        polys = [*scenario.regions.values(), *(e.polytope for e in scenario.events if e.polytope is not None)]
+        cap = _FACE_CAP[scenario] = max([MAX_LIVE_FACES, *(p.A.shape[0] for p in polys)])
+    return cap
 
 
 def constraint_cap(scenario: Scenario) -> int:
@@ -61,7 +74,15 @@ def _polytope_bytes(faces: int, dim: int = 2) -> int:
 
 
 def limits_for(name: str, scenario: Scenario) -> Limits:
-    """The :class:`Limits` of message type ``name`` (a class name) in a run of ``scenario``."""
+    """The :class:`Limits` of message type ``name`` (a class name) in a run of ``scenario`` (computed once
+    per scenario: every received payload asks)."""
+    known = _LIMITS.setdefault(scenario, {})
+    if name not in known:
+        known[name] = _limits(name, scenario)
+    return known[name]
+
+
+def _limits(name: str, scenario: Scenario) -> Limits:
     d = scenario.dynamics
     h = scenario.horizon
     nx, nu, ny = d.A.shape[0], d.B.shape[1], d.C.shape[0]

@@ -140,15 +140,13 @@ class HubConstraint:
         if not isinstance(segment, bool):
             raise WireError(f"{where}.segment: expected true or false, got {type(segment).__name__}")
         shifts = d.get("shifts") if isinstance(d, Mapping) else None
-        return cls(
-            kind=_choice(get(d, "kind", where), f"{where}.kind", CONSTRAINT_KINDS),
-            step=as_int(get(d, "step", where), f"{where}.step", 0),
-            polytope=as_polytope(get(d, "polytope", where), f"{where}.polytope"),
-            tag=_name(get(d, "tag", where), f"{where}.tag"),
-            label=as_str(get(d, "label", where), f"{where}.label"),
-            segment=segment,
-            shifts=None if shifts is None else as_array(shifts, f"{where}.shifts", 2),
-        )
+        kind = _choice(get(d, "kind", where), f"{where}.kind", CONSTRAINT_KINDS)
+        step = as_int(get(d, "step", where), f"{where}.step", 0)
+        tag = _name(get(d, "tag", where), f"{where}.tag")
+        label = as_str(get(d, "label", where), f"{where}.label")
+        shifted = None if shifts is None else as_array(shifts, f"{where}.shifts", 2)
+        return cls(kind=kind, step=step, polytope=as_polytope(get(d, "polytope", where), f"{where}.polytope"),  # an LP: last
+                   tag=tag, label=label, segment=segment, shifts=shifted)
 
 
 @dataclass(frozen=True)
@@ -291,17 +289,15 @@ class HubCommand:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], where: str = "HubCommand") -> HubCommand:
-        actions = []
-        for i, item in enumerate(_list(get(d, "actions", where), f"{where}.actions")):
-            name = f"{where}.actions[{i}]"
-            kind = _choice(get(item, "type", name), f"{name}.type", tuple(_ACTIONS))
-            actions.append(_ACTIONS[kind].from_dict(item, name))
-        return cls(
-            run=_name(get(d, "run", where), f"{where}.run"),
-            agent=_name(get(d, "agent", where), f"{where}.agent"),
-            round=as_int(get(d, "round", where), f"{where}.round", 0),
-            actions=tuple(actions),
-        )
+        run = _name(get(d, "run", where), f"{where}.run")  # the cheap fields first, the actions last
+        agent = _name(get(d, "agent", where), f"{where}.agent")
+        round_id = as_int(get(d, "round", where), f"{where}.round", 0)
+        items = _list(get(d, "actions", where), f"{where}.actions")
+        kinds = [_choice(get(item, "type", f"{where}.actions[{i}]"), f"{where}.actions[{i}].type", tuple(_ACTIONS))
+                 for i, item in enumerate(items)]
+        actions = tuple(_ACTIONS[kind].from_dict(item, f"{where}.actions[{i}]")
+                        for i, (kind, item) in enumerate(zip(kinds, items)))
+        return cls(run=run, agent=agent, round=round_id, actions=actions)
 
 
 # --------------------------------------------------------------------------- agent -> hub
@@ -384,29 +380,36 @@ class PlanReport:
             value = get(d, key, where)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise WireError(f"{where}.{key}: expected a number, got {type(value).__name__}")
+            if not math.isfinite(value):
+                raise WireError(f"{where}.{key}: number {value} is not finite")
             return value
 
         explanation = get(d, "explanation", where)
-        return cls(
+        scalars = dict(  # the cheap fields first, the trajectories last
             run=_name(get(d, "run", where), f"{where}.run"),
             agent=_name(get(d, "agent", where), f"{where}.agent"),
             round=as_int(get(d, "round", where), f"{where}.round", 0),
             from_step=as_int(get(d, "from_step", where), f"{where}.from_step", 0),
             status=_choice(get(d, "status", where), f"{where}.status", PLAN_STATUSES),
-            outputs=_frozen(get(d, "outputs", where), f"{where}.outputs", (None, None)),
-            states=_frozen(get(d, "states", where), f"{where}.states", (None, None)),
-            inputs=_frozen(get(d, "inputs", where), f"{where}.inputs", (None, None)),
             robustness=_extended(get(d, "robustness", where), f"{where}.robustness"),
             cost=number("cost"),
-            constrained_steps=tuple(as_int(s, f"{where}.constrained_steps[{i}]", 0)
-                                    for i, s in enumerate(_list(get(d, "constrained_steps", where),
-                                                                f"{where}.constrained_steps"))),
             explanation=None if explanation is None else as_str(explanation, f"{where}.explanation"),
             iterations=as_int(get(d, "iterations", where), f"{where}.iterations", 0),
             binaries=as_int(get(d, "binaries", where), f"{where}.binaries", 0),
             solve_s=number("solve_s"),
-            constraints=tuple(as_str(c, f"{where}.constraints[{i}]")
-                              for i, c in enumerate(_list(get(d, "constraints", where), f"{where}.constraints"))),
+        )
+        constrained_steps = tuple(as_int(s, f"{where}.constrained_steps[{i}]", 0)
+                                  for i, s in enumerate(_list(get(d, "constrained_steps", where),
+                                                              f"{where}.constrained_steps")))
+        constraints = tuple(as_str(c, f"{where}.constraints[{i}]")
+                            for i, c in enumerate(_list(get(d, "constraints", where), f"{where}.constraints")))
+        return cls(
+            **scalars,
+            outputs=_frozen(get(d, "outputs", where), f"{where}.outputs", (None, None)),
+            states=_frozen(get(d, "states", where), f"{where}.states", (None, None)),
+            inputs=_frozen(get(d, "inputs", where), f"{where}.inputs", (None, None)),
+            constrained_steps=constrained_steps,
+            constraints=constraints,
         )
 
 

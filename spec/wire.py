@@ -16,7 +16,7 @@ agent's :class:`Control` and the hub's per-step :class:`HubStatus`.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
@@ -138,7 +138,7 @@ def as_array(value: Any, where: str, ndim: int, shape: Sequence[int | None] | No
             if want is not None and arr.shape[axis] != want:
                 raise WireError(f"{where}: expected shape {tuple(shape)}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise WireError(f"{where}: array holds NaN or infinite numbers")
+        raise WireError(f"{where}: array holds numbers that are not finite (NaN or infinite)")
     return arr
 
 
@@ -156,11 +156,7 @@ def as_polytope(value: Any, where: str) -> Any:
     from spec.errors import GeometryError
     from spec.geometry import Polytope
 
-    A = as_array(get(value, "A", where), f"{where}.A", 2)
-    if A.shape[0] > MAX_POLYTOPE_FACES or A.shape[1] > MAX_POLYTOPE_DIM:
-        raise WireError(f"{where}: a polytope of shape {A.shape} is beyond the limits "
-                        f"({MAX_POLYTOPE_FACES} faces, {MAX_POLYTOPE_DIM} dimensions)")
-    b = as_array(get(value, "b", where), f"{where}.b", 1, (A.shape[0],))
+    A, b = _polytope_arrays(value, where)
     try:
         return Polytope(A, b)
     except (GeometryError, ValueError) as exc:
@@ -168,11 +164,30 @@ def as_polytope(value: Any, where: str) -> Any:
 
 
 def as_regions(value: Any, where: str) -> dict[str, Any]:
+    """Named polytopes; every name and number is checked before the first polytope is built (an LP each)."""
+    from spec.errors import GeometryError
+    from spec.geometry import Polytope
+
     if not isinstance(value, Mapping):
         raise WireError(f"{where}: expected a map of regions, got {type(value).__name__}")
     if len(value) > MAX_REGIONS:
         raise WireError(f"{where}: {len(value)} regions exceed the limit of {MAX_REGIONS}")
-    return {as_str(name, f"{where} key"): as_polytope(poly, f"{where}[{name}]") for name, poly in value.items()}
+    arrays = {as_str(name, f"{where} key"): _polytope_arrays(poly, f"{where}[{name}]") for name, poly in value.items()}
+    regions = {}
+    for name, (A, b) in arrays.items():
+        try:
+            regions[name] = Polytope(A, b)
+        except (GeometryError, ValueError) as exc:
+            raise WireError(f"{where}[{name}]: bad polytope ({exc})") from None
+    return regions
+
+
+def _polytope_arrays(value: Any, where: str) -> tuple[np.ndarray, np.ndarray]:
+    A = as_array(get(value, "A", where), f"{where}.A", 2)
+    if A.shape[0] > MAX_POLYTOPE_FACES or A.shape[1] > MAX_POLYTOPE_DIM:
+        raise WireError(f"{where}: a polytope of shape {A.shape} is beyond the limits "
+                        f"({MAX_POLYTOPE_FACES} faces, {MAX_POLYTOPE_DIM} dimensions)")
+    return A, as_array(get(value, "b", where), f"{where}.b", 1, (A.shape[0],))
 
 
 # ---------------------------------------------------------------------------
@@ -205,13 +220,12 @@ class RegionsUpdate:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RegionsUpdate:
         w = "RegionsUpdate"
-        return cls(
-            step=as_int(get(d, "step", w), f"{w}.step", 0),
-            time=as_float(get(d, "time", w), f"{w}.time"),
-            revision=as_int(get(d, "revision", w), f"{w}.revision", 0),
-            regions=as_regions(get(d, "regions", w), f"{w}.regions"),
-            cause=as_str(get(d, "cause", w), f"{w}.cause"),
-        )
+        step = as_int(get(d, "step", w), f"{w}.step", 0)  # the cheap fields first, the polytopes last
+        time = as_float(get(d, "time", w), f"{w}.time")
+        revision = as_int(get(d, "revision", w), f"{w}.revision", 0)
+        cause = as_str(get(d, "cause", w), f"{w}.cause")
+        return cls(step=step, time=time, revision=revision, regions=as_regions(get(d, "regions", w), f"{w}.regions"),
+                   cause=cause)
 
 
 @dataclass(frozen=True)
@@ -446,7 +460,8 @@ def message_types() -> dict[str, type]:
 
 
 def _check_numbers(value: Any, where: str, depth: int = 0) -> None:
-    """Reject NaN/inf floats and over-deep nesting anywhere in a decoded or to-be-encoded body."""
+    """Reject NaN/inf floats and over-deep nesting anywhere in a body to be encoded (decoding checks
+    each field as it converts it)."""
     if depth > MAX_DEPTH:
         raise WireError(f"{where}: nested deeper than {MAX_DEPTH}")
     if isinstance(value, float):
@@ -473,10 +488,14 @@ def encode(message: WireMessage) -> bytes:
     return data
 
 
-def decode(data: bytes, expected: type[M] | tuple[type, ...] | None = None, limits: Limits = DEFAULT_LIMITS) -> M:
+def decode(data: bytes, expected: type[M] | tuple[type, ...] | None = None, limits: Limits = DEFAULT_LIMITS,
+           screen: Callable[[type, dict[str, Any]], None] | None = None) -> M:
     """Envelope bytes -> message (of ``expected`` type(s) if given); any defect -> WireError.
 
     ``limits`` are checked before any per-number work: the size first, the rest while unpacking.
+    ``screen(cls, body)`` sees the unpacked body before it is converted (cheap checks of counts,
+    names and steps that spare the conversion of a payload that cannot fit); the conversion then
+    checks every field, each number's finiteness included (no separate walk over the numbers).
     """
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise WireError(f"payload is {type(data).__name__}, not bytes")
@@ -507,10 +526,11 @@ def decode(data: bytes, expected: type[M] | tuple[type, ...] | None = None, limi
         if cls not in allowed:
             raise WireError(f"got a {name}, expected {' or '.join(c.__name__ for c in allowed)}")
     body = envelope["body"]
-    _check_numbers(body, name)
     if not isinstance(body, dict):
         raise WireError(f"{name}: body is not a map")
     try:
+        if screen is not None:
+            screen(cls, body)
         return cls.from_dict(body)
     except WireError:
         raise

@@ -86,7 +86,8 @@ def test_registry_holds_env_and_hub_messages():
     (_envelope("Control", {"agent": "1", "step": 0, "plan_step": 0, "accel": [0, 0], "wheels": [], "tube": 0,
                            "replan_s": None, "step_s": None, "late": False, "status": "feasible",
                            "robustness": None}), "sub-steps"),
-    (_envelope("AgentState", {"agent": _nested(40)}), "nested deeper"),
+    (_envelope("AgentState", {"agent": "1", "step": 0, "time": 0.0, "pose": _nested(40), "speed": 0,
+                              "revision": 0, "touching": []}), "AgentState.pose"),  # deep nesting fails its field
 ])
 def test_bad_payloads_raise_wire_error(payload, problem):
     with pytest.raises(WireError, match=problem):
