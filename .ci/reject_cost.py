@@ -1,64 +1,92 @@
-"""Per-payload rejection cost of the hostile payloads of `bench faults` (receive = decode + admit)."""
-import sys, time, statistics, random
-sys.path.insert(0, sys.argv[1] if len(sys.argv) > 1 else "/work/wt-faults2")
-from pathlib import Path
-from spec.admission import receive
-from spec.errors import WireError
-from spec.keys import Keys
-from spec.scenario import load_scenario
-from spec.messages import HubCommand, PlanReport
-from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate
-from deploy.fuzz import garbage, bad_payloads, samples, key_kinds, MUTATIONS
-from deploy.bench_faults import issue_attack
+#!/usr/bin/env python3
+"""CPU cost of rejecting one hostile payload: ``.ci/reject_cost.py [REPO] [PER_KEY]``.
 
-sc = load_scenario(Path(sys.argv[1] if len(sys.argv) > 1 else "/work/wt-faults2") / "scenarios/faults6.toml")
-keys = Keys("bench")
-CLS = {"state": AgentState, "control": Control, "plan": PlanReport, "hub_cmd": HubCommand,
-       "hub_status": HubStatus, "regions": RegionsUpdate, "env_cmd": InjectCommand}
-kind_of = {k: kind for kind, ks in key_kinds(keys, sc).items() for k in ks}
-PER_KEY = int(sys.argv[2]) if len(sys.argv) > 2 else 200
-items = list(garbage(keys, sc, PER_KEY, seed=0))
-# label each with its mutation: regenerate with names
-rng = random.Random(0)
-named = []
-streams = []
-for kind, concrete in key_kinds(keys, sc).items():
-    for key in concrete:
-        ident = keys.parse(key).ident or sc.agent_ids[0]
-        streams.append((key, bad_payloads(rng, samples(sc, keys.run, ident)[kind], sc)))
-for _ in range(PER_KEY):
-    for key, stream in streams:
-        named.append((key, *next(stream)))
-attack = issue_attack()
-for _ in range(20):
-    named.append((keys.regions, "issue_attack", attack))
-times, by = [], {}
-accepted = 0
-for _ in range(2):  # warm-up pass then measured pass
-    times.clear(); by.clear()
-    for key, name, payload in named:
-        cls = CLS[kind_of[key]]
-        best = None
-        for _rep in range(3):
-            t = time.thread_time()
-            try:
-                receive(payload, cls, sc, keys, key)
-                accepted += 1
-            except WireError:
-                pass
-            d = time.thread_time() - t
-            best = d if best is None else min(best, d)
-        dt = best
-        times.append(dt); by.setdefault(name, []).append(dt)
-def q(v, p): v = sorted(v); return v[min(len(v) - 1, int(p * len(v)))]
-print(f"{len(named)} payloads, accepted {accepted // 6}; all: median {1e3*statistics.median(times):.3f} ms "
-      f"p99 {1e3*q(times, .99):.3f} ms max {1e3*max(times):.3f} ms total {sum(times):.2f} s")
-for name, v in sorted(by.items(), key=lambda kv: -statistics.median(kv[1])):
-    print(f"  {name:<14} n={len(v):5d} median {1e3*statistics.median(v):.3f} ms p99 {1e3*q(v, .99):.3f} ms max {1e3*max(v):.3f} ms")
-bykind = {}
-for (key, name, payload), dt in zip(named, times):
-    bykind.setdefault(kind_of[key], []).append((dt, name, len(payload)))
-for kind, v in bykind.items():
-    d = [x[0] for x in v]
-    worst = sorted(v, reverse=True)[:3]
-    print(f"  {kind:<10} n={len(v):5d} median {1e3*statistics.median(d):.3f} ms p99 {1e3*q(d, .99):.3f} ms worst {[(round(1e3*a,2), b, c) for a,b,c in worst]}")
+Draws ``PER_KEY`` (default 100) of ``mtlplan bench faults``' bad payloads for every
+subscribed key of a faults6 run (deploy.fuzz: random, mutated, foreign, oversized) plus 20 of
+the issue's 4 MB ``RegionsUpdate``, and times ``spec.admission.receive`` (decode + admit, what
+every subscriber does) on each: thread CPU time, the least of 3 tries (a loaded machine
+preempts; CPU time does not count that). Prints median, p99 and max overall, per mutation and per
+key kind. ``REPO`` (default: this checkout) selects the code measured, so two checkouts can be
+compared side by side.
+"""
+from __future__ import annotations
+
+import random
+import statistics
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parents[1]).resolve()
+PER_KEY = int(sys.argv[2]) if len(sys.argv) > 2 else 100
+sys.path.insert(0, str(REPO))
+
+from deploy.bench_faults import issue_attack  # noqa: E402
+from deploy.fuzz import bad_payloads, key_kinds, samples  # noqa: E402
+from spec.admission import receive  # noqa: E402
+from spec.errors import WireError  # noqa: E402
+from spec.keys import Keys  # noqa: E402
+from spec.messages import HubCommand, PlanReport  # noqa: E402
+from spec.scenario import load_scenario  # noqa: E402
+from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate  # noqa: E402
+
+CLASSES = {"state": AgentState, "control": Control, "plan": PlanReport, "hub_cmd": HubCommand,
+           "hub_status": HubStatus, "regions": RegionsUpdate, "env_cmd": InjectCommand}
+
+
+def payloads(scenario, keys: Keys) -> list[tuple[str, str, str, bytes]]:
+    """``(key kind, key, mutation, payload)``, interleaved over the keys as the bench sends them."""
+    rng = random.Random(0)
+    streams = []
+    for kind, concrete in key_kinds(keys, scenario).items():
+        for key in concrete:
+            ident = keys.parse(key).ident or scenario.agent_ids[0]
+            streams.append((kind, key, bad_payloads(rng, samples(scenario, keys.run, ident)[kind], scenario)))
+    out = [(kind, key, *next(stream)) for _ in range(PER_KEY) for kind, key, stream in streams]
+    attack = issue_attack()
+    return out + [("regions", keys.regions, "issue_attack", attack)] * 20
+
+
+def cost(payload: bytes, cls: type, scenario, keys: Keys, key: str) -> float:
+    best = float("inf")
+    for _ in range(3):
+        start = time.thread_time()
+        try:
+            receive(payload, cls, scenario, keys, key)
+            raise SystemExit(f"a bad payload on {key} was accepted")
+        except WireError:
+            pass
+        best = min(best, time.thread_time() - start)
+    return best
+
+
+def quantile(values: list[float], p: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(p * len(ordered)))]
+
+
+def line(title: str, values: list[float]) -> str:
+    return (f"{title:<16} n={len(values):5d}  median {1e3 * statistics.median(values):.3f} ms  "
+            f"p99 {1e3 * quantile(values, 0.99):.3f} ms  max {1e3 * max(values):.3f} ms")
+
+
+def main() -> None:
+    scenario = load_scenario(REPO / "scenarios" / "faults6.toml")
+    keys = Keys("bench")
+    drawn = payloads(scenario, keys)
+    for kind, key, _, payload in drawn:  # warm-up: imports, caches
+        cost(payload, CLASSES[kind], scenario, keys, key)
+    measured = [(kind, name, cost(payload, CLASSES[kind], scenario, keys, key)) for kind, key, name, payload in drawn]
+    print(f"{REPO}: {len(measured)} bad payloads, all rejected; CPU {sum(c for *_, c in measured):.2f} s in all")
+    print(line("all", [c for *_, c in measured]))
+    for label, index in (("per mutation", 1), ("per key kind", 0)):
+        print(label)
+        groups: dict[str, list[float]] = {}
+        for row in measured:
+            groups.setdefault(row[index], []).append(row[2])
+        for name, values in sorted(groups.items(), key=lambda kv: -quantile(kv[1], 0.99)):
+            print("  " + line(name, values))
+
+
+if __name__ == "__main__":
+    main()

@@ -165,6 +165,7 @@ class FaultDrill:
     timeline: Timeline | None = None
     _session: ZenohTransport | None = None
     _burst: threading.Thread | None = None
+    _drawn: list[tuple[str, bytes]] = field(default_factory=list)
 
     def __call__(self, launcher: Launcher, recorder: Recorder) -> None:
         if self._session is None:
@@ -197,10 +198,15 @@ class FaultDrill:
             fault.done = True  # the hub's restart is the launcher's; an agent left dead stays dead
 
     def _hostile(self, launcher: Launcher) -> None:
-        """Bad payloads at every subscribed key, then the oversized ones, from the drill's session."""
+        """Bad payloads at every subscribed key, then the oversized ones, from the drill's session.
+
+        They were drawn before the run (:meth:`prepare`): making them costs this process (the
+        launcher's, which also records) far more CPU than sending them, and an attacker would not pay
+        that during the run.
+        """
         who = subscribers(launcher.keys, launcher.scenario)
         try:
-            for key, payload in garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed):
+            for key, payload in self._drawn:
                 self._session.publish(key, payload)
                 self.sent += 1
                 self.expected_drops += len(who[key])
@@ -211,6 +217,10 @@ class FaultDrill:
                 self.expected_drops += len(who[launcher.keys.regions])
         except Exception as err:  # the run ended under us: the session is closing
             self.log.append(f"hostile burst stopped: {type(err).__name__}")
+
+    def prepare(self, launcher: Launcher) -> None:
+        """Draw the bad payloads for ``launcher``'s run (before it starts)."""
+        self._drawn = list(garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed))
 
     def close(self) -> None:
         if self._burst is not None:
@@ -265,6 +275,7 @@ def _satisfied(record: dict[str, Any] | None, failure: str | None, dead: set[str
 def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock: str) -> dict[str, Any]:
     """Run with the drill; the row of the table."""
     launcher = Launcher(scenario, path.resolve(), out, clock=clock, quiet=True, timeout_s=600, on_tick=drill)
+    drill.prepare(launcher)
     failure = None
     record: dict[str, Any] | None = None
     with contextlib.redirect_stderr(io.StringIO()):  # the launcher's per-crash reports: the drill caused them

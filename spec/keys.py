@@ -42,6 +42,10 @@ def check_name(kind: str, name: str) -> str:
     return name
 
 
+#: how many parsed keys one :class:`Keys` remembers
+PARSED_KEYS = 4096
+
+
 @dataclass(frozen=True)
 class ParsedKey:
     """A key split into its parts: ``kind`` is one of the table rows, ``ident`` the agent/id chunk."""
@@ -58,6 +62,7 @@ class Keys:
     def __init__(self, run: str) -> None:
         self.run = check_name("run name", run)
         self.prefix = f"{ROOT}/{VERSION_CHUNK}/{run}"
+        self._parsed: dict[str, ParsedKey] = {}  # keys seen by parse(): every received message asks
 
     def _agent(self, agent_id: str) -> str:
         return check_name("agent id", agent_id)
@@ -130,10 +135,18 @@ class Keys:
         return f"{self.prefix}/hub/event"
 
     def parse(self, key: str) -> ParsedKey:
-        """Split a concrete key of this run; raise :class:`WireError` for anything else."""
+        """Split a concrete key of this run; raise :class:`WireError` for anything else.
+
+        The keys parsed well are remembered (at most :data:`PARSED_KEYS`: a run has a few per agent).
+        """
+        parsed = self._parsed.get(key)
+        if parsed is not None:
+            return parsed
         parsed = parse_key(key)
         if parsed.run != self.run:
             raise WireError(f"key {key!r} belongs to run {parsed.run!r}, not {self.run!r}")
+        if len(self._parsed) < PARSED_KEYS:
+            self._parsed[key] = parsed
         return parsed
 
 
