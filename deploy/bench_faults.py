@@ -19,8 +19,9 @@ last late one since the kill and before the next; without a late one, the
 first control of a later step: in lockstep, the step went on).  Per run:
 whether it ended satisfied (complete, the specs of every agent still driven at
 the end, the group spec), the deadlines missed, messages dropped, membership
-events, orphan processes.  Exit status 1 if any run is unsatisfied or leaves
-orphans.
+events, orphan processes, and whether its record passes the independent check
+of :mod:`deploy.record_check` (alignment, dynamics, separation, specs).  Exit
+status 1 if any run is unsatisfied, fails that check or leaves orphans.
 """
 from __future__ import annotations
 
@@ -43,6 +44,7 @@ import msgpack
 from deploy.fuzz import garbage, subscribers
 from deploy.launcher import Child, Launcher, Recorder
 from deploy.lifeline import survivors
+from deploy.record_check import check_run
 from spec.admission import admit_token
 from spec.caps import limits_for
 from spec.errors import MtlplanError, WireError
@@ -297,6 +299,7 @@ def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock:
     events = {} if record is None else {k: sum(e["kind"] == k for e in record["events"]) for k in MEMBERSHIP_EVENTS}
     missed = None if record is None else sum(e["kind"] == "deadline_missed" for e in record["events"])
     return {"faults": drill.injected, "satisfied": _satisfied(record, failure, dead), "failure": failure,
+            "check": check_run(out) if record is not None else ["no record"],
             "dropped": None if record is None else record["runtime"]["dropped_messages"]["total"],
             "expected": drill.expected_drops, "sent": drill.sent, "orphans": len(orphans), "events": events,
             "missed": missed, "log": drill.log, "killed": killed}
@@ -310,7 +313,9 @@ def _print_row(title: str, row: dict[str, Any]) -> None:
     events = ", ".join(f"{k} {v}" for k, v in row["events"].items() if v)
     print(f"{title}: faults {row['faults']}, {'satisfied' if row['satisfied'] else 'NOT satisfied'}, "
           f"deadlines missed {row['missed']}, dropped {row['dropped']} (expected {row['expected']} from "
-          f"{row['sent']} sent), orphans {row['orphans']}" + (f", failure: {row['failure']}" if row["failure"] else ""))
+          f"{row['sent']} sent), orphans {row['orphans']}, record check "
+          + ("passed" if not row["check"] else "FAILED: " + "; ".join(row["check"][:3]))
+          + (f", failure: {row['failure']}" if row["failure"] else ""))
     for line in row["log"]:
         print(f"    {line}")
     for fault in row["killed"]:
@@ -345,11 +350,12 @@ def run(args: argparse.Namespace) -> int:
     kills = [f for r in rows for f in r["killed"]]
     print(f"\nruns {len(rows)}  faults injected {total['faults']}  runs satisfied "
           f"{sum(r['satisfied'] for r in rows)}/{len(rows)}  messages dropped {total['dropped']} "
-          f"(of {total['expected']} deliveries of {total['sent']} bad payloads)  orphan processes {total['orphans']}")
+          f"(of {total['expected']} deliveries of {total['sent']} bad payloads)  orphan processes {total['orphans']}  "
+          f"records passing the independent check {sum(not r['check'] for r in rows)}/{len(rows)}")
     for name in ("noticed", "reassigned", "on_time"):
         seen = [f.times[name] for f in kills if f.times.get(name) is not None]
         if seen:
             print(f"  {name.replace('_', ' '):<10} median {statistics.median(seen):.2f} s, max {max(seen):.2f} s "
                   f"({len(seen)} of {len(kills)} kills)")
-    ok = total["orphans"] == 0 and all(r["satisfied"] for r in rows)
+    ok = total["orphans"] == 0 and all(r["satisfied"] and not r["check"] for r in rows)
     return 0 if ok else 1
