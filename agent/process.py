@@ -39,7 +39,7 @@ from agent.core import AgentCore
 from agent.tracking import Tracker, design_tube
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
-from spec.health import StatsServer
+from spec.health import StatsServer, log_drop
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan
 from spec.scenario import Scenario
@@ -88,7 +88,7 @@ class AgentProcess:
                 self._check_addressed(message)
             except WireError as err:
                 self.malformed += 1
-                log.warning("dropped message on %s: %s", key, err)
+                log_drop(log, "dropped message on %s: %s", key, err)
                 return
             self.inbox.put((kind, message))
         return callback

@@ -35,7 +35,7 @@ from spec.admission import admit_token, admitted
 from spec.dynamics import Dynamics
 from spec.errors import WireError
 from spec.geometry import Polytope
-from spec.health import HubEvent, ProcessStats
+from spec.health import HubEvent, ProcessStats, log_drop
 from spec.keys import Keys
 from spec.messages import PlanReport
 from spec.scenario import Scenario
@@ -239,7 +239,7 @@ class Recorder:
         except WireError as err:
             with self.lock:
                 self.malformed += 1
-            log.warning("recorder dropped a message on %s: %s", key, err)
+            log_drop(log, "recorder dropped a message on %s: %s", key, err)
 
     def _state(self, state: AgentState) -> None:
         if state.agent not in self.agents:

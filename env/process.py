@@ -42,7 +42,7 @@ from env.world import World, initial_world
 from spec.admission import admit_token, receive
 from spec.caps import MAX_LIVE_REGIONS
 from spec.errors import MtlplanError, WireError
-from spec.health import StatsServer
+from spec.health import StatsServer, log_drop
 from spec.keys import Keys
 from spec.messages import InjectAnswer
 from spec.scenario import Scenario
@@ -143,7 +143,7 @@ class EnvProcess:
 
     def _drop(self, key: str, err: Exception) -> None:
         self.counters.malformed += 1
-        log.warning("dropped message on %s: %s", key, err)
+        log_drop(log, "dropped message on %s: %s", key, err)
 
     def _regions_reply(self, _key: str) -> bytes | None:
         return self._last_regions or None

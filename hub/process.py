@@ -36,7 +36,7 @@ from hub.membership import Membership, braking_path
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
-from spec.health import HubEvent, StatsServer
+from spec.health import HubEvent, StatsServer, log_drop
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario
@@ -83,7 +83,7 @@ class HubProcess:
                 message = receive(payload, cls, self.scenario, self.keys, key)
             except WireError as err:
                 self.malformed += 1
-                log.warning("dropped message on %s: %s", key, err)
+                log_drop(log, "dropped message on %s: %s", key, err)
                 return
             self.inbox.put((kind, message))
         return callback

@@ -21,6 +21,7 @@ the per-message "dropped ..." log lines become one summary line per second
 """
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import re
@@ -130,6 +131,7 @@ DROP_SUMMARY_S = 1.0
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
+@functools.lru_cache(maxsize=1024)
 def drop_reason(text: str) -> str:
     """A drop's reason without its numbers, so that drops of one kind count together."""
     return _NUMBER.sub("N", text)[:100]
@@ -157,17 +159,23 @@ class DropSummary(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         if not self.is_drop(record):
             return True
-        reason = drop_reason(str(record.args[-1]) if record.args else record.getMessage())
+        line = self.count(drop_reason(str(record.args[-1]) if record.args else record.getMessage()))
+        if line is None:
+            return False
+        record.msg, record.args = line, ()
+        self._target = self._target or logging.getLogger(record.name)
+        return True
+
+    def count(self, reason: str) -> str | None:
+        """Count one drop; the summary line when one is due (else None)."""
         with self._lock:
             now = self.clock()
             self.counts[reason] += 1
             self._since = now if self._since is None else self._since
             if self._last is not None and now - self._last < self.period_s:
-                return False
+                return None
             self._last = now
-            record.msg, record.args = self._summary(now), ()
-        self._target = self._target or logging.getLogger(record.name)
-        return True
+            return self._summary(now)
 
     def _summary(self, now: float) -> str:
         total = sum(self.counts.values())
@@ -189,6 +197,27 @@ class DropSummary(logging.Filter):
         (logger or self._target or logging.getLogger("mtlplan")).warning(line, extra={"drop_summary": True})
 
 
+#: the summaries :func:`summarise_drops` attached, newest last (:func:`log_drop` counts into the newest)
+_ACTIVE: list[DropSummary] = []
+
+
+def log_drop(logger: logging.Logger, message: str, *args: object) -> None:
+    """``logger.warning(message, *args)`` for a dropped message (``args[-1]`` the reason), made cheap.
+
+    While a :func:`summarise_drops` summary is active the drop is only counted, and a log record is
+    made only when a summary line is due: a hostile burst costs no record (stack walk, formatting,
+    handler locks) per payload.
+    """
+    if not _ACTIVE or not logger.isEnabledFor(logging.WARNING):
+        logger.warning(message, *args)
+        return
+    summary = _ACTIVE[-1]
+    line = summary.count(drop_reason(str(args[-1]) if args else message))
+    if line is not None:
+        summary._target = summary._target or logger
+        logger.warning(line, extra={"drop_summary": True})
+
+
 def summarise_drops(handlers: list[logging.Handler] | None = None) -> DropSummary:
     """Attach one :class:`DropSummary` to ``handlers`` (default: the root logger's, made if there are none)."""
     if handlers is None:
@@ -199,4 +228,5 @@ def summarise_drops(handlers: list[logging.Handler] | None = None) -> DropSummar
     summary = DropSummary()
     for handler in handlers:
         handler.addFilter(summary)
+    _ACTIVE.append(summary)
     return summary

@@ -118,3 +118,37 @@ def test_drop_lines_become_one_summary_per_second_with_counts_by_reason(caplog):
     assert counted == 1000 + 334
     assert any("x payload of N bytes exceeds N" in line and "x payload is not valid msgpack" in line
                for line in summaries)
+
+
+def test_log_drop_counts_without_a_record_per_drop_and_logs_the_summary_when_due():
+    import spec.health as health
+
+    class Records(logging.Handler):
+        def __init__(self) -> None:
+            super().__init__()
+            self.made: list[logging.LogRecord] = []
+
+        def emit(self, record: logging.LogRecord) -> None:
+            self.made.append(record)
+
+    handler = Records()
+    log = logging.getLogger("mtlplan.test.log_drop")
+    log.addHandler(handler)
+    made = []
+    original = log.makeRecord
+    log.makeRecord = lambda *a, **k: made.append(1) or original(*a, **k)  # type: ignore[method-assign]
+    summary = health.summarise_drops([handler])
+    try:
+        now = [0.0]
+        summary.clock = lambda: now[0]
+        for i in range(500):
+            now[0] = i * 0.004  # 500 drops in 2 s
+            health.log_drop(log, "dropped message on %s: %s", "key", WireError(f"step {i} outside 0..40"))
+        summary.flush(log)
+    finally:
+        health._ACTIVE.remove(summary)
+        log.removeHandler(handler)
+    lines = [r.getMessage() for r in handler.made]
+    assert len(made) == len(lines) <= 4  # records only for the summary lines, not per drop
+    assert sum(int(line.split("dropped ")[1].split(" ")[0]) for line in lines) == 500
+    assert all("x step N outside N..N" in line for line in lines)
