@@ -36,7 +36,7 @@ from hub.membership import Membership, braking_path
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
-from spec.health import HubEvent, StatsServer
+from spec.health import HubEvent, StatsServer, log_drop
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario
@@ -83,7 +83,7 @@ class HubProcess:
                 message = receive(payload, cls, self.scenario, self.keys, key)
             except WireError as err:
                 self.malformed += 1
-                log.warning("dropped message on %s: %s", key, err)
+                log_drop(log, "dropped message on %s: %s", key, err)
                 return
             self.inbox.put((kind, message))
         return callback
@@ -244,8 +244,10 @@ class HubProcess:
         self.core = self.membership.core_for(team, self.step_options if step > 0 or self.clock == "realtime"
                                              else HubOptions())
         self.core.parked = self._parked(step)
+        # the whole team again: the agents keep the coordination of the hub before (see HubCore.resume)
         self._send(self.core.resume(step, regions, self._executed_until(step), recovered,
-                                    max(r.round for r in recovered.values())))
+                                    max(r.round for r in recovered.values()),
+                                    keep_constraints=set(team.agents) == set(self.scenario.agent_ids)))
         self._announce([HubEvent(step, "resumed", team.agents, f"restarted hub took over at step {step} from "
                                  f"the {len(recovered)} plans the agents reported"), *events])
         return step
