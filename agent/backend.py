@@ -20,7 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
-from spec.errors import MtlplanError, ScenarioError, UnknownNameError
+from spec.errors import MtlplanError, UnknownNameError, UsageError
 
 #: the native back end; every other solver name is a PuLP solver name
 HIGHS = "highs"
@@ -41,7 +41,7 @@ class Rows:
         return len(self.lower)
 
     @staticmethod
-    def from_dense(matrix: np.ndarray, columns: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> "Rows":
+    def from_dense(matrix: np.ndarray, columns: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Rows:
         """Rows ``lower <= matrix @ x[columns] <= upper``, zero coefficients dropped
         (``columns``: one index vector for all rows, or one per row)."""
         matrix = np.atleast_2d(np.asarray(matrix, dtype=float))
@@ -54,7 +54,7 @@ class Rows:
                     starts, index.astype(np.int32), matrix[keep])
 
     @staticmethod
-    def stack(blocks: list["Rows"]) -> "Rows":
+    def stack(blocks: list[Rows]) -> Rows:
         """All rows of ``blocks``, in order."""
         offsets = np.cumsum([0] + [len(b.index) for b in blocks[:-1]])
         return Rows(
@@ -134,7 +134,7 @@ def check_solver(name: str) -> None:
         raise UnknownNameError("solver", name, [HIGHS, *known], "PlannerOptions.solver")
     available = pulp.listSolvers(onlyAvailable=True)
     if name not in available:
-        raise ScenarioError("planner options", "solver",
+        raise UsageError("planner options", "solver",
                             f"{name!r} is not installed on this machine; available: {', '.join([HIGHS, *available])}")
 
 
@@ -212,7 +212,8 @@ class HighsModel:
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         rows = np.asarray(rows, dtype=np.int32)
-        self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, float), np.asarray(upper, float))
+        # present at run time; highspy's type stubs omit it
+        self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, float), np.asarray(upper, float))  # type: ignore[attr-defined]
 
     def change_row(self, row: int, old_index: np.ndarray, new: Rows) -> None:
         """Replace row ``row`` (whose nonzeros sit in ``old_index``) by the one row of ``new``."""
@@ -341,7 +342,9 @@ class PulpModel:
     def solve(self, time_limit_s: float | None = None) -> Solution:
         import pulp
 
-        bound = lambda v: None if math.isinf(v) else v
+        def bound(v: float) -> float | None:
+            return None if math.isinf(v) else v
+
         problem = pulp.LpProblem("mtlplan", pulp.LpMinimize)
         xs = [
             problem.add_variable(f"x{j}", bound(lo), bound(hi), pulp.LpInteger if integer else pulp.LpContinuous)

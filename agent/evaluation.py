@@ -33,7 +33,7 @@ class Evaluation:
     ``+inf`` if it held on the original set and ``-inf`` if not (a segment: when both ends are executed).
     """
 
-    def __init__(self, search: "LazySearch", states: np.ndarray) -> None:
+    def __init__(self, search: LazySearch, states: np.ndarray) -> None:
         shrunk, bloated = search.margin_sets()
         problem = search.problem
         self.search = search
@@ -69,6 +69,7 @@ class Evaluation:
 
     def path(self) -> CriticalPath:
         """Root value and its critical path."""
+        assert self.formula is not None, "no spec: nothing has a critical path"
         return critical_path(self.formula, self.n, self._plain, self.continuous)
 
     def value(self) -> float:
@@ -94,4 +95,5 @@ class Evaluation:
             v = one(prop, negated, False)
             return (v, one(prop, negated, True)) if self.continuous else v
 
+        assert self.formula is not None, "no spec: nothing has a critical path"
         return critical_path(self.formula, self.n, scaled, self.continuous)

@@ -31,10 +31,8 @@ import numpy as np
 
 from agent.backend import Rows
 from agent.program import TrajectoryProgram
-from agent.requirements import (
-    REACH, Requirement, add_avoid_binaries, add_reach, add_soft_reach,
-)
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until
+from agent.requirements import REACH, Requirement, add_avoid_binaries, add_reach, add_soft_reach
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Temporal, Until, literal
 from spec.semantics import Leaf
 from spec.semantics.engine import is_reach_avoid
 
@@ -75,10 +73,10 @@ class FullEncoder:
         else:
             self.model.set_col_bounds(np.array([g]), np.zeros(1), np.zeros(1))
 
-    def _window(self, node: Formula, k: int, lo_extra: int = 0, hi_extra: int = 0) -> range:
+    def _window(self, node: Temporal, k: int, lo_extra: int = 0, hi_extra: int = 0) -> range:
         return range(k + int(node.interval.lo) + lo_extra, int(min(k + node.interval.hi + hi_extra, self.last)) + 1)
 
-    def _segments(self, node: Formula, k: int, lo_extra: int = 0, hi_extra: int = 0) -> range:
+    def _segments(self, node: Temporal, k: int, lo_extra: int = 0, hi_extra: int = 0) -> range:
         """Segments (by first step) of the window, cut at the last segment ``H - 1``."""
         return range(k + int(node.interval.lo) + lo_extra, int(min(k + node.interval.hi + hi_extra, self.last - 1)) + 1)
 
@@ -118,8 +116,8 @@ class FullEncoder:
                 self._fail(g)
             return
         if isinstance(node, (Prop, Not)):
-            prop, negated = (node.arg, True) if isinstance(node, Not) else (node, False)
-            leaf = Leaf(k, prop.name, negated, prop.agent, seg and k < self.last)
+            lit = literal(node)
+            leaf = Leaf(k, lit.prop.name, lit.negated, lit.prop.agent, seg and k < self.last)
             known = self.decided(leaf)
             if known is not None:
                 if not known:

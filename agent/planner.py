@@ -23,27 +23,33 @@ import math
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from typing import cast
 
 import numpy as np
 
 from agent.backend import HIGHS, SolverSettings, check_solver, new_model
 from agent.full import FullEncoder
 from agent.program import TrajectoryProgram, check_start_and_weights
-from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach, control_points, is_quadratic
+from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach, control_points, hub_index, is_quadratic
 from agent.search import (
-    ROBUSTNESS_TOL, Counters, LazySearch, Outcome, Problem, guard_requirement, hub_requirement, spec_requirement,
+    ROBUSTNESS_TOL,
+    Counters,
+    LazySearch,
+    Outcome,
+    Problem,
+    guard_requirement,
+    hub_requirement,
+    spec_requirement,
 )
 from spec.dynamics import Dynamics
-from spec.errors import ScenarioError, UnknownNameError, WireError
+from spec.errors import UnknownNameError, UsageError, WireError
 from spec.geometry import Polytope
+from spec.kinds import ENCODINGS, MODES, Encoding, PlannerMode, PlanStatus
 from spec.messages import HubConstraint
 from spec.mtl.ast import Formula, Prop
 from spec.scenario import Scenario
 from spec.semantics import Leaf, critical, robustness, trajectory_leaves
 from spec.semantics.dense import DENSE_PER_STEP, curve_samples, scaled_formula
-
-ENCODINGS = ("lazy", "full")
-MODES = ("fast", "exact")
 
 #: HiGHS options for pure LPs (see the module docstring)
 LAZY_LP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
@@ -67,8 +73,8 @@ FULL_MIP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
 class PlannerOptions:
     """How to plan: encoding, mode, solver and budget."""
 
-    encoding: str = "lazy"
-    mode: str = "fast"
+    encoding: Encoding = "lazy"
+    mode: PlannerMode = "fast"
     solver: str = HIGHS
     threads: int = 1
     time_limit_s: float | None = None
@@ -77,7 +83,7 @@ class PlannerOptions:
     #: constraints at the samples only (today's discrete semantics) instead of over the whole motion
     sampled: bool = False
 
-    def for_scenario(self, scenario: Scenario) -> "PlannerOptions":
+    def for_scenario(self, scenario: Scenario) -> PlannerOptions:
         """These options with the scenario's ``sampled = true`` applied (the flag or the key: either)."""
         return replace(self, sampled=True) if getattr(scenario, "sampled", False) and not self.sampled else self
 
@@ -90,13 +96,13 @@ class PlannerOptions:
             raise UnknownNameError("mode", str(self.mode), MODES, where)
         check_solver(self.solver)
         if not isinstance(self.sampled, bool):
-            raise ScenarioError(where, "sampled", f"must be true or false, got {self.sampled!r}")
+            raise UsageError(where, "sampled", f"must be true or false, got {self.sampled!r}")
         if not (isinstance(self.threads, int) and self.threads >= 1):
-            raise ScenarioError(where, "threads", f"must be a whole number >= 1, got {self.threads!r}")
+            raise UsageError(where, "threads", f"must be a whole number >= 1, got {self.threads!r}")
         if self.time_limit_s is not None and not self.time_limit_s > 0:
-            raise ScenarioError(where, "time_limit_s", f"must be positive, got {self.time_limit_s!r}")
+            raise UsageError(where, "time_limit_s", f"must be positive, got {self.time_limit_s!r}")
         if self.nonholonomic_guard is not None and not self.nonholonomic_guard > 0:
-            raise ScenarioError(where, "nonholonomic_guard", f"must be a positive speed, got {self.nonholonomic_guard!r}")
+            raise UsageError(where, "nonholonomic_guard", f"must be a positive speed, got {self.nonholonomic_guard!r}")
 
 
 @dataclass
@@ -111,7 +117,7 @@ class PlanResult:
     ``lp_solves``/``milp_solves``), or every binary of the full encoding.
     """
 
-    status: str
+    status: PlanStatus
     states: np.ndarray
     inputs: np.ndarray
     outputs: np.ndarray
@@ -134,11 +140,11 @@ class AgentPlanner:
                  options: PlannerOptions = PlannerOptions(), *, workspace: Polytope | None = None) -> None:
         options.check()
         if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
-            raise ScenarioError(f"agent {agent_id}", "horizon", f"must be a whole number of steps >= 1, got {horizon!r}")
+            raise UsageError(f"agent {agent_id}", "horizon", f"must be a whole number of steps >= 1, got {horizon!r}")
         if not (rho >= 0 and math.isfinite(rho)):
-            raise ScenarioError(f"agent {agent_id}", "rho", f"must be a finite number >= 0, got {rho!r}")
+            raise UsageError(f"agent {agent_id}", "rho", f"must be a finite number >= 0, got {rho!r}")
         if options.nonholonomic_guard is not None and dynamics.nx != 2 * dynamics.ny:
-            raise ScenarioError(f"agent {agent_id}", "nonholonomic_guard",
+            raise UsageError(f"agent {agent_id}", "nonholonomic_guard",
                                 f"needs a [position, velocity] state; this model has {dynamics.nx} states "
                                 f"for {dynamics.ny} outputs")
         self.agent_id = str(agent_id)
@@ -186,13 +192,13 @@ class AgentPlanner:
         search = self._search
         if search is None:
             return
-        search.pending = [r for r in search.pending if r.key[2] not in dropped]
+        search.pending = [r for r in search.pending if hub_index(r.key) not in dropped]
         if self.options.mode == "fast":
             self._search = LazySearch(self._problem, self.options.mode)
             self._search.nf = search.nf
             self._search.pending = self._hub_requirements()
             return
-        for e in [e for e in search.entries if e.req.source == HUB and e.req.key[2] in dropped]:
+        for e in [e for e in search.entries if e.req.source == HUB and hub_index(e.req.key) in dropped]:
             search.remove(e.req.key)
 
     def update_regions(self, regions: Mapping[str, Polytope]) -> None:
@@ -225,9 +231,9 @@ class AgentPlanner:
         executed = np.asarray(executed_states, float)
         p = self._problem
         if not (isinstance(step, (int, np.integer)) and 0 <= step <= p.horizon):
-            raise ScenarioError(f"agent {self.agent_id}", "recede", f"step {step!r} is outside 0..{p.horizon}")
+            raise UsageError(f"agent {self.agent_id}", "recede", f"step {step!r} is outside 0..{p.horizon}")
         if executed.shape != (step + 1, p.dynamics.nx) or not np.all(np.isfinite(executed)):
-            raise ScenarioError(f"agent {self.agent_id}", "recede",
+            raise UsageError(f"agent {self.agent_id}", "recede",
                                 f"executed states must be finite with shape ({step + 1}, {p.dynamics.nx}), "
                                 f"got {executed.shape}")
         p.frozen = (int(step), executed, self._last_inputs[:step].copy())
@@ -314,7 +320,7 @@ class AgentPlanner:
         else:
             states, inputs, cost = program.states(x), program.inputs(x), program.input_cost(x)
         outputs = states @ p.dynamics.C.T
-        status, explanation = outcome.status, outcome.explanation
+        status, explanation = cast(PlanStatus, outcome.status), outcome.explanation  # the search's outcomes are these
         if status == "feasible":
             failure = final_check(p, states)
             if failure is not None:

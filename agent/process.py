@@ -39,10 +39,10 @@ from agent.core import AgentCore
 from agent.tracking import Tracker, design_tube
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
-from spec.health import StatsServer
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan
 from spec.scenario import Scenario
+from spec.stats_server import StatsServer
 from spec.transport import DataCallback, Transport
 from spec.wire import AgentState, Control, HubStatus, encode
 
@@ -84,7 +84,7 @@ class AgentProcess:
     def _on(self, kind: str, cls: type) -> DataCallback:
         def callback(key: str, payload: bytes) -> None:
             try:
-                message = receive(payload, cls, self.scenario, self.keys, key)
+                message: object = receive(payload, cls, self.scenario, self.keys, key)
                 self._check_addressed(message)
             except WireError as err:
                 self.malformed += 1

@@ -18,8 +18,8 @@ import weakref
 import numpy as np
 
 from agent.backend import LinearModel, Rows
-from spec.dynamics import Dynamics
-from spec.errors import ScenarioError
+from spec.dynamics import Dynamics, state_limits
+from spec.errors import UsageError
 from spec.geometry import Polytope
 
 
@@ -35,31 +35,11 @@ def interval_map(matrix: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np
     return np.minimum(at_lo, at_hi).sum(axis=1), np.maximum(at_lo, at_hi).sum(axis=1)
 
 
-def state_limits(dynamics: Dynamics, workspace: Polytope | None) -> tuple[np.ndarray, np.ndarray]:
-    """The state box, narrowed by the workspace's bounding box on every state an output row selects."""
-    lo, hi = dynamics.x_min.copy(), dynamics.x_max.copy()
-    if workspace is None:
-        return lo, hi
-    box_lo, box_hi = workspace_box(workspace)
-    for row, (w_lo, w_hi) in zip(dynamics.C, zip(box_lo, box_hi)):
-        picked = np.flatnonzero(row)
-        if len(picked) == 1 and row[picked[0]] == 1.0:
-            lo[picked[0]] = max(lo[picked[0]], w_lo)
-            hi[picked[0]] = min(hi[picked[0]], w_hi)
-    return lo, hi
-
-
 def _is_box_on_states(workspace: Polytope, C: np.ndarray) -> bool:
     """True when the workspace is an axis box and every output is one state: then it is column bounds."""
     unit_rows = all(np.count_nonzero(row) == 1 and abs(row[np.flatnonzero(row)[0]]) == 1.0 for row in workspace.A)
     selectors = all(np.count_nonzero(row) == 1 and row[np.flatnonzero(row)[0]] == 1.0 for row in C)
     return unit_rows and selectors and len(workspace.b) == 2 * C.shape[0]
-
-
-def workspace_box(workspace: Polytope) -> tuple[np.ndarray, np.ndarray]:
-    """Bounding box of a polytope given as an axis box (rows ``±e_i``) or any 2-D polygon."""
-    points = workspace.vertices()
-    return points.min(axis=0), points.max(axis=0)
 
 
 def reachable_boxes(dynamics: Dynamics, start: np.ndarray, steps: int,
@@ -90,11 +70,11 @@ def check_start_and_weights(dynamics: Dynamics, start: np.ndarray, cost_weights:
     """The start state (nx finite numbers) and cost weights (nu finite numbers >= 0), or a clear error."""
     weights = np.asarray(cost_weights, float).reshape(-1)
     if weights.shape != (dynamics.nu,) or np.any(weights < 0) or not np.all(np.isfinite(weights)):
-        raise ScenarioError("planner", "cost_weights", f"must be {dynamics.nu} finite non-negative numbers, "
+        raise UsageError("planner", "cost_weights", f"must be {dynamics.nu} finite non-negative numbers, "
                                                        f"got {np.asarray(cost_weights).tolist()!r}")
     start = np.asarray(start, float).reshape(-1)
     if start.shape != (dynamics.nx,) or not np.all(np.isfinite(start)):
-        raise ScenarioError("planner", "start", f"the start state must be {dynamics.nx} finite numbers, "
+        raise UsageError("planner", "start", f"the start state must be {dynamics.nx} finite numbers, "
                                                 f"got {start.tolist()!r}")
     return start, weights
 
@@ -136,8 +116,6 @@ class TrajectoryProgram:
             f = len(workspace.b)
             blocks = [self.rows_on(k, dynamics.C, workspace.A, np.full(f, -math.inf), workspace.b) for k in range(1, H + 1)]
             self.workspace_rows = model.add_rows(Rows.stack(blocks)).reshape(H, f)
-        self.base_cols = model.num_cols
-        self.base_rows = model.num_rows
         self.frozen_until = 0
         self.box_lo, self.box_hi = reachable_boxes(dynamics, start, H, self.limits)
         #: per requirement, what only depends on it and this program (rows of a face, reachable ranges)

@@ -24,6 +24,8 @@ from __future__ import annotations
 import math
 from collections.abc import Hashable
 from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,9 +33,55 @@ from agent.backend import Rows
 from agent.program import TrajectoryProgram, interval_map
 from spec.dynamics import Dynamics
 from spec.errors import GeometryError
+from spec.semantics import Leaf
 
-REACH, AVOID = "reach", "avoid"
-SPEC, HUB, GUARD = "spec", "hub", "guard"
+
+class Kind(StrEnum):
+    """Inside the polytope (reach) or outside it (avoid)."""
+
+    REACH = "reach"
+    AVOID = "avoid"
+
+
+class Source(StrEnum):
+    """Who asked for a requirement: the agent's own spec, the hub, or the non-holonomic guard."""
+
+    SPEC = "spec"
+    HUB = "hub"
+    GUARD = "guard"
+
+
+REACH, AVOID = Kind.REACH, Kind.AVOID
+SPEC, HUB, GUARD = Source.SPEC, Source.HUB, Source.GUARD
+
+
+class HubKey(NamedTuple):
+    """The key of hub constraint ``number`` (in the order the hub sent them) of batch ``tag``.
+
+    A tuple, so it equals the plain ``("hub", tag, index)`` and hashes alike.
+    """
+
+    source: str
+    tag: str
+    number: int
+
+
+class GuardKey(NamedTuple):
+    """The key of the non-holonomic guard at ``step`` (equal to the plain ``("guard", step)``)."""
+
+    source: str
+    step: int
+
+
+#: a spec requirement is keyed by its leaf (``spec.semantics.Leaf``), the others by these tuples
+RequirementKey = Leaf | HubKey | GuardKey
+
+
+def hub_index(key: RequirementKey) -> int | None:
+    """The hub constraint number of a hub requirement's key; None for the others."""
+    if isinstance(key, tuple) and len(key) == 3 and key[0] == Source.HUB:
+        return HubKey._make(key).number
+    return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,14 +134,14 @@ class Requirement:
     (``step`` is then the first point's step: the step the constraint belongs to).
     """
 
-    key: Hashable
-    kind: str
+    key: RequirementKey
+    kind: Kind
     step: int
     normals: np.ndarray
     offsets: np.ndarray
     selector: np.ndarray
     label: str
-    source: str
+    source: Source
     points: tuple[Point, ...] = ()
     placed: tuple[tuple[int, np.ndarray, np.ndarray], ...] = field(init=False, repr=False)
     #: per point: its step (P,), ``N S_m`` (P, faces, nx), its offsets ``c + d_m`` (P, faces)

@@ -98,11 +98,6 @@ def wheel_speeds(v: float, w: float, half_axle: float) -> tuple[float, float]:
     return v + half_axle * w, v - half_axle * w
 
 
-def unicycle_from_wheels(v_r: float, v_l: float, half_axle: float) -> tuple[float, float]:
-    """Inverse of :func:`wheel_speeds`: ``v = (v_r + v_l)/2``, ``w = (v_r - v_l)/(2d)``."""
-    return 0.5 * (v_r + v_l), (v_r - v_l) / (2.0 * half_axle)
-
-
 @dataclass(frozen=True)
 class Tube:
     """Tracking gain ``K``, metric ``P`` (``psi(e) = sqrt(e^T P e)``) and closed loop ``A + B K``."""

@@ -8,8 +8,8 @@ half of the run: an agent (restarted by the drill, same id and flags, after a
 random outage, or left dead with ``--no-restart``) or, a share ``--hub-share``
 of the time, the hub (restarted by the launcher itself).  In realtime runs it
 also throws, from step 1 on and from a thread of its own, ``--garbage`` bad
-payloads at every subscribed key and ``--oversized`` 4 MB ``RegionsUpdate`` s
-(the issue's attack: lists of 199,999 zeros).
+payloads at every subscribed key and ``--oversized`` 4 MB ``RegionsUpdate`` messages
+(lists of 199,999 zeros).
 
 Per fault it prints the time from the kill to: the loss being *noticed* (the
 victim's liveliness token gone), the *reassignment* (the hub's
@@ -132,6 +132,7 @@ class Timeline:
     def measure(self, fault: Fault, until: float) -> dict[str, float | None]:
         """Seconds from the kill to noticed / reassigned / on time (None: not seen before ``until``)."""
         k = fault.killed_at
+        assert k is not None, "measured only once killed"
         who = "hub/hub" if fault.target == "hub" else f"agent/{fault.target}"
         with self.lock:
             noticed = next((t for t, w, up in self.tokens if w == who and not up and t >= k), None)
@@ -189,7 +190,7 @@ class FaultDrill:
             self.log.append(f"step {step}: killed {fault.target} (pid {victim.proc.pid})")
         elif fault.killed_at is not None and fault.outage_s is not None and now >= fault.killed_at + fault.outage_s:
             fault.done = fault.restarted = True
-            if step < launcher.scenario.horizon:
+            if step < launcher.scenario.horizon and fault.victim is not None:
                 child = launcher.respawn(fault.victim)
                 self.log.append(f"step {step}: restarted {fault.target} (pid {child.proc.pid}) "
                                 f"after {fault.outage_s:.1f} s")
@@ -199,17 +200,19 @@ class FaultDrill:
     def _hostile(self, launcher: Launcher) -> None:
         """Bad payloads at every subscribed key, then the oversized ones, from the drill's session."""
         who = subscribers(launcher.keys, launcher.scenario)
+        session = self._session
+        assert session is not None, "the drill opens its session before the burst starts"
         try:
             for key, payload in garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed):
-                self._session.publish(key, payload)
+                session.publish(key, payload)
                 self.sent += 1
                 self.expected_drops += len(who[key])
             attack = issue_attack()
             for _ in range(self.oversized):
-                self._session.publish(launcher.keys.regions, attack)
+                session.publish(launcher.keys.regions, attack)
                 self.sent += 1
                 self.expected_drops += len(who[launcher.keys.regions])
-        except Exception as err:  # the run ended under us: the session is closing
+        except Exception as err:  # noqa: BLE001 - the run ended under us: the session is closing
             self.log.append(f"hostile burst stopped: {type(err).__name__}")
 
     def close(self) -> None:
@@ -280,7 +283,8 @@ def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock:
     orphans = survivors(c.proc.pid for c in launcher.children)
     killed = [f for f in drill.faults if f.killed_at is not None]
     for i, fault in enumerate(killed):
-        until = killed[i + 1].killed_at if i + 1 < len(killed) else ended
+        next_kill = killed[i + 1].killed_at if i + 1 < len(killed) else None
+        until = ended if next_kill is None else next_kill
         fault.times = drill.timeline.measure(fault, until) if drill.timeline else {}
     dead = {f.target for f in killed if f.target != "hub" and not f.restarted}
     events = {} if record is None else {k: sum(e["kind"] == k for e in record["events"]) for k in MEMBERSHIP_EVENTS}

@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _decentralised(scenario: Scenario, repeats: int, options: GroupOptions) -> tuple[float, int, bool, str]:
-    times, result = [], None
+    times = []
     for _ in range(repeats):
         result = plan_group(scenario, options)
         times.append(result.wall_s)

@@ -25,8 +25,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 from agent import AgentPlanner, PlannerOptions, PlanResult
+from spec.kinds import Encoding, PlannerMode
 from spec.mtl import compile_spec
 from spec.scenario import Scenario, load_scenario
 from spec.semantics import robustness
@@ -92,6 +94,7 @@ class Sample:
 def _plan(scenario: Scenario, method: str, seed: int, limit: float) -> Sample:
     agent = scenario.agents[0]
     encoding, mode = ("full", "fast") if method == "full" else ("lazy", "fast" if method == "sampled" else method)
+    encoding, mode = cast(Encoding, encoding), cast(PlannerMode, mode)  # method is one of METHODS
     options = PlannerOptions(encoding=encoding, mode=mode, seed=seed, time_limit_s=limit, sampled=method == "sampled")
     t0 = time.perf_counter()
     planner = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions,
@@ -124,6 +127,7 @@ def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: flo
 def _meets(scenario: Scenario, result: PlanResult, continuous: bool) -> bool:
     """robustness >= rho on the samples, and (continuous) on the dense motion of the planning model."""
     agent = scenario.agents[0]
+    assert agent.formula is not None, "a benchmark case has a spec"
     if robustness(agent.formula, result.outputs, scenario.regions) < scenario.rho - 1e-6:
         return False
     if not continuous:

@@ -32,7 +32,7 @@ import asyncio
 import logging
 import math
 from collections import deque
-from collections.abc import AsyncIterator, Callable, Iterable, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Generic, TypeVar
@@ -45,6 +45,7 @@ from spec.errors import GeometryError, MtlplanError, WireError
 from spec.geometry import Polytope
 from spec.health import HubEvent
 from spec.keys import Keys, check_name
+from spec.kinds import RegionChange
 from spec.messages import InjectAnswer, PlanReport
 from spec.transport import ZenohTransport, build_config
 from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, decode
@@ -201,7 +202,7 @@ class Injector:
     def _refused(self, reason: str) -> InjectAnswer:
         return InjectAnswer(False, reason, 0)
 
-    async def _send(self, kind: str, region: str, shape: Polytope | str | None, timeout: float) -> InjectAnswer:
+    async def _send(self, kind: RegionChange, region: str, shape: Polytope | str | None, timeout: float) -> InjectAnswer:
         if isinstance(shape, str):  # the shape itself was refused (not convex, malformed)
             answer = self._refused(shape)
         else:
@@ -377,7 +378,7 @@ class Run:
             return
         try:
             self.keys.parse(key)
-            message = decode(payload, _TYPES[kind])
+            message: object = decode(payload, _TYPES[kind])
         except WireError as err:
             self.malformed += 1
             log.warning("dropped a message on %s: %s", key, err)
@@ -479,7 +480,7 @@ class Run:
 
         try:
             await asyncio.wait_for(scan(), min(timeout, 2.0))
-        except (asyncio.TimeoutError, StopAsyncIteration):
+        except (TimeoutError, StopAsyncIteration):
             assert self._transport is not None
             for key, payload in await self._blocking(self._transport.query, self.keys.regions, 2.0):
                 self._on_sample("regions", key, payload)
@@ -506,7 +507,7 @@ class _Connecting:
             await run.close()
             raise
 
-    def __await__(self):  # type: ignore[no-untyped-def]
+    def __await__(self):
         return self._open().__await__()
 
     async def __aenter__(self) -> Run:
@@ -527,4 +528,4 @@ def connect(target: str | Path | None = None, *, endpoint: str | None = None, so
     return _Connecting(target, endpoint, source)
 
 
-__all__: Iterable[str] = ("connect", "Run", "RunEvent", "InjectAnswer", "Stream", "RunTarget", "resolve_target")
+__all__ = ("InjectAnswer", "Run", "RunEvent", "RunTarget", "Stream", "connect", "resolve_target")

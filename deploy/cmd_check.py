@@ -91,6 +91,6 @@ def summary(scenario: Scenario) -> str:
     if scenario.group_formula is None:
         lines.append("group     (none)")
     else:
-        lines.append(f"group     {' '.join(scenario.group_spec.split())}")
+        lines.append(f"group     {' '.join((scenario.group_spec or '').split())}")
         lines.append(f"template  {describe_group(scenario.group_formula, scenario.dt)}")
     return "\n".join(lines)

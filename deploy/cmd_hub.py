@@ -11,8 +11,10 @@ from spec.transport import Transport
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "hub", help="run the hub process (group spec, assignment, collision avoidance)",
-        description="Coordinate the agents of a scenario: group critical points, Type II assignment, "
-                    "collision avoidance, once per executed step (Algorithm 15).",
+        description="Coordinate the agents of a scenario once per executed step: send each agent the "
+                    "constraints the group spec needs of it (at the step where it is closest to failing), "
+                    "choose which agent serves which region when the group spec leaves that open, and tell "
+                    "the one of two agents closer than the safety radius to keep clear of the other.",
     )
     add_process_arguments(parser)
     parser.set_defaults(func=run)

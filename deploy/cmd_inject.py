@@ -13,6 +13,7 @@ import argparse
 import math
 
 import numpy as np
+import zenoh
 
 from deploy.injecting import DEFAULT_TIMEOUT_S, send_inject
 from deploy.rundir import RunInfo, newest_run_dir, read_run_info
@@ -107,7 +108,7 @@ def check_arguments(args: argparse.Namespace) -> Polytope | None:
     return _new_set(args)
 
 
-def _target(args: argparse.Namespace) -> tuple[str, object]:
+def _target(args: argparse.Namespace) -> tuple[str, zenoh.Config]:
     """The run name and the zenoh config to reach it with."""
     flags = bool(args.connect or args.config or args.listen or args.mode)
     if args.run_info is not None:

@@ -4,16 +4,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-
 from collections.abc import Mapping
 from typing import Any
 
 from agent import PlannerOptions, PlanResult, plan_agent
 from agent.backend import HIGHS
-from agent.planner import ENCODINGS, MODES, dense_motion
+from agent.planner import dense_motion
+from deploy.guarantee import check_margin
 from deploy.record import json_number, plan_record
 from spec.errors import UnknownNameError
-from deploy.guarantee import check_margin
+from spec.kinds import ENCODINGS, MODES
 from spec.scenario import Scenario, load_scenario
 from spec.semantics.dense import DENSE_PER_STEP
 
@@ -27,7 +27,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("scenario", help="scenario TOML file")
     parser.add_argument("--agent", metavar="ID", help="plan only this agent, with its own spec alone")
     parser.add_argument("--encoding", choices=ENCODINGS, default="lazy",
-                        help="lazy MILP (Algorithm 5) or the full MILP encoding (default: lazy)")
+                        help="lazy: a MILP that gets constraints only where a plan breaks the spec; "
+                             "full: the whole spec encoded in one MILP (default: lazy)")
     parser.add_argument("--mode", choices=MODES, default="fast",
                         help="lazy mode: fast (LP-first, engineered) or exact (the dissertation as written)")
     parser.add_argument("--solver", default=HIGHS, metavar="NAME",
@@ -79,9 +80,21 @@ def _plan_group(args: argparse.Namespace, scenario: Scenario, options: PlannerOp
         print(json.dumps(record))
     else:
         print(f"scenario {scenario.name}: group {result.status}, group robustness "
-              f"{result.group_robustness:.3f}, {result.rounds} hub rounds, {result.wall_s:.3f} s")
+              f"{_fmt(result.group_robustness)} m, closest pair {_fmt(result.min_separation)} m apart "
+              f"(safety radius {scenario.safety_radius:g} m), {result.rounds} hub rounds, {result.wall_s:.3f} s")
         if result.explanation and result.status != "satisfied":
             print(f"  {result.explanation}")
+        roles: dict[str, list[str]] = {}
+        for region, agent in result.assignment.items():
+            roles.setdefault(agent, []).append(region)
+        for agent in scenario.agent_ids:
+            report = result.reports.get(agent)
+            if report is None:
+                print(f"agent {agent}: no plan")
+                continue
+            serves = f"  serves {', '.join(sorted(roles[agent]))}" if agent in roles else ""
+            print(f"agent {agent}: {report.status}  own spec robustness "
+                  f"{_fmt(result.local_robustness.get(agent, report.robustness))} m  cost {_fmt(report.cost)}{serves}")
     return 0 if result.satisfied else 1
 
 
@@ -106,7 +119,7 @@ def summary(scenario: Scenario, results: dict[str, PlanResult], options: Planner
     lines = [f"scenario {scenario.name}: H = {scenario.horizon} steps of {scenario.dt:g} s, rho = {scenario.rho:g} ({how})"]
     specs = {a.id: a.spec_text for a in scenario.agents}
     for agent, r in results.items():
-        lines.append(f"agent {agent}: {r.status}  cost {_fmt(r.cost)}  robustness {_fmt(r.robustness)}  "
+        lines.append(f"agent {agent}: {r.status}  cost {_fmt(r.cost)}  robustness {_fmt(r.robustness)} m  "
                      f"iterations {r.iterations}  binaries {r.binaries}  LPs {r.lp_solves}  MILPs {r.milp_solves}  "
                      f"{1000 * r.solve_s:.1f} ms")
         lines.append(f"  spec: {specs.get(agent) or '(none)'}")

@@ -7,8 +7,8 @@ import shutil
 import time
 from pathlib import Path
 
-from deploy.generate import generate_scenario
 from deploy.cmd_view import port_number
+from deploy.generate import generate_scenario
 from deploy.guarantee import check_margin
 from deploy.launcher import Launcher
 from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm, positive_seconds

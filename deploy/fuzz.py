@@ -70,7 +70,7 @@ def _looks_valid(data: bytes, type_name: str) -> bool:
     """msgpack's own verdict: an envelope of this version and type (so a byte flip may have kept it valid)."""
     try:
         value = msgpack.unpackb(data, raw=False, strict_map_key=False)
-    except Exception:  # any msgpack failure means invalid
+    except Exception:  # noqa: BLE001 - msgpack raises several unrelated types; any of them means invalid
         return False
     return (isinstance(value, dict) and set(value) == {"v", "type", "body"} and value["v"] == PROTOCOL_VERSION
             and value["type"] == type_name)
@@ -191,7 +191,10 @@ def _foreign(rng: random.Random, env: Body, sc: Scenario) -> bytes | None:
         options.append(lambda: body.__setitem__("run", "another-run"))
     for name in ("step", "from_step"):
         if name in body:
-            options.append(lambda name=name: body.__setitem__(name, rng.choice([sc.horizon + 1, 10**9, 2**63])))
+            def absurd_step(name: str = name) -> None:
+                body[name] = rng.choice([sc.horizon + 1, 10**9, 2**63])
+
+            options.append(absurd_step)
     if "speed" in body:
         options.append(lambda: body.__setitem__("speed", 1e6))
     if "pose" in body:

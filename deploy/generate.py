@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import random
 
-from spec.errors import ScenarioError
+from spec.errors import UsageError
 
 AGENT_SPACING = 1.0
 GROUP_SIZE = 3
@@ -33,7 +33,7 @@ def _box(x: tuple[float, float], y: tuple[float, float]) -> str:
 def generate_scenario(n_agents: int, seed: int = 0) -> str:
     """TOML text of an ``n_agents``-agent scenario; ``seed`` jitters waypoints and obstacles."""
     if n_agents < 1:
-        raise ScenarioError("<generate>", "agents", f"needs at least 1 agent, got {n_agents}")
+        raise UsageError("<generate>", "agents", f"needs at least 1 agent, got {n_agents}")
     rng = random.Random(seed)
     half = max(10.0, n_agents * AGENT_SPACING + 2.0) / 2.0
     ys = [((n_agents - 1) / 2.0 - i) * AGENT_SPACING for i in range(n_agents)]

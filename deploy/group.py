@@ -192,12 +192,12 @@ class CentralResult:
                 and self.min_separation >= self.scenario.safety_radius)
 
 
-def plan_centralised(scenario: Scenario, options: PlannerOptions = PlannerOptions()) -> CentralResult:
+def plan_centralised(scenario: Scenario, options: PlannerOptions | None = None) -> CentralResult:
     """The whole team as one agent in one MILP (:mod:`hub.centralised`), lazy or full per ``options``."""
     started = time.perf_counter()
     problem = centralised_problem(scenario)
     planner = AgentPlanner("team", problem.dynamics, problem.start, problem.formula, problem.regions,
-                           scenario.horizon, scenario.rho, problem.cost_weights, options)
+                           scenario.horizon, scenario.rho, problem.cost_weights, options or PlannerOptions())
     result = planner.plan()
     outputs = problem.split(result.outputs)
     group, local, separation = check(scenario, outputs, scenario.regions)

@@ -109,7 +109,7 @@ class Launcher:
         log_dir.mkdir(parents=True, exist_ok=True)
         earlier = sum(1 for c in self.children if (c.role, c.ident) == (role, ident))
         log_path = log_dir / (f"{role}-{ident}.log" if not earlier else f"{role}-{ident}.{earlier}.log")
-        log_file = open(log_path, "w", encoding="utf-8")
+        log_file = open(log_path, "w", encoding="utf-8")  # noqa: SIM115 - the child writes it for its lifetime; closed by _stop_all()
         cmd = [sys.executable, "-m", "deploy.cli", role, str(self.scenario_path), "--run", self.keys.run,
                f"--{self.clock}", *argv, "--run-dir", str(self.out_dir.resolve())]
         proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,

@@ -21,13 +21,12 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.lines import Line2D
 
-from matplotlib.lines import Line2D  # noqa: E402
-
-from spec.errors import MtlplanError  # noqa: E402
-from spec.geometry import Polytope  # noqa: E402
+from spec.errors import MtlplanError
+from spec.geometry import Polytope
 
 UNSAFE_WORDS = ("unsafe", "obstacle", "block")
 
@@ -90,7 +89,7 @@ LABEL_EVERY_S = 5.0
 
 def _time_labels(ax: Any, path: np.ndarray, per_step: int, dt: float, colour: Any) -> None:
     """Label the path's position every LABEL_EVERY_S seconds (samples ``j`` at ``j dt / per_step``)."""
-    every = max(1, int(round(LABEL_EVERY_S / dt * per_step)))
+    every = max(1, round(LABEL_EVERY_S / dt * per_step))
     for j in range(every, len(path), every):
         if np.all(np.isfinite(path[j])):
             ax.plot(*path[j], "|", color=colour, ms=6, mew=1.2)
@@ -208,7 +207,7 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
             runs = _intervals(inside)
             if runs:
                 rows.append((f"{agent_id}: {name}", name, runs))
-    for r, (label, name, runs) in enumerate(rows):
+    for r, (_, name, runs) in enumerate(rows):
         ax_t.broken_barh([(a * dt, (b - a) * dt + dt * 0.5) for a, b in runs], (r - 0.35, 0.7), color=_colour(name))
     ax_t.set_yticks(range(len(rows)), [label for label, _, _ in rows], fontsize=7)
     ax_t.set_xlabel("time (s)")

@@ -20,7 +20,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -48,18 +48,37 @@ log = logging.getLogger("mtlplan.launcher")
 
 
 class PlanLike(Protocol):
-    """What an agent entry reads: an ``agent.PlanResult`` or a ``spec.messages.PlanReport``."""
+    """What an agent entry reads: an ``agent.PlanResult`` or a ``spec.messages.PlanReport`` (read only)."""
 
-    status: str
-    states: np.ndarray
-    inputs: np.ndarray
-    outputs: np.ndarray
-    cost: float
-    robustness: float
-    iterations: int
-    binaries: int
-    solve_s: float
-    explanation: str | None
+    @property
+    def status(self) -> str: ...
+
+    @property
+    def states(self) -> np.ndarray: ...
+
+    @property
+    def inputs(self) -> np.ndarray: ...
+
+    @property
+    def outputs(self) -> np.ndarray: ...
+
+    @property
+    def cost(self) -> float: ...
+
+    @property
+    def robustness(self) -> float: ...
+
+    @property
+    def iterations(self) -> int: ...
+
+    @property
+    def binaries(self) -> int: ...
+
+    @property
+    def solve_s(self) -> float: ...
+
+    @property
+    def explanation(self) -> str | None: ...
 
 
 def json_number(value: float | None) -> float | None:
@@ -222,10 +241,10 @@ class Recorder:
             who = {"agent": parsed.ident, "agents": [parsed.ident]} if parsed.role == "agent" else {}
             self._event(step, kinds[0] if alive else kinds[1], **who)
             if not alive:  # its final counts may still be on their way: then it was a normal end
-                self._losses.append((time.monotonic(), (parsed.role, parsed.ident), self.events[-1]))
+                self._losses.append((time.monotonic(), (parsed.role, parsed.ident or ""), self.events[-1]))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
-        handlers = {"state": (AgentState, self._state), "regions": (RegionsUpdate, self._regions),
+        handlers: dict[str, tuple[type, Callable[[Any], None]]] = {"state": (AgentState, self._state), "regions": (RegionsUpdate, self._regions),
                     "control": (Control, self._control), "plan": (PlanReport, self._plan),
                     "hub_status": (HubStatus, self._hub_status), "stats": (ProcessStats, self._stats),
                     "hub_event": (HubEvent, self._hub_event)}
@@ -234,7 +253,7 @@ class Recorder:
             if parsed.kind not in handlers:
                 return  # commands to agents or the env: not part of the record
             cls, handle = handlers[parsed.kind]
-            message = decode(payload, cls, limits_for(cls.__name__, self.scenario))  # cheap rejection first
+            message: object = decode(payload, cls, limits_for(cls.__name__, self.scenario))  # cheap rejection first
             admit(message, self.scenario, self.keys.run, None if parsed.kind == "stats" else parsed.ident)
             handle(message)
         except WireError as err:
@@ -362,7 +381,12 @@ class Recorder:
             return min((max(a.states) if a.states else -1) for a in self.agents.values())
 
     def progress_line(self, step: int) -> str:
-        """``step k/H  t=..  local robustness ..  group ..  replans ..  latency p50``."""
+        """``step k/H  t=..  robustness: own specs .. m  group .. m  replans ..  latency p50``.
+
+        "own specs" is the least robustness (m) of the agents' current plans against their own specs (the
+        worst agent's margin: >= 0 when every agent's own spec holds on its plan); "group" is the hub's group
+        spec robustness (m) on all plans, with how the hub's cycle for the step ended.
+        """
         with self.lock:
             plans = [a.plan for a in self.agents.values() if a.plan is not None]
             local = min((p.robustness for p in plans), default=math.nan)
@@ -370,9 +394,10 @@ class Recorder:
             lat = [a.step_latencies[step - 1] for a in self.agents.values() if step - 1 in a.step_latencies]
             hub = self.hub.get(step)
             events = [e for e in self.events if e["step"] == step and e["kind"] == "regions_changed"]
-        text = f"step {step:3d}/{self.scenario.horizon}  t={step * self.scenario.dt:5.1f}s  local rob {local:7.3f}"
+        text = (f"step {step:3d}/{self.scenario.horizon}  t={step * self.scenario.dt:5.1f}s  "
+                f"robustness: own specs {local:6.3f} m")
         if hub is not None and hub.robustness is not None:
-            text += f"  group {hub.robustness:7.3f} ({hub.note.split(':')[0]})"
+            text += f"  group {hub.robustness:6.3f} m ({hub.note.split(':')[0]})"
         text += f"  replans {replans:4d}"
         if lat:
             text += f"  step latency p50 {1000 * float(np.median(lat)):6.1f} ms"
@@ -489,7 +514,7 @@ class Recorder:
         return {"recorder": self.malformed, "processes": processes, "total": self.malformed + processes}
 
 
-def _settled_ok(recorder: "Recorder", step: int) -> bool:
+def _settled_ok(recorder: Recorder, step: int) -> bool:
     hub = recorder.hub.get(step)
     return hub is not None and hub.released and all(
         a.status_by_step.get(step) == "feasible" for a in recorder.agents.values())

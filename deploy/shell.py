@@ -18,7 +18,7 @@ from pathlib import Path
 
 import zenoh
 
-from deploy.lifeline import exit_on_sigterm, watch_parent  # noqa: F401  (exit_on_sigterm: re-exported)
+from deploy.lifeline import exit_on_sigterm, watch_parent
 from deploy.rundir import RunInfo, read_run_info
 from spec.errors import MtlplanError
 from spec.health import summarise_drops
@@ -32,7 +32,7 @@ DEFAULT_RUN = "mtlplan"
 def _run_name(text: str) -> str:
     try:
         return check_name("run name", text)
-    except Exception as err:
+    except MtlplanError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 

@@ -149,7 +149,7 @@ def _spec(formula: Formula, traj: np.ndarray | Mapping[str, np.ndarray],
     leaf = result.leaf
     if leaf is None:
         return Judged(False, result.value, f"{who}: spec cannot hold on the executed path")
-    path = traj.get(leaf.agent) if isinstance(traj, Mapping) else traj
+    path = (None if leaf.agent is None else traj.get(leaf.agent)) if isinstance(traj, Mapping) else traj
     robot = f"robot {leaf.agent}" if leaf.agent else ("the robot" if not isinstance(traj, Mapping) else "no robot")
     where = "" if path is None else f" at ({path[leaf.step][0]:.2f}, {path[leaf.step][1]:.2f})"
     when = f"t = {leaf.step * h:.2f} s"

@@ -33,6 +33,7 @@ import queue
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -42,16 +43,16 @@ from env.world import World, initial_world
 from spec.admission import admit_token, receive
 from spec.caps import MAX_LIVE_REGIONS
 from spec.errors import MtlplanError, WireError
-from spec.health import StatsServer
 from spec.keys import Keys
+from spec.kinds import CLOCKS
 from spec.messages import InjectAnswer
 from spec.scenario import Scenario
+from spec.stats_server import StatsServer
 from spec.transport import Transport
 from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, encode
 
 log = logging.getLogger("mtlplan.env")
 
-CLOCKS = ("lockstep", "realtime")
 #: lockstep: seconds without an agent's control before its state is published again (idempotent)
 RESEND_S = 1.0
 FLUSH_S = 0.3
@@ -245,13 +246,13 @@ class EnvProcess:
         except queue.Empty:
             return None
         if kind == "alive":
-            role, ident, alive = item  # type: ignore[misc]
+            role, ident, alive = cast(tuple[str, str, bool], item)
             if role == "agent":
                 (self.alive_agents.add if alive else self.alive_agents.discard)(ident)
             elif role == "hub":
                 self.hub_alive = alive
         elif kind == "inject":
-            command, reply = item  # type: ignore[misc]
+            command, reply = cast(tuple[InjectCommand, Callable[[bytes], None] | None], item)
             if len(self.pending_injects) >= MAX_PENDING_INJECTS:
                 self.counters.injects_rejected += 1
                 if reply is not None:

@@ -33,7 +33,7 @@ def resumed_world(scenario: Scenario, states: Mapping[str, AgentState], slip: fl
     for event in sorted(scenario.events, key=lambda e: e.step):
         if event.step <= step:
             regions = apply_event(regions, event)
-    robots = {a: RobotState(tuple(s.pose), s.speed, tuple(s.touching)) for a, s in states.items()
+    robots = {a: RobotState((s.pose[0], s.pose[1], s.pose[2]), s.speed, tuple(s.touching)) for a, s in states.items()
               if a in scenario.agent_ids}
     return replace(initial_world(scenario, slip, seed), step=step, robots=robots, regions=regions,
                    revision=max(s.revision for s in states.values()) + 1)

@@ -167,7 +167,7 @@ class World:
     def _add_region(self, name: str, poly: Polytope) -> None:
         if poly.dim != 2:
             return
-        shape = pymunk.Poly(self.space.static_body, [tuple(map(float, v)) for v in poly.vertices()])
+        shape = pymunk.Poly(self.space.static_body, [(float(v[0]), float(v[1])) for v in poly.vertices()])
         solid = name in self._state.solid
         shape.sensor = not solid
         shape.friction = 0.0
@@ -210,7 +210,7 @@ class World:
         robot, other = arbiter.shapes
         (_, agent), (kind, name) = self._names[robot], self._names[other]
         points = arbiter.contact_point_set.points
-        x, y = (points[0].point_a if points else robot.body.position)
+        x, y = points[0].point_a if points else (robot.body.position if robot.body is not None else (0.0, 0.0))
         label = {_ROBOT: "robot", _WALL: "wall", _SOLID: "solid"}[kind]
         if kind == _ROBOT:
             agent, name = sorted((agent, name))
@@ -283,7 +283,7 @@ class World:
             robots[agent_id] = RobotState(
                 (float(body.position.x), float(body.position.y), _wrap(body.angle)), speeds[agent_id],
                 self._touching(agent_id), tuple(paths[agent_id]),
-                tuple(c for c in self._began if c.agent == agent_id or c.other == agent_id and c.kind == "robot"))
+                tuple(c for c in self._began if c.agent == agent_id or (c.other == agent_id and c.kind == "robot")))
         self._state = replace(state, step=state.step + 1, robots=robots)
         return self._state
 

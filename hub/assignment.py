@@ -69,7 +69,9 @@ def k_best_assignments(cost: np.ndarray) -> Iterator[tuple[float, tuple[int, ...
     first = _solve(cost)
     if first is None:
         return
-    heap = [(first[0], next(counter), first[1], (), ())]
+    Pair = tuple[int, int]
+    heap: list[tuple[float, int, tuple[int, ...], tuple[Pair, ...], tuple[Pair, ...]]] = [
+        (first[0], next(counter), first[1], (), ())]
     while heap:
         total, _, assignment, forced, forbidden = heapq.heappop(heap)
         yield total, assignment
@@ -101,13 +103,14 @@ def k_best_product(streams: Sequence[Iterator[tuple[float, T]]]) -> Iterator[tup
 
     start = tuple(0 for _ in streams)
     firsts = [item(i, 0) for i in range(len(streams))]
-    if any(f is None for f in firsts):
+    known = [f for f in firsts if f is not None]
+    if len(known) < len(firsts):
         return
-    heap = [(sum(f[0] for f in firsts), start)]
+    heap: list[tuple[float, tuple[int, ...]]] = [(sum(f[0] for f in known), start)]
     visited = {start}
     while heap:
         total, index = heapq.heappop(heap)
-        yield total, tuple(item(i, k)[1] for i, k in enumerate(index))
+        yield total, tuple(_seen(item(i, k))[1] for i, k in enumerate(index))
         for i in range(len(index)):
             nxt = index[:i] + (index[i] + 1,) + index[i + 1:]
             if nxt in visited:
@@ -116,4 +119,10 @@ def k_best_product(streams: Sequence[Iterator[tuple[float, T]]]) -> Iterator[tup
             if candidate is None:
                 continue
             visited.add(nxt)
-            heapq.heappush(heap, (total - item(i, index[i])[0] + candidate[0], nxt))
+            heapq.heappush(heap, (total - _seen(item(i, index[i]))[0] + candidate[0], nxt))
+
+
+def _seen(entry: tuple[float, T] | None) -> tuple[float, T]:
+    """An item already read from its stream (the heap only holds index vectors of read items)."""
+    assert entry is not None, "an index vector on the heap points at items already read"
+    return entry

@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 from scipy.linalg import block_diag
 
-from spec.dynamics import Dynamics
+from spec.dynamics import Dynamics, state_limits, workspace_box
 from spec.geometry import Polytope
-from spec.mtl.ast import UNBOUNDED, Always, And, Const, Eventually, Formula, Not, Or, Prop, Until
+from spec.mtl.ast import UNBOUNDED, Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, literal
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,11 +48,6 @@ class JointProblem:
         return {a: np.asarray(joint)[:, i * self.ny:(i + 1) * self.ny] for i, a in enumerate(self.agents)}
 
 
-def _workspace_box(workspace: Polytope) -> tuple[np.ndarray, np.ndarray]:
-    corners = workspace.vertices()
-    return corners.min(axis=0), corners.max(axis=0)
-
-
 def _rename(node: Formula, agent: str | None, agents: Sequence[str]) -> Formula:
     """Props of one agent's spec (``agent`` set) or of the group spec (``agent`` None) over joint regions."""
     def prop(p: Prop) -> Formula:
@@ -67,7 +62,7 @@ def _rename(node: Formula, agent: str | None, agents: Sequence[str]) -> Formula:
         if isinstance(n, Prop):
             return prop(n)
         if isinstance(n, Not):
-            inner = prop(n.arg)
+            inner = prop(literal(n).prop)
             if isinstance(inner, Or):
                 return And(tuple(Not(q) for q in inner.args))
             return Not(inner)
@@ -107,13 +102,8 @@ def centralised_problem(scenario: Any, collisions: bool = True) -> JointProblem:
     differences = [C_blocks[l * ny:(l + 1) * ny] - C_blocks[j * ny:(j + 1) * ny] for l, j in pairs]
     C = np.vstack([C_blocks, *differences])
 
-    lo, hi = _workspace_box(scenario.workspace)
-    x_min, x_max = dyn.x_min.copy(), dyn.x_max.copy()
-    for row, (w_lo, w_hi) in zip(dyn.C, zip(lo, hi)):  # outputs that read one state: bound it to the workspace
-        picked = np.flatnonzero(row)
-        if len(picked) == 1 and row[picked[0]] == 1.0:
-            x_min[picked[0]] = max(x_min[picked[0]], w_lo)
-            x_max[picked[0]] = min(x_max[picked[0]], w_hi)
+    lo, hi = workspace_box(scenario.workspace)
+    x_min, x_max = state_limits(dyn, scenario.workspace)  # outputs that read one state: bounded to the workspace
     joint = Dynamics(
         A=block_diag(*[dyn.A] * count), B=block_diag(*[dyn.B] * count), C=C,
         u_min=np.tile(dyn.u_min, count), u_max=np.tile(dyn.u_max, count),

@@ -32,7 +32,7 @@ import math
 from collections import defaultdict
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -53,7 +53,8 @@ from spec.wire import HubStatus
 
 GROUP_TAG = "group/"
 COLLISION_TAG = "collision/"
-OUTCOMES = ("satisfied", "infeasible", "timeout")
+#: how a hub cycle ends
+CycleStatus = Literal["satisfied", "infeasible", "timeout"]
 #: collision escalation per pair: (who yields: 0 the lower priority, 1 the other; how)
 _LEVELS = ((0, "side"), (1, "side"), (0, "squares"), (1, "squares"))
 
@@ -112,9 +113,9 @@ class HubConfig:
 
 @dataclass(frozen=True)
 class GroupOutcome:
-    """How a hub cycle ended: ``status`` in :data:`OUTCOMES`, with the numbers the run record shows."""
+    """How a hub cycle ended, with the numbers the run record shows."""
 
-    status: str
+    status: CycleStatus
     explanation: str | None
     group_robustness: float
     min_separation: float
@@ -136,6 +137,12 @@ class _Batch:
     @property
     def is_group(self) -> bool:
         return self.leaf is not None
+
+    @property
+    def group_leaf(self) -> Leaf:
+        """The leaf of a group batch."""
+        assert self.leaf is not None, "a collision batch has no group leaf"
+        return self.leaf
 
 
 @dataclass
@@ -334,7 +341,7 @@ class HubCore:
                 commands.append(HubCommand(self.config.run, agent, self.round, tuple(actions[agent]) + (replan,)))
         return commands
 
-    def _finish(self, status: str, explanation: str | None = None) -> list[HubCommand]:
+    def _finish(self, status: CycleStatus, explanation: str | None = None) -> list[HubCommand]:
         self._pending = defaultdict(list)
         outputs = self._dense(self.reports) or {a: r.outputs for a, r in self.reports.items()}
         self.outcome = GroupOutcome(
@@ -391,9 +398,9 @@ class HubCore:
 
     def _drop_all(self, group: bool, collision: bool) -> None:
         """Drop every group and/or collision batch from every agent holding one."""
-        holders = set()
+        holders: set[tuple[str, str]] = set()
         for tag, batch in list(self._batches.items()):
-            if batch.is_group and group or not batch.is_group and collision:
+            if (batch.is_group and group) or (not batch.is_group and collision):
                 holders.update((a, GROUP_TAG if batch.is_group else COLLISION_TAG) for a in batch.constraints)
                 del self._batches[tag]
         for agent, prefix in sorted(holders):
@@ -444,11 +451,12 @@ class HubCore:
                     self._undo(batch)
             elif groups:
                 batch = groups[0]
-                self._blocked.add(batch.leaf)
+                leaf = batch.group_leaf
+                self._blocked.add(leaf)
                 self._backtracks += 1
-                self._last_failure = f"{self._view.describe(batch.leaf, self.config.dt)}: agent {agent}: {why}"
+                self._last_failure = f"{self._group.describe(leaf, self.config.dt)}: agent {agent}: {why}"
                 self.events.append({"step": self.step, "kind": "group_backtrack", "agents": [agent],
-                                    "leaf": batch.leaf.prop, "at_step": batch.leaf.step})
+                                    "leaf": leaf.prop, "at_step": leaf.step})
                 self._undo(batch)
             for batch in new:
                 if not batch.is_group:  # escalate this pair's collision rule
@@ -469,7 +477,9 @@ class HubCore:
     def _give_up(self) -> list[HubCommand]:
         """End the cycle as infeasible, naming the group requirement and the last failure."""
         reason = self._last_failure or "every choice of critical step is blocked"
-        spec_text = " ".join((self.config.group_spec or to_text(self.config.group_formula)).split())
+        formula = self.config.group_formula
+        assert formula is not None, "only a group spec can be given up on"
+        spec_text = " ".join((self.config.group_spec or to_text(formula)).split())
         if self._assigner is None:
             return self._finish("infeasible", f"group spec '{spec_text}' cannot be met: {reason}")
         return self._finish(
@@ -479,8 +489,20 @@ class HubCore:
         )
 
     # ------------------------------------------------------------------ assignment
+    @property
+    def _typeii(self) -> _Assigner:
+        """The Type II state (only a Type II group task gets here)."""
+        assert self._assigner is not None, "not a Type II group task"
+        return self._assigner
+
+    @property
+    def _group(self) -> GroupView:
+        """The joint propositions of the Type I formula coordinated now (set whenever there is one)."""
+        assert self._view is not None, "no Type I group formula to coordinate"
+        return self._view
+
     def _next_assignment(self) -> bool:
-        assigner = self._assigner
+        assigner = self._typeii
         if assigner.ranking is None:
             assigner.ranking = self._ranking()
         while assigner.tried < self.options.max_assignments:
@@ -496,10 +518,10 @@ class HubCore:
         """Assignments over the agents with a feasible plan (one that just joined may have none yet)."""
         steps = {a: r.constrained_steps for a, r in self._usable.items()}
         planned = tuple(a for a in self.agents if a in self._usable)
-        return ranked_assignments(self._assigner.template, planned, self._outputs(), steps, self.regions)
+        return ranked_assignments(self._typeii.template, planned, self._outputs(), steps, self.regions)
 
     def _use(self, assignment: Assignment) -> None:
-        assigner = self._assigner
+        assigner = self._typeii
         assigner.current = assignment
         assigner.tried += 1
         assigner.total += 1
@@ -559,7 +581,7 @@ class HubCore:
         """
         if self._backtracks > self.options.max_backtracks:
             return False
-        view = self._view
+        view = self._group
         blocked = self._blocked | view.frozen_leaves(self.step)  # x_0..x_step are fixed: their leaves decided
         steps = sorted(set().union(*(r.constrained_steps for r in self._usable.values())))
         regions = view.regions(self.regions)

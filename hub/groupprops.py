@@ -30,7 +30,7 @@ import numpy as np
 
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, to_text
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, literal, to_text
 from spec.semantics import Leaf
 from spec.semantics.engine import ReachAvoidUntil, is_reach_avoid
 
@@ -103,7 +103,7 @@ def _leaf_kinds(node: Formula) -> set[tuple[str, bool]]:
     if isinstance(node, Prop):
         return {(node.name, False)}
     if isinstance(node, Not):
-        return {(node.arg.name, True)}
+        return {(literal(node).prop.name, True)}
     if isinstance(node, (And, Or)):
         return set().union(*(_leaf_kinds(a) for a in node.args))
     if isinstance(node, (Always, Eventually)):
@@ -133,7 +133,7 @@ def group_view(formula: Formula) -> GroupView:
         if isinstance(node, Prop):
             return single(node)
         if isinstance(node, Not):
-            return Not(single(node.arg))
+            return Not(single(literal(node).prop))
         if isinstance(node, And):
             members: list[tuple[str, str]] = []
             rest: list[Formula] = []

@@ -57,7 +57,7 @@ def team_for(config: HubConfig, alive: Iterable[str]) -> Team:
         return Team(agents, None)
     task = classify_group(formula)
     if isinstance(task, TypeI):
-        missing = sorted({p.agent for p in props(formula)} - set(agents))
+        missing = sorted({p.agent for p in props(formula) if p.agent is not None} - set(agents))
         if missing:
             return Team(agents, None, f"the group task names agent{'s' if len(missing) > 1 else ''} "
                                       f"{', '.join(missing)}, which {'are' if len(missing) > 1 else 'is'} gone")

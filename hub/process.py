@@ -28,6 +28,7 @@ import logging
 import queue
 import time
 from collections.abc import Mapping
+from typing import cast
 
 import numpy as np
 
@@ -36,10 +37,11 @@ from hub.membership import Membership, braking_path
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
-from spec.health import HubEvent, StatsServer
+from spec.health import HubEvent
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario
+from spec.stats_server import StatsServer
 from spec.transport import DataCallback, Transport
 from spec.wire import AgentState, HubStatus, RegionsUpdate, encode
 
@@ -80,7 +82,7 @@ class HubProcess:
     def _enqueue(self, kind: str, cls: type) -> DataCallback:
         def callback(key: str, payload: bytes) -> None:
             try:
-                message = receive(payload, cls, self.scenario, self.keys, key)
+                message: object = receive(payload, cls, self.scenario, self.keys, key)
             except WireError as err:
                 self.malformed += 1
                 log.warning("dropped message on %s: %s", key, err)
@@ -138,17 +140,18 @@ class HubProcess:
 
     def _handle(self, kind: str, item: object) -> None:
         if kind == "report":
-            self.last_reports[item.agent] = item  # type: ignore[attr-defined]
-            self._send(self.core.on_report(item))  # type: ignore[arg-type]
+            report = cast(PlanReport, item)
+            self.last_reports[report.agent] = report
+            self._send(self.core.on_report(report))
         elif kind == "state":
-            state: AgentState = item  # type: ignore[assignment]
+            state = cast(AgentState, item)
             self.states.setdefault(state.step, {})[state.agent] = state
             self.executed.setdefault(state.agent, {})[state.step] = state.flat
         elif kind == "regions":
-            update: RegionsUpdate = item  # type: ignore[assignment]
+            update = cast(RegionsUpdate, item)
             self.regions[update.revision] = update.regions
         elif kind == "alive":
-            ident, alive = item  # type: ignore[misc]
+            ident, alive = cast(tuple[str, bool], item)
             (self.alive_agents.add if alive else self.alive_agents.discard)(ident)
             self.membership.update(ident, alive)
             if self.started and not self.core.settled and self.membership.changed:
@@ -165,9 +168,7 @@ class HubProcess:
         """``step`` is complete; in lockstep also the previous step settled."""
         if not self._complete(step):
             return False
-        if self.clock == "lockstep" and step > 0 and (step - 1) not in self._status_sent:
-            return False
-        return True
+        return not (self.clock == "lockstep" and step > 0 and step - 1 not in self._status_sent)
 
     def _regions_at(self, step: int) -> dict[str, Polytope] | None:
         states = self.states.get(step)

@@ -29,7 +29,7 @@ from hub.assignment import k_best_assignments, k_best_product
 from spec.geometry import Polytope
 from spec.mtl.ast import Always, And, Eventually, Formula, Interval, Not, Or, Prop, Until
 from spec.semantics import valuation
-from spec.templates import Combination, ReachAvoid, Reachability, Sequencing, Template
+from spec.templates import Combination, Reachability, ReachAvoid, Sequencing, Template
 
 _POINT = Interval(0, 0)
 Instance = Reachability | ReachAvoid | Sequencing
@@ -115,6 +115,7 @@ def rewrite(template: Template, assignment: Assignment, agents: Sequence[str]) -
         tail: Formula | None = None
         for prop, window in reversed(list(zip(props, node.windows))):
             tail = Eventually(prop if tail is None else And((prop, tail)), window)
+        assert tail is not None, "a sequencing template has at least one window"
         return tail
 
     return visit(template)

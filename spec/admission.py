@@ -12,8 +12,8 @@ model's bounds).  Nothing here touches process state: data in, verdict out.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from typing import TypeVar
+from collections.abc import Callable, Mapping
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -55,7 +55,7 @@ def admit(message: object, scenario: Scenario, run: str, key_ident: str | None =
     ``key_ident`` is the agent id chunk of the key the message arrived on
     (``env/state/<id>``, ``agent/<id>/plan``, ...): it must name the same agent.
     """
-    checks = {AgentState: _state, Control: _control, PlanReport: _report, HubCommand: _command,
+    checks: dict[type, Callable[[Any, Scenario], None]] = {AgentState: _state, Control: _control, PlanReport: _report, HubCommand: _command,
               HubStatus: _status, RegionsUpdate: _regions_update, InjectCommand: _inject}
     check = checks.get(type(message))
     if check is None:
@@ -141,7 +141,7 @@ def _state(state: AgentState, scenario: Scenario) -> None:
     _step(state.step, scenario, "AgentState")
     if state.revision > MAX_REVISION:
         raise WireError(f"AgentState.revision {state.revision} is absurd")
-    outside = -float(scenario.workspace.signed_distance(np.array([state.pose[:2]]))[0])
+    outside = -float(np.asarray(scenario.workspace.signed_distance(np.array([state.pose[:2]])))[0])
     if outside > POSE_SLACK:
         raise WireError(f"AgentState.pose {state.pose[:2]} is {outside:.3g} m outside the workspace")
     if abs(state.speed) > ABSURD_FACTOR * speed_bound(scenario):

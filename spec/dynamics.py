@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from spec.errors import MtlplanError
+from spec.geometry import Polytope
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,3 +106,23 @@ def flat_unicycle(dt: float, a_max: float, v_max: float) -> Dynamics:
         x_max=np.array([np.inf, np.inf, v_max, v_max]),
         dt=dt,
     )
+
+
+def workspace_box(workspace: Polytope) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding box of a polytope given as an axis box (rows ``±e_i``) or any 2-D polygon."""
+    points = workspace.vertices()
+    return points.min(axis=0), points.max(axis=0)
+
+
+def state_limits(dynamics: Dynamics, workspace: Polytope | None) -> tuple[np.ndarray, np.ndarray]:
+    """The state box, narrowed by the workspace's bounding box on every state an output row selects."""
+    lo, hi = dynamics.x_min.copy(), dynamics.x_max.copy()
+    if workspace is None:
+        return lo, hi
+    box_lo, box_hi = workspace_box(workspace)
+    for row, (w_lo, w_hi) in zip(dynamics.C, zip(box_lo, box_hi)):
+        picked = np.flatnonzero(row)
+        if len(picked) == 1 and row[picked[0]] == 1.0:
+            lo[picked[0]] = max(lo[picked[0]], w_lo)
+            hi[picked[0]] = min(hi[picked[0]], w_hi)
+    return lo, hi

@@ -63,5 +63,14 @@ class ScenarioError(MtlplanError):
         super().__init__(f"{source}: {key}: {problem}" if key else f"{source}: {problem}")
 
 
+class UsageError(MtlplanError):
+    """A bad planner option or argument of an mtlplan function (a file's problems are :class:`ScenarioError`);
+    names where, the option or argument, and the problem."""
+
+    def __init__(self, where: str, name: str, problem: str) -> None:
+        self.where, self.name, self.problem = where, name, problem
+        super().__init__(f"{where}: {name}: {problem}" if name else f"{where}: {problem}")
+
+
 class WireError(MtlplanError):
     """A message from the network that is not what the protocol says."""

@@ -4,10 +4,12 @@ Every long-running process (env, hub, agent, the launcher's recorder) drops a
 message that is malformed or does not fit the run -- not msgpack, another
 protocol version, wrong types or shapes, absurd sizes, NaN/inf, an unknown
 agent or run -- with one log line, and counts it.  The counts travel as
-:class:`ProcessStats` on ``stats/<role>/<id>``: a :class:`StatsServer` answers
-queries there while the process lives and publishes the final counts once
-when it ends, so a run record can show ``dropped_messages`` per process (a
-process killed with SIGKILL keeps the count last queried).
+:class:`ProcessStats` on ``stats/<role>/<id>``: a
+:class:`spec.stats_server.StatsServer` (the transport side, kept out of this
+module of message types) answers queries there while the process lives and
+publishes the final counts once when it ends, so a run record can show
+``dropped_messages`` per process (a process killed with SIGKILL keeps the
+count last queried).
 
 :class:`HubEvent` is the hub's account of a membership decision on
 ``hub/event``: the team it coordinates changed (``team_changed``), a group
@@ -22,21 +24,17 @@ the per-message "dropped ..." log lines become one summary line per second
 from __future__ import annotations
 
 import logging
-import os
 import re
 import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 from spec.errors import WireError
-from spec.keys import Keys
-from spec.transport import Transport
-from spec.wire import as_int, as_list, as_str, encode, get
-
-HUB_EVENT_KINDS = ("team_changed", "task_unsatisfiable", "task_restored", "resumed")
+from spec.fields import as_int, as_list, as_str, get
+from spec.kinds import HUB_EVENT_KINDS, HubEventKind
 
 
 @dataclass(frozen=True)
@@ -80,7 +78,7 @@ class HubEvent:
     concerned (the lost or re-joined ones; the new team for ``team_changed``) and a sentence."""
 
     step: int
-    kind: str
+    kind: HubEventKind
     agents: tuple[str, ...]
     detail: str = ""
 
@@ -96,33 +94,10 @@ class HubEvent:
         w = "HubEvent"
         return cls(
             step=as_int(get(d, "step", w), f"{w}.step", 0),
-            kind=as_str(get(d, "kind", w), f"{w}.kind"),
+            kind=cast(HubEventKind, as_str(get(d, "kind", w), f"{w}.kind")),  # checked in __post_init__
             agents=tuple(as_str(a, f"{w}.agents") for a in as_list(get(d, "agents", w), f"{w}.agents")),
             detail=as_str(get(d, "detail", w), f"{w}.detail"),
         )
-
-
-class StatsServer:
-    """Answers ``stats/<role>/<id>`` with the current counts; :meth:`publish_final` sends them once at the end.
-
-    ``dropped`` and ``counters`` are read when asked (plain integer reads: safe
-    from the transport's threads).
-    """
-
-    def __init__(self, transport: Transport, keys: Keys, role: str, ident: str, dropped: Callable[[], int],
-                 counters: Callable[[], Mapping[str, int]] | None = None) -> None:
-        self.transport = transport
-        self.key = keys.stats(role, ident)
-        self.role, self.ident = role, ident
-        self._dropped = dropped
-        self._counters = counters or dict
-        transport.queryable(self.key, lambda _key: encode(self.stats()))
-
-    def stats(self, final: bool = False) -> ProcessStats:
-        return ProcessStats(self.role, self.ident, os.getpid(), int(self._dropped()), dict(self._counters()), final)
-
-    def publish_final(self) -> None:
-        self.transport.publish(self.key, encode(self.stats(final=True)))
 
 
 #: one summary line per this many seconds at most
@@ -157,7 +132,8 @@ class DropSummary(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         if not self.is_drop(record):
             return True
-        reason = drop_reason(str(record.args[-1]) if record.args else record.getMessage())
+        args = record.args
+        reason = drop_reason(str(args[-1]) if isinstance(args, tuple) and args else record.getMessage())
         with self._lock:
             now = self.clock()
             self.counts[reason] += 1

@@ -22,26 +22,43 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Union
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
 from spec.errors import WireError
+from spec.fields import (
+    array_out,
+    as_array,
+    as_bool,
+    as_int,
+    as_polytope,
+    as_regions,
+    as_str,
+    extended_out,
+    get,
+    polytope_out,
+)
 from spec.geometry import Polytope
-from spec.wire import array_out, as_array, as_bool, as_int, as_polytope, as_regions, as_str, get, polytope_out
+from spec.kinds import CONSTRAINT_KINDS, PLAN_STATUSES, ConstraintKind, PlanStatus
 
 __all__ = [
-    "HubConstraint", "AddConstraints", "DropConstraints", "UpdateRegions", "Replan", "HubCommand", "PlanReport",
+    "AddConstraints",
+    "DropConstraints",
+    "HubCommand",
+    "HubConstraint",
     "InjectAnswer",
+    "PlanReport",
+    "Replan",
+    "UpdateRegions",
 ]
 
-PLAN_STATUSES = ("feasible", "infeasible", "timeout")
-CONSTRAINT_KINDS = ("reach", "avoid")
+S = TypeVar("S", bound=str)
 #: most constraints, steps or labels one message may carry
 MAX_ENTRIES = 100_000
 
 
-def _choice(value: Any, where: str, allowed: tuple[str, ...]) -> str:
+def _choice(value: Any, where: str, allowed: tuple[S, ...]) -> S:
     text = as_str(value, where)
     if text not in allowed:
         raise WireError(f"{where}: expected one of {', '.join(allowed)}, got {text[:60]!r}")
@@ -75,10 +92,6 @@ def _extended(value: Any, where: str) -> float:
     return number
 
 
-def _extended_out(value: float) -> float | str:
-    return float(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
-
-
 def _frozen(value: Any, where: str, shape: tuple[int | None, ...]) -> np.ndarray:
     array = as_array(value, where, len(shape), shape).copy()
     array.setflags(write=False)
@@ -102,7 +115,7 @@ class HubConstraint:
     (a set that moves with another robot's control points: separation).
     """
 
-    kind: str
+    kind: ConstraintKind
     step: int
     polytope: Polytope
     tag: str
@@ -128,7 +141,7 @@ class HubConstraint:
             object.__setattr__(self, "shifts", shifts)
 
     def to_dict(self) -> dict[str, Any]:
-        out = {"kind": self.kind, "step": self.step, "polytope": polytope_out(self.polytope),
+        out: dict[str, Any] = {"kind": self.kind, "step": self.step, "polytope": polytope_out(self.polytope),
                "tag": self.tag, "label": self.label, "segment": bool(self.segment)}
         if self.shifts is not None:
             out["shifts"] = array_out(self.shifts)
@@ -250,8 +263,8 @@ def _positive(value: Any, where: str) -> float:
     return float(value)
 
 
-Action = Union[DropConstraints, AddConstraints, UpdateRegions, Replan]
-_ACTIONS: dict[str, type] = {a.TYPE: a for a in (DropConstraints, AddConstraints, UpdateRegions, Replan)}
+Action = DropConstraints | AddConstraints | UpdateRegions | Replan
+_ACTIONS: dict[str, type[Action]] = {a.TYPE: a for a in (DropConstraints, AddConstraints, UpdateRegions, Replan)}
 
 
 @dataclass(frozen=True)
@@ -320,7 +333,7 @@ class PlanReport:
     agent: str
     round: int
     from_step: int
-    status: str
+    status: PlanStatus
     outputs: np.ndarray
     states: np.ndarray
     inputs: np.ndarray
@@ -345,8 +358,8 @@ class PlanReport:
         inputs = _frozen(self.inputs, f"{w}.inputs", (len(outputs) - 1, None))
         if len(outputs) <= self.from_step:
             raise WireError(f"{w}.outputs: {len(outputs)} samples do not reach from_step {self.from_step}")
-        for name, value in (("outputs", outputs), ("states", states), ("inputs", inputs)):
-            object.__setattr__(self, name, value)
+        for name, array in (("outputs", outputs), ("states", states), ("inputs", inputs)):
+            object.__setattr__(self, name, array)
         value = self.robustness
         if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or math.isnan(value):
             raise WireError(f"{w}.robustness: expected a number (infinite allowed, not NaN), got {value!r:.40}")
@@ -372,7 +385,7 @@ class PlanReport:
             "run": self.run, "agent": self.agent, "round": self.round, "from_step": self.from_step,
             "status": self.status,
             "outputs": array_out(self.outputs), "states": array_out(self.states), "inputs": array_out(self.inputs),
-            "robustness": _extended_out(self.robustness), "cost": self.cost,
+            "robustness": extended_out(self.robustness), "cost": self.cost,
             "constrained_steps": list(self.constrained_steps), "explanation": self.explanation,
             "iterations": self.iterations, "binaries": self.binaries, "solve_s": self.solve_s,
             "constraints": list(self.constraints),

@@ -15,7 +15,7 @@ import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, Literal, NoReturn, overload
 
 import numpy as np
 
@@ -23,10 +23,11 @@ import spec
 from spec.dynamics import Dynamics, flat_unicycle
 from spec.errors import MtlplanError, ScenarioError
 from spec.geometry import Polytope
+from spec.kinds import REGION_CHANGES, RegionChange
 from spec.mtl import Formula, Prop, compile_spec, parse
 from spec.templates import describe_group
 
-EVENT_KINDS = ("move", "add", "remove")
+EVENT_KINDS = REGION_CHANGES
 DYNAMICS_MODELS = ("flat_unicycle", "linear")
 
 
@@ -58,7 +59,7 @@ class Event:
 
     time: float
     step: int
-    kind: str
+    kind: RegionChange
     region: str
     polytope: Polytope | None
 
@@ -205,6 +206,11 @@ class _Loader:
             self.fail(_key(path, key), "missing (required)")
         return value
 
+    # A required value comes back or the reader fails; only an optional one can be None (the overloads say so).
+    @overload
+    def table(self, table: Mapping[str, Any], key: str, path: str, required: Literal[True] = True) -> dict: ...
+    @overload
+    def table(self, table: Mapping[str, Any], key: str, path: str, required: bool) -> dict | None: ...
     def table(self, table: Mapping[str, Any], key: str, path: str, required: bool = True) -> dict | None:
         value = self.get(table, key, path, required)
         if value is _MISSING:
@@ -213,6 +219,10 @@ class _Loader:
             self.fail(_key(path, key), f"must be a table, got {_kind_of(value)}")
         return value
 
+    @overload
+    def array(self, table: Mapping[str, Any], key: str, path: str, required: Literal[True] = True) -> list: ...
+    @overload
+    def array(self, table: Mapping[str, Any], key: str, path: str, required: bool) -> list | None: ...
     def array(self, table: Mapping[str, Any], key: str, path: str, required: bool = True) -> list | None:
         value = self.get(table, key, path, required)
         if value is _MISSING:
@@ -222,6 +232,10 @@ class _Loader:
             self.fail(_key(path, key), f"must be an array, got {_kind_of(value)}{hint}")
         return value
 
+    @overload
+    def string(self, table: Mapping[str, Any], key: str, path: str, required: Literal[True] = True) -> str: ...
+    @overload
+    def string(self, table: Mapping[str, Any], key: str, path: str, required: bool) -> str | None: ...
     def string(self, table: Mapping[str, Any], key: str, path: str, required: bool = True) -> str | None:
         value = self.get(table, key, path, required)
         if value is _MISSING:
@@ -230,6 +244,12 @@ class _Loader:
             self.fail(_key(path, key), f"must be a string, got {_kind_of(value)}")
         return value
 
+    @overload
+    def number(self, table: Mapping[str, Any], key: str, path: str, required: Literal[True] = True,
+               positive: bool = False, nonnegative: bool = False) -> float: ...
+    @overload
+    def number(self, table: Mapping[str, Any], key: str, path: str, required: bool,
+               positive: bool = False, nonnegative: bool = False) -> float | None: ...
     def number(
         self, table: Mapping[str, Any], key: str, path: str, required: bool = True,
         positive: bool = False, nonnegative: bool = False,
@@ -538,7 +558,7 @@ class _Loader:
             side = "below x_min" if low[i] else "above x_max"
             self.fail(f"{where}[{i}]", f"{start[i]:g} is {side} = {bound:g} of the dynamics")
         position = dynamics.C @ start
-        if not workspace.contains(position[None, :])[0]:
+        if not workspace.contains(position):
             self.fail(where, f"position ({position[0]:g}, {position[1]:g}) is outside the workspace")
 
     def start_separation(self, agents: Sequence[AgentConfig], dynamics: Dynamics, safety_radius: float) -> None:

@@ -15,12 +15,9 @@ as Type I (eq. 6.8, 6.13, 6.18).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Union
 
 from spec.errors import FormulaError
-from spec.mtl.ast import (
-    Always, And, Const, Eventually, Formula, Interval, Not, Or, Prop, Until, props, to_text,
-)
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Interval, Not, Or, Prop, Until, props, to_text
 
 TEMPLATE_NAMES = (
     "reachability F[I1] G[I2] (p1 & ... & pM)",
@@ -62,10 +59,10 @@ class Combination:
     """``&`` (``conjunctive``) or ``|`` of templates."""
 
     conjunctive: bool
-    parts: tuple["Template", ...]
+    parts: tuple[Template, ...]
 
 
-Template = Union[Reachability, ReachAvoid, Sequencing, Combination]
+Template = Reachability | ReachAvoid | Sequencing | Combination
 
 
 @dataclass(frozen=True)
@@ -75,14 +72,15 @@ class TypeI:
     agents: tuple[str, ...]
 
 
-GroupTask = Union[TypeI, Template]
+GroupTask = TypeI | Template
 
 
 def _all_bare(node: Formula) -> tuple[str, ...] | None:
     """``p1 & ... & pM`` of distinct bare propositions, else None."""
     parts = node.args if isinstance(node, And) else (node,)
-    if all(isinstance(p, Prop) and p.agent is None for p in parts):
-        names = tuple(p.name for p in parts)
+    bare = [p for p in parts if isinstance(p, Prop) and p.agent is None]
+    if len(bare) == len(parts):
+        names = tuple(p.name for p in bare)
         return names if len(set(names)) == len(names) else None
     return None
 
@@ -123,14 +121,15 @@ def match_template(node: Formula) -> Template | None:
     if isinstance(node, Until):
         held = _held(node.rhs)
         avoid = node.lhs.args if isinstance(node.lhs, And) else (node.lhs,)
-        if held is not None and all(isinstance(a, Not) and isinstance(a.arg, Prop) and a.arg.agent is None for a in avoid):
-            if sorted(a.arg.name for a in avoid) == sorted(held[0]):
-                return ReachAvoid(held[0], node.interval, held[1])
+        avoided = [a.arg for a in avoid if isinstance(a, Not) and isinstance(a.arg, Prop) and a.arg.agent is None]
+        if held is not None and len(avoided) == len(avoid) and sorted(p.name for p in avoided) == sorted(held[0]):
+            return ReachAvoid(held[0], node.interval, held[1])
         return None
     if isinstance(node, (And, Or)):
         parts = [match_template(a) for a in node.args]
-        if all(p is not None for p in parts):
-            return Combination(isinstance(node, And), tuple(parts))
+        matched = [p for p in parts if p is not None]
+        if len(matched) == len(parts):
+            return Combination(isinstance(node, And), tuple(matched))
     return None
 
 
@@ -141,7 +140,7 @@ def classify_group(formula: Formula) -> GroupTask:
     occurrences = props(formula)
     named = [p for p in occurrences if p.agent is not None]
     if named and len(named) == len(occurrences):
-        return TypeI(tuple(sorted({p.agent for p in named}, key=_agent_order)))
+        return TypeI(tuple(sorted({p.agent for p in named if p.agent is not None}, key=_agent_order)))
     if named:
         bare = sorted({p.name for p in occurrences if p.agent is None})
         raise FormulaError(

@@ -185,7 +185,7 @@ def _opened_in_thread(config: zenoh.Config) -> zenoh.Session:
 def _try_open(config: zenoh.Config) -> zenoh.Session | BaseException:
     try:
         return zenoh.open(config)
-    except BaseException as exc:  # handed to the waiting thread
+    except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread, which re-raises it
         return exc
 
 

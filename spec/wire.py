@@ -16,23 +16,37 @@ agent's :class:`Control` and the hub's per-step :class:`HubStatus`.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol, TypeVar
+from typing import Any, Protocol, TypeVar, cast
 
 import msgpack
 import numpy as np
 
 from spec.errors import WireError
+from spec.fields import (
+    as_array,
+    as_bool,
+    as_extended,
+    as_float,
+    as_int,
+    as_list,
+    as_optional_float,
+    as_polytope,
+    as_regions,
+    as_str,
+    extended_out,
+    get,
+    polytope_out,
+)
+from spec.health import HubEvent, ProcessStats
+from spec.kinds import REGION_CHANGES, RegionChange
+from spec.messages import HubCommand, InjectAnswer, PlanReport
 
 PROTOCOL_VERSION = 1
 MAX_PAYLOAD_BYTES = 4 * 1024 * 1024
 MAX_ITEMS = 200_000
 MAX_DEPTH = 32
-#: each polytope costs an LP to build: bound the work one message can cause
-MAX_POLYTOPE_FACES = 1024
-MAX_POLYTOPE_DIM = 64
-MAX_REGIONS = 1024
 
 
 @dataclass(frozen=True)
@@ -52,127 +66,15 @@ DEFAULT_LIMITS = Limits()
 
 
 class WireMessage(Protocol):
+    """What every message class has: ``to_dict()`` and ``from_dict(d)`` (raising :class:`WireError`)."""
+
     def to_dict(self) -> dict[str, Any]: ...
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Any: ...
 
 
 M = TypeVar("M")
-
-
-# ---------------------------------------------------------------------------
-# field helpers (also used by spec.messages' from_dict implementations)
-
-
-def get(d: Mapping[str, Any], key: str, where: str) -> Any:
-    """``d[key]`` or a :class:`WireError` saying which field of which message is missing."""
-    if not isinstance(d, Mapping):
-        raise WireError(f"{where}: expected a map, got {type(d).__name__}")
-    if key not in d:
-        raise WireError(f"{where}: missing field {key!r}")
-    return d[key]
-
-
-def as_str(value: Any, where: str) -> str:
-    if not isinstance(value, str):
-        raise WireError(f"{where}: expected a string, got {type(value).__name__}")
-    return value
-
-
-def as_int(value: Any, where: str, lo: int | None = None, hi: int | None = None) -> int:
-    """An integer (bool excluded) within ``[lo, hi]``."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise WireError(f"{where}: expected an integer, got {type(value).__name__}")
-    if (lo is not None and value < lo) or (hi is not None and value > hi):
-        raise WireError(f"{where}: {value} outside [{lo}, {hi}]")
-    return value
-
-
-def as_float(value: Any, where: str) -> float:
-    """A finite real number (ints accepted)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise WireError(f"{where}: expected a number, got {type(value).__name__}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise WireError(f"{where}: number {out} is not finite")
-    return out
-
-
-def as_extended(value: Any, where: str) -> float:
-    """A number that may be infinite: finite numbers as is, infinities as ``"inf"`` / ``"-inf"``."""
-    if value in ("inf", "-inf"):
-        return float(value)
-    return as_float(value, where)
-
-
-def extended_out(value: float) -> float | str:
-    return float(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
-
-
-def as_bool(value: Any, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise WireError(f"{where}: expected true/false, got {type(value).__name__}")
-    return value
-
-
-def as_list(value: Any, where: str) -> list:
-    if not isinstance(value, list):
-        raise WireError(f"{where}: expected a list, got {type(value).__name__}")
-    return value
-
-
-def as_optional_float(value: Any, where: str) -> float | None:
-    return None if value is None else as_float(value, where)
-
-
-def as_array(value: Any, where: str, ndim: int, shape: Sequence[int | None] | None = None) -> np.ndarray:
-    """A finite float array of ``ndim`` dimensions; ``shape`` entries of ``None`` are free."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise WireError(f"{where}: not a numeric array ({exc})") from None
-    if ndim == 2 and arr.size == 0 and arr.ndim == 1:
-        arr = arr.reshape(0, shape[1] if shape and shape[1] is not None else 0)
-    if arr.ndim != ndim:
-        raise WireError(f"{where}: expected {ndim}-D array, got {arr.ndim}-D")
-    if shape is not None:
-        for axis, want in enumerate(shape):
-            if want is not None and arr.shape[axis] != want:
-                raise WireError(f"{where}: expected shape {tuple(shape)}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise WireError(f"{where}: array holds NaN or infinite numbers")
-    return arr
-
-
-def array_out(arr: np.ndarray) -> list:
-    """A numpy array as nested lists of Python floats (msgpack-ready)."""
-    return np.asarray(arr, dtype=float).tolist()
-
-
-def polytope_out(poly: Any) -> dict[str, Any]:
-    return {"A": array_out(poly.A), "b": array_out(poly.b)}
-
-
-def as_polytope(value: Any, where: str) -> Any:
-    """A :class:`spec.geometry.Polytope` from ``{"A", "b"}``; geometry errors become WireError."""
-    from spec.errors import GeometryError
-    from spec.geometry import Polytope
-
-    A = as_array(get(value, "A", where), f"{where}.A", 2)
-    if A.shape[0] > MAX_POLYTOPE_FACES or A.shape[1] > MAX_POLYTOPE_DIM:
-        raise WireError(f"{where}: a polytope of shape {A.shape} is beyond the limits "
-                        f"({MAX_POLYTOPE_FACES} faces, {MAX_POLYTOPE_DIM} dimensions)")
-    b = as_array(get(value, "b", where), f"{where}.b", 1, (A.shape[0],))
-    try:
-        return Polytope(A, b)
-    except (GeometryError, ValueError) as exc:
-        raise WireError(f"{where}: bad polytope ({exc})") from None
-
-
-def as_regions(value: Any, where: str) -> dict[str, Any]:
-    if not isinstance(value, Mapping):
-        raise WireError(f"{where}: expected a map of regions, got {type(value).__name__}")
-    if len(value) > MAX_REGIONS:
-        raise WireError(f"{where}: {len(value)} regions exceed the limit of {MAX_REGIONS}")
-    return {as_str(name, f"{where} key"): as_polytope(poly, f"{where}[{name}]") for name, poly in value.items()}
 
 
 # ---------------------------------------------------------------------------
@@ -348,14 +250,14 @@ class Control:
         )
 
 
-INJECT_KINDS = ("move", "add", "remove")
+INJECT_KINDS = REGION_CHANGES
 
 
 @dataclass(frozen=True)
 class InjectCommand:
     """A live region change for the environment: move/add carry the new set, remove none."""
 
-    kind: str
+    kind: RegionChange
     region: str
     polytope: Any | None
     source: str = "inject"
@@ -375,7 +277,7 @@ class InjectCommand:
         w = "InjectCommand"
         poly = get(d, "polytope", w)
         return cls(
-            kind=as_str(get(d, "kind", w), f"{w}.kind"),
+            kind=cast(RegionChange, as_str(get(d, "kind", w), f"{w}.kind")),  # checked in __post_init__
             region=as_str(get(d, "region", w), f"{w}.region"),
             polytope=None if poly is None else as_polytope(poly, f"{w}.polytope"),
             source=as_str(get(d, "source", w), f"{w}.source"),
@@ -419,26 +321,17 @@ class HubStatus:
         )
 
 
-_OWN_TYPES: tuple[type, ...] = (RegionsUpdate, AgentState, Control, InjectCommand, HubStatus)
+#: every message type of the protocol, by its envelope type name (the class name)
+MESSAGE_TYPES: dict[str, type[WireMessage]] = {
+    cls.__name__: cls for cls in (RegionsUpdate, AgentState, Control, InjectCommand, HubStatus,  # this module's
+                                  HubCommand, PlanReport, InjectAnswer,  # spec.messages
+                                  ProcessStats, HubEvent)  # spec.health
+}
 
 
-def _registry() -> dict[str, type]:
-    """Envelope type (the class name) -> class: the messages above plus spec.messages' and spec.health's."""
-    import spec.health as health
-    import spec.messages as hub_messages
-
-    return {cls.__name__: cls for cls in (*_OWN_TYPES, hub_messages.HubCommand, hub_messages.PlanReport,
-                                          hub_messages.InjectAnswer, health.ProcessStats, health.HubEvent)}
-
-
-_TYPES: dict[str, type] | None = None
-
-
-def message_types() -> dict[str, type]:
-    global _TYPES
-    if _TYPES is None:
-        _TYPES = _registry()
-    return _TYPES
+def message_types() -> dict[str, type[WireMessage]]:
+    """The registry :data:`MESSAGE_TYPES` (envelope type name -> class)."""
+    return MESSAGE_TYPES
 
 
 # ---------------------------------------------------------------------------
@@ -491,7 +384,7 @@ def decode(data: bytes, expected: type[M] | tuple[type, ...] | None = None, limi
             max_str_len=min(limits.max_string, size), max_bin_len=size,
             max_array_len=items, max_map_len=items, max_ext_len=0,
         )
-    except Exception as exc:  # msgpack raises several unrelated exception types
+    except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated exception types
         raise WireError(f"payload is not valid msgpack ({type(exc).__name__}: {exc})"[:300]) from None
     if not isinstance(envelope, dict) or set(envelope) != {"v", "type", "body"}:
         raise WireError("payload is not an mtlplan envelope {v, type, body}")
@@ -514,5 +407,5 @@ def decode(data: bytes, expected: type[M] | tuple[type, ...] | None = None, limi
         return cls.from_dict(body)
     except WireError:
         raise
-    except Exception as exc:  # a from_dict that tripped over malformed data
+    except Exception as exc:  # noqa: BLE001 - a from_dict that tripped over malformed data
         raise WireError(f"{name}: malformed body ({type(exc).__name__}: {exc})"[:300]) from None

@@ -18,7 +18,6 @@ from spec.messages import HubCommand, PlanReport, Replan
 from spec.scenario import default_scenario_path, load_scenario
 from spec.wire import MAX_PAYLOAD_BYTES, AgentState, Control, HubStatus, RegionsUpdate, encode
 
-
 SCENARIO = load_scenario(default_scenario_path().parent / "reach3.toml")
 KEYS = Keys("caps")
 

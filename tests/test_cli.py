@@ -1,6 +1,7 @@
 """The ``mtlplan`` command line: ``check`` and ``generate``, exit codes and messages."""
 from __future__ import annotations
 
+import itertools
 import re
 import subprocess
 import sys
@@ -69,7 +70,7 @@ def test_usage_errors_return_2_and_help_returns_0(capsys: pytest.CaptureFixture[
 def test_broken_file_in_a_real_process_prints_no_traceback(tmp_path: Path) -> None:
     path = _broken(tmp_path)
     done = subprocess.run([sys.executable, "-m", "deploy.cli", "check", str(path)],
-                          capture_output=True, text=True, timeout=60)
+                          capture_output=True, text=True, timeout=60, check=False)
     assert done.returncode == 2
     assert "rho: must not be negative" in done.stderr
     assert "Traceback" not in done.stderr
@@ -97,7 +98,7 @@ def test_generated_obstacles_leave_wide_gaps() -> None:
     spans = sorted((v[:, 1].min(), v[:, 1].max())
                    for name, p in scenario.regions.items() if name.startswith("obs")
                    for v in [p.vertices()])
-    gaps = [lower_next - upper for (_, upper), (lower_next, _) in zip(spans, spans[1:])]
+    gaps = [lower_next - upper for (_, upper), (lower_next, _) in itertools.pairwise(spans)]
     assert len(spans) >= 10 and min(gaps) >= 2.5 - 1e-9
 
 

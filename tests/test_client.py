@@ -8,13 +8,12 @@ import signal
 import sys
 
 import aiohttp
-
 import numpy as np
 import pytest
+from view_live import start_run
 
 from deploy.client import InjectAnswer, RunEvent, connect
 from spec.errors import MtlplanError
-from view_live import start_run
 
 WAIT_S = 60.0  # generous: a loaded machine starts a run slowly
 
@@ -109,7 +108,7 @@ def answer_step(run) -> int:  # type: ignore[no-untyped-def]
 
 @pytest.mark.asyncio
 async def test_connect_names_what_is_missing(tmp_path):
-    with pytest.raises(MtlplanError, match="connection.json does not exist"):
+    with pytest.raises(MtlplanError, match=re.escape("connection.json does not exist")):
         async with connect(tmp_path):
             pass
     with pytest.raises(MtlplanError, match="does not exist"):

@@ -81,7 +81,7 @@ def test_the_critical_leaf_attains_the_root_value_in_continuous_mode() -> None:
         hull = np.stack([traj[:-1], (traj[:-1] + traj[1:]) / 2 + rng.normal(0, 0.3, (8, 2)), traj[1:]], axis=1)
         n, base, _ = trajectory_leaves(traj, regions, 0.1, hull)
 
-        def leaves(prop, negated):
+        def leaves(prop, negated, base=base):
             return base(prop, negated)[0], base(prop, negated, True)[0]
 
         value, leaf = critical_leaf(formula, n, leaves, continuous=True)
@@ -127,7 +127,7 @@ def test_a_flat_unicycle_plan_cuts_the_corner_of_a_box_only_when_sampled() -> No
         p = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions, scenario.horizon,
                          scenario.rho, agent.cost_weights, PlannerOptions(sampled=sampled), workspace=scenario.workspace)
         results[sampled] = p.plan()
-    for sampled, r in results.items():
+    for r in results.values():
         assert r.status == "feasible"
         assert robustness(agent.formula, r.outputs, scenario.regions) >= scenario.rho - TOL  # the samples hold
     cut = dense_margin(agent.formula, results[True].states, scenario.dt, scenario.regions, scenario.rho, "flat_unicycle")

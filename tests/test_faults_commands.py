@@ -14,9 +14,9 @@ import pytest
 
 from deploy.launcher import free_port
 from spec.keys import Keys
+from spec.messages import InjectAnswer
 from spec.scenario import default_scenario_path, load_scenario
 from spec.transport import ZenohTransport, build_config
-from spec.messages import InjectAnswer
 from spec.wire import InjectCommand, RegionsUpdate, decode, encode
 
 pytestmark = pytest.mark.slow
@@ -114,7 +114,7 @@ def test_inject_checks_before_connecting_and_reports_the_envs_verdict(tmp_path):
     assert sorted((c.kind, c.region) for c in received) == [("move", "wp1"), ("remove", "nowhere")]
 
 
-def _stderr_lines(proc: subprocess.Popen) -> "queue.Queue[str]":
+def _stderr_lines(proc: subprocess.Popen) -> queue.Queue[str]:
     lines: queue.Queue[str] = queue.Queue()
     threading.Thread(target=lambda: [lines.put(line) for line in proc.stderr], daemon=True).start()
     return lines

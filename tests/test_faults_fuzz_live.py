@@ -8,9 +8,9 @@ from __future__ import annotations
 from collections import Counter
 
 import pytest
+from faults_live import LiveRun, record_of
 
 from deploy.fuzz import garbage, subscribers
-from faults_live import LiveRun, record_of
 from spec.scenario import default_scenario_path, load_scenario
 
 pytestmark = pytest.mark.slow

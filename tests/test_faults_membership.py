@@ -8,10 +8,10 @@ import threading
 import time
 
 import pytest
-
 from faults_live import SCENARIOS, LiveRun, events, record_of, respawn
-from spec.scenario import load_scenario
+
 from spec.health import HubEvent
+from spec.scenario import load_scenario
 from spec.wire import HubStatus, decode
 
 pytestmark = pytest.mark.slow

@@ -16,7 +16,6 @@ import sys
 import textwrap
 
 import pytest
-
 from faults_live import MTLPLAN, SCENARIOS, LiveRun, events, record_of
 
 pytestmark = pytest.mark.slow
@@ -80,7 +79,7 @@ def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_p
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                     env={**os.environ, "PYTHONPATH": str(SCENARIOS.parent)})
         injected = subprocess.run([*MTLPLAN, "inject", "add", "rock", "--box", "-1", "1", "-4.5", "-3.5"],
-                                  cwd=tmp_path, capture_output=True, text=True, timeout=90)
+                                  cwd=tmp_path, capture_output=True, text=True, timeout=90, check=False)
         out, err = intruder.communicate(timeout=90)
         assert intruder.returncode == 0, err[-2000:]
         report = json.loads(out.strip().splitlines()[-1])

@@ -7,9 +7,9 @@ import signal
 import time
 
 import pytest
+from faults_live import LiveRun, alive, events, record_of
 
 from deploy.lifeline import survivors
-from faults_live import LiveRun, alive, events, record_of
 
 pytestmark = pytest.mark.slow
 

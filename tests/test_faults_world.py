@@ -1,7 +1,9 @@
 """Pure pieces of fault handling: admission of messages, the brake of an orphaned robot, a resumed world."""
 from __future__ import annotations
 
+import itertools
 import math
+import re
 
 import pytest
 
@@ -24,7 +26,7 @@ def test_valid_messages_are_admitted_and_foreign_ones_named():
         admit(state, SCENARIO, "r", key_ident="1")
     with pytest.raises(WireError, match="agent 'ghost' is not in scenario 'default'"):
         admit(AgentState("ghost", 1, 0.5, (0.0, 0.0, 0.0), 0.0), SCENARIO, "r")
-    with pytest.raises(WireError, match="step 41 outside 0..40"):
+    with pytest.raises(WireError, match=re.escape("step 41 outside 0..40")):
         admit(AgentState("1", 41, 0.5, (0.0, 0.0, 0.0), 0.0), SCENARIO, "r")
     with pytest.raises(WireError, match="wheel speed above 15 m/s"):
         admit(Control("1", 3, 3, (0.0, 0.0), ((16.0, 16.0),), 0.0), SCENARIO, "r")
@@ -37,7 +39,7 @@ def test_an_orphaned_robot_brakes_straight_to_rest():
     speeds = [v_r for v_r, v_l in wheels]
     assert all(v_r == v_l for v_r, v_l in wheels)  # no turning
     assert speeds[0] == pytest.approx(-1.2) and speeds[-1] == pytest.approx(-0.3)  # 2 m/s^2 for 0.5 s
-    assert all(abs(b) <= abs(a) for a, b in zip(speeds, speeds[1:]))
+    assert all(abs(b) <= abs(a) for a, b in itertools.pairwise(speeds))
     assert brake_wheels(-0.3, dt=0.5, decel=2.0)[-1] == (0.0, 0.0)  # at rest, not reversing
     assert brake_wheels(0.0, 0.5, 2.0) == ((0.0, 0.0),) * 10
 

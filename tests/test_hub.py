@@ -7,10 +7,10 @@ import pytest
 from hub.core import HubConfig, HubCore
 from hub.groupprops import group_view
 from hub.typeii import cost_matrix, instances, ranked_assignments, rewrite
-from spec.geometry import Polytope
 from spec.errors import FormulaError
-from spec.mtl import compile_spec, to_text
+from spec.geometry import Polytope
 from spec.messages import PlanReport
+from spec.mtl import compile_spec, to_text
 from spec.semantics import critical, robustness, valuation
 from spec.templates import classify_group
 
@@ -108,7 +108,7 @@ def test_sequencing_prices_each_proposition_in_its_accumulated_window():
 
 def test_group_spec_outside_every_template_is_refused_naming_them():
     config = HubConfig("r", AGENTS, 6, 1.0, 0.05, 0.3, REGIONS, spec("G F wp1", agents=None))
-    with pytest.raises(FormulaError, match="reachability.*reach-avoid.*sequencing"):
+    with pytest.raises(FormulaError, match=r"reachability.*reach-avoid.*sequencing"):
         HubCore(config)
 
 

@@ -1,6 +1,8 @@
 """Liveliness-driven membership as pure logic: which team, which task, which events; a core taking over."""
 from __future__ import annotations
 
+from faults_live import SCENARIOS
+
 from agent.core import AgentCore
 from hub.core import HubConfig, HubCore, HubOptions
 from hub.membership import Membership, team_for
@@ -8,7 +10,6 @@ from spec.messages import HubCommand, PlanReport
 from spec.scenario import parse_scenario
 from spec.semantics import robustness
 from spec.wire import decode, encode
-from faults_live import SCENARIOS
 
 REACH3 = (SCENARIOS / "reach3.toml").read_text()
 TYPE_I = REACH3.replace('spec = "F[0,19] G[0,1] (wp1 & wp2)"', 'spec = "F[0,19] G[0,1] (wp1@1 & wp2@2)"')

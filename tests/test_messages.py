@@ -9,18 +9,16 @@ import pytest
 from spec import wire
 from spec.errors import WireError
 from spec.geometry import Polytope
-from spec.messages import (
-    AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions,
-)
+from spec.messages import AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions
 
 SQUARE = Polytope.box([0.0, 0.0], [1.0, 1.0])
 
 
 def report(**changes) -> PlanReport:
-    fields = dict(run="r", agent="1", round=3, from_step=0, status="feasible",
-                  outputs=np.zeros((5, 2)), states=np.zeros((5, 4)), inputs=np.ones((4, 2)),
-                  robustness=math.inf, cost=2.5, constrained_steps=(1, 3), explanation=None,
-                  iterations=2, binaries=4, solve_s=0.01, constraints=("be in goal at 1.0 s",))
+    fields = {"run": "r", "agent": "1", "round": 3, "from_step": 0, "status": "feasible",
+                  "outputs": np.zeros((5, 2)), "states": np.zeros((5, 4)), "inputs": np.ones((4, 2)),
+                  "robustness": math.inf, "cost": 2.5, "constrained_steps": (1, 3), "explanation": None,
+                  "iterations": 2, "binaries": 4, "solve_s": 0.01, "constraints": ("be in goal at 1.0 s",)}
     fields.update(changes)
     return PlanReport(**fields)
 

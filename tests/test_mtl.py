@@ -1,12 +1,26 @@
 """The MTL language: parser, errors, positive normal form, discretisation."""
 import math
+import re
 
 import pytest
 
 from spec.errors import FormulaError, FormulaSyntaxError, UnknownNameError
 from spec.mtl import (
-    Always, And, Const, Eventually, Interval, Not, Or, Prop, Until, compile_spec, discretize,
-    horizon_steps, parse, pnf, to_text,
+    Always,
+    And,
+    Const,
+    Eventually,
+    Interval,
+    Not,
+    Or,
+    Prop,
+    Until,
+    compile_spec,
+    discretize,
+    horizon_steps,
+    parse,
+    pnf,
+    to_text,
 )
 
 
@@ -75,7 +89,7 @@ def test_discretize_and_horizon():
     assert f.interval == Interval(0, 20) and f.arg.args[1].interval == Interval(2, 8)
     assert horizon_steps(f) == 28
     assert discretize(parse("G a"), 0.5).interval.hi == math.inf
-    with pytest.raises(FormulaError, match="not a multiple of dt = 0.5 s"):
+    with pytest.raises(FormulaError, match=re.escape("not a multiple of dt = 0.5 s")):
         discretize(parse("F[0,0.3] goal"), 0.5)
 
 

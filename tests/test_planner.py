@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from agent import AgentPlanner, PlannerOptions, PlanResult, plan_agent
-from spec.errors import ScenarioError, UnknownNameError
+from spec.errors import UnknownNameError, UsageError
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
 from spec.scenario import Scenario, default_scenario_path, load_scenario, parse_scenario
@@ -225,9 +225,9 @@ def test_plan_agent_uses_the_scenario() -> None:
     ({"encoding": "fullest"}, UnknownNameError, "encoding 'fullest'"),
     ({"mode": "quick"}, UnknownNameError, "mode 'quick'"),
     ({"solver": "NO_SUCH"}, UnknownNameError, "solver 'NO_SUCH'"),
-    ({"threads": 0}, ScenarioError, "threads"),
-    ({"time_limit_s": -1.0}, ScenarioError, "time_limit_s"),
-    ({"nonholonomic_guard": 0.0}, ScenarioError, "nonholonomic_guard"),
+    ({"threads": 0}, UsageError, "threads"),
+    ({"time_limit_s": -1.0}, UsageError, "time_limit_s"),
+    ({"nonholonomic_guard": 0.0}, UsageError, "nonholonomic_guard"),
 ])
 def test_bad_options_are_reported_by_name(options: dict, error: type, text: str) -> None:
     with pytest.raises(error, match=text):
@@ -236,9 +236,9 @@ def test_bad_options_are_reported_by_name(options: dict, error: type, text: str)
 
 def test_bad_start_and_weights_are_reported() -> None:
     a = PHI1.agents[0]
-    with pytest.raises(ScenarioError, match="start state"):
+    with pytest.raises(UsageError, match="start state"):
         AgentPlanner("1", PHI1.dynamics, np.zeros(3), a.formula, PHI1.regions, PHI1.horizon, PHI1.rho, a.cost_weights)
-    with pytest.raises(ScenarioError, match="cost_weights"):
+    with pytest.raises(UsageError, match="cost_weights"):
         AgentPlanner("1", PHI1.dynamics, a.start, a.formula, PHI1.regions, PHI1.horizon, PHI1.rho, np.array([1.0, -1.0]))
 
 

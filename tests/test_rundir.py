@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import threading
 import time
 
@@ -47,7 +48,7 @@ def test_missing_or_bad_run_folders_say_what_is_wrong(tmp_path):
     with pytest.raises(MtlplanError, match="does not exist"):
         read_run_info(tmp_path / "nowhere")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(MtlplanError, match="connection.json does not exist"):
+    with pytest.raises(MtlplanError, match=re.escape("connection.json does not exist")):
         read_run_info(tmp_path / "empty")
     write_run_info(tmp_path / "bad", RunInfo("run-x", "tcp/127.0.0.1:1", {}, True, tmp_path / "bad"))
     (tmp_path / "bad" / "connection.json").write_text('{"run": "x y", "endpoint": "e", "config": {}, "secure": true}')

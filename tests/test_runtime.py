@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from spec.semantics import critical_over_time
 from spec.geometry import Polytope
 from spec.scenario import default_scenario_path, load_scenario
+from spec.semantics import critical_over_time
 
 pytestmark = pytest.mark.slow
 SCENARIO = load_scenario(default_scenario_path())
@@ -37,7 +37,7 @@ def check_record(out: Path) -> dict:
 
 
 def test_mtlplan_run_with_no_arguments_runs_the_default_scenario(tmp_path):
-    result = subprocess.run([*MTLPLAN, "run"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    result = subprocess.run([*MTLPLAN, "run"], cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False)
     assert result.returncode == 0, result.stdout + result.stderr
     assert re.search(r"step +40/40", result.stdout)
     (out,) = (tmp_path / "runs").iterdir()
@@ -47,11 +47,11 @@ def test_mtlplan_run_with_no_arguments_runs_the_default_scenario(tmp_path):
     assert record["runtime"]["clock"] == "lockstep" and record["runtime"]["malformed_dropped"] == 0
     assert all(len(v) == SCENARIO.horizon and all(x is not None for x in v) for v in record["latencies"].values())
     redrawn = subprocess.run([*MTLPLAN, "plot", str(out / "record.json"), "-o", str(tmp_path / "again.png")],
-                             capture_output=True, text=True, timeout=60)
+                             capture_output=True, text=True, timeout=60, check=False)
     assert redrawn.returncode == 0 and (tmp_path / "again.png").stat().st_size > 10_000
     broken = tmp_path / "broken.json"
     broken.write_text("{not json")
-    refused = subprocess.run([*MTLPLAN, "plot", str(broken)], capture_output=True, text=True, timeout=60)
+    refused = subprocess.run([*MTLPLAN, "plot", str(broken)], capture_output=True, text=True, timeout=60, check=False)
     assert refused.returncode == 2 and "not a JSON run record" in refused.stderr
 
 
@@ -61,15 +61,15 @@ def test_realtime_run_with_a_live_inject_from_another_terminal(tmp_path):
                             stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         header = proc.stdout.readline()
-        run, endpoint = re.search(r"run (\S+): .* zenoh router on (\S+)", header).groups()
+        _run, _endpoint = re.search(r"run (\S+): .* zenoh router on (\S+)", header).groups()
         for line in proc.stdout:
             if re.search(r"step +4/", line):
                 break
         inject = subprocess.run([*MTLPLAN, "inject", "add", "rock", "--box", "-1", "1", "-4.5", "-3.5",
-                                 "--run-dir", str(out)], capture_output=True, text=True, timeout=60)
+                                 "--run-dir", str(out)], capture_output=True, text=True, timeout=60, check=False)
         assert inject.returncode == 0 and "applied: add rock" in inject.stdout, inject.stderr
         bad = subprocess.run([*MTLPLAN, "inject", "move", "wp9", "--to", "0", "0", "--run-dir", str(out)],
-                             capture_output=True, text=True, timeout=60)
+                             capture_output=True, text=True, timeout=60, check=False)
         assert bad.returncode == 2 and "unknown region 'wp9'" in bad.stderr
         rest = proc.stdout.read()
         assert proc.wait(timeout=120) == 0, rest

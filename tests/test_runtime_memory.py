@@ -8,15 +8,14 @@ import numpy as np
 from agent.core import AgentCore
 from agent.process import AgentProcess
 from deploy.launcher import Recorder
-from spec.semantics import critical_over_time
 from env.process import EnvProcess
 from hub.process import HubProcess
 from spec.geometry import Polytope
 from spec.keys import Keys
-from spec.scenario import default_scenario_path, load_scenario
-from spec.semantics import robustness
-from spec.transport import MemoryBus, MemoryTransport
 from spec.messages import HubCommand, Replan
+from spec.scenario import default_scenario_path, load_scenario
+from spec.semantics import critical_over_time, robustness
+from spec.transport import MemoryBus, MemoryTransport
 from spec.wire import AgentState, Control, InjectCommand, encode
 
 SCENARIO = load_scenario(default_scenario_path())
@@ -36,7 +35,7 @@ def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0, n
         def body():
             try:
                 target()
-            except Exception as exc:  # surfaced by the test
+            except Exception as exc:  # noqa: BLE001 - surfaced by the test
                 errors.append(exc)
         thread = threading.Thread(target=body, daemon=True)
         thread.start()

@@ -17,7 +17,7 @@ ADDR_A, ADDR_B = "10.231.7.1", "10.231.7.2"
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["ip", *args], capture_output=True, text=True)
+    return subprocess.run(["ip", *args], capture_output=True, text=True, check=False)
 
 
 @pytest.fixture

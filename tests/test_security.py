@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import selectors
 import shutil
 import socket
@@ -27,14 +28,7 @@ import pytest
 import zenoh
 
 from deploy.cli import main
-from deploy.security import (
-    SecurityError,
-    client_config,
-    create_fleet,
-    read_dictionary,
-    router_config,
-    write_config,
-)
+from deploy.security import SecurityError, client_config, create_fleet, read_dictionary, router_config, write_config
 
 REPO = Path(__file__).resolve().parent.parent
 EXAMPLES = REPO / "deploy" / "zenoh"
@@ -134,7 +128,7 @@ def test_certs_rejects_bad_input_with_one_sentence(tmp_path: Path, capsys: pytes
 
 
 def test_config_helpers_refuse_plaintext_endpoints_and_bad_users() -> None:
-    with pytest.raises(SecurityError, match="'tcp/127.0.0.1:7447' is not a TLS endpoint"):
+    with pytest.raises(SecurityError, match=re.escape("'tcp/127.0.0.1:7447' is not a TLS endpoint")):
         client_config("ca.pem", "c.pem", "k.pem", ["tcp/127.0.0.1:7447"], "robot1", "pw")
     with pytest.raises(SecurityError, match="cannot contain ':'"):
         client_config("ca.pem", "c.pem", "k.pem", ["tls/127.0.0.1:7447"], "robot:1", "pw")

@@ -3,9 +3,7 @@ import pytest
 
 from spec.errors import FormulaError
 from spec.mtl import Interval, compile_spec
-from spec.templates import (
-    Combination, ReachAvoid, Reachability, Sequencing, TypeI, classify_group, describe_group,
-)
+from spec.templates import Combination, Reachability, ReachAvoid, Sequencing, TypeI, classify_group, describe_group
 
 REGIONS = ["wp1", "wp2", "wp3", "goal", "unsafe"]
 AGENTS = [str(i) for i in range(1, 7)]

@@ -5,10 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.tracking import PRINTED_K, Tracker, design_tube, flat_to_unicycle, wheel_speeds, unicycle_from_wheels
+from agent.tracking import PRINTED_K, Tracker, design_tube, flat_to_unicycle, wheel_speeds
 from env.world import World, initial_world
 from spec.dynamics import flat_unicycle
-from spec.scenario import load_scenario, default_scenario_path
+from spec.scenario import default_scenario_path, load_scenario
 from spec.wire import AgentState
 
 DYN = flat_unicycle(0.5, 2.0, 3.0)
@@ -52,7 +52,7 @@ def test_flatness_matches_q_inverse_when_moving():
     accel = np.array([0.4, -0.7])
     speed, w = flat_to_unicycle(velocity, accel, th)
     Q = np.array([[math.cos(th), -v * math.sin(th)], [math.sin(th), v * math.cos(th)]])
-    u_v, w_expected = np.linalg.solve(Q, accel)
+    _u_v, w_expected = np.linalg.solve(Q, accel)
     assert speed == pytest.approx(v)
     assert w == pytest.approx(w_expected)
 
@@ -72,7 +72,7 @@ def test_reversing_keeps_the_heading_and_drives_backwards():
 
 def test_wheel_speeds_invert():
     v_r, v_l = wheel_speeds(1.0, 2.0, 0.05)
-    assert unicycle_from_wheels(v_r, v_l, 0.05) == pytest.approx((1.0, 2.0))
+    assert (0.5 * (v_r + v_l), (v_r - v_l) / (2 * 0.05)) == pytest.approx((1.0, 2.0))  # v = mean, w = difference / 2d
 
 
 def test_tracking_in_the_pymunk_world_stays_inside_a_small_tube():

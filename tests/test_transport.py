@@ -9,7 +9,12 @@ from deploy.launcher import free_port
 from spec.errors import MtlplanError
 from spec.keys import Keys
 from spec.transport import (
-    MemoryBus, MemoryTransport, ZenohTransport, add_connection_arguments, build_config, config_from_args,
+    MemoryBus,
+    MemoryTransport,
+    ZenohTransport,
+    add_connection_arguments,
+    build_config,
+    config_from_args,
 )
 
 KEYS = Keys("t")

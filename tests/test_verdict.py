@@ -106,9 +106,8 @@ def test_the_recorder_keeps_steps_aligned_across_a_gap_and_ignores_the_shutdown(
         for agent in SCENARIO.agent_ids:
             path = tuple((float(k) - 1 + j / 10, 0.0) for j in range(1, 11)) if k else ()
             recorder._state(AgentState(agent, k, k * DT, (float(k), 0.0, 0.0), 0.0, 0, (), path))
-            if agent != "2" or not 5 <= k < 9:  # agent 2 is gone for steps 5..8
-                if k < h:
-                    recorder._control(Control(agent, k, 0, (0.1, 0.0), ((0.0, 0.0),) * 10, 0.0))
+            if (agent != "2" or not 5 <= k < 9) and k < h:  # agent 2 is gone for steps 5..8
+                recorder._control(Control(agent, k, 0, (0.1, 0.0), ((0.0, 0.0),) * 10, 0.0))
     recorder._on_alive(Keys("r").alive("agent", "2"), False)  # after the last step: leaving, not a loss
     rec = recorder.build([], {"wall_s": 1.0, "clock": "lockstep"})
     two = rec["agents"]["2"]

@@ -6,11 +6,11 @@ import json
 import math
 
 import pytest
+from view_live import start_run
 
 from deploy.view.browser import Browser, find_browser
 from deploy.view.model import replay_snapshot
 from deploy.view.server import ReplayFeed, ViewServer
-from view_live import start_run
 
 pytestmark = pytest.mark.skipif(find_browser() is None,
                                 reason="no chromium on PATH (apt-get install chromium; .ci/run installs it)")
@@ -89,7 +89,7 @@ def _record() -> dict:
     agents = {a: {"spec": "G !rock", "outputs": o, "states": [p + [0, 0] for p in o], "status": "feasible",
                   "robustness": 0.1, "satisfied": True, "planned_outputs": o,
                   "dense": {"per_step": 2, "outputs": [[o[0][0] + (i / 2) * (o[1][0] - o[0][0]), o[0][1]]
-                                                      for i in range(3)] + [p for p in o[1:]]}}
+                                                      for i in range(3)] + list(o[1:])}}
               for a, o in outputs.items()}
     agents["a"]["dense"] = {"per_step": 2, "outputs": [[-4 + k, 0] for k in range(9)]}
     del agents["b"]["dense"]  # one with, one without: both are shown

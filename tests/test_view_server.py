@@ -7,12 +7,12 @@ from types import SimpleNamespace
 
 import aiohttp
 import pytest
+from test_view_browser import _record
 
 from deploy.cli import main
 from deploy.view.model import frame_of, replay_snapshot
 from deploy.view.server import ReplayFeed, ViewServer
 from spec.errors import MtlplanError
-from test_view_browser import _record
 
 
 @pytest.mark.asyncio
@@ -109,7 +109,7 @@ async def test_live_feed_refuses_malformed_edits_without_sending():
     class Offline:  # the parts of a Run the feed's act() reads; an inject here would fail the test
         revision = 3
 
-        class inject:  # noqa: N801
+        class inject:
             @staticmethod
             async def move(*_a, **_k):  # type: ignore[no-untyped-def]
                 raise AssertionError("a malformed edit reached the inject path")

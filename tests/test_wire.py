@@ -10,7 +10,15 @@ from spec.errors import WireError
 from spec.geometry import Polytope
 from spec.messages import DropConstraints, HubCommand, PlanReport, Replan
 from spec.wire import (
-    MAX_PAYLOAD_BYTES, AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, decode, encode, message_types,
+    MAX_PAYLOAD_BYTES,
+    AgentState,
+    Control,
+    HubStatus,
+    InjectCommand,
+    RegionsUpdate,
+    decode,
+    encode,
+    message_types,
 )
 
 

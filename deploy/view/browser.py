@@ -86,7 +86,7 @@ class Page:
 
         try:
             return await asyncio.wait_for(poll(), timeout)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             raise AssertionError(f"the page never made {expression!r} true within {timeout:g} s; "
                                  f"console: {self.console[-5:]}") from None
 
@@ -190,7 +190,7 @@ class Browser:
             os.killpg(group, signal.SIGTERM)
             try:
                 await asyncio.wait_for(self._proc.wait(), 10.0)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 os.killpg(group, signal.SIGKILL)
                 await self._proc.wait()
 

@@ -92,8 +92,11 @@ def _summary(arrived: dict[int, float], page: dict[int, tuple[float, float]], n:
     steps = sorted(k for k in arrived if k in page)
     lag = np.array([page[k][1] - arrived[k] for k in steps])
     to_page = np.array([page[k][0] - arrived[k] for k in steps])
-    stats = (lambda x: {"median": round(float(np.median(x)), 3), "p95": round(float(np.percentile(x, 95)), 3),
-                        "max": round(float(x.max()), 3)})
+
+    def stats(x: np.ndarray) -> dict[str, float]:
+        return {"median": round(float(np.median(x)), 3), "p95": round(float(np.percentile(x, 95)), 3),
+                "max": round(float(x.max()), 3)}
+
     return {"agents": n, "steps": len(steps), "dt": dt, "clock": clock, "page_visibility": visible,
             "lag_s": stats(lag), "of_which_reaching_the_page_s": stats(to_page),
             "lag_steps_max": round(float(lag.max() / dt), 2), "steps_over_one_dt": int((lag > dt).sum()),

@@ -81,7 +81,9 @@ def plan_entry(report: PlanReport) -> dict[str, Any]:
 
 
 def agent_entry(control: Control) -> dict[str, Any]:
-    ms = (lambda s: None if s is None else round(1000 * s, 1))
+    def ms(seconds: float | None) -> float | None:
+        return None if seconds is None else round(1000 * seconds, 1)
+
     return {"step": control.step, "status": control.status, "robustness": finite(control.robustness),
             "replan_ms": ms(control.replan_s), "step_ms": ms(control.step_s), "late": control.late}
 

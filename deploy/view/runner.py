@@ -82,17 +82,20 @@ class ViewThread:
     def _main(self, target: str | Path, endpoint: str | None) -> None:
         async def body() -> None:
             self._loop = asyncio.get_running_loop()
-            self._stop = asyncio.Event()
+            self._stop = stop = asyncio.Event()
 
             def up(url: str) -> None:
                 self.url = url
                 self._ready.set()
 
-            await serve_live(target, self.scenario, self.port, endpoint, on_url=up, until=self._stop.wait)
+            async def stopped() -> None:
+                await stop.wait()
+
+            await serve_live(target, self.scenario, self.port, endpoint, on_url=up, until=stopped)
 
         try:
             asyncio.run(body())
-        except BaseException as err:  # reported by start() or stop(); the run itself goes on
+        except BaseException as err:  # noqa: BLE001 - reported by start() or stop(); the run itself goes on
             self.error = err
         finally:
             self._ready.set()

@@ -121,10 +121,10 @@ class LiveFeed:
 
     def _state(self, state: Any) -> None:
         self._add("frames", model.frame_of(state))
-        if self.horizon and state.step >= self.horizon and not self.data["ended"]:
-            if all(s.step >= self.horizon for s in self.run.latest_states.values()) and \
-                    len(self.run.latest_states) >= len(self.data["meta"].get("agents") or ()):
-                self.data["ended"] = self._pending["ended"] = True
+        if (self.horizon and state.step >= self.horizon and not self.data["ended"]
+                and all(s.step >= self.horizon for s in self.run.latest_states.values())
+                and len(self.run.latest_states) >= len(self.data["meta"].get("agents") or ())):
+            self.data["ended"] = self._pending["ended"] = True
 
     def _control(self, control: Any) -> None:
         self._add("agents", model.agent_entry(control), control.agent)
@@ -237,8 +237,9 @@ class ViewServer:
         site = web.TCPSite(self._runner, self.host, self.port)
         await site.start()
         server = site._server
-        if server is not None and getattr(server, "sockets", None):
-            self.port = int(server.sockets[0].getsockname()[1])
+        sockets = getattr(server, "sockets", None)
+        if sockets:
+            self.port = int(sockets[0].getsockname()[1])
         self.url = f"http://{self.host}:{self.port}/{self.token}/"
         return self.url
 
@@ -280,7 +281,7 @@ class ViewServer:
         while (text := await outbox.get()) is not None:
             try:
                 await asyncio.wait_for(ws.send_str(text), SEND_TIMEOUT_S)
-            except (ConnectionError, asyncio.TimeoutError, RuntimeError):
+            except (TimeoutError, ConnectionError, RuntimeError):
                 break
         await ws.close()
 

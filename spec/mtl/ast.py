@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Union
 
 
 @dataclass(frozen=True)
@@ -23,7 +22,9 @@ class Interval:
     hi: float
 
     def __str__(self) -> str:
-        fmt = lambda v: "inf" if v == math.inf else (str(int(v)) if float(v).is_integer() else str(v))
+        def fmt(v: float) -> str:
+            return "inf" if v == math.inf else (str(int(v)) if float(v).is_integer() else str(v))
+
         return f"[{fmt(self.lo)},{fmt(self.hi)}]"
 
     @property
@@ -51,39 +52,39 @@ class Prop:
 
 @dataclass(frozen=True)
 class Not:
-    arg: "Formula"
+    arg: Formula
     span: tuple[int, int] = field(default=(0, 0), compare=False, repr=False)
 
 
 @dataclass(frozen=True)
 class And:
-    args: tuple["Formula", ...]
+    args: tuple[Formula, ...]
     span: tuple[int, int] = field(default=(0, 0), compare=False, repr=False)
 
 
 @dataclass(frozen=True)
 class Or:
-    args: tuple["Formula", ...]
+    args: tuple[Formula, ...]
     span: tuple[int, int] = field(default=(0, 0), compare=False, repr=False)
 
 
 @dataclass(frozen=True)
 class Implies:
-    lhs: "Formula"
-    rhs: "Formula"
+    lhs: Formula
+    rhs: Formula
     span: tuple[int, int] = field(default=(0, 0), compare=False, repr=False)
 
 
 @dataclass(frozen=True)
 class Always:
-    arg: "Formula"
+    arg: Formula
     interval: Interval = UNBOUNDED
     span: tuple[int, int] = field(default=(0, 0), compare=False, repr=False)
 
 
 @dataclass(frozen=True)
 class Eventually:
-    arg: "Formula"
+    arg: Formula
     interval: Interval = UNBOUNDED
     span: tuple[int, int] = field(default=(0, 0), compare=False, repr=False)
 
@@ -92,13 +93,36 @@ class Eventually:
 class Until:
     """``lhs U[I] rhs``: rhs at some k' in k+I, lhs at every step in [k, k')."""
 
-    lhs: "Formula"
-    rhs: "Formula"
+    lhs: Formula
+    rhs: Formula
     interval: Interval = UNBOUNDED
     span: tuple[int, int] = field(default=(0, 0), compare=False, repr=False)
 
 
-Formula = Union[Const, Prop, Not, And, Or, Implies, Always, Eventually, Until]
+Formula = Const | Prop | Not | And | Or | Implies | Always | Eventually | Until
+#: the nodes with a time interval
+Temporal = Always | Eventually | Until
+
+
+@dataclass(frozen=True)
+class Literal:
+    """A leaf of a positive-normal-form formula: proposition ``prop``, negated or not.
+
+    PNF puts a ``!`` only directly over a proposition, so every leaf of a
+    PNF formula is ``p`` or ``!p``; :func:`literal` reads one as this type.
+    """
+
+    prop: Prop
+    negated: bool
+
+
+def literal(node: Formula) -> Literal:
+    """The PNF leaf ``node`` (``p`` or ``!p``); a ``ValueError`` for anything else (not in PNF)."""
+    if isinstance(node, Prop):
+        return Literal(node, False)
+    if isinstance(node, Not) and isinstance(node.arg, Prop):
+        return Literal(node.arg, True)
+    raise ValueError(f"'{to_text(node)}' is not a proposition or its negation; call spec.mtl.pnf first")
 
 
 def children(node: Formula) -> tuple[Formula, ...]:

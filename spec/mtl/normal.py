@@ -11,7 +11,19 @@ from collections.abc import Iterable
 
 from spec.errors import FormulaError, FormulaSyntaxError, UnknownNameError
 from spec.mtl.ast import (
-    Always, And, Const, Eventually, Formula, Implies, Interval, Not, Or, Prop, Until, children, to_text,
+    Always,
+    And,
+    Const,
+    Eventually,
+    Formula,
+    Implies,
+    Interval,
+    Not,
+    Or,
+    Prop,
+    Until,
+    children,
+    to_text,
 )
 from spec.mtl.parser import parse
 
@@ -71,7 +83,7 @@ def _to_steps(seconds: float, dt: float, node: Formula) -> float:
         raise FormulaError(
             f"interval end {seconds:g} s in '{to_text(node)}' is not a multiple of dt = {dt:g} s"
         )
-    return int(round(steps))
+    return round(steps)
 
 
 def discretize(node: Formula, dt: float) -> Formula:

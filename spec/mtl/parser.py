@@ -20,9 +20,7 @@ import re
 from dataclasses import dataclass
 
 from spec.errors import FormulaSyntaxError
-from spec.mtl.ast import (
-    UNBOUNDED, Always, And, Const, Eventually, Formula, Implies, Interval, Not, Or, Prop, Until,
-)
+from spec.mtl.ast import UNBOUNDED, Always, And, Const, Eventually, Formula, Implies, Interval, Not, Or, Prop, Until
 
 _KEYWORDS = {
     "!": "NOT", "not": "NOT", "¬": "NOT",

@@ -3,7 +3,16 @@ continuous time between the samples through the control points of each step's cu
 from spec.semantics.boolean import holds
 from spec.semantics.engine import Leaf
 from spec.semantics.robustness import (
-    Critical, RegionHistory, critical, critical_over_time, evaluate, robustness, robustness_signal, step_gaps, trajectory_leaves, valuation,
+    Critical,
+    RegionHistory,
+    critical,
+    critical_over_time,
+    evaluate,
+    robustness,
+    robustness_signal,
+    step_gaps,
+    trajectory_leaves,
+    valuation,
 )
 
 __all__ = [

@@ -94,6 +94,7 @@ def scaled_formula(formula: Formula, factor: int) -> Formula:
             return And(tuple(visit(a) for a in node.args))
         if isinstance(node, Or):
             return Or(tuple(visit(a) for a in node.args))
+        assert isinstance(node, (Always, Eventually, Until)), f"not a PNF node: {node!r}"
         interval = Interval(node.interval.lo * factor, node.interval.hi * factor)
         if isinstance(node, Always):
             return Always(visit(node.arg), interval)

@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, literal
 
 #: leaf values: V (n,) in sampled mode, or (V (n,), W (n-1,)) in continuous mode
 LeafFunction = Callable[[Prop, bool], "np.ndarray | tuple[np.ndarray, np.ndarray | None]"]
@@ -78,7 +78,7 @@ def _leaf_names(node: Formula) -> list[tuple[str, bool]]:
     if isinstance(node, Prop):
         return [(node.name, False)]
     if isinstance(node, Not):
-        return [(node.arg.name, True)]
+        return [(literal(node).prop.name, True)]
     if isinstance(node, (And, Or)):
         return [x for a in node.args for x in _leaf_names(a)]
     if isinstance(node, (Always, Eventually)):
@@ -127,6 +127,12 @@ def _slide(values: np.ndarray, lo: float, hi: float, minimum: bool) -> np.ndarra
     return out
 
 
+def _segments(w: np.ndarray | None) -> np.ndarray:
+    """The segment values ``W`` of a node in continuous mode (where they always exist)."""
+    assert w is not None, "segment values exist in continuous mode only"
+    return w
+
+
 def _shift(values: np.ndarray, j: int, fill: float) -> np.ndarray:
     """``out[t] = values[t + j]`` (``fill`` past the end)."""
     out = np.full(len(values), fill)
@@ -154,7 +160,10 @@ class Semantics:
 
     def value(self, node: Formula, t: int, segment: bool = False) -> float:
         v, w = self(node)
-        return float((w if segment else v)[t])
+        if segment:
+            assert w is not None, "segment values exist in continuous mode only"
+            return float(w[t])
+        return float(v[t])
 
     def reach_avoid(self, node: Until) -> bool:
         key = id(node)
@@ -163,9 +172,8 @@ class Semantics:
         return self.pattern[key]
 
     def _leaf(self, node: Formula) -> tuple[np.ndarray, np.ndarray | None]:
-        prop, negated = (node.arg, True) if isinstance(node, Not) else (node, False)
-        if not isinstance(prop, Prop):
-            raise ValueError("formula is not in positive normal form; call spec.mtl.pnf first")
+        leaf = literal(node)
+        prop, negated = leaf.prop, leaf.negated
         got = self.leaves(prop, negated)
         v, w = (got, None) if isinstance(got, np.ndarray) else got
         v = np.asarray(v, dtype=float)
@@ -186,20 +194,23 @@ class Semantics:
             parts = [self(a) for a in node.args]
             reduce = np.min if isinstance(node, And) else np.max
             v = reduce(np.stack([p[0] for p in parts]), axis=0)
-            return v, (reduce(np.stack([p[1] for p in parts]), axis=0) if cont else None)
-        lo, hi = node.interval.lo, node.interval.hi
+            return v, (reduce(np.stack([_segments(p[1]) for p in parts]), axis=0) if cont else None)
         if isinstance(node, Always):
+            lo, hi = node.interval.lo, node.interval.hi
             av, aw = self(node.arg)
             if not cont:
                 return _slide(av, lo, hi, True), None
+            aw = _segments(aw)
             v = np.minimum(_slide(av, lo, hi, True), _slide(aw, lo, hi - 1, True))
             w = np.minimum(_slide(av, lo, hi + 1, True), _slide(aw, lo, hi, True))
             return v, w
         if isinstance(node, Eventually):
+            lo, hi = node.interval.lo, node.interval.hi
             av, aw = self(node.arg)
             v = _slide(av, lo, hi, False)
             if not cont:
                 return v, None
+            aw = _segments(aw)
             return v, np.maximum(_slide(av, lo + 1, hi, False), _slide(aw, lo, hi, False))
         if isinstance(node, Until):
             return self._until(node)
@@ -207,18 +218,20 @@ class Semantics:
 
     def _until(self, node: Until) -> tuple[np.ndarray, np.ndarray | None]:
         n, cont = self.n, self.continuous
-        lv, lw = self(node.lhs)
-        rv, rw = self(node.rhs)
+        lv, lhs_w = self(node.lhs)
+        rv, rhs_w = self(node.rhs)
+        lw = _segments(lhs_w) if cont else lv  # sampled mode reads no segment values
+        rw = _segments(rhs_w) if cont else rv
         lo, last = int(node.interval.lo), int(min(node.interval.hi, n - 1))
         pattern = self.reach_avoid(node)
         rows = np.arange(n)
         v = np.full(n, -INF)
-        w = np.full(n, -INF) if cont else None
+        w = np.full(n, -INF)  # returned in continuous mode only
         prefix_v = np.full(n, INF)   # min lv[t .. t+j-1]
         prefix_w = np.full(n, INF)   # min lw[t .. t+j-1]
         before_w = np.full(n, INF)   # min lw[t .. t+j-2]
         grid_cover = self._grid_cover(lv, last) if (pattern and not cont and self.grid > 1) else None
-        for j in range(0, last + 1):
+        for j in range(last + 1):
             inside = rows + j <= n - 1
             if not cont:
                 cover = prefix_v if grid_cover is None else grid_cover[:, j]
@@ -238,7 +251,7 @@ class Semantics:
             prefix_v = np.minimum(prefix_v, _shift(lv, j, INF))
             if cont:
                 prefix_w = np.minimum(prefix_w, _shift(lw, j, INF))
-        return v, w
+        return v, (w if cont else None)
 
     def _grid_cover(self, lv: np.ndarray, last: int) -> np.ndarray:
         """``cover[t, j] = min lv[t .. e]``, ``e = max(t, last control sample before t+j)`` (j >= 1)."""
@@ -262,8 +275,8 @@ Branch = tuple
 
 
 def _leaf_of(node: Formula, step: int, segment: bool, n: int) -> Leaf:
-    prop, negated = (node.arg, True) if isinstance(node, Not) else (node, False)
-    return Leaf(step, prop.name, negated, prop.agent, segment and step < n - 1)
+    leaf = literal(node)
+    return Leaf(step, leaf.prop.name, leaf.negated, leaf.prop.agent, segment and step < n - 1)
 
 
 class _Walker:
@@ -283,8 +296,10 @@ class _Walker:
     def _until_value(self, node: Until, t: int, seg: bool, k: int, rhs_seg: bool) -> float:
         """The value of an Until branch: the minimum over :meth:`conjuncts`, by slices."""
         s = self.s
-        lv, lw = s(node.lhs)
-        rv, rw = s(node.rhs)
+        lv, lhs_w = s(node.lhs)
+        rv, rhs_w = s(node.rhs)
+        lw = _segments(lhs_w) if s.continuous else lv  # sampled mode reads no segment values
+        rw = _segments(rhs_w) if s.continuous else rv
         least = lambda a, lo, hi: float(a[lo:hi].min()) if hi > lo else INF  # noqa: E731
         if not s.continuous:
             if s.reach_avoid(node) and s.grid > 1 and k > t:
@@ -331,6 +346,7 @@ class _Walker:
         """The branches of a disjunctive node (Or, F, U) at step t, in tie order."""
         if isinstance(node, Or):
             return [(a, t, seg) for a in node.args]
+        assert isinstance(node, (Eventually, Until)), f"not a disjunctive node: {node!r}"
         lo, hi = node.interval.lo, node.interval.hi
         if isinstance(node, Eventually):
             if not seg:

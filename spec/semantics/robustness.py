@@ -75,7 +75,7 @@ def _region_distance(regions: Mapping[str, Polytope], name: str, points: np.ndar
     region = regions.get(name)
     if region is None:
         return np.full(len(points), -math.inf)
-    return region.signed_distance(points)
+    return np.asarray(region.signed_distance(points))
 
 
 def _hull_values(regions: Mapping[str, Polytope], name: str, hull: np.ndarray, negated: bool) -> np.ndarray:
@@ -87,7 +87,7 @@ def _hull_values(regions: Mapping[str, Polytope], name: str, hull: np.ndarray, n
     if not negated:  # Dist is concave on a convex set: its minimum over the hull is at a control point
         if segments == 0:
             return np.zeros(0)
-        return region.signed_distance(hull.reshape(segments * m, -1)).reshape(segments, m).min(axis=1)
+        return np.asarray(region.signed_distance(hull.reshape(segments * m, -1))).reshape(segments, m).min(axis=1)
     faces = hull @ region.A.T - region.b  # (segments, m, f): -Dist >= max_i (a_i y - b_i) on the whole hull
     return faces.min(axis=1).max(axis=1)
 
@@ -115,6 +115,7 @@ def trajectory_leaves(
 
         def one(agent: str, name: str, negated: bool, segment: bool) -> np.ndarray:
             if segment:
+                assert isinstance(hull, Mapping), "a group's hull is one per agent"
                 return _hull_values(regions, name, np.asarray(hull[agent], dtype=float), negated)
             dist = _region_distance(regions, name, arrays[agent])
             return -dist if negated else dist
@@ -244,7 +245,7 @@ def step_gaps(n_steps: int, constrained_steps: Collection[int], epsilon: float =
     itself when there is none; a zero gap becomes ``epsilon``.
     """
     ks = np.arange(n_steps)
-    marks = np.array(sorted(set(int(s) for s in constrained_steps)), dtype=int)
+    marks = np.array(sorted({int(s) for s in constrained_steps}), dtype=int)
     if marks.size == 0:
         return np.full(n_steps, epsilon)
     after = np.searchsorted(marks, ks, side="left")
@@ -262,7 +263,7 @@ def valuation(
     regions: Mapping[str, Polytope],
     constrained_steps: Collection[int] = (),
     blocked: Collection[Leaf] = frozenset(),
-    margin: float = 0.0,
+    margin: float | np.ndarray = 0.0,
     hull: Hull | None = None,
 ) -> Critical:
     """Valuation with memory (Def. 4.5, eq. 4.7) and its critical leaf.
