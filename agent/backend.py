@@ -92,7 +92,8 @@ class LinearModel(Protocol):
     @property
     def num_integer(self) -> int: ...
 
-    def add_columns(self, lower: np.ndarray, upper: np.ndarray, cost: np.ndarray, integer: bool = False) -> np.ndarray: ...
+    def add_columns(self, lower: np.ndarray, upper: np.ndarray, cost: np.ndarray,
+                    integer: bool = False) -> np.ndarray: ...
 
     def add_rows(self, rows: Rows) -> np.ndarray: ...
 
@@ -312,15 +313,18 @@ class PulpModel:
         ends = np.append(rows.starts[1:], len(rows.index))
         for i in range(rows.count):
             lo, hi = rows.starts[i], ends[i]
-            self._rows.append((float(rows.lower[i]), float(rows.upper[i]), rows.index[lo:hi].copy(), rows.value[lo:hi].copy()))
+            self._rows.append((float(rows.lower[i]), float(rows.upper[i]),
+                               rows.index[lo:hi].copy(), rows.value[lo:hi].copy()))
         return np.arange(first, self.num_rows, dtype=np.int32)
 
     def set_col_bounds(self, cols: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
-        for c, lo, hi in zip(np.asarray(cols).tolist(), np.asarray(lower, float).tolist(), np.asarray(upper, float).tolist()):
+        for c, lo, hi in zip(np.asarray(cols).tolist(), np.asarray(lower, float).tolist(),
+                             np.asarray(upper, float).tolist()):
             self._col_lo[c], self._col_hi[c] = lo, hi
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
-        for r, lo, hi in zip(np.asarray(rows).tolist(), np.asarray(lower, float).tolist(), np.asarray(upper, float).tolist()):
+        for r, lo, hi in zip(np.asarray(rows).tolist(), np.asarray(lower, float).tolist(),
+                             np.asarray(upper, float).tolist()):
             _, _, index, value = self._rows[r]
             self._rows[r] = (lo, hi, index, value)
 

@@ -102,7 +102,8 @@ class FullEncoder:
             return [((node.rhs, j, False), [(lhs, i, False) for i in range(k, j)]) for j in self._window(node, k)]
         if not seg:
             if is_reach_avoid(node):  # the closing segment is free (DESIGN.md §7)
-                return [((node.rhs, j, False), [(lhs, i, False) for i in range(k, j)] + [(lhs, i, True) for i in range(k, j - 1)])
+                return [((node.rhs, j, False),
+                         [(lhs, i, False) for i in range(k, j)] + [(lhs, i, True) for i in range(k, j - 1)])
                         for j in self._window(node, k)]
             return [((node.rhs, j, False), [(lhs, i, True) for i in range(k, j)]) for j in self._window(node, k)]
         out = [((node.rhs, j, False), [(lhs, i, True) for i in range(k, j)]) for j in self._window(node, k, 1)]

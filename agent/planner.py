@@ -300,7 +300,8 @@ class AgentPlanner:
                             lp_solves=0 if sol.integer else 1, solver_s=sol.seconds)
         if sol.status == "infeasible":
             outcome = Outcome("infeasible", None,
-                              "infeasible: no trajectory satisfies the specification (the full MILP encoding is infeasible)")
+                              "infeasible: no trajectory satisfies the specification "
+                              "(the full MILP encoding is infeasible)")
         elif sol.status == "timeout":
             outcome = Outcome("timeout", sol.x, "the time budget ran out before the full MILP was solved")
         else:

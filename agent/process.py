@@ -176,7 +176,9 @@ class AgentProcess:
             return command
         d = self.scenario.dynamics
         # a restarted hub does not know the whole past: then the agent's own is the one to extend
-        past = replan.executed_states if replan.executed_states is not None else self.core.executed_past(replan.from_step)
+        past = replan.executed_states
+        if past is None:
+            past = self.core.executed_past(replan.from_step)
         predicted = d.A @ past[-1] + d.B @ self.applied[replan.from_step]
         shifted = Replan(replan.from_step + 1, np.vstack([past, predicted]), replan.deadline_s)
         return HubCommand(command.run, command.agent, command.round, command.actions[:-1] + (shifted,))
@@ -214,7 +216,8 @@ class AgentProcess:
         command = self.tracker.command(k, state.flat, state.pose[2], plan.states, plan.inputs)
         self.applied[k] = command.accel
         control = Control(
-            agent=self.agent_id, step=k, plan_step=plan.from_step, accel=(float(command.accel[0]), float(command.accel[1])),
+            agent=self.agent_id, step=k, plan_step=plan.from_step,
+            accel=(float(command.accel[0]), float(command.accel[1])),
             wheels=command.wheels, tube=command.tube, replan_s=self.replan_s.get(k),
             step_s=time.monotonic() - self.state_arrived,
             late=(plan.from_step < k and self.hub_alive) or (self.plan is not None and self.plan.status == "timeout"),

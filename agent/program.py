@@ -66,7 +66,8 @@ def reachable_boxes(dynamics: Dynamics, start: np.ndarray, steps: int,
     return lo, hi
 
 
-def check_start_and_weights(dynamics: Dynamics, start: np.ndarray, cost_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def check_start_and_weights(dynamics: Dynamics, start: np.ndarray,
+                            cost_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The start state (nx finite numbers) and cost weights (nu finite numbers >= 0), or a clear error."""
     weights = np.asarray(cost_weights, float).reshape(-1)
     if weights.shape != (dynamics.nu,) or np.any(weights < 0) or not np.all(np.isfinite(weights)):
@@ -114,7 +115,8 @@ class TrajectoryProgram:
         self.workspace_rows = np.zeros((0, 0), dtype=np.int32)
         if workspace is not None and not as_bounds:
             f = len(workspace.b)
-            blocks = [self.rows_on(k, dynamics.C, workspace.A, np.full(f, -math.inf), workspace.b) for k in range(1, H + 1)]
+            blocks = [self.rows_on(k, dynamics.C, workspace.A, np.full(f, -math.inf), workspace.b)
+                      for k in range(1, H + 1)]
             self.workspace_rows = model.add_rows(Rows.stack(blocks)).reshape(H, f)
         self.frozen_until = 0
         self.box_lo, self.box_hi = reachable_boxes(dynamics, start, H, self.limits)

@@ -98,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
             ok = ok and row["satisfied"]
             s50, s99 = row["step_p50_p99"]
             p50, p99 = row["plan_p50_p99"]
-            print(f"{row['case']:30s} {row['clock']:9s} {row['agents']:3d} {row['wall_s']:7.1f} {row['stepping_s']:7.1f} "
+            print(f"{row['case']:30s} {row['clock']:9s} {row['agents']:3d} "
+                  f"{row['wall_s']:7.1f} {row['stepping_s']:7.1f} "
                   f"{s50:7.1f}/{s99:<8.1f} {p50:7.1f}/{p99:<8.1f} {row['misses']:6d} "
                   f"{'yes' if row['satisfied'] else 'NO':>3s} {row['dissertation_s']:8.0f}", flush=True)
     print("wall s: the whole `mtlplan run`, process start-up included; steps s: from the state of step 0 to the "

@@ -202,7 +202,8 @@ class Injector:
     def _refused(self, reason: str) -> InjectAnswer:
         return InjectAnswer(False, reason, 0)
 
-    async def _send(self, kind: RegionChange, region: str, shape: Polytope | str | None, timeout: float) -> InjectAnswer:
+    async def _send(self, kind: RegionChange, region: str, shape: Polytope | str | None,
+                    timeout: float) -> InjectAnswer:
         if isinstance(shape, str):  # the shape itself was refused (not convex, malformed)
             answer = self._refused(shape)
         else:

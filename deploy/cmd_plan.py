@@ -116,7 +116,8 @@ def summary(scenario: Scenario, results: dict[str, PlanResult], options: Planner
     """A few lines per agent: status, cost, robustness, effort; the explanation when infeasible."""
     how = (f"{options.encoding}" + (f"/{options.mode}" if options.encoding == "lazy" else "") + f", {options.solver}"
            + (", sampled" if options.sampled else ", continuous"))
-    lines = [f"scenario {scenario.name}: H = {scenario.horizon} steps of {scenario.dt:g} s, rho = {scenario.rho:g} ({how})"]
+    lines = [f"scenario {scenario.name}: H = {scenario.horizon} steps of {scenario.dt:g} s, "
+             f"rho = {scenario.rho:g} ({how})"]
     specs = {a.id: a.spec_text for a in scenario.agents}
     for agent, r in results.items():
         lines.append(f"agent {agent}: {r.status}  cost {_fmt(r.cost)}  robustness {_fmt(r.robustness)} m  "

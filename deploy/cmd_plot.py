@@ -11,9 +11,9 @@ from spec.errors import MtlplanError
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("plot", help="draw a run record (paths, regions, timings) as a PNG",
-                                   description="Draw DIR/record.json as a PNG: the workspace with the regions and every "
-                                               "robot's path, the time each robot spent inside each region, "
-                                               "and the re-planning time per step.")
+                                   description="Draw DIR/record.json as a PNG: the workspace with the regions "
+                                               "and every robot's path, the time each robot spent inside each "
+                                               "region, and the re-planning time per step.")
     parser.add_argument("record", type=Path, help="record.json written by `mtlplan run`")
     parser.add_argument("-o", "--output", type=Path, default=None,
                         help="PNG to write (default: paths.png next to the record)")

@@ -1,4 +1,7 @@
-"""``mtlplan run [SCENARIO] [--out DIR] [--agents N] [--lockstep|--realtime] [--view [PORT]]``: a whole run on this machine."""
+"""``mtlplan run [SCENARIO] [--out DIR] [--agents N] [--lockstep|--realtime] [--view [PORT]]``.
+
+A whole run on this machine.
+"""
 from __future__ import annotations
 
 import argparse
@@ -94,8 +97,8 @@ def summarize(record: dict) -> bool:
     verdict = record["verdict"]
     for agent_id, data in record["agents"].items():
         judged = verdict["agents"][agent_id]
-        word = {True: "satisfied", False: "VIOLATED", None: "no spec" if data["spec"] is None else "not judged (no complete motion)"}[
-            judged["satisfied"]]
+        unjudged = "no spec" if data["spec"] is None else "not judged (no complete motion)"
+        word = {True: "satisfied", False: "VIOLATED", None: unjudged}[judged["satisfied"]]
         track = data.get("tracking") or {}
         deviation = track.get("max_deviation_m")
         tube = "" if deviation is None else f", tracked within {deviation:.3f} m (tube bound {track['bound_m']:.3f})"

@@ -177,7 +177,8 @@ class Launcher:
         A crashed agent is reported (which and why, also as a ``process_died`` event) and the run goes
         on: the hub re-assigns its roles.  A crashed hub is restarted (at most :data:`HUB_RESTARTS` times;
         the agents execute their plans meanwhile) and takes over from the agents' plans.  A crashed env is
-        restarted (at most :data:`ENV_RESTARTS` times) and picks the world up from the agents' last states.  Every :data:`STATS_POLL_S` the processes' dropped-message counts are queried.
+        restarted (at most :data:`ENV_RESTARTS` times) and picks the world up from the agents' last states.
+        Every :data:`STATS_POLL_S` the processes' dropped-message counts are queried.
         """
         next_poll = time.monotonic() + STATS_POLL_S
         while True:

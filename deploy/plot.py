@@ -113,7 +113,8 @@ def _intervals(inside: np.ndarray) -> list[tuple[int, int]]:
 
 def _regions_at(record: Mapping[str, Any]) -> list[tuple[int, dict[str, Polytope]]]:
     history = record.get("regions_history") or [{"step": 0, "regions": record.get("regions", {})}]
-    return [(int(h["step"]), {n: _polytope(p, f"regions_history step {h['step']} {n}") for n, p in h["regions"].items()})
+    return [(int(h["step"]),
+             {n: _polytope(p, f"regions_history step {h['step']} {n}") for n, p in h["regions"].items()})
             for h in history]
 
 

@@ -244,10 +244,11 @@ class Recorder:
                 self._losses.append((time.monotonic(), (parsed.role, parsed.ident or ""), self.events[-1]))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
-        handlers: dict[str, tuple[type, Callable[[Any], None]]] = {"state": (AgentState, self._state), "regions": (RegionsUpdate, self._regions),
-                    "control": (Control, self._control), "plan": (PlanReport, self._plan),
-                    "hub_status": (HubStatus, self._hub_status), "stats": (ProcessStats, self._stats),
-                    "hub_event": (HubEvent, self._hub_event)}
+        handlers: dict[str, tuple[type, Callable[[Any], None]]] = {
+            "state": (AgentState, self._state), "regions": (RegionsUpdate, self._regions),
+            "control": (Control, self._control), "plan": (PlanReport, self._plan),
+            "hub_status": (HubStatus, self._hub_status), "stats": (ProcessStats, self._stats),
+            "hub_event": (HubEvent, self._hub_event)}
         try:
             parsed = self.keys.parse(key)
             if parsed.kind not in handlers:
@@ -310,7 +311,8 @@ class Recorder:
             if control.late:
                 self._event(control.step, "deadline_missed", agent=control.agent, plan_step=control.plan_step)
             tracked = agent.verified
-            if tracked is not None and tracked.from_step == control.plan_step and control.step + 1 < len(tracked.states):
+            if (tracked is not None and tracked.from_step == control.plan_step
+                    and control.step + 1 < len(tracked.states)):
                 agent.nominal[control.step] = tracked.states[control.step:control.step + 2]
             fallback = control.status == "fallback"
             if fallback != agent.in_fallback:
@@ -343,7 +345,8 @@ class Recorder:
             if status.assignment and status.assignment != self._assignment:
                 if self._assignment:
                     new, old = status.assignment, self._assignment
-                    moved = {a for r, a in new.items() if old.get(r) != a} | {a for r, a in old.items() if new.get(r) != a}
+                    moved = ({a for r, a in new.items() if old.get(r) != a}
+                             | {a for r, a in old.items() if new.get(r) != a})
                     self._event(status.step, "reassigned", assignment=dict(new), previous=dict(old),
                                 agents=sorted(moved))
                 self._assignment = dict(status.assignment)

@@ -3,9 +3,9 @@
 ``mtlplan agent|hub|env`` take a scenario, ``--run NAME`` (the key prefix every
 process of one run shares), the clock (``--lockstep`` / ``--realtime``) and
 zenoh's connection flags, or ``--run-dir DIR``: join the run of that folder
-with the run name and credential of its ``connection.json`` (:mod:`deploy.rundir`).  :func:`serve` opens the session, runs the process
-body, and closes the session on every way out (normal end, error, SIGINT,
-SIGTERM -> exit codes 0, 2, 130, 143).
+with the run name and credential of its ``connection.json`` (:mod:`deploy.rundir`).
+:func:`serve` opens the session, runs the process body, and closes the session
+on every way out (normal end, error, SIGINT, SIGTERM -> exit codes 0, 2, 130, 143).
 """
 from __future__ import annotations
 

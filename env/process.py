@@ -159,7 +159,8 @@ class EnvProcess:
         t.subscribe(self.keys.hub_status, self._on_hub_status)
         t.subscribe_liveliness(self.keys.all_alive(), self._on_alive, history=True)
         t.queryable(self.keys.regions, self._regions_reply)
-        stats = StatsServer(t, self.keys, "env", "env", lambda: self.counters.malformed + self.counters.injects_rejected,
+        stats = StatsServer(t, self.keys, "env", "env",
+                            lambda: self.counters.malformed + self.counters.injects_rejected,
                             lambda: vars(self.counters))
         t.declare_token(self.keys.alive("env", "env"))
         first = self._resume()

@@ -14,7 +14,8 @@ import math
 BRAKE_SUBSTEPS = 10
 
 
-def brake_wheels(speed: float, dt: float, decel: float, substeps: int = BRAKE_SUBSTEPS) -> tuple[tuple[float, float], ...]:
+def brake_wheels(speed: float, dt: float, decel: float,
+                 substeps: int = BRAKE_SUBSTEPS) -> tuple[tuple[float, float], ...]:
     """``(v_r, v_l)`` per sub-step of ``dt / substeps`` that brake ``speed`` towards 0 at ``decel``."""
     h = dt / substeps
     wheels = []

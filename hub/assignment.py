@@ -40,7 +40,8 @@ def _solve(cost: np.ndarray) -> tuple[float, tuple[int, ...]] | None:
     return total, tuple(int(c) for c in assignment)
 
 
-def _restricted(cost: np.ndarray, forced: Sequence[tuple[int, int]], forbidden: Sequence[tuple[int, int]]) -> np.ndarray:
+def _restricted(cost: np.ndarray, forced: Sequence[tuple[int, int]],
+                forbidden: Sequence[tuple[int, int]]) -> np.ndarray:
     out = cost.copy()
     for row, col in forbidden:
         out[row, col] = np.inf

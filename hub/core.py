@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -41,7 +41,7 @@ from hub.collisions import (
 )
 from hub.groupprops import GroupView, group_view
 from hub.verdict import dense_plans, final_check, plan_hulls
-from hub.typeii import Assignment, assignment_cost, assignment_map, ranked_assignments, rewrite
+from hub.typeii import Assignment, AssignmentState, assignment_cost, assignment_map, ranked_assignments, rewrite
 from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.messages import AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions
@@ -145,18 +145,6 @@ class _Batch:
         return self.leaf
 
 
-@dataclass
-class _Assigner:
-    """Type II state: the template, the best-first stream of assignments, the current one."""
-
-    template: Any
-    ranking: Iterator[tuple[float, Assignment]] | None = None
-    current: Assignment | None = None
-    tried: int = 0  # taken from the current ranking (bounded by HubOptions.max_assignments)
-    total: int = 0  # taken over the whole run (reported)
-    failed: set = field(default_factory=set)  # assignments that failed since the regions last changed
-
-
 class HubCore:
     """Pure hub state machine; see the module docstring for the protocol."""
 
@@ -187,14 +175,14 @@ class HubCore:
         self._counter = 0
         self._last_failure: str | None = None
         self._points: Mapping[str, np.ndarray] | None = None  # control points of the plans of the last collision step
-        self._assigner: _Assigner | None = None
+        self._assigner: AssignmentState | None = None
         self._view: GroupView | None = None
         if config.group_formula is not None:
             task = classify_group(config.group_formula)
             if isinstance(task, TypeI):
                 self._view = group_view(config.group_formula)
             else:
-                self._assigner = _Assigner(task)
+                self._assigner = AssignmentState(task)
 
     # ------------------------------------------------------------------ protocol
     @property
@@ -490,7 +478,7 @@ class HubCore:
 
     # ------------------------------------------------------------------ assignment
     @property
-    def _typeii(self) -> _Assigner:
+    def _typeii(self) -> AssignmentState:
         """The Type II state (only a Type II group task gets here)."""
         assert self._assigner is not None, "not a Type II group task"
         return self._assigner

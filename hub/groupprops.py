@@ -57,7 +57,8 @@ class GroupView:
     def trajectories(self, outputs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Each joint proposition's trajectory: its members' outputs side by side, (N, sum ny); also
         their control points (H, m, ny) side by side, (H, m, sum ny) (the joint motion's curve)."""
-        return {name: np.concatenate([outputs[a] for a in joint.agents], axis=-1) for name, joint in self.joints.items()}
+        return {name: np.concatenate([outputs[a] for a in joint.agents], axis=-1)
+                for name, joint in self.joints.items()}
 
     def regions(self, regions: Mapping[str, Polytope]) -> dict[str, Polytope]:
         """Each joint proposition's set ``O(p_1) x ... x O(p_M)``; a missing region drops the joint set
@@ -95,7 +96,8 @@ class GroupView:
 
     def describe(self, leaf: Leaf, dt: float) -> str:
         """Human text of a group leaf, e.g. ``wp1@1 & wp2@3 at 5.0 s``."""
-        when = f"from {leaf.step * dt:.1f} s to {(leaf.step + 1) * dt:.1f} s" if leaf.segment else f"at {leaf.step * dt:.1f} s"
+        when = (f"from {leaf.step * dt:.1f} s to {(leaf.step + 1) * dt:.1f} s" if leaf.segment
+                else f"at {leaf.step * dt:.1f} s")
         return f"{'!' if leaf.negated else ''}({leaf.prop}) {when}"
 
 

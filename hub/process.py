@@ -232,7 +232,8 @@ class HubProcess:
             if not self.states and waited > REJOIN_OPEN_LOOP_S:
                 break  # the clock has not started: the open-loop plan is still being made
             if waited > self.start_timeout_s:
-                raise MtlplanError(f"hub: restarted, but no complete step of states within {self.start_timeout_s:.0f} s")
+                raise MtlplanError(f"hub: restarted, but no complete step of states within "
+                                   f"{self.start_timeout_s:.0f} s")
             try:
                 self._handle(*self.inbox.get(timeout=0.2))
             except queue.Empty:

@@ -22,6 +22,7 @@ is in ``p``, so all are kept out; sequencing ``F[I1] (p_1@h_1 & F[I2] (..))``
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -35,6 +36,18 @@ _POINT = Interval(0, 0)
 Instance = Reachability | ReachAvoid | Sequencing
 #: one tuple of agents per template instance (in :func:`instances` order), one agent per proposition
 Assignment = tuple[tuple[str, ...], ...]
+
+
+@dataclass
+class AssignmentState:
+    """The hub's Type II state: the template, the best-first stream of assignments, the current one."""
+
+    template: Template
+    ranking: Iterator[tuple[float, Assignment]] | None = None
+    current: Assignment | None = None
+    tried: int = 0  # taken from the current ranking (bounded by HubOptions.max_assignments)
+    total: int = 0  # taken over the whole run (reported)
+    failed: set[Assignment] = field(default_factory=set)  # assignments that failed since the regions last changed
 
 
 def instances(template: Template) -> list[Instance]:

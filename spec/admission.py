@@ -55,8 +55,9 @@ def admit(message: object, scenario: Scenario, run: str, key_ident: str | None =
     ``key_ident`` is the agent id chunk of the key the message arrived on
     (``env/state/<id>``, ``agent/<id>/plan``, ...): it must name the same agent.
     """
-    checks: dict[type, Callable[[Any, Scenario], None]] = {AgentState: _state, Control: _control, PlanReport: _report, HubCommand: _command,
-              HubStatus: _status, RegionsUpdate: _regions_update, InjectCommand: _inject}
+    checks: dict[type, Callable[[Any, Scenario], None]] = {
+        AgentState: _state, Control: _control, PlanReport: _report, HubCommand: _command,
+        HubStatus: _status, RegionsUpdate: _regions_update, InjectCommand: _inject}
     check = checks.get(type(message))
     if check is None:
         return

@@ -156,7 +156,8 @@ def _polygon_edges(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray
     return base + t_lo[order, None] * tangent[order], base + t_hi[order, None] * tangent[order]
 
 
-def _segment_gaps(points: FloatArray, segments: tuple[FloatArray, FloatArray, FloatArray]) -> tuple[FloatArray, FloatArray]:
+def _segment_gaps(points: FloatArray,
+                  segments: tuple[FloatArray, FloatArray, FloatArray]) -> tuple[FloatArray, FloatArray]:
     """``y - q_e`` (x and y parts, shape ``(N, E)``) from each 2-D point to the nearest point ``q_e`` of
     each segment ``s_e + t d_e``, ``t = clip((y - s_e) . d_e / |d_e|^2, 0, 1)``; ``segments = (s, d, 1/|d|^2)``."""
     starts, span, inv_len2 = segments
@@ -260,9 +261,11 @@ class Polytope:
         tol = _REL_TOL * max(1.0, float(np.abs(v).max()))
         index = np.flatnonzero(np.linalg.norm(v - np.roll(v, 1, axis=0), axis=1) > tol)
         distinct = v[index]
-        area = 0.5 * float(np.sum(distinct[:, 0] * np.roll(distinct[:, 1], -1) - np.roll(distinct[:, 0], -1) * distinct[:, 1]))
+        x, y = distinct[:, 0], distinct[:, 1]
+        area = 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
         if len(index) < 3 or abs(area) <= tol * tol:
-            spread = np.linalg.svd(distinct - distinct.mean(axis=0), compute_uv=False) if len(index) >= 3 else [0.0, 0.0]
+            spread = (np.linalg.svd(distinct - distinct.mean(axis=0), compute_uv=False) if len(index) >= 3
+                      else [0.0, 0.0])
             if spread[1] > tol:  # the points span the plane: the order, not the shape, has no area (a bow-tie)
                 raise GeometryError("polygon is not convex: its boundary crosses itself (list the vertices in order "
                                     "around the polygon, clockwise or counter-clockwise)")
@@ -288,7 +291,8 @@ class Polytope:
             )
         windings = abs(float(np.arctan2(cross, dot).sum())) / (2 * np.pi)
         if windings > 1.5:
-            raise GeometryError(f"polygon is not convex: its boundary winds around {windings:.0f} times (it crosses itself)")
+            raise GeometryError(f"polygon is not convex: its boundary winds around {windings:.0f} times "
+                                "(it crosses itself)")
         if area < 0:
             corners = corners[::-1]
         edges = np.roll(corners, -1, axis=0) - corners
@@ -345,7 +349,8 @@ class Polytope:
         """``P + o = {y : A y <= b + A o}``."""
         o = np.asarray(offset, dtype=float)
         if o.shape != (self.dim,) or not np.isfinite(o).all():
-            raise GeometryError(f"offset must be a finite vector of length {self.dim}; got {np.asarray(offset).tolist()}")
+            raise GeometryError(f"offset must be a finite vector of length {self.dim}; "
+                                f"got {np.asarray(offset).tolist()}")
         blocks = tuple(p.translate(part) for p, part in zip(self._blocks, np.split(o, self._splits)))
         return Polytope._trusted(self.A, self.b + self.A @ o, self._center + o, self._radius, blocks)
 
@@ -407,7 +412,8 @@ class Polytope:
         if y.ndim == 1 and y.shape[0] == self.dim:
             return y[None, :], True
         raise GeometryError(
-            f"points must have shape (N, {self.dim}) or ({self.dim},) for this {self.dim}-D polytope; got shape {y.shape}"
+            f"points must have shape (N, {self.dim}) or ({self.dim},) for this {self.dim}-D polytope; "
+            f"got shape {y.shape}"
         )
 
     def _depth(self, y: FloatArray) -> FloatArray:

@@ -47,7 +47,9 @@ class ParsedKey:
     """A key split into its parts: ``kind`` is one of the table rows, ``ident`` the agent/id chunk."""
 
     run: str
-    kind: str  # "regions" | "state" | "env_cmd" | "env_inject" | "plan" | "control" | "hub_cmd" | "hub_status" | "alive" | "stats" | "hub_event"
+    #: "regions" | "state" | "env_cmd" | "env_inject" | "plan" | "control" | "hub_cmd" | "hub_status" | "alive"
+    #: | "stats" | "hub_event"
+    kind: str
     ident: str | None = None
     role: str | None = None
 

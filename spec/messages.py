@@ -252,7 +252,8 @@ class Replan:
         deadline = get(d, "deadline_s", where)
         return cls(
             from_step=from_step,
-            executed_states=None if states is None else _frozen(states, f"{where}.executed_states", (from_step + 1, None)),
+            executed_states=(None if states is None
+                             else _frozen(states, f"{where}.executed_states", (from_step + 1, None))),
             deadline_s=None if deadline is None else _positive(deadline, f"{where}.deadline_s"),
         )
 

@@ -125,12 +125,14 @@ def test_a_flat_unicycle_plan_cuts_the_corner_of_a_box_only_when_sampled() -> No
     results = {}
     for sampled in (True, False):
         p = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions, scenario.horizon,
-                         scenario.rho, agent.cost_weights, PlannerOptions(sampled=sampled), workspace=scenario.workspace)
+                         scenario.rho, agent.cost_weights, PlannerOptions(sampled=sampled),
+                         workspace=scenario.workspace)
         results[sampled] = p.plan()
     for r in results.values():
         assert r.status == "feasible"
         assert robustness(agent.formula, r.outputs, scenario.regions) >= scenario.rho - TOL  # the samples hold
-    cut = dense_margin(agent.formula, results[True].states, scenario.dt, scenario.regions, scenario.rho, "flat_unicycle")
+    cut = dense_margin(agent.formula, results[True].states, scenario.dt, scenario.regions, scenario.rho,
+                       "flat_unicycle")
     kept = dense_margin(agent.formula, results[False].states, scenario.dt, scenario.regions, scenario.rho,
                         "flat_unicycle")
     assert cut < -0.05  # between two samples the sampled plan comes closer to unsafe than rho

@@ -239,7 +239,8 @@ def test_bad_start_and_weights_are_reported() -> None:
     with pytest.raises(UsageError, match="start state"):
         AgentPlanner("1", PHI1.dynamics, np.zeros(3), a.formula, PHI1.regions, PHI1.horizon, PHI1.rho, a.cost_weights)
     with pytest.raises(UsageError, match="cost_weights"):
-        AgentPlanner("1", PHI1.dynamics, a.start, a.formula, PHI1.regions, PHI1.horizon, PHI1.rho, np.array([1.0, -1.0]))
+        AgentPlanner("1", PHI1.dynamics, a.start, a.formula, PHI1.regions, PHI1.horizon, PHI1.rho,
+                     np.array([1.0, -1.0]))
 
 
 def test_fast_mode_stays_with_lps_on_phi1() -> None:

@@ -309,7 +309,8 @@ def _router_main(run: str, pairs: list[str]) -> int:
                 raise
             transports.append(transport)
             senders = heard.setdefault(label, set())
-            transport.subscribe(keys.everything, lambda _key, payload, s=senders: s.add(payload.split(b":")[0].decode()))
+            transport.subscribe(keys.everything,
+                                lambda _key, payload, s=senders: s.add(payload.split(b":")[0].decode()))
         print("ready", flush=True)
         sys.stdin.read()
         print(json.dumps({label: sorted(names) for label, names in heard.items()}), flush=True)

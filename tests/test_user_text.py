@@ -38,7 +38,8 @@ def test_a_sub_command_loads_only_its_own_module():
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
-    whole = subprocess.run([sys.executable, "-m", "deploy.cli", "--help"], capture_output=True, text=True, timeout=120, check=False)
+    whole = subprocess.run([sys.executable, "-m", "deploy.cli", "--help"], capture_output=True, text=True, timeout=120,
+                           check=False)
     assert whole.returncode == 0 and all(name in whole.stdout for name in ("run", "agent", "plan", "bench"))
 
 

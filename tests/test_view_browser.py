@@ -125,7 +125,8 @@ async def test_replay_scrubbing_moves_the_robots(tmp_path):
             assert a0[0] == pytest.approx(-4) and b0[0] == pytest.approx(4)
             assert a2[0] == pytest.approx(0) and b2[0] == pytest.approx(0)
             assert a35[0] == pytest.approx(3)  # dense motion between samples
-            drawn = await page.evaluate("[...document.querySelectorAll('.robot-g circle')].map(c => +c.getAttribute('cx'))")
+            drawn = await page.evaluate(
+                "[...document.querySelectorAll('.robot-g circle')].map(c => +c.getAttribute('cx'))")
             assert sorted(drawn) == pytest.approx(sorted([3.0, -3.0]))  # the drawing follows the slider
             centre = await page.wait_for(  # the region as moved at step 2, once its animation is over
                 "(c => c && Math.hypot(c[0] - 1.5, c[1] + 2.25) < 1e-6 && c)(mtlView.regionCentre('rock'))", WAIT_S)

@@ -114,7 +114,8 @@ def replay_snapshot(record: Mapping[str, Any], source: str = "record.json") -> d
         workspace = bounds(Polytope.from_dict(record["workspace"]))
     except (KeyError, TypeError, ValueError, GeometryError) as err:
         raise MtlplanError(f"{source}: not an mtlplan run record ({type(err).__name__}: {err})") from None
-    horizon = int((record.get("runtime") or {}).get("steps") or max(len(a.get("outputs") or []) for a in agents.values()) - 1)
+    steps = (record.get("runtime") or {}).get("steps")
+    horizon = int(steps or max(len(a.get("outputs") or []) for a in agents.values()) - 1)
     out = empty()
     out["meta"] = {"mode": "replay", "run": (record.get("runtime") or {}).get("run", ""),
                    "name": record.get("name", ""), "dt": dt, "horizon": horizon, "workspace": workspace,
@@ -138,7 +139,8 @@ def replay_snapshot(record: Mapping[str, Any], source: str = "record.json") -> d
             out["dense"][agent] = {"per_step": int(dense["per_step"]),
                                    "points": np.round(np.asarray(dense["outputs"], float)[:, :2], 4).tolist()}
         if data.get("planned_outputs"):
-            out["plans"][agent] = {"from_step": 0, "outputs": np.round(np.asarray(data["planned_outputs"], float)[:, :2], 4).tolist(),
+            planned = np.round(np.asarray(data["planned_outputs"], float)[:, :2], 4).tolist()
+            out["plans"][agent] = {"from_step": 0, "outputs": planned,
                                    "status": data.get("status"), "robustness": data.get("robustness")}
         out["agents"][agent] = {"step": horizon, "status": data.get("status"), "robustness": data.get("robustness"),
                                 "satisfied": data.get("satisfied"), "replan_ms": None, "step_ms": None, "late": False}

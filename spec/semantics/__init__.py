@@ -16,6 +16,6 @@ from spec.semantics.robustness import (
 )
 
 __all__ = [
-    "Critical", "Leaf", "RegionHistory", "critical", "critical_over_time", "evaluate", "holds", "robustness", "robustness_signal", "step_gaps",
-    "trajectory_leaves", "valuation",
+    "Critical", "Leaf", "RegionHistory", "critical", "critical_over_time", "evaluate", "holds", "robustness",
+    "robustness_signal", "step_gaps", "trajectory_leaves", "valuation",
 ]

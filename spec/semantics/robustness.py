@@ -182,7 +182,8 @@ def robustness_signal(formula: Formula, traj: Trajectory, regions: Mapping[str, 
     """``[[formula]](k) - margin`` for every step k (with ``hull``: the continuous lower bound)."""
     n, base, _ = trajectory_leaves(traj, regions, margin, hull)
     continuous = hull is not None
-    leaves = (lambda p, neg: (base(p, neg)[0], base(p, neg, True)[0])) if continuous else (lambda p, neg: base(p, neg)[0])
+    leaves = ((lambda p, neg: (base(p, neg)[0], base(p, neg, True)[0])) if continuous
+              else (lambda p, neg: base(p, neg)[0]))
     return Semantics(n, leaves, continuous)(formula)[0]
 
 
@@ -203,7 +204,8 @@ def robustness(formula: Formula, traj: Trajectory, regions: Mapping[str, Polytop
     (the value of :func:`critical`, without looking for the leaf)."""
     n, base, _ = trajectory_leaves(traj, regions, margin, hull)
     continuous = hull is not None
-    leaves = (lambda p, neg: (base(p, neg)[0], base(p, neg, True)[0])) if continuous else (lambda p, neg: base(p, neg)[0])
+    leaves = ((lambda p, neg: (base(p, neg)[0], base(p, neg, True)[0])) if continuous
+              else (lambda p, neg: base(p, neg)[0]))
     return float(Semantics(n, leaves, continuous, grid)(formula)[0][0])
 
 
