@@ -213,8 +213,8 @@ class HighsModel:
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         rows = np.asarray(rows, dtype=np.int32)
-        # present at run time; highspy's type stubs omit it
-        self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, float), np.asarray(upper, float))  # type: ignore[attr-defined]
+        # present at run time; this highspy's type stubs omit it (a later one may not: then the ignore is unused)
+        self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, float), np.asarray(upper, float))  # type: ignore[attr-defined, unused-ignore]
 
     def change_row(self, row: int, old_index: np.ndarray, new: Rows) -> None:
         """Replace row ``row`` (whose nonzeros sit in ``old_index``) by the one row of ``new``."""

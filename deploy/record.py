@@ -196,8 +196,8 @@ class Recorder:
         self.events: list[dict[str, Any]] = []
         self.malformed = 0
         self.stats: dict[int, ProcessStats] = {}  # by pid: the latest dropped-message counts
-        self.finished: set[tuple[str, str]] = set()  # (role, id) that sent final counts: leaving, not lost
-        self._losses: list[tuple[float, tuple[str, str], dict[str, Any]]] = []  # (when, who, event)
+        self.finished: set[tuple[str, str | None]] = set()  # (role, id) that sent final counts: leaving, not lost
+        self._losses: list[tuple[float, tuple[str, str | None], dict[str, Any]]] = []  # (when, who, event)
         self.step_done_at: dict[int, float] = {}
         self.progress: queue.Queue[int] = queue.Queue()
         self._assignment: dict[str, str] = {}
@@ -241,7 +241,7 @@ class Recorder:
             who = {"agent": parsed.ident, "agents": [parsed.ident]} if parsed.role == "agent" else {}
             self._event(step, kinds[0] if alive else kinds[1], **who)
             if not alive:  # its final counts may still be on their way: then it was a normal end
-                self._losses.append((time.monotonic(), (parsed.role, parsed.ident or ""), self.events[-1]))
+                self._losses.append((time.monotonic(), (parsed.role, parsed.ident), self.events[-1]))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
         handlers: dict[str, tuple[type, Callable[[Any], None]]] = {

@@ -122,7 +122,8 @@ def literal(node: Formula) -> Literal:
         return Literal(node, False)
     if isinstance(node, Not) and isinstance(node.arg, Prop):
         return Literal(node.arg, True)
-    raise ValueError(f"'{to_text(node)}' is not a proposition or its negation; call spec.mtl.pnf first")
+    raise ValueError(f"'{to_text(node)}' is not a proposition or its negation: the formula is not in positive "
+                     "normal form; call spec.mtl.pnf first")
 
 
 def children(node: Formula) -> tuple[Formula, ...]:
