@@ -42,7 +42,7 @@ from agent.search import (
     spec_requirement,
 )
 from spec.dynamics import Dynamics
-from spec.errors import UnknownNameError, UsageError, WireError
+from spec.errors import UnknownNameError, UsageError
 from spec.geometry import Polytope
 from spec.kinds import ENCODINGS, MODES, Encoding, PlannerMode, PlanStatus
 from spec.messages import HubConstraint
@@ -169,10 +169,11 @@ class AgentPlanner:
                 raise UnknownNameError("constraint kind", str(c.kind), ("reach", "avoid"), f"hub constraint {c.tag!r}")
             last = self._problem.horizon - (1 if c.segment else 0)
             if not 0 <= int(c.step) <= last:
-                raise WireError(f"hub constraint {c.label!r}: step {c.step} is outside 0..{last}")
+                raise UsageError(f"agent {self.agent_id}", f"hub constraint {c.label!r}",
+                                 f"step {c.step} is outside 0..{last}")
             if c.polytope.dim != self._problem.dynamics.ny:
-                raise WireError(f"hub constraint {c.label!r}: a {c.polytope.dim}-D set for "
-                                   f"{self._problem.dynamics.ny} outputs")
+                raise UsageError(f"agent {self.agent_id}", f"hub constraint {c.label!r}",
+                                 f"a {c.polytope.dim}-D set for {self._problem.dynamics.ny} outputs")
             self._hub.append((c, self._hub_count))
             self._hub_count += 1
             if self._search is not None and self._enforceable(int(c.step)):
