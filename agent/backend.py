@@ -20,7 +20,7 @@ from typing import Protocol
 
 import numpy as np
 
-from spec.errors import MtlplanError, ScenarioError, UnknownNameError
+from spec.errors import MtlplanError, UnknownNameError, UsageError
 
 #: the native back end; every other solver name is a PuLP solver name
 HIGHS = "highs"
@@ -41,7 +41,7 @@ class Rows:
         return len(self.lower)
 
     @staticmethod
-    def from_dense(matrix: np.ndarray, columns: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> "Rows":
+    def from_dense(matrix: np.ndarray, columns: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Rows:
         """Rows ``lower <= matrix @ x[columns] <= upper``, zero coefficients dropped
         (``columns``: one index vector for all rows, or one per row)."""
         matrix = np.atleast_2d(np.asarray(matrix, dtype=float))
@@ -54,7 +54,7 @@ class Rows:
                     starts, index.astype(np.int32), matrix[keep])
 
     @staticmethod
-    def stack(blocks: list["Rows"]) -> "Rows":
+    def stack(blocks: list[Rows]) -> Rows:
         """All rows of ``blocks``, in order."""
         offsets = np.cumsum([0] + [len(b.index) for b in blocks[:-1]])
         return Rows(
@@ -92,7 +92,8 @@ class LinearModel(Protocol):
     @property
     def num_integer(self) -> int: ...
 
-    def add_columns(self, lower: np.ndarray, upper: np.ndarray, cost: np.ndarray, integer: bool = False) -> np.ndarray: ...
+    def add_columns(self, lower: np.ndarray, upper: np.ndarray, cost: np.ndarray,
+                    integer: bool = False) -> np.ndarray: ...
 
     def add_rows(self, rows: Rows) -> np.ndarray: ...
 
@@ -134,7 +135,7 @@ def check_solver(name: str) -> None:
         raise UnknownNameError("solver", name, [HIGHS, *known], "PlannerOptions.solver")
     available = pulp.listSolvers(onlyAvailable=True)
     if name not in available:
-        raise ScenarioError("planner options", "solver",
+        raise UsageError("planner options", "solver",
                             f"{name!r} is not installed on this machine; available: {', '.join([HIGHS, *available])}")
 
 
@@ -212,7 +213,8 @@ class HighsModel:
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
         rows = np.asarray(rows, dtype=np.int32)
-        self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, float), np.asarray(upper, float))
+        # present at run time; this highspy's type stubs omit it (a later one may not: then the ignore is unused)
+        self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, float), np.asarray(upper, float))  # type: ignore[attr-defined, unused-ignore]
 
     def change_row(self, row: int, old_index: np.ndarray, new: Rows) -> None:
         """Replace row ``row`` (whose nonzeros sit in ``old_index``) by the one row of ``new``."""
@@ -311,15 +313,18 @@ class PulpModel:
         ends = np.append(rows.starts[1:], len(rows.index))
         for i in range(rows.count):
             lo, hi = rows.starts[i], ends[i]
-            self._rows.append((float(rows.lower[i]), float(rows.upper[i]), rows.index[lo:hi].copy(), rows.value[lo:hi].copy()))
+            self._rows.append((float(rows.lower[i]), float(rows.upper[i]),
+                               rows.index[lo:hi].copy(), rows.value[lo:hi].copy()))
         return np.arange(first, self.num_rows, dtype=np.int32)
 
     def set_col_bounds(self, cols: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
-        for c, lo, hi in zip(np.asarray(cols).tolist(), np.asarray(lower, float).tolist(), np.asarray(upper, float).tolist()):
+        for c, lo, hi in zip(np.asarray(cols).tolist(), np.asarray(lower, float).tolist(),
+                             np.asarray(upper, float).tolist()):
             self._col_lo[c], self._col_hi[c] = lo, hi
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
-        for r, lo, hi in zip(np.asarray(rows).tolist(), np.asarray(lower, float).tolist(), np.asarray(upper, float).tolist()):
+        for r, lo, hi in zip(np.asarray(rows).tolist(), np.asarray(lower, float).tolist(),
+                             np.asarray(upper, float).tolist()):
             _, _, index, value = self._rows[r]
             self._rows[r] = (lo, hi, index, value)
 
@@ -341,7 +346,9 @@ class PulpModel:
     def solve(self, time_limit_s: float | None = None) -> Solution:
         import pulp
 
-        bound = lambda v: None if math.isinf(v) else v
+        def bound(v: float) -> float | None:
+            return None if math.isinf(v) else v
+
         problem = pulp.LpProblem("mtlplan", pulp.LpMinimize)
         xs = [
             problem.add_variable(f"x{j}", bound(lo), bound(hi), pulp.LpInteger if integer else pulp.LpContinuous)

@@ -44,10 +44,11 @@ from agent.core import AgentCore
 from agent.tracking import Tracker, design_tube
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
-from spec.health import StatsServer, log_drop
+from spec.health import log_drop
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan, UpdateRegions
 from spec.scenario import Scenario
+from spec.stats_server import StatsServer
 from spec.transport import DataCallback, Transport
 from spec.wire import AgentState, Control, HubStatus, encode
 
@@ -90,7 +91,7 @@ class AgentProcess:
     def _on(self, kind: str, cls: type) -> DataCallback:
         def callback(key: str, payload: bytes) -> None:
             try:
-                message = receive(payload, cls, self.scenario, self.keys, key)
+                message: object = receive(payload, cls, self.scenario, self.keys, key)
                 self._check_addressed(message)
             except WireError as err:
                 self.malformed += 1
@@ -184,7 +185,9 @@ class AgentProcess:
             return command
         d = self.scenario.dynamics
         # a restarted hub does not know the whole past: then the agent's own is the one to extend
-        past = replan.executed_states if replan.executed_states is not None else self.core.executed_past(replan.from_step)
+        past = replan.executed_states
+        if past is None:
+            past = self.core.executed_past(replan.from_step)
         predicted = d.A @ past[-1] + d.B @ self.applied[replan.from_step]
         shifted = Replan(replan.from_step + 1, np.vstack([past, predicted]), replan.deadline_s)
         return HubCommand(command.run, command.agent, command.round, command.actions[:-1] + (shifted,))
@@ -224,7 +227,8 @@ class AgentProcess:
         command = self.tracker.command(k, state.flat, state.pose[2], plan.states, plan.inputs)
         self.applied[k] = command.accel
         control = Control(
-            agent=self.agent_id, step=k, plan_step=plan.from_step, accel=(float(command.accel[0]), float(command.accel[1])),
+            agent=self.agent_id, step=k, plan_step=plan.from_step,
+            accel=(float(command.accel[0]), float(command.accel[1])),
             wheels=command.wheels, tube=command.tube, replan_s=self.replan_s.get(k),
             step_s=time.monotonic() - self.state_arrived,
             late=(plan.from_step < k and self.hub_alive) or (self.plan is not None and self.plan.status == "timeout"),

@@ -1,4 +1,7 @@
-"""``mtlplan run [SCENARIO] [--out DIR] [--agents N] [--lockstep|--realtime] [--view [PORT]]``: a whole run on this machine."""
+"""``mtlplan run [SCENARIO] [--out DIR] [--agents N] [--lockstep|--realtime] [--view [PORT]]``.
+
+A whole run on this machine.
+"""
 from __future__ import annotations
 
 import argparse
@@ -7,8 +10,8 @@ import shutil
 import time
 from pathlib import Path
 
-from deploy.generate import generate_scenario
 from deploy.cmd_view import port_number
+from deploy.generate import generate_scenario
 from deploy.guarantee import check_margin
 from deploy.launcher import Launcher
 from deploy.shell import add_clock_arguments, agent_count, exit_on_sigterm, positive_seconds
@@ -94,8 +97,8 @@ def summarize(record: dict) -> bool:
     verdict = record["verdict"]
     for agent_id, data in record["agents"].items():
         judged = verdict["agents"][agent_id]
-        word = {True: "satisfied", False: "VIOLATED", None: "no spec" if data["spec"] is None else "not judged (no complete motion)"}[
-            judged["satisfied"]]
+        unjudged = "no spec" if data["spec"] is None else "not judged (no complete motion)"
+        word = {True: "satisfied", False: "VIOLATED", None: unjudged}[judged["satisfied"]]
         track = data.get("tracking") or {}
         deviation = track.get("max_deviation_m")
         tube = "" if deviation is None else f", tracked within {deviation:.3f} m (tube bound {track['bound_m']:.3f})"

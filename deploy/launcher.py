@@ -108,7 +108,7 @@ class Launcher:
         log_dir.mkdir(parents=True, exist_ok=True)
         earlier = sum(1 for c in self.children if (c.role, c.ident) == (role, ident))
         log_path = log_dir / (f"{role}-{ident}.log" if not earlier else f"{role}-{ident}.{earlier}.log")
-        log_file = open(log_path, "w", encoding="utf-8")
+        log_file = open(log_path, "w", encoding="utf-8")  # noqa: SIM115 - the child writes it for its lifetime; closed by _stop_all()
         cmd = [sys.executable, "-m", "deploy.cli", role, str(self.scenario_path), "--run", self.keys.run,
                f"--{self.clock}", *argv, "--run-dir", str(self.out_dir.resolve())]
         proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -178,7 +178,8 @@ class Launcher:
         A crashed agent is reported (which and why, also as a ``process_died`` event) and the run goes
         on: the hub re-assigns its roles.  A crashed hub is restarted (at most :data:`HUB_RESTARTS` times;
         the agents execute their plans meanwhile) and takes over from the agents' plans.  A crashed env is
-        restarted (at most :data:`ENV_RESTARTS` times) and picks the world up from the agents' last states.  Every :data:`STATS_POLL_S` the processes' dropped-message counts are queried.
+        restarted (at most :data:`ENV_RESTARTS` times) and picks the world up from the agents' last states.
+        Every :data:`STATS_POLL_S` the processes' dropped-message counts are queried.
         """
         next_poll = time.monotonic() + STATS_POLL_S
         while True:

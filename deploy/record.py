@@ -20,7 +20,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -47,18 +47,37 @@ log = logging.getLogger("mtlplan.launcher")
 
 
 class PlanLike(Protocol):
-    """What an agent entry reads: an ``agent.PlanResult`` or a ``spec.messages.PlanReport``."""
+    """What an agent entry reads: an ``agent.PlanResult`` or a ``spec.messages.PlanReport`` (read only)."""
 
-    status: str
-    states: np.ndarray
-    inputs: np.ndarray
-    outputs: np.ndarray
-    cost: float
-    robustness: float
-    iterations: int
-    binaries: int
-    solve_s: float
-    explanation: str | None
+    @property
+    def status(self) -> str: ...
+
+    @property
+    def states(self) -> np.ndarray: ...
+
+    @property
+    def inputs(self) -> np.ndarray: ...
+
+    @property
+    def outputs(self) -> np.ndarray: ...
+
+    @property
+    def cost(self) -> float: ...
+
+    @property
+    def robustness(self) -> float: ...
+
+    @property
+    def iterations(self) -> int: ...
+
+    @property
+    def binaries(self) -> int: ...
+
+    @property
+    def solve_s(self) -> float: ...
+
+    @property
+    def explanation(self) -> str | None: ...
 
 
 def json_number(value: float | None) -> float | None:
@@ -176,8 +195,8 @@ class Recorder:
         self.events: list[dict[str, Any]] = []
         self.malformed = 0
         self.stats: dict[int, ProcessStats] = {}  # by pid: the latest dropped-message counts
-        self.finished: set[tuple[str, str]] = set()  # (role, id) that sent final counts: leaving, not lost
-        self._losses: list[tuple[float, tuple[str, str], dict[str, Any]]] = []  # (when, who, event)
+        self.finished: set[tuple[str, str | None]] = set()  # (role, id) that sent final counts: leaving, not lost
+        self._losses: list[tuple[float, tuple[str, str | None], dict[str, Any]]] = []  # (when, who, event)
         self.step_done_at: dict[int, float] = {}
         self.progress: queue.Queue[int] = queue.Queue()
         self._assignment: dict[str, str] = {}
@@ -224,16 +243,17 @@ class Recorder:
                 self._losses.append((time.monotonic(), (parsed.role, parsed.ident), self.events[-1]))
 
     def _on_sample(self, key: str, payload: bytes) -> None:
-        handlers = {"state": (AgentState, self._state), "regions": (RegionsUpdate, self._regions),
-                    "control": (Control, self._control), "plan": (PlanReport, self._plan),
-                    "hub_status": (HubStatus, self._hub_status), "stats": (ProcessStats, self._stats),
-                    "hub_event": (HubEvent, self._hub_event)}
+        handlers: dict[str, tuple[type, Callable[[Any], None]]] = {
+            "state": (AgentState, self._state), "regions": (RegionsUpdate, self._regions),
+            "control": (Control, self._control), "plan": (PlanReport, self._plan),
+            "hub_status": (HubStatus, self._hub_status), "stats": (ProcessStats, self._stats),
+            "hub_event": (HubEvent, self._hub_event)}
         try:
             parsed = self.keys.parse(key)
             if parsed.kind not in handlers:
                 return  # commands to agents or the env: not part of the record
             cls, handle = handlers[parsed.kind]
-            message = admitted(payload, cls, self.scenario, self.keys.run,  # cheap rejection first
+            message: object = admitted(payload, cls, self.scenario, self.keys.run,  # cheap rejection first
                                None if parsed.kind == "stats" else parsed.ident)
             handle(message)
         except WireError as err:
@@ -324,7 +344,8 @@ class Recorder:
             if status.assignment and status.assignment != self._assignment:
                 if self._assignment:
                     new, old = status.assignment, self._assignment
-                    moved = {a for r, a in new.items() if old.get(r) != a} | {a for r, a in old.items() if new.get(r) != a}
+                    moved = ({a for r, a in new.items() if old.get(r) != a}
+                             | {a for r, a in old.items() if new.get(r) != a})
                     self._event(status.step, "reassigned", assignment=dict(new), previous=dict(old),
                                 agents=sorted(moved))
                 self._assignment = dict(status.assignment)
@@ -362,7 +383,12 @@ class Recorder:
             return min((max(a.states) if a.states else -1) for a in self.agents.values())
 
     def progress_line(self, step: int) -> str:
-        """``step k/H  t=..  local robustness ..  group ..  replans ..  latency p50``."""
+        """``step k/H  t=..  robustness: own specs .. m  group .. m  replans ..  latency p50``.
+
+        "own specs" is the least robustness (m) of the agents' current plans against their own specs (the
+        worst agent's margin: >= 0 when every agent's own spec holds on its plan); "group" is the hub's group
+        spec robustness (m) on all plans, with how the hub's cycle for the step ended.
+        """
         with self.lock:
             plans = [a.plan for a in self.agents.values() if a.plan is not None]
             local = min((p.robustness for p in plans), default=math.nan)
@@ -370,9 +396,10 @@ class Recorder:
             lat = [a.step_latencies[step - 1] for a in self.agents.values() if step - 1 in a.step_latencies]
             hub = self.hub.get(step)
             events = [e for e in self.events if e["step"] == step and e["kind"] == "regions_changed"]
-        text = f"step {step:3d}/{self.scenario.horizon}  t={step * self.scenario.dt:5.1f}s  local rob {local:7.3f}"
+        text = (f"step {step:3d}/{self.scenario.horizon}  t={step * self.scenario.dt:5.1f}s  "
+                f"robustness: own specs {local:6.3f} m")
         if hub is not None and hub.robustness is not None:
-            text += f"  group {hub.robustness:7.3f} ({hub.note.split(':')[0]})"
+            text += f"  group {hub.robustness:6.3f} m ({hub.note.split(':')[0]})"
         text += f"  replans {replans:4d}"
         if lat:
             text += f"  step latency p50 {1000 * float(np.median(lat)):6.1f} ms"
@@ -489,7 +516,7 @@ class Recorder:
         return {"recorder": self.malformed, "processes": processes, "total": self.malformed + processes}
 
 
-def _settled_ok(recorder: "Recorder", step: int) -> bool:
+def _settled_ok(recorder: Recorder, step: int) -> bool:
     hub = recorder.hub.get(step)
     return hub is not None and hub.released and all(
         a.status_by_step.get(step) == "feasible" for a in recorder.agents.values())

@@ -85,13 +85,15 @@ def _alignment(entry: dict[str, Any], h: int, C: np.ndarray) -> list[str]:
     states, outputs, inputs = entry["states"], entry["outputs"], entry["inputs"]
     driven = set(entry["driven_steps"])
     problems = [f"{name} has {len(values)} entries, expected {want}"
-                for name, values, want in (("states", states, h + 1), ("outputs", outputs, h + 1), ("inputs", inputs, h))
+                for name, values, want in (("states", states, h + 1), ("outputs", outputs, h + 1),
+                                           ("inputs", inputs, h))
                 if len(values) != want]
     if problems:
         return problems
     for k in range(h):
         if (inputs[k] is not None) != (k in driven):
-            problems.append(f"step {k}: {'an input but not driven' if inputs[k] is not None else 'driven without input'}")
+            what = "an input but not driven" if inputs[k] is not None else "driven without input"
+            problems.append(f"step {k}: {what}")
         if k in driven and (states[k] is None or states[k + 1] is None):
             problems.append(f"step {k}: driven, but its state or the next one is missing")
     for k in range(h + 1):

@@ -3,9 +3,9 @@
 ``mtlplan agent|hub|env`` take a scenario, ``--run NAME`` (the key prefix every
 process of one run shares), the clock (``--lockstep`` / ``--realtime``) and
 zenoh's connection flags, or ``--run-dir DIR``: join the run of that folder
-with the run name and credential of its ``connection.json`` (:mod:`deploy.rundir`).  :func:`serve` opens the session, runs the process
-body, and closes the session on every way out (normal end, error, SIGINT,
-SIGTERM -> exit codes 0, 2, 130, 143).
+with the run name and credential of its ``connection.json`` (:mod:`deploy.rundir`).
+:func:`serve` opens the session, runs the process body, and closes the session
+on every way out (normal end, error, SIGINT, SIGTERM -> exit codes 0, 2, 130, 143).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import zenoh
 
-from deploy.lifeline import exit_on_sigterm, watch_parent  # noqa: F401  (exit_on_sigterm: re-exported)
+from deploy.lifeline import exit_on_sigterm, watch_parent
 from deploy.rundir import RunInfo, read_run_info
 from spec.errors import MtlplanError
 from spec.health import summarise_drops
@@ -32,7 +32,7 @@ DEFAULT_RUN = "mtlplan"
 def _run_name(text: str) -> str:
     try:
         return check_name("run name", text)
-    except Exception as err:
+    except MtlplanError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
 
 

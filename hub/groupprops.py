@@ -30,7 +30,7 @@ import numpy as np
 
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, to_text
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, literal, to_text
 from spec.semantics import Leaf
 from spec.semantics.engine import ReachAvoidUntil, is_reach_avoid
 
@@ -57,7 +57,8 @@ class GroupView:
     def trajectories(self, outputs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Each joint proposition's trajectory: its members' outputs side by side, (N, sum ny); also
         their control points (H, m, ny) side by side, (H, m, sum ny) (the joint motion's curve)."""
-        return {name: np.concatenate([outputs[a] for a in joint.agents], axis=-1) for name, joint in self.joints.items()}
+        return {name: np.concatenate([outputs[a] for a in joint.agents], axis=-1)
+                for name, joint in self.joints.items()}
 
     def regions(self, regions: Mapping[str, Polytope]) -> dict[str, Polytope]:
         """Each joint proposition's set ``O(p_1) x ... x O(p_M)``; a missing region drops the joint set
@@ -95,7 +96,8 @@ class GroupView:
 
     def describe(self, leaf: Leaf, dt: float) -> str:
         """Human text of a group leaf, e.g. ``wp1@1 & wp2@3 at 5.0 s``."""
-        when = f"from {leaf.step * dt:.1f} s to {(leaf.step + 1) * dt:.1f} s" if leaf.segment else f"at {leaf.step * dt:.1f} s"
+        when = (f"from {leaf.step * dt:.1f} s to {(leaf.step + 1) * dt:.1f} s" if leaf.segment
+                else f"at {leaf.step * dt:.1f} s")
         return f"{'!' if leaf.negated else ''}({leaf.prop}) {when}"
 
 
@@ -103,7 +105,7 @@ def _leaf_kinds(node: Formula) -> set[tuple[str, bool]]:
     if isinstance(node, Prop):
         return {(node.name, False)}
     if isinstance(node, Not):
-        return {(node.arg.name, True)}
+        return {(literal(node).prop.name, True)}
     if isinstance(node, (And, Or)):
         return set().union(*(_leaf_kinds(a) for a in node.args))
     if isinstance(node, (Always, Eventually)):
@@ -133,7 +135,7 @@ def group_view(formula: Formula) -> GroupView:
         if isinstance(node, Prop):
             return single(node)
         if isinstance(node, Not):
-            return Not(single(node.arg))
+            return Not(single(literal(node).prop))
         if isinstance(node, And):
             members: list[tuple[str, str]] = []
             rest: list[Formula] = []

@@ -22,6 +22,7 @@ is in ``p``, so all are kept out; sequencing ``F[I1] (p_1@h_1 & F[I2] (..))``
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,12 +30,24 @@ from hub.assignment import k_best_assignments, k_best_product
 from spec.geometry import Polytope
 from spec.mtl.ast import Always, And, Eventually, Formula, Interval, Not, Or, Prop, Until
 from spec.semantics import valuation
-from spec.templates import Combination, ReachAvoid, Reachability, Sequencing, Template
+from spec.templates import Combination, Reachability, ReachAvoid, Sequencing, Template
 
 _POINT = Interval(0, 0)
 Instance = Reachability | ReachAvoid | Sequencing
 #: one tuple of agents per template instance (in :func:`instances` order), one agent per proposition
 Assignment = tuple[tuple[str, ...], ...]
+
+
+@dataclass
+class AssignmentState:
+    """The hub's Type II state: the template, the best-first stream of assignments, the current one."""
+
+    template: Template
+    ranking: Iterator[tuple[float, Assignment]] | None = None
+    current: Assignment | None = None
+    tried: int = 0  # taken from the current ranking (bounded by HubOptions.max_assignments)
+    total: int = 0  # taken over the whole run (reported)
+    failed: set[Assignment] = field(default_factory=set)  # assignments that failed since the regions last changed
 
 
 def instances(template: Template) -> list[Instance]:
@@ -115,6 +128,7 @@ def rewrite(template: Template, assignment: Assignment, agents: Sequence[str]) -
         tail: Formula | None = None
         for prop, window in reversed(list(zip(props, node.windows))):
             tail = Eventually(prop if tail is None else And((prop, tail)), window)
+        assert tail is not None, "a sequencing template has at least one window"
         return tail
 
     return visit(template)

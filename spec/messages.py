@@ -22,26 +22,43 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Union
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
 from spec.errors import WireError
+from spec.fields import (
+    array_out,
+    as_array,
+    as_bool,
+    as_int,
+    as_polytope,
+    as_regions,
+    as_str,
+    extended_out,
+    get,
+    polytope_out,
+)
 from spec.geometry import Polytope
-from spec.wire import array_out, as_array, as_bool, as_int, as_polytope, as_regions, as_str, get, polytope_out
+from spec.kinds import CONSTRAINT_KINDS, PLAN_STATUSES, ConstraintKind, PlanStatus
 
 __all__ = [
-    "HubConstraint", "AddConstraints", "DropConstraints", "UpdateRegions", "Replan", "HubCommand", "PlanReport",
+    "AddConstraints",
+    "DropConstraints",
+    "HubCommand",
+    "HubConstraint",
     "InjectAnswer",
+    "PlanReport",
+    "Replan",
+    "UpdateRegions",
 ]
 
-PLAN_STATUSES = ("feasible", "infeasible", "timeout")
-CONSTRAINT_KINDS = ("reach", "avoid")
+S = TypeVar("S", bound=str)
 #: most constraints, steps or labels one message may carry
 MAX_ENTRIES = 100_000
 
 
-def _choice(value: Any, where: str, allowed: tuple[str, ...]) -> str:
+def _choice(value: Any, where: str, allowed: tuple[S, ...]) -> S:
     text = as_str(value, where)
     if text not in allowed:
         raise WireError(f"{where}: expected one of {', '.join(allowed)}, got {text[:60]!r}")
@@ -75,10 +92,6 @@ def _extended(value: Any, where: str) -> float:
     return number
 
 
-def _extended_out(value: float) -> float | str:
-    return float(value) if math.isfinite(value) else ("inf" if value > 0 else "-inf")
-
-
 def _frozen(value: Any, where: str, shape: tuple[int | None, ...]) -> np.ndarray:
     array = as_array(value, where, len(shape), shape).copy()
     array.setflags(write=False)
@@ -102,7 +115,7 @@ class HubConstraint:
     (a set that moves with another robot's control points: separation).
     """
 
-    kind: str
+    kind: ConstraintKind
     step: int
     polytope: Polytope
     tag: str
@@ -128,7 +141,7 @@ class HubConstraint:
             object.__setattr__(self, "shifts", shifts)
 
     def to_dict(self) -> dict[str, Any]:
-        out = {"kind": self.kind, "step": self.step, "polytope": polytope_out(self.polytope),
+        out: dict[str, Any] = {"kind": self.kind, "step": self.step, "polytope": polytope_out(self.polytope),
                "tag": self.tag, "label": self.label, "segment": bool(self.segment)}
         if self.shifts is not None:
             out["shifts"] = array_out(self.shifts)
@@ -145,7 +158,8 @@ class HubConstraint:
         tag = _name(get(d, "tag", where), f"{where}.tag")
         label = as_str(get(d, "label", where), f"{where}.label")
         shifted = None if shifts is None else as_array(shifts, f"{where}.shifts", 2)
-        return cls(kind=kind, step=step, polytope=as_polytope(get(d, "polytope", where), f"{where}.polytope"),  # an LP: last
+        polytope = as_polytope(get(d, "polytope", where), f"{where}.polytope")  # an LP: last
+        return cls(kind=kind, step=step, polytope=polytope,
                    tag=tag, label=label, segment=segment, shifts=shifted)
 
 
@@ -237,7 +251,8 @@ class Replan:
         deadline = get(d, "deadline_s", where)
         return cls(
             from_step=from_step,
-            executed_states=None if states is None else _frozen(states, f"{where}.executed_states", (from_step + 1, None)),
+            executed_states=(None if states is None
+                             else _frozen(states, f"{where}.executed_states", (from_step + 1, None))),
             deadline_s=None if deadline is None else _positive(deadline, f"{where}.deadline_s"),
         )
 
@@ -248,8 +263,8 @@ def _positive(value: Any, where: str) -> float:
     return float(value)
 
 
-Action = Union[DropConstraints, AddConstraints, UpdateRegions, Replan]
-_ACTIONS: dict[str, type] = {a.TYPE: a for a in (DropConstraints, AddConstraints, UpdateRegions, Replan)}
+Action = DropConstraints | AddConstraints | UpdateRegions | Replan
+_ACTIONS: dict[str, type[Action]] = {a.TYPE: a for a in (DropConstraints, AddConstraints, UpdateRegions, Replan)}
 
 
 @dataclass(frozen=True)
@@ -316,7 +331,7 @@ class PlanReport:
     agent: str
     round: int
     from_step: int
-    status: str
+    status: PlanStatus
     outputs: np.ndarray
     states: np.ndarray
     inputs: np.ndarray
@@ -341,8 +356,8 @@ class PlanReport:
         inputs = _frozen(self.inputs, f"{w}.inputs", (len(outputs) - 1, None))
         if len(outputs) <= self.from_step:
             raise WireError(f"{w}.outputs: {len(outputs)} samples do not reach from_step {self.from_step}")
-        for name, value in (("outputs", outputs), ("states", states), ("inputs", inputs)):
-            object.__setattr__(self, name, value)
+        for name, array in (("outputs", outputs), ("states", states), ("inputs", inputs)):
+            object.__setattr__(self, name, array)
         value = self.robustness
         if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or math.isnan(value):
             raise WireError(f"{w}.robustness: expected a number (infinite allowed, not NaN), got {value!r:.40}")
@@ -368,7 +383,7 @@ class PlanReport:
             "run": self.run, "agent": self.agent, "round": self.round, "from_step": self.from_step,
             "status": self.status,
             "outputs": array_out(self.outputs), "states": array_out(self.states), "inputs": array_out(self.inputs),
-            "robustness": _extended_out(self.robustness), "cost": self.cost,
+            "robustness": extended_out(self.robustness), "cost": self.cost,
             "constrained_steps": list(self.constrained_steps), "explanation": self.explanation,
             "iterations": self.iterations, "binaries": self.binaries, "solve_s": self.solve_s,
             "constraints": list(self.constraints),
@@ -385,19 +400,19 @@ class PlanReport:
             return value
 
         explanation = get(d, "explanation", where)
-        scalars = dict(  # the cheap fields first, the trajectories last
-            run=_name(get(d, "run", where), f"{where}.run"),
-            agent=_name(get(d, "agent", where), f"{where}.agent"),
-            round=as_int(get(d, "round", where), f"{where}.round", 0),
-            from_step=as_int(get(d, "from_step", where), f"{where}.from_step", 0),
-            status=_choice(get(d, "status", where), f"{where}.status", PLAN_STATUSES),
-            robustness=_extended(get(d, "robustness", where), f"{where}.robustness"),
-            cost=number("cost"),
-            explanation=None if explanation is None else as_str(explanation, f"{where}.explanation"),
-            iterations=as_int(get(d, "iterations", where), f"{where}.iterations", 0),
-            binaries=as_int(get(d, "binaries", where), f"{where}.binaries", 0),
-            solve_s=number("solve_s"),
-        )
+        scalars: dict[str, Any] = {  # the cheap fields first, the trajectories last
+            "run": _name(get(d, "run", where), f"{where}.run"),
+            "agent": _name(get(d, "agent", where), f"{where}.agent"),
+            "round": as_int(get(d, "round", where), f"{where}.round", 0),
+            "from_step": as_int(get(d, "from_step", where), f"{where}.from_step", 0),
+            "status": _choice(get(d, "status", where), f"{where}.status", PLAN_STATUSES),
+            "robustness": _extended(get(d, "robustness", where), f"{where}.robustness"),
+            "cost": number("cost"),
+            "explanation": None if explanation is None else as_str(explanation, f"{where}.explanation"),
+            "iterations": as_int(get(d, "iterations", where), f"{where}.iterations", 0),
+            "binaries": as_int(get(d, "binaries", where), f"{where}.binaries", 0),
+            "solve_s": number("solve_s"),
+        }
         constrained_steps = tuple(as_int(s, f"{where}.constrained_steps[{i}]", 0)
                                   for i, s in enumerate(_list(get(d, "constrained_steps", where),
                                                               f"{where}.constrained_steps")))

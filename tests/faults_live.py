@@ -14,9 +14,9 @@ import numpy as np
 
 from deploy.rundir import read_run_info
 from spec.geometry import Polytope
+from spec.keys import Keys
 from spec.scenario import default_scenario_path, load_scenario
 from spec.semantics import critical_over_time
-from spec.keys import Keys
 from spec.transport import ZenohTransport, build_config
 
 MTLPLAN = [sys.executable, "-m", "deploy.cli"]

@@ -17,7 +17,6 @@ import sys
 import textwrap
 
 import pytest
-
 from faults_live import DEFAULT, MTLPLAN, SCENARIOS, LiveRun, check_record, events
 
 pytestmark = pytest.mark.slow
@@ -83,7 +82,7 @@ def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_p
         bad = subprocess.Popen([*MTLPLAN, "inject", "move", "wp9", "--to", "0", "0"], cwd=tmp_path,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # side by side
         injected = subprocess.run([*MTLPLAN, "inject", "add", "rock", "--box", "-1", "1", "-4.5", "-3.5"],
-                                  cwd=tmp_path, capture_output=True, text=True, timeout=90)
+                                  cwd=tmp_path, capture_output=True, text=True, timeout=90, check=False)
         refused = subprocess.CompletedProcess(bad.args, 0, *bad.communicate(timeout=90))
         refused.returncode = bad.returncode
         out, err = intruder.communicate(timeout=90)

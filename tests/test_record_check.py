@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 
-from deploy.record_check import check_run
 from faults_live import SCENARIOS
+
+from deploy.record_check import check_run
 
 REACH3 = (SCENARIOS / "reach3.toml").read_text()
 STILL = REACH3.replace('spec = "G !unsafe & G[18.5,20] goal"', 'spec = "G !unsafe"').split("[group]")[0]

@@ -10,9 +10,9 @@ import subprocess
 from collections import Counter
 
 import pytest
+from faults_live import DEFAULT, MTLPLAN, LiveRun, check_record
 
 from deploy.fuzz import garbage, subscribers
-from faults_live import DEFAULT, MTLPLAN, LiveRun, check_record
 
 pytestmark = pytest.mark.slow
 PER_KEY = 100
@@ -53,9 +53,9 @@ def test_mtlplan_run_with_no_arguments_runs_the_default_scenario_through_a_live_
     assert counted == dict(expected)
     # the record draws again, and a broken one is refused in one sentence
     redrawn = subprocess.run([*MTLPLAN, "plot", str(out / "record.json"), "-o", str(tmp_path / "again.png")],
-                             capture_output=True, text=True, timeout=60)
+                             capture_output=True, text=True, timeout=60, check=False)
     assert redrawn.returncode == 0 and (tmp_path / "again.png").stat().st_size > 10_000
     broken = tmp_path / "broken.json"
     broken.write_text("{not json")
-    refused = subprocess.run([*MTLPLAN, "plot", str(broken)], capture_output=True, text=True, timeout=60)
+    refused = subprocess.run([*MTLPLAN, "plot", str(broken)], capture_output=True, text=True, timeout=60, check=False)
     assert refused.returncode == 2 and "not a JSON run record" in refused.stderr
