@@ -19,7 +19,7 @@ from spec.mtl.ast import Prop
 from spec.semantics import Leaf, step_gaps, trajectory_leaves
 
 if TYPE_CHECKING:
-    from agent.search import LazySearch
+    from agent.search_state import SearchState
 
 
 class Evaluation:
@@ -33,7 +33,7 @@ class Evaluation:
     ``+inf`` if it held on the original set and ``-inf`` if not (a segment: when both ends are executed).
     """
 
-    def __init__(self, search: "LazySearch", states: np.ndarray) -> None:
+    def __init__(self, search: "SearchState", states: np.ndarray) -> None:
         shrunk, bloated = search.margin_sets()
         problem = search.problem
         self.search = search

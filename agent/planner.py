@@ -31,7 +31,8 @@ from agent.full import FullEncoder
 from agent.program import TrajectoryProgram, check_start_and_weights
 from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach, control_points, is_quadratic
 from agent.search import (
-    ROBUSTNESS_TOL, Counters, LazySearch, Outcome, Problem, guard_requirement, hub_requirement, spec_requirement,
+    ROBUSTNESS_TOL, Counters, LazySearch, Outcome, Problem, guard_requirement, hub_requirement, make_strategy,
+    spec_requirement,
 )
 from spec.dynamics import Dynamics
 from spec.errors import ScenarioError, UnknownNameError, WireError
@@ -170,7 +171,7 @@ class AgentPlanner:
             self._hub.append((c, self._hub_count))
             self._hub_count += 1
             if self._search is not None and self._enforceable(int(c.step)):
-                self._search.pending.append(hub_requirement(self._problem, c, self._hub[-1][1]))
+                self._search.state.pending.append(hub_requirement(self._problem, c, self._hub[-1][1]))
 
     def drop_constraints(self, tag_prefix: str) -> None:
         """Forget every hub constraint whose tag starts with ``tag_prefix``.
@@ -183,14 +184,14 @@ class AgentPlanner:
         if not dropped:
             return
         self._hub = [(c, index) for c, index in self._hub if index not in dropped]
-        search = self._search
-        if search is None:
+        if self._search is None:
             return
+        search = self._search.state
         search.pending = [r for r in search.pending if r.key[2] not in dropped]
-        if self.options.mode == "fast":
-            self._search = LazySearch(self._problem, self.options.mode)
-            self._search.nf = search.nf
-            self._search.pending = self._hub_requirements()
+        if self._search.strategy.restarts_on_change:
+            self._search = LazySearch(self._problem, self._search.strategy)
+            self._search.state.nf = search.nf
+            self._search.state.pending = self._hub_requirements()
             return
         for e in [e for e in search.entries if e.req.source == HUB and e.req.key[2] in dropped]:
             search.remove(e.req.key)
@@ -203,12 +204,12 @@ class AgentPlanner:
         belonged to the old geometry.
         """
         self._problem.regions = dict(regions)
-        search = self._search
-        if search is None:
+        if self._search is None:
             return
-        if self.options.mode == "fast":
+        if self._search.strategy.restarts_on_change:
             self._search = None
             return
+        search = self._search.state
         for e in search.entries:
             if isinstance(e.req.key, Leaf):
                 e.req = spec_requirement(self._problem, e.req.key)
@@ -231,9 +232,9 @@ class AgentPlanner:
                                 f"executed states must be finite with shape ({step + 1}, {p.dynamics.nx}), "
                                 f"got {executed.shape}")
         p.frozen = (int(step), executed, self._last_inputs[:step].copy())
-        search = self._search
-        if search is None:
+        if self._search is None:
             return
+        search = self._search.state
         search.entries = [e for e in search.entries if e.req.step > step]
         search.pending = [r for r in search.pending if r.step > step]
         search.nf.clear()
@@ -246,7 +247,7 @@ class AgentPlanner:
         if self._search is None:
             anchor = 0 if self._problem.frozen is None else self._problem.frozen[0]
             return sorted({anchor} | {int(c.step) for c, _ in self._hub if self._enforceable(int(c.step))})
-        return self._search.constrained_steps
+        return self._search.state.constrained_steps
 
     def _enforceable(self, step: int) -> bool:
         frozen = self._problem.frozen
@@ -264,13 +265,14 @@ class AgentPlanner:
         if self.options.encoding == "full":
             return self._plan_full(t0, deadline)
         if self._search is None:
-            self._search = LazySearch(self._problem, self.options.mode)
-            self._search.pending = self._hub_requirements()
+            self._search = LazySearch(self._problem, make_strategy(self.options.mode))
+            self._search.state.pending = self._hub_requirements()
         search = self._search
-        search.counters = Counters()
+        state = search.state
+        state.counters = Counters()
         outcome = search.run(deadline)
-        return self._result(outcome, search.program, search.counters, search.binaries,
-                            [e.req.label for e in search.entries], t0, search.best)
+        return self._result(outcome, state.program, state.counters, state.binaries,
+                            [e.req.label for e in state.entries], t0, search.best)
 
     def _plan_full(self, t0: float, deadline: float | None) -> PlanResult:
         p = self._problem

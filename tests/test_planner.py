@@ -106,7 +106,7 @@ def test_exact_mode_backtracks_out_of_a_first_choice_that_cannot_work() -> None:
     p = planner(TRAP_SCENE, mode="exact")
     r = p.plan()
     assert r.status == "feasible"
-    conflicts = [{q.label for q in c} for c in p._search.conflicts]
+    conflicts = [{q.label for q in c} for c in p._search.state.conflicts]
     assert {"be in trap at 10.0 s", "stay out of unsafe at 10.0 s"} in conflicts
     assert robustness(TRAP_SCENE.agents[0].formula, r.outputs, TRAP_SCENE.regions) >= TRAP_SCENE.rho - 1e-6
     assert TRAP_SCENE.regions["goal"].contains(r.outputs[17:], tol=1e-6).any()

@@ -1,0 +1,270 @@
+"""The fast strategy: the same search over constraint sets as Algorithms 5-8, each step engineered for speed.
+
+* every avoid constraint is held by **one committed face** (one row), so each
+  iteration is an LP re-solved from the last basis, not a branch-and-bound;
+* the critical leaf brings along the violated leaves of the same proposition
+  that its branch requires anyway (``agent.critical`` obligations): all such
+  steps to reach; to avoid, the consecutive run of steps, held on one face
+  chosen by LP among the faces that cross the set (so the straight segments
+  between those samples stay out too);
+* once the spec holds, a local search by LP moves the face switches along
+  each run (a step takes its neighbour's face) while the cost drops;
+* at a critical disjunction the best leaf of each other branch (one per
+  proposition) is offered as an alternative: the loop weighs the branches by
+  their complete plans (:meth:`agent.search.LazySearch.weigh`);
+* when the held faces make the LP infeasible, the faces of the rows in the
+  LP's IIS are freed (a small MILP), then those nearby, then all; only a set
+  of constraints infeasible on every face goes to the exact IIS/NF machinery
+  (:mod:`agent.lazy_exact`).
+
+Guarantees: every plan it returns meets the spec with margin rho (as the
+exact strategy's); "infeasible" only from the complete IIS/NF machinery, so
+it is never wrong. Not optimal by itself: committed faces and the
+disjunction chosen by the valuation make each plan locally optimal (no face
+move and no weighed branch is cheaper); :mod:`agent.improve` closes the gap.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Hashable
+
+import numpy as np
+
+from agent.backend import Solution
+from agent.evaluation import Evaluation
+from agent.lazy_exact import elastic
+from agent.requirements import AVOID, GUARD, REACH, SPEC, Requirement, possible_faces
+from agent.search_state import Choice, Entry, SearchState, same_set, set_key, spec_requirement
+from spec.semantics import Leaf
+
+#: fast repair: faces within this many steps of a conflict are freed together before all are
+REPAIR_REACH = 3
+
+
+class FastStrategy:
+    """LP-first: committed faces, obligations in batches, face local search, face repair before IIS."""
+
+    name = "fast"
+    restarts_on_change = True  # the committed faces may only have suited what changed
+
+    # ------------------------------------------------------------------ what to enforce
+    def choose(self, state: SearchState, ev: Evaluation) -> Choice | None:
+        """The critical leaf with the violated obligations of its branch on the same proposition,
+        and the best leaf of every other branch of the critical disjunctions (one per proposition)."""
+        found = state.critical_leaf(ev)
+        if found is None:
+            return None
+        leaf, path, blocked = found
+        p = state.problem
+        active = state.keys
+
+        def violated(o: Leaf) -> bool:
+            return ev.leaf(o.prop, o.agent, o.negated, o.segment)[o.step] < 0
+
+        same = {o.step for o in path.obligations
+                if (o.prop, o.negated, o.agent, o.segment) == (leaf.prop, leaf.negated, leaf.agent, leaf.segment)
+                and o not in active and o not in blocked and violated(o)}
+        steps = {leaf.step}
+        if leaf.negated:  # the consecutive run of violating steps around the critical one
+            for direction in (-1, 1):
+                k = leaf.step + direction
+                while k in same:
+                    steps.add(k)
+                    k += direction
+        else:
+            steps |= same
+        batch = [spec_requirement(p, Leaf(k, leaf.prop, leaf.negated, leaf.agent, leaf.segment)) for k in sorted(steps)]
+        alternatives: list[list[Requirement]] = []
+        seen = {(leaf.prop, leaf.negated)}
+        for alt in sorted(path.alternatives, key=lambda a: -a.value):
+            group = (alt.leaf.prop, alt.leaf.negated)
+            if group in seen or alt.leaf in active or alt.leaf in blocked or alt.leaf.step < state.first_free_step:
+                continue
+            seen.add(group)
+            alternatives.append([spec_requirement(p, alt.leaf)])
+        return Choice(batch, alternatives)
+
+    def hold(self, req: Requirement) -> int | None:
+        return None if req.kind == REACH else 0
+
+    # ------------------------------------------------------------------ adding constraints
+    def enforce(self, state: SearchState, batch: list[Requirement], x: np.ndarray, deadline: float | None) -> Solution:
+        """Reach: rows; a guard: the face the plan moves along; a run to avoid: one face chosen by LP."""
+        if batch[0].kind == REACH:
+            for r in batch:
+                state.add(r)
+            return state.solve(deadline)
+        if batch[0].source == GUARD:  # keep going the way the plan goes
+            states = state.program.states(x)
+            for r in batch:
+                state.add(r, r.best_face(states))
+            return state.solve(deadline)
+        return self._add_run(state, batch, x, deadline)
+
+    def _add_run(self, state: SearchState, run: list[Requirement], x: np.ndarray, deadline: float | None) -> Solution:
+        """Hold a run of consecutive avoid steps outside one polytope, on one face.
+
+        The face is the cheapest by LP among the usable ones. When the path goes
+        through the set (the free samples right before and after the run are
+        outside opposite faces, normals more than 120 degrees apart), holding the
+        whole run on one of those two means waiting or rushing, which only
+        defers the crossing: they are tried only if no other face works. (A path
+        that clips a corner leaves by an adjacent face, which stays a candidate.)
+        :meth:`improve` later moves the run's ends to their neighbours' faces where that is cheaper.
+        """
+        states = state.program.states(x)
+        held = {e.req.step for e in state.entries if same_set(e.req, run[0])}
+        sides = [run[0].best_face(states, k) for k in (run[0].step - 1, run[-1].step + 1)
+                 if state.first_free_step <= k <= state.problem.horizon and k not in held]
+        normals = run[0].normals
+        through = run[0].source == SPEC and len(sides) == 2 and normals[sides[0]] @ normals[sides[1]] < -0.5
+        deferring = set(sides) if through else set()
+        usable = set.intersection(*(set(possible_faces(state.program, r)) for r in run))
+        best: tuple[int, Solution] | None = None
+        # the face needing the smallest push goes last: when it wins, its rows stay in unsolved again
+        push = {f: sum(max(0.0, r.margins(states)[f]) for r in run) for f in usable}
+        for faces in (sorted(usable - deferring, key=lambda f: -push[f]),
+                      sorted(usable & deferring, key=lambda f: -push[f])):
+            for i, face in enumerate(faces):
+                start = len(state.entries)
+                for r in run:
+                    state.add(r, face)
+                trial = state.solve(deadline)
+                if trial.status == "optimal" and (best is None or trial.objective < best[1].objective - 1e-9):
+                    best = (face, trial)
+                if i < len(faces) - 1 or best is None or best[0] != face:
+                    state.rewind(start)  # the last trial stays in when it is the best
+            if best is not None:
+                break
+        if best is None:  # no face works with the faces held so far: hold the nearest one, infeasible
+            for r in run:
+                state.add(r, max(usable, key=lambda f: -push[f]) if usable else 0)
+            return state.solve(deadline)
+        if state.entries and state.entries[-1].req is run[-1] and state.entries[-1].face == best[0]:
+            state.solution = best[1]
+            return best[1]
+        for r in run:
+            state.add(r, best[0])
+        return state.solve(deadline)
+
+    # ------------------------------------------------------------------ improving a plan
+    def improve(self, state: SearchState, deadline: float | None) -> bool:
+        """Local search on the committed faces by LP: move face switches along each chain.
+
+        A chain is the steps held outside one set. Moves: a step next to a face
+        switch takes its neighbour's face; a chain end takes the face its free
+        neighbour sample is outside of. A move is kept when the LP optimum
+        drops. Returns whether anything improved.
+        """
+        if state.settled:
+            return False
+        sol = state.solution
+        improved = False
+        work = self._face_moves(state, None)
+        tried: set[tuple[Hashable, int]] = set()
+        rescan = False  # something improved since the last scan of every chain
+        while work or rescan:
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            if not work:  # a later move can make an earlier one pay: scan all chains again
+                work, rescan = self._face_moves(state, None), False
+                continue
+            key, face = work.pop()
+            entry = next((e for e in state.entries if e.req.key == key), None)
+            if entry is None or entry.face is None or entry.face == face or (key, face) in tried:
+                continue
+            tried.add((key, face))
+            if face not in possible_faces(state.program, entry.req):
+                continue
+            old = entry.face
+            state.set_faces({key: face})
+            trial = state.solve(deadline)
+            if trial.status == "optimal" and trial.objective < sol.objective - 1e-7 * max(1.0, abs(sol.objective)):
+                sol, improved, rescan = trial, True, True
+                tried = {(key, old)}
+                work.extend(self._face_moves(state, entry.req))
+            else:
+                state.set_faces({key: old})
+                state.solution = sol
+        state.settled = True
+        return improved
+
+    def _face_moves(self, state: SearchState, around: Requirement | None) -> list[tuple[Hashable, int]]:
+        """Candidate (entry, face) moves, at every switch and chain end (or only next to ``around``)."""
+        states = state.program.states(state.solution.x)
+        duals = state.solution.duals
+        chains: dict[tuple, dict[int, Entry]] = {}
+        for e in state.entries:
+            if e.face is not None and e.req.source != GUARD:
+                chains.setdefault(set_key(e.req), {})[e.req.step] = e
+        moves = []
+        for chain in chains.values():
+            for k, e in chain.items():
+                if around is not None and (not same_set(e.req, around) or abs(k - around.step) > 1):
+                    continue
+                if duals is not None and np.abs(duals[e.rows:e.rows + e.req.size]).max() <= 1e-9:
+                    continue  # a face that does not bind: trading it for another cannot lower the cost
+                for j in (k - 1, k + 1):
+                    if j in chain:
+                        if chain[j].face != e.face:
+                            moves.append((e.req.key, chain[j].face))
+                    elif state.first_free_step <= j <= state.problem.horizon:
+                        moves.append((e.req.key, e.req.best_face(states, j)))
+        return moves
+
+    # ------------------------------------------------------------------ repairing a conflict
+    def repair(self, state: SearchState, deadline: float | None) -> tuple[bool, list[Requirement] | None]:
+        """The LP on the held faces is infeasible: change faces before blaming the constraints.
+
+        The rows of the LP's irreducible infeasible subsystem point at the
+        suspects; their faces alone are freed (a small MILP, the others stay
+        held) and re-committed from its solution. If that fails and the
+        suspects cannot hold together on any faces, they are where the IIS is
+        (returned); otherwise every face is freed. Returns (repaired, suspects).
+        """
+        rows = state.program.model.conflict_rows()
+        suspects: list[Entry] = []
+        if rows:
+            hit = set(rows)
+            ends = [e.rows for e in state.entries[1:]] + [state.program.model.num_rows]
+            suspects = [e for e, end in zip(state.entries, ends) if any(r in hit for r in range(e.rows, end))]
+        free = {e.req.key: None for e in suspects if e.face is not None}
+        if free:
+            state.set_faces(free)
+            sol = state.solve(deadline)
+            if sol.status == "optimal":
+                _commit_faces(state, sol.x, set(free))
+                return state.solve(deadline).status == "optimal", None
+            if sol.status == "infeasible" and elastic(state, [e.req for e in suspects], [], deadline)[0].status == "infeasible":
+                return False, [e.req for e in suspects]
+            near = {e.req.step for e in suspects}
+            wider = {e.req.key: None for e in state.entries
+                     if e.face is not None and any(abs(e.req.step - k) <= REPAIR_REACH for k in near)}
+            state.set_faces(wider)
+            sol = state.solve(deadline)
+            if sol.status == "optimal":
+                _commit_faces(state, sol.x, set(wider) | set(free))
+                return state.solve(deadline).status == "optimal", None
+        sol = _release_faces(state, deadline)
+        return sol is not None and sol.status == "optimal", None
+
+
+def _commit_faces(state: SearchState, x: np.ndarray, keys: set[Hashable] | None = None) -> None:
+    """Hold each avoid entry (in ``keys``, or all) on the face the solution ``x`` uses."""
+    states = state.program.states(x)
+    faces = {e.req.key: e.req.best_face(states) for e in state.entries
+             if e.req.kind == AVOID and (keys is None or e.req.key in keys)}
+    state.set_faces(faces)
+
+
+def _release_faces(state: SearchState, deadline: float | None) -> Solution | None:
+    """LP infeasible: free every committed face; re-commit if the MILP is feasible."""
+    committed = {e.req.key: None for e in state.entries if e.face is not None}
+    if not committed:
+        return None
+    state.set_faces(committed)
+    sol = state.solve(deadline)
+    if sol.status == "optimal":
+        _commit_faces(state, sol.x)
+        return state.solve(deadline)
+    return sol
