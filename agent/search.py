@@ -153,26 +153,31 @@ class LazySearch:
     def weigh(self, candidates: list[list[Requirement]], x: np.ndarray, deadline: float | None) -> Outcome | None:
         """Best-first over the branches of a critical disjunction; adopt the cheapest complete plan.
 
-        Each candidate's search advances only while its LP optimum is the
-        lowest of all; a branch whose bound reaches the cheapest complete plan is dropped.
+        The branch to advance is the one whose current LP optimum is the lowest
+        (a guide only: with committed faces that LP is a restriction of the
+        branch, not a bound). A branch is dropped only on a true lower bound:
+        :meth:`SearchState.lower_bound` (its reach rows alone, every avoid
+        constraint relaxed away), at least the cheapest complete plan found.
         """
         live: list[tuple[LazySearch, Generator[float, None, Outcome]]] = []
-        bound: dict[int, float] = {}
+        guide: dict[int, float] = {}
         for batch in candidates:
             child = self.fork()
             sol = child.strategy.enforce(child.state, batch, x, deadline)
             live.append((child, child.steps(deadline)))
-            bound[id(child)] = sol.objective if sol.status == "optimal" else -math.inf
+            guide[id(child)] = sol.objective if sol.status == "optimal" else -math.inf
         best: tuple[float, LazySearch, Outcome] | None = None
         while live:
             if deadline is not None and time.monotonic() >= deadline:
                 break
-            live.sort(key=lambda c: bound[id(c[0])])
+            if best is not None:  # drop the branches that cannot beat the best plan
+                live = [c for c in live if c[0].state.lower_bound(deadline) < best[0] - 1e-9]
+                if not live:
+                    break
+            live.sort(key=lambda c: guide[id(c[0])])
             child, steps = live[0]
-            if best is not None and bound[id(child)] >= best[0] - 1e-9:
-                break  # every open branch costs at least as much as the best plan
             try:
-                bound[id(child)] = next(steps)
+                guide[id(child)] = next(steps)
             except StopIteration as done:
                 live.pop(0)
                 outcome = done.value

@@ -193,6 +193,7 @@ class SearchState:
         #: the leaf of the last valuation (named if nothing else explains an infeasible verdict)
         self.dead_end: Leaf | None = None
         self._margin_sets: tuple[Mapping[str, Polytope], dict[str, Polytope], dict[str, Polytope]] | None = None
+        self._bound: tuple[tuple[Hashable, ...], float] | None = None
 
     def copy(self) -> "SearchState":
         """Another state with the same constraints (a fresh model), NF and conflicts, sharing the counters."""
@@ -307,6 +308,25 @@ class SearchState:
             return None
         self.solution = Solution("optimal", x, program.input_cost(x), 0.0, False)
         return self.solution
+
+    def lower_bound(self, deadline: float | None) -> float:
+        """A true lower bound on the cost of every plan that meets the enforced constraints: the LP of
+        the reach rows alone (avoid constraints dropped, so whatever faces they take). Cached until the
+        entries change; -inf when it cannot be had in time."""
+        reach = tuple(e.req.key for e in self.entries if e.req.kind == REACH)
+        if self._bound is not None and self._bound[0] == reach:
+            return self._bound[1]
+        program = new_program(self.problem)
+        for e in self.entries:
+            if e.req.kind == REACH:
+                add_reach(program, e.req)
+        limit = None if deadline is None else max(deadline - time.monotonic(), 1e-3)
+        sol = program.model.solve(limit)
+        self.counters.solver_s += sol.seconds
+        self.counters.lp_solves += 1
+        value = {"optimal": sol.objective, "infeasible": math.inf}.get(sol.status, -math.inf)
+        self._bound = (reach, value)
+        return value
 
     # ------------------------------------------------------------------ evaluation
     def margin_sets(self) -> tuple[dict[str, Polytope], dict[str, Polytope]]:
