@@ -44,15 +44,18 @@ Indicator = int | None  # None: the node must hold
 class FullEncoder:
     """Adds the rows and binaries of a formula to a trajectory program."""
 
-    def __init__(self, program: TrajectoryProgram, requirement, decided, continuous: bool = False) -> None:
+    def __init__(self, program: TrajectoryProgram, requirement, decided, continuous: bool = False,
+                 avoid=add_avoid_binaries) -> None:
         """``requirement(leaf) -> Requirement``; ``decided(leaf) -> bool | None`` (executed steps);
         ``continuous``: every leaf the spec needs at two consecutive steps holds over the segment
-        between them (DESIGN.md §7, the windows of ``spec.semantics.engine``)."""
+        between them (DESIGN.md §7, the windows of ``spec.semantics.engine``); ``avoid(program, req,
+        indicator=g)`` encodes an avoid leaf (default: its face binaries)."""
         self.program = program
         self.continuous = continuous
         self.model = program.model
         self.requirement = requirement
         self.decided = decided
+        self.avoid = avoid
         self.last = program.horizon
 
     def _binaries(self, n: int) -> np.ndarray:
@@ -129,7 +132,7 @@ class FullEncoder:
             if req.kind == REACH:
                 add_reach(self.program, req) if g is None else add_soft_reach(self.program, req, g)
             else:
-                add_avoid_binaries(self.program, req, indicator=g)
+                self.avoid(self.program, req, indicator=g)
             return
         if isinstance(node, And):
             for a in node.args:

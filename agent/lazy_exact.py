@@ -62,6 +62,13 @@ class ExactStrategy:
     def improve(self, state: SearchState, deadline: float | None) -> bool:
         return False  # the MILP optimum over the constraints found is the plan
 
+    def decide(self, state: SearchState, deadline: float | None) -> Outcome | None:
+        return None  # NF and backtracking run to the end, as in the dissertation
+
+    def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
+        outcome.method = self.name
+        return outcome
+
 
 def backtrack(state: SearchState) -> Outcome | None:
     """Steps 11-20: NF gets the current set, the last spec constraint goes; empty T: infeasible."""

@@ -11,7 +11,8 @@
   each run (a step takes its neighbour's face) while the cost drops;
 * at a critical disjunction the best leaf of each other branch (one per
   proposition) is offered as an alternative: the loop weighs the branches by
-  their complete plans (:meth:`agent.search.LazySearch.weigh`);
+  their complete plans (:meth:`agent.search.LazySearch.weigh`, best-first on
+  their LP with committed faces: a guide, not a bound);
 * when the held faces make the LP infeasible, the faces of the rows in the
   LP's IIS are freed (a small MILP), then those nearby, then all; only a set
   of constraints infeasible on every face goes to the exact IIS/NF machinery
@@ -32,13 +33,19 @@ import numpy as np
 
 from agent.backend import Solution
 from agent.evaluation import Evaluation
-from agent.lazy_exact import elastic
+from agent.improve import has_choices, relaxed_full
+from agent.lazy_exact import elastic, verdict
 from agent.requirements import AVOID, GUARD, REACH, SPEC, Requirement, possible_faces
-from agent.search_state import Choice, Entry, SearchState, same_set, set_key, spec_requirement
+from agent.search_state import Choice, Entry, Outcome, SearchState, same_set, set_key, spec_requirement
 from spec.semantics import Leaf
 
 #: fast repair: faces within this many steps of a conflict are freed together before all are
 REPAIR_REACH = 3
+#: sets in NF (conflicts learnt, dead ends) after which the relaxed full encoding decides
+DECIDE_AFTER = 4
+#: the improvement MILP may take this many times the search's own time (and at least POLISH_FLOOR_S)
+POLISH_FACTOR = 20.0
+POLISH_FLOOR_S = 0.05
 
 
 class FastStrategy:
@@ -212,6 +219,42 @@ class FastStrategy:
                         moves.append((e.req.key, e.req.best_face(states, j)))
         return moves
 
+    # ------------------------------------------------------------------ the portfolio (agent.improve)
+    def decide(self, state: SearchState, deadline: float | None) -> Outcome | None:
+        """From the DECIDE_AFTER-th set in NF the search is exploring alternatives that may all fail: the
+        relaxed full encoding settles it (infeasible, or the optimal plan); else the search goes on."""
+        if state.decided or len(state.nf) < DECIDE_AFTER:
+            return None
+        state.decided = True
+        found = relaxed_full(state, deadline, None)
+        if found.status == "infeasible":
+            outcome = verdict(state, state.conflicts)
+            outcome.method, outcome.optimal = "relaxed-full", True
+            return outcome
+        if found.status == "optimal":
+            return _adopt(state, found.x, "relaxed-full", optimal=True)
+        return None
+
+    def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
+        """A feasible plan of the search: look for a cheaper one with the improvement MILP -- the full
+        encoding of the spec's choices with the avoid leaves the search holds on their committed faces
+        and every other avoid leaf added when violated (``relaxed_full(held_faces=True)``) -- for at most
+        ``POLISH_FACTOR`` times the search's time (and half of what is left of a budget). Adopted only
+        when cheaper and meeting the spec."""
+        if outcome.method:  # decided by the relaxed full encoding already
+            return outcome
+        outcome.method = self.name
+        if outcome.status != "feasible" or outcome.x is None or not has_choices(state.problem.formula):
+            return outcome  # without a choice, the MILP on the held faces is the search's own LP
+        now = time.monotonic()
+        cap = now + max(POLISH_FLOOR_S, POLISH_FACTOR * spent_s)
+        if deadline is not None:  # a budget (the runtime's re-plans): at most half of what is left
+            cap = min(cap, now + (deadline - now) / 2)
+        found = relaxed_full(state, cap, outcome.x, held_faces=True)
+        if found.status == "optimal":
+            return _adopt(state, found.x, "improvement-milp", optimal=False)
+        return outcome
+
     # ------------------------------------------------------------------ repairing a conflict
     def repair(self, state: SearchState, deadline: float | None) -> tuple[bool, list[Requirement] | None]:
         """The LP on the held faces is infeasible: change faces before blaming the constraints.
@@ -268,3 +311,10 @@ def _release_faces(state: SearchState, deadline: float | None) -> Solution | Non
         _commit_faces(state, sol.x)
         return state.solve(deadline)
     return sol
+
+
+def _adopt(state: SearchState, x: np.ndarray, method: str, optimal: bool) -> Outcome:
+    """A plan of the relaxed full encoding as the search's answer (its solution, for the cost)."""
+    cost = state.program.cost
+    state.solution = Solution("optimal", x, float(cost @ x[: len(cost)]), 0.0, True)
+    return Outcome("feasible", x, method=method, optimal=optimal)

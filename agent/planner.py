@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from agent.backend import HIGHS, SolverSettings, check_solver, new_model
 from agent.full import FullEncoder
+from agent.improve import decided_leaves
 from agent.program import TrajectoryProgram, check_start_and_weights
 from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach, control_points, is_quadratic
 from agent.search import (
@@ -38,9 +39,9 @@ from spec.dynamics import Dynamics
 from spec.errors import ScenarioError, UnknownNameError, WireError
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
-from spec.mtl.ast import Formula, Prop
+from spec.mtl.ast import Formula
 from spec.scenario import Scenario
-from spec.semantics import Leaf, critical, robustness, trajectory_leaves
+from spec.semantics import Leaf, critical, robustness
 from spec.semantics.dense import DENSE_PER_STEP, curve_samples, scaled_formula
 
 ENCODINGS = ("lazy", "full")
@@ -125,6 +126,12 @@ class PlanResult:
     constraints: list[str] = field(default_factory=list)
     lp_solves: int = 0
     milp_solves: int = 0
+    #: which method produced the plan: "fast" or "exact" (the lazy search), "improvement-milp" (fast
+    #: mode's final MILP over the spec's choices found it cheaper), "relaxed-full" (fast mode's decision
+    #: after a stall, proven), "full" (the full encoding); see agent.improve
+    method: str = ""
+    #: the cost is proven optimal (within the MIP gap): "relaxed-full" and "full" plans
+    optimal: bool = False
 
 
 class AgentPlanner:
@@ -281,7 +288,7 @@ class AgentPlanner:
         if p.frozen is not None:
             program.freeze(*p.frozen)
         first = 0 if p.frozen is None else p.frozen[0] + 1
-        decided = _decided_leaves(p, first)
+        decided = decided_leaves(p, first)
         if p.formula is not None:
             FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided, p.continuous).encode(p.formula, 0)
         labels = []
@@ -300,7 +307,8 @@ class AgentPlanner:
         elif sol.status == "timeout":
             outcome = Outcome("timeout", sol.x, "the time budget ran out before the full MILP was solved")
         else:
-            outcome = Outcome("feasible", sol.x)
+            outcome = Outcome("feasible", sol.x, optimal=True)
+        outcome.method = "full"
         return self._result(outcome, program, counters, model.num_integer, labels, t0, None)
 
     def _result(self, outcome: Outcome, program: TrajectoryProgram, counters: Counters, binaries: int,
@@ -329,6 +337,7 @@ class AgentPlanner:
             iterations=counters.iterations, binaries=int(binaries), solve_s=time.monotonic() - t0,
             explanation=explanation, constraints=labels,
             lp_solves=counters.lp_solves, milp_solves=counters.milp_solves,
+            method=outcome.method, optimal=outcome.optimal and status == "feasible",
         )
 
 
@@ -343,25 +352,6 @@ def _coast(dynamics: Dynamics, start: np.ndarray, horizon: int, frozen) -> np.nd
     for k in range(first, horizon):
         states[k + 1] = dynamics.A @ states[k]
     return states
-
-
-def _decided_leaves(problem: Problem, first: int) -> Callable[[Leaf], bool | None]:
-    """Receding horizon, full encoding: a leaf at an executed step (a segment with both ends executed)
-    is a constant (held without margin)."""
-    if problem.frozen is None:
-        return lambda leaf: None
-    states = problem.frozen[1]
-    executed = states @ problem.dynamics.C.T
-    hull = control_points(problem.dynamics, states, problem.quadratic) if len(states) > 1 else None
-    _, base, _ = trajectory_leaves(executed, problem.regions, 0.0, hull)
-
-    def decided(leaf: Leaf) -> bool | None:
-        if leaf.step + int(leaf.segment) >= first:
-            return None
-        values, _ = base(Prop(leaf.prop, leaf.agent), leaf.negated, leaf.segment)
-        return bool(values[leaf.step] >= 0)
-
-    return decided
 
 
 def dense_motion(dynamics: Dynamics, states: np.ndarray, per_step: int = DENSE_PER_STEP) -> np.ndarray:

@@ -59,12 +59,13 @@ class LazySearch:
     # ------------------------------------------------------------------ the loop
     def run(self, deadline: float | None) -> Outcome:
         """Algorithm 5 from the current constraint set until feasible, infeasible or the deadline."""
+        t0 = time.monotonic()
         steps = self.steps(deadline)
         while True:
             try:
                 next(steps)
             except StopIteration as done:
-                return done.value
+                return self.strategy.polish(self.state, done.value, deadline, time.monotonic() - t0)
 
     def steps(self, deadline: float | None) -> Generator[float, None, Outcome]:
         """:meth:`run` one iteration at a time: yields the LP optimum before each new constraint."""
@@ -104,7 +105,7 @@ class LazySearch:
                 continue
             choice = strategy.choose(state, ev)
             if choice is None:  # valuation -inf: every extension is in NF (steps 11-20)
-                verdict = backtrack(state)
+                verdict = backtrack(state) or strategy.decide(state, deadline)
                 if verdict is not None:
                     return verdict
                 sol = state.solve(deadline)
@@ -139,7 +140,7 @@ class LazySearch:
         conflict = iis(state, deadline, among)
         if conflict is None:
             return self._timeout(state.solution)
-        verdict = learn_conflict(state, conflict)
+        verdict = learn_conflict(state, conflict) or self.strategy.decide(state, deadline)
         if verdict is not None:
             return verdict
         state.solve(deadline)
@@ -153,11 +154,13 @@ class LazySearch:
     def weigh(self, candidates: list[list[Requirement]], x: np.ndarray, deadline: float | None) -> Outcome | None:
         """Best-first over the branches of a critical disjunction; adopt the cheapest complete plan.
 
-        The branch to advance is the one whose current LP optimum is the lowest
-        (a guide only: with committed faces that LP is a restriction of the
-        branch, not a bound). A branch is dropped only on a true lower bound:
-        :meth:`SearchState.lower_bound` (its reach rows alone, every avoid
-        constraint relaxed away), at least the cheapest complete plan found.
+        The branch to advance is the one whose current LP optimum is the
+        lowest. With committed faces that LP is a restriction of the branch (an
+        upper bound on its best plan, not a lower bound), so it is a guide, not
+        a bound: once the guide of every open branch reaches the best complete
+        plan the search stops, a heuristic cut. The branches left open stay
+        choices of the fast strategy's improvement MILP (:mod:`agent.improve`),
+        which sees every branch of the spec and whose optimum is a true bound.
         """
         live: list[tuple[LazySearch, Generator[float, None, Outcome]]] = []
         guide: dict[int, float] = {}
@@ -170,12 +173,10 @@ class LazySearch:
         while live:
             if deadline is not None and time.monotonic() >= deadline:
                 break
-            if best is not None:  # drop the branches that cannot beat the best plan
-                live = [c for c in live if c[0].state.lower_bound(deadline) < best[0] - 1e-9]
-                if not live:
-                    break
             live.sort(key=lambda c: guide[id(c[0])])
             child, steps = live[0]
+            if best is not None and guide[id(child)] >= best[0] - 1e-9:
+                break  # no open branch looks cheaper than the best plan (a heuristic cut, see above)
             try:
                 guide[id(child)] = next(steps)
             except StopIteration as done:

@@ -54,6 +54,11 @@ class Outcome:
     status: str
     x: np.ndarray | None
     explanation: str | None = None
+    #: which method produced it: "fast" or "exact" (the lazy search), "improvement-milp" (fast: its
+    #: polish), "relaxed-full" (fast: the decision after a stall), see agent.improve
+    method: str = ""
+    #: the cost is proven optimal (within the MIP gap), not just locally
+    optimal: bool = False
 
 
 @dataclass
@@ -192,8 +197,9 @@ class SearchState:
         self.settled = False
         #: the leaf of the last valuation (named if nothing else explains an infeasible verdict)
         self.dead_end: Leaf | None = None
+        #: the relaxed full encoding already decided on this state (fast: it is asked once per stall)
+        self.decided = False
         self._margin_sets: tuple[Mapping[str, Polytope], dict[str, Polytope], dict[str, Polytope]] | None = None
-        self._bound: tuple[tuple[Hashable, ...], float] | None = None
 
     def copy(self) -> "SearchState":
         """Another state with the same constraints (a fresh model), NF and conflicts, sharing the counters."""
@@ -309,25 +315,6 @@ class SearchState:
         self.solution = Solution("optimal", x, program.input_cost(x), 0.0, False)
         return self.solution
 
-    def lower_bound(self, deadline: float | None) -> float:
-        """A true lower bound on the cost of every plan that meets the enforced constraints: the LP of
-        the reach rows alone (avoid constraints dropped, so whatever faces they take). Cached until the
-        entries change; -inf when it cannot be had in time."""
-        reach = tuple(e.req.key for e in self.entries if e.req.kind == REACH)
-        if self._bound is not None and self._bound[0] == reach:
-            return self._bound[1]
-        program = new_program(self.problem)
-        for e in self.entries:
-            if e.req.kind == REACH:
-                add_reach(program, e.req)
-        limit = None if deadline is None else max(deadline - time.monotonic(), 1e-3)
-        sol = program.model.solve(limit)
-        self.counters.solver_s += sol.seconds
-        self.counters.lp_solves += 1
-        value = {"optimal": sol.objective, "infeasible": math.inf}.get(sol.status, -math.inf)
-        self._bound = (reach, value)
-        return value
-
     # ------------------------------------------------------------------ evaluation
     def margin_sets(self) -> tuple[dict[str, Polytope], dict[str, Polytope]]:
         """The regions shrunk by rho (to be in) and bloated by rho (to stay out of); a region too
@@ -422,3 +409,9 @@ class Strategy(Protocol):
 
     def improve(self, state: SearchState, deadline: float | None) -> bool:
         """The plan meets the spec: lower its cost within the same constraints; whether it changed."""
+
+    def decide(self, state: SearchState, deadline: float | None) -> Outcome | None:
+        """A conflict was learnt (NF grew): settle the answer another way if the search looks stalled."""
+
+    def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
+        """The search's final outcome (``spent_s`` seconds in): a better plan or a proof, if there is time."""

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agent import AgentPlanner, PlannerOptions, PlanResult
+from deploy.bench_families import FAMILIES, run_families, run_random
 from spec.mtl import compile_spec
 from spec.scenario import Scenario, load_scenario
 from spec.semantics import robustness
@@ -79,6 +80,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="only the cases whose name starts with one of these (e.g. phi1 'phi2 H=20' hard1)")
     parser.add_argument("--methods", nargs="*", choices=METHODS, default=list(DEFAULT_METHODS),
                         help="which planners to run (default: fast sampled full)")
+    parser.add_argument("--family", nargs="*", choices=FAMILIES, default=None, metavar="NAME",
+                        help=f"instead of the cases: generated choice-heavy tasks ({', '.join(FAMILIES)}; "
+                             "none named: all), fast against the full encoding")
+    parser.add_argument("--instances", type=int, default=3, metavar="N",
+                        help="--family: seeded instances per family (default: 3)")
+    parser.add_argument("--random", type=int, default=None, metavar="N",
+                        help="instead of the cases: N seeded random scenes, the fast plan's gap to the full optimum")
     parser.add_argument("--time-limit", type=float, default=120.0, metavar="S",
                         help="budget per planner call; a plan that runs out is reported, not feasible (default: 120 s)")
 
@@ -160,6 +168,11 @@ def line(row: dict, methods: list[str]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.random is not None:
+        return run_random(args.random, args.time_limit)
+    if args.family is not None:
+        return run_families(list(args.family) or list(FAMILIES), args.instances, args.seeds, args.repeats,
+                            args.time_limit)
     cases = [c for c in CASES if args.cases is None or any(c.name.startswith(p) for p in args.cases)]
     methods = list(args.methods)
     print(header(methods), flush=True)

@@ -29,7 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--encoding", choices=ENCODINGS, default="lazy",
                         help="lazy MILP (Algorithm 5) or the full MILP encoding (default: lazy)")
     parser.add_argument("--mode", choices=MODES, default="fast",
-                        help="lazy mode: fast (LP-first, engineered) or exact (the dissertation as written)")
+                        help="lazy mode: fast (LP-first search, then an improvement MILP over the spec's choices; "
+                             "a stalled search is decided by the relaxed full encoding) or exact (the "
+                             "dissertation's Algorithms 5-8 as written: complete, optimal for &/G-only specs)")
     parser.add_argument("--solver", default=HIGHS, metavar="NAME",
                         help="'highs' (built in) or any PuLP solver name, e.g. PULP_CBC_CMD (default: highs)")
     parser.add_argument("--time-limit", type=float, default=None, metavar="S", help="planning budget per agent (s)")
@@ -59,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         record = plan_record(scenario, results)
         add_dense(record, scenario, results)
+        for agent, r in results.items():  # which planner produced the plan, and whether its cost is proven optimal
+            record["agents"][agent].update(method=r.method, optimal=r.optimal)
         print(json.dumps(record))
     else:
         print(summary(scenario, results, options))
@@ -108,7 +112,7 @@ def summary(scenario: Scenario, results: dict[str, PlanResult], options: Planner
     for agent, r in results.items():
         lines.append(f"agent {agent}: {r.status}  cost {_fmt(r.cost)}  robustness {_fmt(r.robustness)}  "
                      f"iterations {r.iterations}  binaries {r.binaries}  LPs {r.lp_solves}  MILPs {r.milp_solves}  "
-                     f"{1000 * r.solve_s:.1f} ms")
+                     f"{1000 * r.solve_s:.1f} ms  by {r.method}" + (" (proven optimal)" if r.optimal else ""))
         lines.append(f"  spec: {specs.get(agent) or '(none)'}")
         if r.status == "feasible":
             end = r.outputs[-1]

@@ -1,0 +1,193 @@
+"""The relaxed full encoding: the fast strategy's improvement MILP and its decision when the lazy search stalls.
+
+``R(S)``, for a set ``S`` of avoid leaves, is the full encoding of the spec
+(:mod:`agent.full`: every ``|``, ``F``, ``U`` a choice, every reach leaf at
+every step of its window) in which the avoid leaves outside ``S`` are taken
+as true. In positive normal form a formula is monotone in its leaves, so
+``R(S)`` is a **relaxation** of the full problem: its optimum is a lower bound
+on the optimal cost and an infeasible ``R(S)`` proves the spec infeasible.
+Counter-example guided, from ``S`` = the avoid leaves the lazy search held:
+
+1. solve ``R(S)`` (with the cut ``J(u) <= J(lazy plan) - eps`` when a plan is known);
+2. infeasible: no plan is cheaper than the lazy one (or, without a cut, none exists);
+3. its optimum meets the spec: it is optimal (a relaxation's optimum that is feasible);
+4. else add the avoid leaves it violates to ``S`` and go to 1.
+
+Each round adds leaves, so it ends at the full encoding at worst. Avoid
+leaves are what make the full encoding large (a binary per face, step and
+obstacle); the search already found the few that bind, so ``R(S)`` is mostly
+the choice structure of the spec.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from agent.backend import Rows
+from agent.evaluation import Evaluation
+from agent.full import FullEncoder
+from agent.program import TrajectoryProgram
+from agent.requirements import AVOID, GUARD, REACH, Requirement, add_avoid_binaries, add_reach, control_points
+from agent.search_state import ROBUSTNESS_TOL, Problem, SearchState, new_program, spec_requirement
+from spec.mtl.ast import Eventually, Formula, Not, Or, Prop, Until
+from spec.semantics import Leaf, trajectory_leaves
+
+#: a cheaper plan must beat the known one by this (relative) to count
+IMPROVE_REL_TOL = 1e-6
+#: rounds of adding violated avoid leaves before giving up
+MAX_ROUNDS = 12
+#: HiGHS options of its MILPs on top of the planner's
+TIGHT = (("mip_feasibility_tolerance", 1e-9),)
+
+
+@dataclass
+class Relaxed:
+    """What the relaxed full encoding ended with."""
+
+    status: str  # "optimal" (x proven optimal), "no-better" (the given plan is optimal), "infeasible", "timeout"
+    x: np.ndarray | None = None
+    rounds: int = 0
+    milp_solves: int = 0
+
+
+def decided_leaves(problem: Problem, first: int) -> Callable[[Leaf], bool | None]:
+    """Receding horizon: a leaf at an executed step (a segment with both ends executed) is a constant
+    (held without margin)."""
+    if problem.frozen is None:
+        return lambda leaf: None
+    states = problem.frozen[1]
+    executed = states @ problem.dynamics.C.T
+    hull = control_points(problem.dynamics, states, problem.quadratic) if len(states) > 1 else None
+    _, base, _ = trajectory_leaves(executed, problem.regions, 0.0, hull)
+
+    def decided(leaf: Leaf) -> bool | None:
+        if leaf.step + int(leaf.segment) >= first:
+            return None
+        values, _ = base(Prop(leaf.prop, leaf.agent), leaf.negated, leaf.segment)
+        return bool(values[leaf.step] >= 0)
+
+    return decided
+
+
+def has_choices(formula: Formula | None) -> bool:
+    """Whether the formula has a ``|``, ``F`` or ``U`` (a choice of branch or of step)."""
+    stack = [] if formula is None else [formula]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, (Or, Eventually, Until)):
+            return True
+        stack.extend(c for c in (getattr(node, n, None) for n in ("arg", "lhs", "rhs")) if c is not None)
+        stack.extend(getattr(node, "args", ()))
+    return False
+
+
+def _negated_props(formula: Formula) -> set[tuple[str, str | None]]:
+    """The (region, agent) of every ``!p`` in a PNF formula."""
+    out: set[tuple[str, str | None]] = set()
+    stack = [formula]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, Not) and isinstance(node.arg, Prop):
+            out.add((node.arg.name, node.arg.agent))
+            continue
+        for name in ("arg", "lhs", "rhs"):
+            child = getattr(node, name, None)
+            if child is not None:
+                stack.append(child)
+        stack.extend(getattr(node, "args", ()))
+    return out
+
+
+def _violated_avoid_leaves(ev: Evaluation, problem: Problem, avoid: set[tuple[str, str | None]],
+                           first: int) -> set[Leaf]:
+    """The avoid leaves the plan of ``ev`` breaks (at free steps)."""
+    out: set[Leaf] = set()
+    for name, agent in avoid:
+        for segment in ((False, True) if problem.continuous else (False,)):
+            values = ev.leaf(name, agent, True, segment)
+            for k in np.flatnonzero(values < -ROBUSTNESS_TOL):
+                if int(k) + int(segment) >= first:
+                    out.add(Leaf(int(k), name, True, agent, segment))
+    return out
+
+
+def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray | None,
+                 held_faces: bool = False) -> Relaxed:
+    """The counter-example guided relaxed full encoding from the state's avoid leaves (module docstring).
+
+    ``known``: a plan that meets the spec (the lazy one); only a cheaper plan is
+    looked for. ``held_faces``: the avoid leaves the state holds on a committed
+    face keep that face (one binary, for a soft context), so the MILP's
+    binaries are the spec's choices and the leaves new to it: no longer a
+    relaxation ("optimal" then means: best with those faces), but small. The
+    hub's and the guard's constraints the state holds are kept as they are
+    (rows, face binaries); other guard violations end the rounds.
+    """
+    p = state.problem
+    if p.formula is None:
+        return Relaxed("timeout")
+    first = state.first_free_step
+    past = decided_leaves(p, first)
+    chosen: set[Leaf] = {e.req.key for e in state.entries
+                         if isinstance(e.req.key, Leaf) and e.req.kind == AVOID}
+    avoid = _negated_props(p.formula)
+    others = [e.req for e in state.entries if not isinstance(e.req.key, Leaf)]
+    faces = {e.req.key: e.face for e in state.entries
+             if held_faces and isinstance(e.req.key, Leaf) and e.face is not None}
+
+    def avoid_leaf(program: TrajectoryProgram, req: Requirement, indicator: int | None = None) -> None:
+        w = add_avoid_binaries(program, req, indicator=indicator)
+        face = faces.get(req.key)
+        if face is not None:  # only the committed face may serve
+            others_w = np.delete(w, face)
+            program.model.set_col_bounds(others_w, np.zeros(len(others_w)), np.zeros(len(others_w)))
+    # integrality within 1e-9, so a binary's big-M rows hold to the planner's tolerance (1e-6 lets them slip by M 1e-6)
+    tight = replace(p, settings=replace(p.settings, highs_mip_options=(*p.settings.highs_mip_options, *TIGHT)))
+    out = Relaxed("timeout")
+    while out.rounds < MAX_ROUNDS:
+        if deadline is not None and time.monotonic() >= deadline:
+            return out
+        out.rounds += 1
+        program = new_program(tight)
+
+        def decided(leaf: Leaf) -> bool | None:
+            known_value = past(leaf)
+            if known_value is not None:
+                return known_value
+            return True if leaf.negated and leaf not in chosen else None
+
+        FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided, p.continuous,
+                    avoid_leaf).encode(p.formula, 0)
+        for req in others:
+            (add_reach if req.kind == REACH else add_avoid_binaries)(program, req)
+        if known is not None:
+            cost = program.cost
+            bound = float(cost @ known[: len(cost)])
+            cols = np.flatnonzero(cost).astype(np.int32)
+            program.model.add_rows(Rows(np.array([-math.inf]), np.array([bound - IMPROVE_REL_TOL * max(1.0, abs(bound))]),
+                                        np.array([0], np.int32), cols, cost[cols]))
+        sol = program.model.solve(None if deadline is None else max(deadline - time.monotonic(), 1e-3))
+        state.counters.solver_s += sol.seconds
+        state.counters.milp_solves += 1
+        out.milp_solves += 1
+        if sol.status == "infeasible":
+            out.status = "no-better" if known is not None else "infeasible"
+            return out
+        if sol.status != "optimal":
+            return out
+        states = program.states(sol.x)
+        ev = Evaluation(state, states)
+        if ev.value() >= -ROBUSTNESS_TOL:
+            if p.guard is not None and any(r.source == GUARD for r in state.guard_violations(sol.x)):
+                return out  # the guard is the lazy search's business: keep its plan
+            out.status, out.x = "optimal", sol.x
+            return out
+        new = _violated_avoid_leaves(ev, p, avoid, first) - chosen
+        if not new:
+            return out  # nothing left to add: numerically stuck, keep what is known
+        chosen |= new
+    return out

@@ -1,0 +1,269 @@
+"""Choice-heavy benchmark tasks and random scenes: lazy fast mode against the full encoding's optimum.
+
+Families (double integrator, dt = 1 s, |a| <= 1 m/s^2, |v| <= 3 m/s, seeded layouts on a
+20 m x 20 m arena, rho = 0.2 m):
+
+* ``pairs``: visit one target of each of 5 pairs, avoid an obstacle:
+  ``G !obs & (F a1 | F b1) & ... & (F a5 | F b5)``;
+* ``keys``: keys before doors, then the goal, avoid a wall:
+  ``(!door1 U key1) & (!door2 U key2) & F goal & G !wall``;
+* ``hold``: hold one of two targets for 5 s, then the goal, avoid an obstacle:
+  ``F ((G[0,5] t1 | G[0,5] t2) & F goal) & G !obs``;
+* ``stones``: always on one of 15 stepping stones, reach the last: ``G (s1 | ... | s15) & F s15``;
+* ``tight``: ``G !obs & F goal`` one step shorter than the shortest feasible horizon (infeasible).
+
+Random scenes: one robot, an obstacle or two, a goal and an alternative, on
+templates with ``|``, ``F``, ``U`` and ``G`` (seeded); the gap is the fast
+plan's cost over the full encoding's optimum.
+"""
+from __future__ import annotations
+
+import math
+import random
+import statistics
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+from agent import AgentPlanner, PlannerOptions
+from spec.scenario import Scenario, parse_scenario
+
+FAMILIES = ("pairs", "keys", "hold", "stones", "tight")
+HORIZONS = {"pairs": 20, "keys": 20, "hold": 16, "stones": 16}
+RANDOM_TEMPLATES = (
+    "G !obs & G[4.5,6] goal",
+    "G !obs & G !obs2 & G[5,6] goal",
+    "G !obs & F[3,6] goal",
+    "(!obs) U[0,6] goal",
+    "G !obs & F (goal | alt)",
+    "G[0,3] !obs & F[4,6] G[0,1] goal",
+    "G !obs & G !obs2 & (F goal | F alt)",
+)
+
+
+def _box(name: str, x: tuple[float, float], y: tuple[float, float]) -> str:
+    return f"[regions.{name}]\nbox = {{ x = [{x[0]:.2f}, {x[1]:.2f}], y = [{y[0]:.2f}, {y[1]:.2f}] }}\n"
+
+
+def _scene(name: str, regions: list[str], start: tuple[float, float], spec: str, horizon: int, dt: float = 1.0,
+           arena: tuple[float, float, float, float] = (0.0, 20.0, 0.0, 20.0), a_max: float = 1.0,
+           v_max: float = 3.0, rho: float = 0.2) -> Scenario:
+    x0, x1, y0, y1 = arena
+    text = (f'name = "{name}"\ndt = {dt}\nhorizon = {horizon * dt}\nrho = {rho}\nsafety_radius = 0.3\n'
+            f"workspace = {{ x = [{x0}, {x1}], y = [{y0}, {y1}] }}\n\n" + "\n".join(regions)
+            + f'\n[dynamics]\nmodel = "flat_unicycle"\na_max = {a_max}\nv_max = {v_max}\n\n'
+            f'[robot]\nradius = 0.05\naxle = 0.02\n\n'
+            f'[[agents]]\nid = "1"\nstart = [{start[0]:.2f}, {start[1]:.2f}, 0.0, 0.0]\nspec = "{spec}"\n')
+    return parse_scenario(text, name)
+
+
+def _square(r: random.Random, side: float, lo: float = 1.0, hi: float = 19.0) -> tuple[tuple[float, float], tuple[float, float]]:
+    x, y = r.uniform(lo, hi - side), r.uniform(lo, hi - side)
+    return (x, x + side), (y, y + side)
+
+
+def pairs(seed: int, horizon: int) -> Scenario:
+    r = random.Random(seed)
+    regions = [_box("obs", (8.0, 12.0), (8.0, 12.0))]
+    parts = []
+    for i in range(1, 6):
+        for t in ("a", "b"):
+            while True:
+                x, y = _square(r, 1.5)
+                if x[1] < 7.5 or x[0] > 12.5 or y[1] < 7.5 or y[0] > 12.5:
+                    break
+            regions.append(_box(f"{t}{i}", x, y))
+        parts.append(f"(F a{i} | F b{i})")
+    return _scene(f"pairs s{seed} H={horizon}", regions, (1.0, 1.0), "G !obs & " + " & ".join(parts), horizon)
+
+
+def keys(seed: int, horizon: int) -> Scenario:
+    r = random.Random(seed)
+    gx = r.uniform(15.0, 17.0)
+    regions = [_box("goal", (gx, gx + 2.0), (15.0, 17.0)), _box("wall", (9.0, 10.0), (0.0, r.uniform(10.0, 14.0))),
+               _box("door1", (gx - 1.5, gx + 3.0), (12.0, 13.5)), _box("door2", (gx - 4.0, gx - 2.0), (13.0, 19.0))]
+    corners = ((r.uniform(1.0, 6.5), r.uniform(1.0, 6.5)), (r.uniform(11.0, 17.0), r.uniform(1.0, 6.0)))
+    for i, (x, y) in enumerate(corners, 1):
+        regions.append(_box(f"key{i}", (x, x + 1.5), (y, y + 1.5)))
+    spec = "(!door1 U key1) & (!door2 U key2) & F goal & G !wall"
+    return _scene(f"keys s{seed} H={horizon}", regions, (1.0, 10.0), spec, horizon)
+
+
+def hold(seed: int, horizon: int) -> Scenario:
+    r = random.Random(seed)
+    regions = [_box("obs", (7.0, 11.0), (6.0, 12.0))]
+    for name in ("t1", "t2"):
+        x, y = _square(r, 2.5, 2.0, 18.0)
+        regions.append(_box(name, x, y))
+    gy = r.uniform(1.0, 4.0)
+    regions.append(_box("goal", (16.0, 18.5), (gy, gy + 2.5)))
+    spec = "F ((G[0,5] t1 | G[0,5] t2) & F goal) & G !obs"
+    return _scene(f"hold s{seed} H={horizon}", regions, (1.0, 18.0), spec, horizon)
+
+
+def stones(seed: int, horizon: int) -> Scenario:
+    r = random.Random(seed)
+    x, y = 1.0, 1.0
+    regions, names = [], []
+    for i in range(1, 16):
+        regions.append(_box(f"s{i}", (x, x + 2.0), (y, y + 2.0)))
+        names.append(f"s{i}")
+        if r.random() < 0.5:
+            x = min(x + 1.2, 17.5)
+        else:
+            y = min(y + 1.2, 17.5)
+    spec = f"G ({' | '.join(names)}) & F s15"
+    return _scene(f"stones s{seed} H={horizon}", regions, (2.0, 2.0), spec, horizon)
+
+
+def tight(seed: int, horizon: int) -> Scenario:
+    r = random.Random(seed)
+    gy = r.uniform(12.0, 17.0)
+    regions = [_box("obs", (7.0, 11.0), (r.uniform(3.0, 6.0), r.uniform(13.0, 16.0))), _box("goal", (15.5, 18.0), (gy, gy + 2.0))]
+    return _scene(f"tight s{seed} H={horizon}", regions, (1.0, r.uniform(2.0, 8.0)), "G !obs & F goal", horizon)
+
+
+BUILDERS: dict[str, Callable[[int, int], Scenario]] = {"pairs": pairs, "keys": keys, "hold": hold, "stones": stones,
+                                                      "tight": tight}
+
+
+def shortest_feasible(seed: int, feasible: Callable[[Scenario], bool], longest: int = 40) -> int | None:
+    """The shortest horizon at which the ``tight`` scene of ``seed`` is feasible (by ``feasible``)."""
+    for h in range(4, longest + 1):
+        if feasible(tight(seed, h)):
+            return h
+    return None
+
+
+def family_scenes(family: str, seeds: int, feasible: Callable[[Scenario], bool] | None = None) -> list[Scenario]:
+    """The seeded instances of a family (``tight``: one step short of the shortest feasible horizon)."""
+    out = []
+    for seed in range(seeds):
+        if family == "tight":
+            shortest = shortest_feasible(seed, feasible) if feasible is not None else None
+            if shortest is not None and shortest > 4:
+                out.append(tight(seed, shortest - 1))
+        else:
+            out.append(BUILDERS[family](seed, HORIZONS[family]))
+    return out
+
+
+def random_scene(seed: int) -> Scenario:
+    """One random scene (the templates above, H = 12, dt = 0.5)."""
+    r = random.Random(seed)
+
+    def box(name: str) -> str:
+        cx, cy, w, h = r.uniform(-8, 8), r.uniform(-4, 4), r.uniform(1, 4), r.uniform(1, 4)
+        x = (max(-10.0, cx - w / 2), min(10.0, cx + w / 2))
+        y = (max(-5.0, cy - h / 2), min(5.0, cy + h / 2))
+        return _box(name, x, y)
+
+    regions = [box(n) for n in ("obs", "obs2", "goal", "alt")]
+    spec = RANDOM_TEMPLATES[seed % len(RANDOM_TEMPLATES)]
+    return _scene(f"random s{seed}", regions, (r.uniform(-9, -5), r.uniform(-4, 4)), spec, 12, dt=0.5,
+                  arena=(-10.0, 10.0, -5.0, 5.0), a_max=2.0, v_max=3.0, rho=0.3)
+
+
+def only_and_always(spec: str) -> bool:
+    """A spec with only ``&``, ``!`` and ``G`` (Thm. 4.8's fragment)."""
+    return not any(op in spec for op in ("|", "F", " U"))
+
+
+# ---------------------------------------------------------------------- the benchmark (mtlplan bench single)
+#: the full encoding's HiGHS MIP options: the planner's tuned ones (RINS/RENS off, chosen on the phi1/phi2
+#: scenes, which are not family or random cases) and HiGHS's defaults; the better time of the two counts
+FULL_VARIANTS = ("tuned", "defaults")
+
+
+@dataclass
+class Run:
+    status: str
+    cost: float
+    cpu_s: float
+    method: str
+
+
+def plan_once(scenario: Scenario, encoding: str, seed: int, limit: float, defaults: bool = False) -> Run:
+    """One fresh planner on ``scenario``; CPU seconds of this process (HiGHS runs single-threaded here)."""
+    agent = scenario.agents[0]
+    planner = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions,
+                           scenario.horizon, scenario.rho, agent.cost_weights,
+                           PlannerOptions(encoding=encoding, seed=seed, time_limit_s=limit), workspace=scenario.workspace)
+    if defaults:
+        planner._problem.settings = replace(planner._problem.settings, highs_mip_options=())
+    t0 = time.process_time()
+    result = planner.plan()
+    return Run(result.status, result.cost, time.process_time() - t0, result.method)
+
+
+def compare(scenario: Scenario, seeds: int, repeats: int, limit: float) -> dict:
+    """Per HiGHS seed: ``repeats`` runs of fast and of the full encoding at both option sets (the better
+    median counts); medians over seeds; the gap of the last fast plan to the full optimum."""
+    fast_t, full_t = [], []
+    fast = full = None
+    for seed in range(seeds):
+        runs = [plan_once(scenario, "lazy", seed, limit) for _ in range(repeats)]
+        fast_t.append(statistics.median(r.cpu_s for r in runs))
+        fast = runs[-1]
+        variants = []
+        for variant in FULL_VARIANTS:
+            vruns = [plan_once(scenario, "full", seed, limit, variant == "defaults") for _ in range(repeats)]
+            variants.append((statistics.median(r.cpu_s for r in vruns), vruns[-1]))
+        best_t, full = min(variants, key=lambda v: v[0])
+        full_t.append(best_t)
+    gap = None
+    if fast.status == full.status == "feasible" and full.cost > 0:
+        gap = 100 * (fast.cost / full.cost - 1)
+    return {"name": scenario.name, "fast": fast, "full": full, "fast_s": statistics.median(fast_t),
+            "full_s": statistics.median(full_t), "gap": gap}
+
+
+def _pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(math.ceil(q * len(ordered))) - 1)]
+
+
+def run_families(families: list[str], instances: int, seeds: int, repeats: int, limit: float) -> int:
+    """``mtlplan bench single --family ...``: one line per instance and a summary per family."""
+    print(f"{'instance':<18} {'fast ms':>9} {'full ms':>9} {'full/fast':>9} {'fast cost':>10} {'full cost':>10} "
+          f"{'gap %':>7}  statuses (fast/full), fast method")
+    for family in families:
+        feasible = (lambda s: plan_once(s, "lazy", 0, limit).status == "feasible") if family == "tight" else None
+        rows = [compare(s, seeds, repeats, limit) for s in family_scenes(family, instances, feasible)]
+        for row in rows:
+            gap = "-" if row["gap"] is None else f"{row['gap']:+.1f}"
+            print(f"{row['name']:<18} {1000 * row['fast_s']:9.1f} {1000 * row['full_s']:9.1f} "
+                  f"{row['full_s'] / row['fast_s']:9.2f} {row['fast'].cost:10.3f} {row['full'].cost:10.3f} {gap:>7}  "
+                  f"{row['fast'].status}/{row['full'].status}, {row['fast'].method}", flush=True)
+        if rows:
+            gaps = [r["gap"] for r in rows if r["gap"] is not None]
+            print(f"  {family}: median fast {1000 * statistics.median(r['fast_s'] for r in rows):.1f} ms, "
+                  f"full {1000 * statistics.median(r['full_s'] for r in rows):.1f} ms; gap max "
+                  f"{max(gaps):+.1f} %" if gaps else f"  {family}: no gap (not both feasible)", flush=True)
+    print("(CPU ms of this process, medians over HiGHS seeds of the per-seed median of --repeats runs; full: the "
+          "better of HiGHS defaults and the tuned options, tuned on phi1/phi2, not on these cases)")
+    return 0
+
+
+def run_random(count: int, limit: float) -> int:
+    """``mtlplan bench single --random N``: the fast plan's gap to the full optimum over N seeded scenes."""
+    gaps: list[float] = []
+    fragment: list[float] = []
+    agree = 0
+    for seed in range(count):
+        scene = random_scene(seed)
+        fast, full = plan_once(scene, "lazy", 0, limit), plan_once(scene, "full", 0, limit)
+        agree += fast.status == full.status
+        if fast.status == full.status == "feasible":
+            gap = 100 * (fast.cost / full.cost - 1) if full.cost > 1e-9 else 100 * (fast.cost - full.cost)
+            gaps.append(gap)
+            if only_and_always(scene.agents[0].spec_text):
+                fragment.append(gap)
+    print(f"random scenes: {count}, same status {agree}, both feasible {len(gaps)}")
+    if gaps:
+        print(f"  gap % (fast/full optimum - 1): median {statistics.median(gaps):+.2f}, p99 {_pct(gaps, 0.99):+.2f}, "
+              f"max {max(gaps):+.2f}; above 2 %: {sum(g > 2 for g in gaps)}, above 10 %: {sum(g > 10 for g in gaps)}")
+    if fragment:
+        print(f"  '&'/'G'-only specs: {len(fragment)}, max gap {max(fragment):+.2f} %, "
+              f"equal within 1e-4: {sum(abs(g) <= 1e-2 for g in fragment)}")
+    return 0

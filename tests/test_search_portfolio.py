@@ -1,0 +1,71 @@
+"""Fast mode's portfolio (agent.improve): the relaxed full encoding bounds, improves and decides,
+and every plan says which method produced it."""
+from __future__ import annotations
+
+import pytest
+
+from agent import AgentPlanner, PlannerOptions
+from agent.improve import has_choices, relaxed_full
+from deploy.bench_families import random_scene, tight
+from spec.mtl import compile_spec
+from spec.scenario import Scenario, default_scenario_path, load_scenario, parse_scenario
+from spec.semantics import robustness
+
+SCENARIOS = default_scenario_path().parent
+PHI1 = load_scenario(SCENARIOS / "phi1.toml")
+
+
+def planner(scenario: Scenario, **options) -> AgentPlanner:
+    a = scenario.agents[0]
+    return AgentPlanner(a.id, scenario.dynamics, a.start, a.formula, scenario.regions, scenario.horizon,
+                        scenario.rho, a.cost_weights, PlannerOptions(**options), workspace=scenario.workspace)
+
+
+def test_plans_name_their_method_and_only_proofs_claim_optimality() -> None:
+    fast = planner(PHI1).plan()
+    full = planner(PHI1, encoding="full").plan()
+    assert (fast.method, full.method) == ("fast", "full")
+    assert full.optimal and not fast.optimal
+
+
+def test_the_relaxed_full_encoding_is_a_true_bound_and_proves_the_optimum() -> None:
+    p = planner(PHI1)
+    lazy = p.plan()
+    state = p._search.state
+    relaxed = relaxed_full(state, None, None)  # faces free: a relaxation of the full problem
+    assert relaxed.status == "optimal"
+    full = planner(PHI1, encoding="full").plan()
+    assert state.program.input_cost(relaxed.x) == pytest.approx(full.cost, rel=1e-4)
+    assert full.cost <= lazy.cost + 1e-6
+    # with the lazy plan as the cut, nothing cheaper exists: "no-better"
+    cut = relaxed_full(state, None, state.solution.x)
+    assert cut.status == "no-better" or state.program.input_cost(cut.x) < lazy.cost
+
+
+def test_the_improvement_milp_takes_the_cheaper_disjunct() -> None:
+    # trap is nearer but inside unsafe; far goal vs. a cheap alternative reachable around the obstacle
+    text = ((SCENARIOS / "phi1.toml").read_text()
+            .replace("[regions.goal]", "[regions.alt]\nbox = { x = [-6.0, -4.0], y = [-4.5, -2.5] }\n\n[regions.goal]")
+            .replace('spec = "G !unsafe & G[8.5,10] goal"', 'spec = "G !unsafe & (F[8.5,10] goal | F[8.5,10] alt)"'))
+    scenario = parse_scenario(text, "alt")
+    r = planner(scenario).plan()
+    full = planner(scenario, encoding="full").plan()
+    assert r.status == full.status == "feasible"
+    assert robustness(scenario.agents[0].formula, r.outputs, scenario.regions) >= scenario.rho - 1e-6
+    assert r.cost <= full.cost * 1.05 + 1e-9
+    assert has_choices(scenario.agents[0].formula) and not has_choices(PHI1.agents[0].formula)
+
+
+def test_a_stalled_search_is_decided_by_the_relaxed_full_encoding() -> None:
+    scene = tight(0, 5)  # the goal is out of reach in 5 s: every step of F goal is a conflict
+    r = planner(scene, time_limit_s=60.0).plan()
+    assert r.status == "infeasible" and r.method == "relaxed-full"
+    assert "goal" in r.explanation
+    assert planner(scene, encoding="full").plan().status == "infeasible"
+
+
+def test_random_scenes_are_reproducible() -> None:
+    a, b = random_scene(7), random_scene(7)
+    assert a.agents[0].spec_text == b.agents[0].spec_text
+    assert {n: r.b.tolist() for n, r in a.regions.items()} == {n: r.b.tolist() for n, r in b.regions.items()}
+    compile_spec(a.agents[0].spec_text, a.dt, a.regions)
