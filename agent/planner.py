@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import cast
 
@@ -29,6 +29,7 @@ import numpy as np
 
 from agent.backend import HIGHS, SolverSettings, check_solver, new_model
 from agent.full import FullEncoder
+from agent.improve import decided_leaves
 from agent.program import TrajectoryProgram, check_start_and_weights
 from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach, control_points, hub_index, is_quadratic
 from agent.search import (
@@ -39,6 +40,7 @@ from agent.search import (
     Problem,
     guard_requirement,
     hub_requirement,
+    make_strategy,
     spec_requirement,
 )
 from spec.dynamics import Dynamics
@@ -46,9 +48,9 @@ from spec.errors import UnknownNameError, UsageError
 from spec.geometry import Polytope
 from spec.kinds import ENCODINGS, MODES, Encoding, PlannerMode, PlanStatus
 from spec.messages import HubConstraint
-from spec.mtl.ast import Formula, Prop
+from spec.mtl.ast import Formula
 from spec.scenario import Scenario
-from spec.semantics import Leaf, critical, robustness, trajectory_leaves
+from spec.semantics import Leaf, critical, robustness
 from spec.semantics.dense import DENSE_PER_STEP, curve_samples, scaled_formula
 
 #: HiGHS options for pure LPs (see the module docstring)
@@ -82,6 +84,10 @@ class PlannerOptions:
     nonholonomic_guard: float | None = None
     #: constraints at the samples only (today's discrete semantics) instead of over the whole motion
     sampled: bool = False
+    #: fast mode on a spec with choices (``|``, ``F``, ``U``): after the search, look for a cheaper plan with
+    #: the improvement MILP (agent.improve; up to 20x the search's time). Off by default: it makes plans
+    #: cheaper on choice-heavy specs but the search slower where nothing cheaper exists (bench single)
+    improve: bool = False
 
     def for_scenario(self, scenario: Scenario) -> PlannerOptions:
         """These options with the scenario's ``sampled = true`` applied (the flag or the key: either)."""
@@ -95,6 +101,8 @@ class PlannerOptions:
         if self.mode not in MODES:
             raise UnknownNameError("mode", str(self.mode), MODES, where)
         check_solver(self.solver)
+        if not isinstance(self.improve, bool):
+            raise UsageError(where, "improve", f"must be true or false, got {self.improve!r}")
         if not isinstance(self.sampled, bool):
             raise UsageError(where, "sampled", f"must be true or false, got {self.sampled!r}")
         if not (isinstance(self.threads, int) and self.threads >= 1):
@@ -130,6 +138,12 @@ class PlanResult:
     constraints: list[str] = field(default_factory=list)
     lp_solves: int = 0
     milp_solves: int = 0
+    #: which method produced the plan: "fast" or "exact" (the lazy search), "improvement-milp" (fast
+    #: mode's final MILP over the spec's choices found it cheaper), "relaxed-full" (fast mode's decision
+    #: after a stall, proven), "full" (the full encoding); see agent.improve
+    method: str = ""
+    #: the cost is proven optimal (within the MIP gap): "relaxed-full" and "full" plans
+    optimal: bool = False
 
 
 class AgentPlanner:
@@ -177,7 +191,7 @@ class AgentPlanner:
             self._hub.append((c, self._hub_count))
             self._hub_count += 1
             if self._search is not None and self._enforceable(int(c.step)):
-                self._search.pending.append(hub_requirement(self._problem, c, self._hub[-1][1]))
+                self._search.state.pending.append(hub_requirement(self._problem, c, self._hub[-1][1]))
 
     def drop_constraints(self, tag_prefix: str) -> None:
         """Forget every hub constraint whose tag starts with ``tag_prefix``.
@@ -190,14 +204,14 @@ class AgentPlanner:
         if not dropped:
             return
         self._hub = [(c, index) for c, index in self._hub if index not in dropped]
-        search = self._search
-        if search is None:
+        if self._search is None:
             return
+        search = self._search.state
         search.pending = [r for r in search.pending if hub_index(r.key) not in dropped]
-        if self.options.mode == "fast":
-            self._search = LazySearch(self._problem, self.options.mode)
-            self._search.nf = search.nf
-            self._search.pending = self._hub_requirements()
+        if self._search.strategy.restarts_on_change:
+            self._search = LazySearch(self._problem, self._search.strategy)
+            self._search.state.nf = search.nf
+            self._search.state.pending = self._hub_requirements()
             return
         for e in [e for e in search.entries if e.req.source == HUB and hub_index(e.req.key) in dropped]:
             search.remove(e.req.key)
@@ -213,12 +227,12 @@ class AgentPlanner:
         if _same_regions(self._problem.regions, regions):
             return
         self._problem.regions = dict(regions)
-        search = self._search
-        if search is None:
+        if self._search is None:
             return
-        if self.options.mode == "fast":
+        if self._search.strategy.restarts_on_change:
             self._search = None
             return
+        search = self._search.state
         for e in search.entries:
             if isinstance(e.req.key, Leaf):
                 e.req = spec_requirement(self._problem, e.req.key)
@@ -241,9 +255,9 @@ class AgentPlanner:
                                 f"executed states must be finite with shape ({step + 1}, {p.dynamics.nx}), "
                                 f"got {executed.shape}")
         p.frozen = (int(step), executed, self._last_inputs[:step].copy())
-        search = self._search
-        if search is None:
+        if self._search is None:
             return
+        search = self._search.state
         search.entries = [e for e in search.entries if e.req.step > step]
         search.pending = [r for r in search.pending if r.step > step]
         search.nf.clear()
@@ -256,7 +270,7 @@ class AgentPlanner:
         if self._search is None:
             anchor = 0 if self._problem.frozen is None else self._problem.frozen[0]
             return sorted({anchor} | {int(c.step) for c, _ in self._hub if self._enforceable(int(c.step))})
-        return self._search.constrained_steps
+        return self._search.state.constrained_steps
 
     def _enforceable(self, step: int) -> bool:
         frozen = self._problem.frozen
@@ -274,13 +288,14 @@ class AgentPlanner:
         if self.options.encoding == "full":
             return self._plan_full(t0, deadline)
         if self._search is None:
-            self._search = LazySearch(self._problem, self.options.mode)
-            self._search.pending = self._hub_requirements()
+            self._search = LazySearch(self._problem, make_strategy(self.options.mode, self.options.improve))
+            self._search.state.pending = self._hub_requirements()
         search = self._search
-        search.counters = Counters()
+        state = search.state
+        state.counters = Counters()
         outcome = search.run(deadline)
-        return self._result(outcome, search.program, search.counters, search.binaries,
-                            [e.req.label for e in search.entries], t0, search.best)
+        return self._result(outcome, state.program, state.counters, state.binaries,
+                            [e.req.label for e in state.entries], t0, search.best)
 
     def _plan_full(self, t0: float, deadline: float | None) -> PlanResult:
         p = self._problem
@@ -289,7 +304,7 @@ class AgentPlanner:
         if p.frozen is not None:
             program.freeze(*p.frozen)
         first = 0 if p.frozen is None else p.frozen[0] + 1
-        decided = _decided_leaves(p, first)
+        decided = decided_leaves(p, first)
         if p.formula is not None:
             FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided, p.continuous).encode(p.formula, 0)
         labels = []
@@ -309,7 +324,8 @@ class AgentPlanner:
         elif sol.status == "timeout":
             outcome = Outcome("timeout", sol.x, "the time budget ran out before the full MILP was solved")
         else:
-            outcome = Outcome("feasible", sol.x)
+            outcome = Outcome("feasible", sol.x, optimal=True)
+        outcome.method = "full"
         return self._result(outcome, program, counters, model.num_integer, labels, t0, None)
 
     def _result(self, outcome: Outcome, program: TrajectoryProgram, counters: Counters, binaries: int,
@@ -338,6 +354,7 @@ class AgentPlanner:
             iterations=counters.iterations, binaries=int(binaries), solve_s=time.monotonic() - t0,
             explanation=explanation, constraints=labels,
             lp_solves=counters.lp_solves, milp_solves=counters.milp_solves,
+            method=outcome.method, optimal=outcome.optimal and status == "feasible",
         )
 
 
@@ -358,25 +375,6 @@ def _coast(dynamics: Dynamics, start: np.ndarray, horizon: int, frozen) -> np.nd
     for k in range(first, horizon):
         states[k + 1] = dynamics.A @ states[k]
     return states
-
-
-def _decided_leaves(problem: Problem, first: int) -> Callable[[Leaf], bool | None]:
-    """Receding horizon, full encoding: a leaf at an executed step (a segment with both ends executed)
-    is a constant (held without margin)."""
-    if problem.frozen is None:
-        return lambda leaf: None
-    states = problem.frozen[1]
-    executed = states @ problem.dynamics.C.T
-    hull = control_points(problem.dynamics, states, problem.quadratic) if len(states) > 1 else None
-    _, base, _ = trajectory_leaves(executed, problem.regions, 0.0, hull)
-
-    def decided(leaf: Leaf) -> bool | None:
-        if leaf.step + int(leaf.segment) >= first:
-            return None
-        values, _ = base(Prop(leaf.prop, leaf.agent), leaf.negated, leaf.segment)
-        return bool(values[leaf.step] >= 0)
-
-    return decided
 
 
 def dense_motion(dynamics: Dynamics, states: np.ndarray, per_step: int = DENSE_PER_STEP) -> np.ndarray:

@@ -30,7 +30,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="lazy: a MILP that gets constraints only where a plan breaks the spec; "
                              "full: the whole spec encoded in one MILP (default: lazy)")
     parser.add_argument("--mode", choices=MODES, default="fast",
-                        help="lazy mode: fast (LP-first, engineered) or exact (the dissertation as written)")
+                        help="lazy mode: fast (LP-first search; a stalled search is decided by the relaxed full "
+                             "encoding; see --improve) or exact (the "
+                             "dissertation's Algorithms 5-8 as written: complete, optimal for &/G-only specs)")
     parser.add_argument("--solver", default=HIGHS, metavar="NAME",
                         help="'highs' (built in) or any PuLP solver name, e.g. PULP_CBC_CMD (default: highs)")
     parser.add_argument("--time-limit", type=float, default=None, metavar="S", help="planning budget per agent (s)")
@@ -40,6 +42,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--sampled", action="store_true",
                         help="constraints at the samples only (discrete-time semantics), not over the motion "
                              "between them (also: sampled = true in the scenario)")
+    parser.add_argument("--improve", action="store_true",
+                        help="fast mode, specs with choices (|, F, U): after the search, look for a cheaper plan "
+                             "with an improvement MILP over those choices (up to 20x the search's time)")
     parser.add_argument("--json", action="store_true", help="print the run record (JSON) instead of a summary")
     parser.set_defaults(func=run)
 
@@ -49,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     check_margin(scenario)
     options = PlannerOptions(encoding=args.encoding, mode=args.mode, solver=args.solver,
                              time_limit_s=args.time_limit, seed=args.seed, nonholonomic_guard=args.guard,
-                             sampled=args.sampled).for_scenario(scenario)
+                             sampled=args.sampled, improve=args.improve).for_scenario(scenario)
     options.check()
     if scenario.group_formula is not None and args.agent is None:
         return _plan_group(args, scenario, options)
@@ -60,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         record = plan_record(scenario, results)
         add_dense(record, scenario, results)
+        for agent, r in results.items():  # which planner produced the plan, and whether its cost is proven optimal
+            record["agents"][agent].update(method=r.method, optimal=r.optimal)
         print(json.dumps(record))
     else:
         print(summary(scenario, results, options))
@@ -122,7 +129,7 @@ def summary(scenario: Scenario, results: dict[str, PlanResult], options: Planner
     for agent, r in results.items():
         lines.append(f"agent {agent}: {r.status}  cost {_fmt(r.cost)}  robustness {_fmt(r.robustness)} m  "
                      f"iterations {r.iterations}  binaries {r.binaries}  LPs {r.lp_solves}  MILPs {r.milp_solves}  "
-                     f"{1000 * r.solve_s:.1f} ms")
+                     f"{1000 * r.solve_s:.1f} ms  by {r.method}" + (" (proven optimal)" if r.optimal else ""))
         lines.append(f"  spec: {specs.get(agent) or '(none)'}")
         if r.status == "feasible":
             end = r.outputs[-1]
