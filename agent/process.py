@@ -36,7 +36,7 @@ import time
 import numpy as np
 
 from agent.core import AgentCore
-from agent.tracking import Tracker, design_tube
+from agent.tracking import Tracker
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.health import StatsServer
@@ -44,6 +44,7 @@ from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan
 from spec.scenario import Scenario
 from spec.transport import DataCallback, Transport
+from spec.tube import design_tube
 from spec.wire import AgentState, Control, HubStatus, encode
 
 log = logging.getLogger("mtlplan.agent")

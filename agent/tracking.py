@@ -12,30 +12,9 @@ i.e. ``u_v = ax cos th + ay sin th``, ``w = (ay cos th - ax sin th) / v``.
 ``atan2(ay, ax)`` and the robot turns towards it (forwards or backwards,
 whichever is nearer) instead of dividing by ``v``.
 
-Tube: the plan's nominal ``(X_k, v_k)`` is tracked with ``u_k = v_k + K (X_k - X_nom_k)``
-(the ``u = K x + v`` of eq. 2.39 with ``v = v_k - K X_nom_k``).  With
-``A_cl = A + B K`` stable and ``P`` solving ``A_cl^T P A_cl <= P``, scaled so
-``P >= C^T C``, the function ``psi(e) = sqrt(e^T P e)`` never grows along the
-closed loop and bounds the output error: ``|C e| <= psi(e)``.  A plan with
-robustness ``r`` is therefore certified for the real robot while
-``psi(X - X_nom) <= r`` (the tube radius).
-
-Tube bound (:func:`tube_bound`), how far the executed robot can be from the
-plan's continuous motion.  The real step is the model's step plus a drift,
-``e_{k+1} = A_cl e_k + w_k``; assume ``psi(w_k) <= W = f a_max dt^2``
-(:data:`DRIFT_FRACTION` f: the unicycle and the physics against the double
-integrator, measured by every run) and that the tracked input stays inside
-the input box (no clipping).
-``psi`` contracts by ``lambda = ||P^1/2 A_cl P^-1/2||_2 < 1`` per step, so from
-``e_0 = 0`` (a plan starts at the measured state) ``psi(e_k) <= W / (1 - lambda)``
-at every sample.  Within a step, at ``t`` in ``[0, dt]`` with ``u = v + K e_k``
-held, the model's position error is ``M(t) e_k`` with
-``M(t) = C + t C_v + (t^2 / 2) K`` (``C_v`` picks the velocity), at most
-``gamma psi(e_k)`` with ``gamma = max_t ||M(t) P^-1/2||_2``, plus the drift
-accumulated in the step (at most ``W``).  Hence every point of the executed
-path is within ``delta = gamma W / (1 - lambda) + W`` of the nominal curve, and
-a body of radius ``r`` stays clear of what the plan avoids by ``rho`` when
-``rho >= r + delta``.
+Tube: the gain ``K`` and metric ``P`` of :mod:`spec.tube` (shared with the hub and the
+margin check); the tracker applies ``u_k = v_k + K (X_k - X_nom_k)`` and reports
+``psi(X - X_nom)`` per step.
 """
 from __future__ import annotations
 
@@ -43,18 +22,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
-# DESIGN.md §4: the printed gain, stabilising for the flat unicycle model at dt = 0.5.
-PRINTED_K = np.array([[-1.25, 0.0, -2.39, 0.0], [0.0, -1.25, 0.0, -2.39]])
+from spec.tube import Tube
+
 # Below this speed (m/s) the heading is taken from the commanded acceleration, not the velocity.
 STANDSTILL_SPEED = 1e-3
 # Heading error (rad) -> turn rate (rad/s): how fast the robot aligns with the flat heading.
 HEADING_GAIN = 8.0
-#: assumed bound W on the physics' drift per control step, in psi (m), as a fraction of ``a_max dt^2`` (how far
-#: the largest acceleration moves the robot in a step): how far one executed step may end from the model's
-#: step ``A x + B u`` under the same input.  Each run measures it (``tracking.max_drift``).
-DRIFT_FRACTION = 0.06
 
 
 def wrap_angle(a: float) -> float:
@@ -101,71 +75,6 @@ def wheel_speeds(v: float, w: float, half_axle: float) -> tuple[float, float]:
 def unicycle_from_wheels(v_r: float, v_l: float, half_axle: float) -> tuple[float, float]:
     """Inverse of :func:`wheel_speeds`: ``v = (v_r + v_l)/2``, ``w = (v_r - v_l)/(2d)``."""
     return 0.5 * (v_r + v_l), (v_r - v_l) / (2.0 * half_axle)
-
-
-@dataclass(frozen=True)
-class Tube:
-    """Tracking gain ``K``, metric ``P`` (``psi(e) = sqrt(e^T P e)``) and closed loop ``A + B K``."""
-
-    K: np.ndarray
-    P: np.ndarray
-    A_cl: np.ndarray
-
-    def psi(self, error: np.ndarray) -> float:
-        e = np.asarray(error, dtype=float)
-        return float(math.sqrt(max(0.0, e @ self.P @ e)))
-
-
-def design_tube(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> Tube:
-    """The tube of DESIGN.md §4 for ``x+ = A x + B u``, ``y = C x``.
-
-    ``K`` = the printed gain if it stabilises this model, else the discrete LQR
-    gain for ``Q = I, R = I``.  ``P`` solves ``A_cl^T P A_cl - P = -I`` (so
-    ``A_cl^T P A_cl < P``) scaled by ``lambda_max(C P^-1 C^T)`` so that
-    ``P >= C^T C``.
-    """
-    A, B, C = (np.asarray(m, dtype=float) for m in (A, B, C))
-    K = PRINTED_K if PRINTED_K.shape == (B.shape[1], A.shape[0]) else None
-    if K is None or max(abs(np.linalg.eigvals(A + B @ K))) >= 1.0:
-        S = scipy.linalg.solve_discrete_are(A, B, np.eye(A.shape[0]), np.eye(B.shape[1]))
-        K = -np.linalg.solve(B.T @ S @ B + np.eye(B.shape[1]), B.T @ S @ A)
-    A_cl = A + B @ K
-    P = scipy.linalg.solve_discrete_lyapunov(A_cl.T, np.eye(A.shape[0]))
-    P = 0.5 * (P + P.T)
-    scale = float(max(np.linalg.eigvalsh(C @ np.linalg.solve(P, C.T))))
-    return Tube(K=K, P=P * scale, A_cl=A_cl)
-
-
-@dataclass(frozen=True)
-class TubeBound:
-    """The tube's numbers (see the module docstring): ``delta = gamma W / (1 - lambda) + W``."""
-
-    contraction: float  # lambda
-    spread: float  # gamma
-    drift: float  # W
-    at_samples: float  # W / (1 - lambda): bound on psi(e_k)
-    delta: float  # bound on the distance of the executed path from the nominal curve (m)
-
-
-def drift_bound(u_min: np.ndarray, u_max: np.ndarray, dt: float) -> float:
-    """The assumed drift per step ``W = DRIFT_FRACTION * a_max * dt^2``, ``a_max`` the largest input bound."""
-    a_max = float(np.max(np.abs(np.concatenate([np.asarray(u_min, float), np.asarray(u_max, float)]))))
-    return DRIFT_FRACTION * a_max * dt * dt
-
-
-def tube_bound(tube: Tube, dt: float, drift: float, samples: int = 101) -> TubeBound:
-    """``lambda``, ``gamma`` (on ``samples`` times in ``[0, dt]``) and ``delta`` for the flat model's tube
-    (states ``[position, velocity]``) under a drift of at most ``drift`` per step."""
-    root = scipy.linalg.sqrtm(tube.P).real
-    inv_root = np.linalg.inv(root)
-    contraction = float(np.linalg.norm(root @ tube.A_cl @ inv_root, 2))
-    if contraction >= 1.0:
-        return TubeBound(contraction, math.inf, drift, math.inf, math.inf)
-    ny = tube.K.shape[0]
-    spread = max(float(np.linalg.norm((np.hstack([np.eye(ny), t * np.eye(ny)]) + 0.5 * t * t * tube.K) @ inv_root, 2))
-                 for t in np.linspace(0.0, dt, samples))
-    at_samples = drift / (1.0 - contraction)
-    return TubeBound(contraction, spread, drift, at_samples, spread * at_samples + drift)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ Per agent (``H`` steps, ``n`` physics sub-steps per step):
 * ``tracking``: ``max_deviation_m``, the largest distance between the executed
   path and the tracked plan's continuous curve over the steps whose plan is
   known, against ``bound_m`` (the tube bound delta of
-  :func:`agent.tracking.tube_bound`); ``max_drift`` = ``max_k psi(x_{k+1} -
+  :func:`spec.tube.tube_bound`); ``max_drift`` = ``max_k psi(x_{k+1} -
   A x_k - B u_k)`` against its assumed bound ``drift_bound`` (``drift_within_assumption``:
   whether the tube bound's assumption held in this run).
 """
@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from agent.tracking import TubeBound
 from spec.dynamics import Dynamics
 from spec.semantics.dense import dense_outputs
+from spec.tube import TubeBound
 
 Path = Sequence[tuple[float, float]]
 

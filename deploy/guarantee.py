@@ -3,24 +3,22 @@
 The planner keeps the flat output ``rho`` away from every region it avoids
 (and inside every region it must reach).  The executed body of radius ``r``
 is within the tube bound ``delta`` of the plan's continuous motion
-(:func:`agent.tracking.tube_bound`), so it stays clear when
+(:func:`spec.tube.tube_bound`), so it stays clear when
 ``rho >= r + delta``.  ``check``, ``plan`` and ``run`` refuse a scenario
-whose ``rho`` is smaller.
+whose ``rho`` is smaller.  For the same reason the hub plans the robots
+``safety_radius + 2 delta`` apart (:func:`spec.tube.planned_separation`).
 """
 from __future__ import annotations
 
-from agent.tracking import TubeBound, design_tube, drift_bound, tube_bound
 from spec.errors import ScenarioError
 from spec.scenario import Scenario
+from spec.tube import TubeBound, dynamics_tube
 
 
 def scenario_tube(scenario: Scenario) -> TubeBound | None:
     """The tube bound of the scenario's robot tracking its flat plans (None: a model the tracker does not drive,
     i.e. states that are not ``[position, velocity]``)."""
-    d = scenario.dynamics
-    if d.nx != 2 * d.ny:
-        return None
-    return tube_bound(design_tube(d.A, d.B, d.C), scenario.dt, drift_bound(d.u_min, d.u_max, scenario.dt))
+    return dynamics_tube(scenario.dynamics)
 
 
 def check_margin(scenario: Scenario) -> None:

@@ -26,7 +26,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from agent.tracking import design_tube
 from deploy.executed import aligned, dense_path, tracking_entry
 from deploy.guarantee import scenario_tube
 from deploy.verdict import judge
@@ -42,6 +41,7 @@ from spec.messages import PlanReport
 from spec.scenario import Scenario
 from spec.semantics import critical_over_time
 from spec.transport import Transport
+from spec.tube import design_tube, dynamics_tube, planned_separation
 from spec.wire import AgentState, Control, HubStatus, RegionsUpdate, decode
 
 log = logging.getLogger("mtlplan.launcher")
@@ -105,6 +105,7 @@ def plan_record(scenario: Scenario, plans: Mapping[str, PlanLike],
         "dt": scenario.dt,
         "rho": scenario.rho,
         "safety_radius": scenario.safety_radius,
+        "planned_separation": planned_separation(scenario.safety_radius, dynamics_tube(scenario.dynamics)),
         "workspace": scenario.workspace.to_dict(),
         "regions": regions_out(scenario.regions if regions is None else regions),
         "dynamics": dynamics_out(scenario.dynamics),

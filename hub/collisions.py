@@ -19,12 +19,14 @@ point of its own curve, the square following the other's control points.
 """
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
 from spec.semantics.dense import curve_samples
@@ -61,24 +63,56 @@ def find_conflicts(outputs: Mapping[str, np.ndarray], agents: Sequence[str], rad
     return [Conflict(agents[l], agents[j], first_step + int(k), float(gaps[l, j, k])) for l, j, k in close]
 
 
+def hull_nearest(points: np.ndarray) -> np.ndarray:
+    """The point nearest the origin of the convex hull of 2 or 3 points: ``points (..., m, n)`` -> ``(..., n)``.
+
+    Candidates: every vertex, the clamped projection on every edge and, for a
+    triangle, the projection on its plane when its barycentric coordinates are
+    all >= 0; the nearest candidate is the answer (exact for m <= 3).
+    """
+    points = np.asarray(points, dtype=float)
+    m = points.shape[-2]
+    candidates = [points[..., i, :] for i in range(m)]
+    for i, j in itertools.combinations(range(m), 2):
+        a, edge = points[..., i, :], points[..., j, :] - points[..., i, :]
+        length = np.maximum((edge * edge).sum(-1), 1e-18)
+        t = np.clip(-(a * edge).sum(-1) / length, 0.0, 1.0)[..., None]
+        candidates.append(a + t * edge)
+    if m == 3:
+        a, e1, e2 = points[..., 0, :], points[..., 1, :] - points[..., 0, :], points[..., 2, :] - points[..., 0, :]
+        g11, g12, g22 = (e1 * e1).sum(-1), (e1 * e2).sum(-1), (e2 * e2).sum(-1)
+        r1, r2 = -(a * e1).sum(-1), -(a * e2).sum(-1)
+        det = g11 * g22 - g12 * g12
+        ok = det > 1e-12 * np.maximum(g11 * g22, 1e-18)
+        safe = np.where(ok, det, 1.0)
+        u, v = (g22 * r1 - g12 * r2) / safe, (g11 * r2 - g12 * r1) / safe
+        inside = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
+        plane = a + u[..., None] * e1 + v[..., None] * e2
+        candidates.append(np.where(inside[..., None], plane, points[..., 0, :]))
+    stacked = np.stack(candidates)  # (c, ..., n)
+    best = np.linalg.norm(stacked, axis=-1).argmin(axis=0)
+    return np.take_along_axis(stacked, best[None, ..., None], axis=0)[0]
+
+
 def segment_conflicts(hulls: Mapping[str, np.ndarray], agents: Sequence[str], radius: float,
                       first_step: int, last_step: int) -> list[Conflict]:
-    """Every (pair, segment k) with ``first_step <= k <= last_step`` whose relative control points are not
-    all on the outer side of one face of the square ``[-r, r]^n``; ``distance`` is the least centre
-    distance over the segment's dense samples. ``hulls[a]`` are agent a's control points ``(H, m, n)``."""
+    """Every (pair, segment k) with ``first_step <= k <= last_step`` whose relative motion's hull comes
+    nearer the origin than ``radius`` (so no line separates the two robots' motions by ``radius``);
+    ``distance`` is the least centre distance over the segment's dense samples. ``hulls[a]`` are agent
+    a's control points ``(H, m, n)``."""
     last_step = min(last_step, len(next(iter(hulls.values()))) - 1) if hulls else last_step
     if len(agents) < 2 or radius <= 0 or first_step > last_step:
         return []
     stacked = np.stack([np.asarray(hulls[a], dtype=float)[first_step:last_step + 1] for a in agents])
-    rel = stacked[:, None] - stacked[None, :]  # (L, L, K, m, n)
-    clearance = np.maximum(rel.min(axis=3), (-rel).min(axis=3)).max(axis=3)  # best face, all points
-    upper = np.triu(np.ones((len(agents), len(agents)), dtype=bool), 1)[:, :, None]
+    upper = np.triu_indices(len(agents), 1)
+    rel = stacked[upper[0]] - stacked[upper[1]]  # (pairs, K, m, n)
+    clearance = np.linalg.norm(hull_nearest(rel), axis=-1)
     out = []
-    for l, j, k in np.argwhere((clearance < radius) & upper):
-        dense = curve_samples(rel[l, j, k][None], 10)
-        out.append(Conflict(agents[l], agents[j], first_step + int(k), float(np.linalg.norm(dense, axis=1).min()),
-                            segment=True))
-    return out
+    for p, k in np.argwhere(clearance < radius):
+        dense = curve_samples(rel[p, k][None], 10)
+        out.append(Conflict(agents[upper[0][p]], agents[upper[1][p]], first_step + int(k),
+                            float(np.linalg.norm(dense, axis=1).min()), segment=True))
+    return sorted(out, key=lambda c: (agents.index(c.first), agents.index(c.second), c.step))
 
 
 def straight_hull(path: np.ndarray, points: int) -> np.ndarray:
@@ -118,8 +152,9 @@ def _when(step: int, dt: float, segment: bool) -> str:
 
 
 def avoidance(agent: str, other: str, step: int, other_position: np.ndarray, radius: float, dt: float,
-              tag: str) -> HubConstraint:
-    """``agent`` stays out of the ``2 r_s`` square around ``other``'s predicted position at ``step``;
+              tag: str, keep: float | None = None) -> HubConstraint:
+    """``agent`` stays out of the ``2 radius`` square around ``other``'s predicted position at ``step``
+    (the planner bloats it by its rho: ``keep``, the distance the label names, is ``radius + rho``);
     ``other_position`` (m, n): ``other``'s control points over the step (a segment constraint)."""
     at = np.asarray(other_position, dtype=float)
     segment = at.ndim == 2
@@ -130,49 +165,219 @@ def avoidance(agent: str, other: str, step: int, other_position: np.ndarray, rad
         step=step,
         polytope=square,
         tag=tag,
-        label=f"keep {radius:g} m from agent {other} {_when(step, dt, segment)} (collision)",
+        label=f"keep {radius if keep is None else keep:.3g} m from agent {other} {_when(step, dt, segment)} (collision)",
         segment=segment,
         shifts=_moving(square, np.arange(len(square.b)), at) if segment else None,
     )
 
 
-_SIDES = {(0, 1.0): "right of", (0, -1.0): "left of", (1, 1.0): "above", (1, -1.0): "below"}
+def keep_face(agent: str, other: str, step: int, other_position: np.ndarray, normal: np.ndarray,
+              separation: float, rho: float, workspace: Polytope, dt: float, tag: str,
+              midline: bool = False) -> HubConstraint:
+    """``agent`` keeps ``n . (y - c) >= separation`` from ``other``'s position ``c`` at ``step``: a separation
+    face (DESIGN.md §7), linear rows, no binaries; ``other_position`` (m, n): ``other``'s control points over
+    the step (a segment constraint: the row follows them, so it holds on the difference of the curves).
+    ``midline``: ``c`` are the midpoints between the two robots' points (both keep their half).
 
-
-def side_faces(own: np.ndarray, other: np.ndarray) -> list[tuple[int, float]]:
-    """The square's faces ``(axis, sign)`` from the nearest exit for ``own`` to the farthest.
-
-    Face ``(i, s)`` keeps ``s (y_i - c_i) >= r_s``; its margin ``s (own_i - c_i)`` is largest for
-    the face ``own`` is closest to leaving through.
+    A ``reach`` constraint for ``workspace ∩ {n . y >= n . c + separation}``, sent with rho added to every
+    offset because the planner shrinks a reach set by its rho. Raises GeometryError when that side leaves
+    no room in the workspace.
     """
-    d = np.asarray(own, dtype=float) - np.asarray(other, dtype=float)
-    faces = [(axis, sign) for axis in range(len(d)) for sign in (1.0, -1.0)]
-    return sorted(faces, key=lambda f: (-f[1] * d[f[0]], f))
-
-
-def keep_side(agent: str, other: str, step: int, other_position: np.ndarray, face: tuple[int, float],
-              radius: float, workspace: Polytope, dt: float, tag: str) -> HubConstraint:
-    """``agent`` is on one side of ``other``'s square at ``step``: one face of the square, committed.
-
-    A ``reach`` constraint for ``workspace ∩ {s (y_i - c_i) >= r_s}``: linear rows, no
-    binaries -- the square's disjunction decided in advance. Raises GeometryError when
-    that side leaves no room in the workspace. ``other_position`` (m, n): ``other``'s
-    control points over the step (a segment constraint; the side row follows them).
-    """
-    axis, sign = face
+    n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
     at = np.asarray(other_position, dtype=float)
     segment = at.ndim == 2
     centre = at[0] if segment else at
-    row = np.zeros(workspace.dim)
-    row[axis] = -sign
-    side = Polytope(np.vstack([workspace.A, row]), np.append(workspace.b, -sign * centre[axis] - radius))
+    side = Polytope(np.vstack([workspace.A, -n]), np.append(workspace.b, -n @ centre - separation) + rho)
+    angle = math.degrees(math.atan2(n[1], n[0])) if len(n) == 2 else None
+    towards = f" on its {angle:.0f} degree side" if angle is not None else ""
     return HubConstraint(
         kind="reach",
         step=step,
         polytope=side,
         tag=tag,
-        label=(f"keep {radius:g} m from agent {other} {_when(step, dt, segment)}, "
-               f"{_SIDES.get(face, 'beside')} it (collision)"),
+        label=(f"keep {separation:.3g} m from the midline to agent {other} {_when(step, dt, segment)}{towards} "
+               "(collision)" if midline else
+               f"keep {separation:.3g} m from agent {other} {_when(step, dt, segment)}{towards} (collision)"),
         segment=segment,
         shifts=_moving(side, np.array([len(side.b) - 1]), at) if segment else None,
     )
+
+
+def _support(poly: Polytope, normal: np.ndarray) -> float:
+    """``max n . y`` over ``poly`` (2-D: over its vertices)."""
+    return float((poly.vertices() @ normal).max())
+
+
+#: collision escalation per pair: (who yields: 0 the lower priority, 1 the other, 2 both; how)
+LEVELS = ((0, "face"), (1, "face"), (2, "face"), (0, "squares"), (1, "squares"))
+
+
+@dataclass(frozen=True)
+class Rule:
+    """One pair's collision rule for this round: the constraints each yielding agent gets."""
+
+    pair: tuple[str, str]
+    constraints: Mapping[str, tuple[HubConstraint, ...]]
+    tag: str
+
+
+class Escalation:
+    """The hub's collision rules over one cycle (§6.6), pair by pair, cheapest first.
+
+    The plans keep ``separation`` (``safety_radius + 2 delta``, :func:`spec.tube.planned_separation`)
+    between centres. Per pair, level by level (:data:`LEVELS`), over each run of close steps:
+
+    * a separation face (DESIGN.md §7): the yielder (lower local robustness) keeps
+      ``n . (q - c) >= separation`` from the other's control points ``c`` (held fixed), for the direction
+      ``n`` nearest to holding on the current plans (:meth:`_directions`) among those where every reach set
+      the yielder holds at a step of the run (a shared waypoint) and the workspace leave room on that side;
+      then the other agent yields the same way;
+    * both yield: each keeps ``separation / 2`` on its side of the line through the midpoints of their
+      control points (both re-plan; the faces add up to ``n . (q_i - q_j) >= separation``);
+    * each in turn avoids the square of half-width ``separation - rho`` (the planner bloats it by rho)
+      around the other at every close step (face binaries).
+
+    ``escalate`` moves a pair up after a failure.
+    """
+
+    def __init__(self, separation: float, rho: float, dt: float, workspace: Polytope | None) -> None:
+        self.separation = separation
+        self.rho = rho
+        self.dt = dt
+        self.workspace = workspace
+        self.levels: dict[tuple[str, str], int] = {}
+
+    def reset(self) -> None:
+        self.levels = {}
+
+    def escalate(self, pair: tuple[str, str]) -> None:
+        self.levels[pair] = self.levels.get(pair, 0) + 1
+
+    def rules(self, conflicts: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
+              hulls: Mapping[str, np.ndarray] | None, priority: Mapping[str, float], order: Sequence[str],
+              standing: Sequence[str], held: Mapping[str, Mapping[int, Sequence[Polytope]]],
+              new_tag: Callable[[], str]) -> tuple[list[Rule], list[tuple[tuple[str, str], list[int], str]]]:
+        """A rule per conflicting pair, and ``(pair, close steps, sentence)`` for each pair where neither
+        can yield any more (its levels are used up).
+
+        ``held[a][k]``: the reach sets agent a holds from the hub at step k (its group leaves);
+        ``standing``: robots nobody drives (the live agent of such a pair always yields alone)."""
+        by_pair: dict[tuple[str, str], list[Conflict]] = {}
+        for conflict in conflicts:
+            by_pair.setdefault((conflict.first, conflict.second), []).append(conflict)
+        out, stuck = [], []
+        for pair, close in by_pair.items():
+            level = self.levels.get(pair, 0)
+            fixed = any(a in standing for a in pair)
+            if fixed and level < len(LEVELS) and LEVELS[level][0] == 2:  # a parked robot cannot move half way
+                level = self.levels[pair] = level + 1
+            if level >= len(LEVELS):
+                times = ", ".join(f"{c.step * self.dt:.1f}" for c in close)
+                stuck.append((pair, [c.step for c in close],
+                              f"agents {pair[0]} and {pair[1]} cannot keep {self.separation:.3g} m apart at "
+                              f"{times} s: neither can yield"))
+                continue
+            swap, how = LEVELS[level]
+            who, other = yielder(close[0], priority, order)
+            if swap == 1:
+                who, other = other, who
+            if who in standing:  # a robot nobody drives cannot yield
+                who, other = other, who
+            tag = new_tag()
+            if how == "squares" or self.workspace is None:
+                constraints = {who: self._squares(who, other, close, outputs, hulls, tag)}
+            else:
+                constraints = self._faces(who, other, close, outputs, hulls, held, tag, both=swap == 2)
+            out.append(Rule(pair, constraints, tag))
+        return out, stuck
+
+    def _where(self, agent: str, conflict: Conflict, outputs: Mapping[str, np.ndarray],
+               hulls: Mapping[str, np.ndarray] | None) -> np.ndarray:
+        """``agent``'s position at the conflict's step, or its control points over the conflict's segment."""
+        return hulls[agent][conflict.step] if conflict.segment else outputs[agent][conflict.step]
+
+    def _squares(self, who: str, other: str, close: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
+                 hulls: Mapping[str, np.ndarray] | None, tag: str) -> tuple[HubConstraint, ...]:
+        half = max(self.separation - self.rho, 1e-3)
+        return tuple(avoidance(who, other, c.step, self._where(other, c, outputs, hulls), half, self.dt, tag,
+                               keep=half + self.rho) for c in close)
+
+    def _directions(self, who: str, other: str, run: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
+                    hulls: Mapping[str, np.ndarray] | None) -> list[np.ndarray]:
+        """Unit directions from ``other`` to ``who``, best first: the least ``n . (q_who - q_other)`` over the
+        run's relative control points (samples when sampled) is largest first, so the face nearest to holding
+        on the current plans comes first (a head-on pass gets the side it passes on; a start-bound step the
+        side it already has). 16 directions and the nearest point of the relative hull (2-D; else the axes)."""
+        steps = [c.step for c in run]
+        if hulls is not None:
+            relative = (hulls[who][steps] - hulls[other][steps]).reshape(-1, hulls[who].shape[-1])
+        else:
+            relative = outputs[who][steps] - outputs[other][steps]
+        dim = relative.shape[1]
+        if dim == 2:
+            angles = np.arange(16) * (2 * math.pi / 16)
+            candidates = [np.array([math.cos(a), math.sin(a)]) for a in angles]
+        else:
+            candidates = [s * e for e in np.eye(dim) for s in (1.0, -1.0)]
+        nearest = relative[np.linalg.norm(relative, axis=1).argmin()]
+        if np.linalg.norm(nearest) > 1e-6:
+            candidates.insert(0, nearest / np.linalg.norm(nearest))
+        return sorted(candidates, key=lambda n: -float((relative @ n).min()))
+
+    def _room(self, agent: str, normal: np.ndarray, run: Sequence[Conflict], line: Mapping[int, np.ndarray],
+              gap: float, held: Mapping[str, Mapping[int, Sequence[Polytope]]]) -> bool:
+        """Whether every reach set ``agent`` holds at a step of the run has a point ``gap`` beyond the line
+        ``line[k]`` (points on it, per step) along ``normal``."""
+        for c in run:
+            for poly in held.get(agent, {}).get(c.step, ()):
+                if poly.dim != 2:
+                    continue
+                try:
+                    reach = _support(poly.shrink(self.rho), normal)
+                except GeometryError:
+                    return False
+                if reach < float((np.atleast_2d(line[c.step]) @ normal).max()) + gap:
+                    return False
+        return True
+
+    def _faces(self, who: str, other: str, close: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
+               hulls: Mapping[str, np.ndarray] | None, held: Mapping[str, Mapping[int, Sequence[Polytope]]],
+               tag: str, both: bool) -> dict[str, tuple[HubConstraint, ...]]:
+        """One separation face per run of close steps (see the class docstring), for ``who`` alone or, with
+        ``both``, a face each about the midline; the squares where no direction leaves room in the workspace."""
+        constraints: dict[str, list[HubConstraint]] = {who: []} if not both else {who: [], other: []}
+        gap = self.separation / 2 if both else self.separation
+        for run in runs(close):
+            line = {c.step: self._where(other, c, outputs, hulls) for c in run}
+            if both:
+                line = {c.step: 0.5 * (line[c.step] + self._where(who, c, outputs, hulls)) for c in run}
+            candidates = self._directions(who, other, run, outputs, hulls)
+            roomy = [n for n in candidates if self._room(who, n, run, line, gap, held)
+                     and (not both or self._room(other, -n, run, line, gap, held))]
+            for normal in roomy + candidates:
+                try:
+                    faces = {who: [keep_face(who, other, c.step, line[c.step], normal, gap, self.rho,
+                                             self.workspace, self.dt, tag, both) for c in run]}
+                    if both:
+                        faces[other] = [keep_face(other, who, c.step, line[c.step], -normal, gap, self.rho,
+                                                  self.workspace, self.dt, tag, both) for c in run]
+                except GeometryError:  # no room on that side within the workspace: next direction
+                    continue
+                for agent, rows in faces.items():
+                    constraints[agent].extend(rows)
+                break
+            else:
+                constraints[who].extend(self._squares(who, other, run, outputs, hulls, tag))
+        return {a: tuple(c) for a, c in constraints.items() if c}
+
+
+def runs(close: Sequence[Conflict]) -> list[list[Conflict]]:
+    """Close steps of one pair split into runs of consecutive steps."""
+    ordered = sorted(close, key=lambda c: c.step)
+    out = [[ordered[0]]]
+    for conflict in ordered[1:]:
+        if conflict.step == out[-1][-1].step + 1:
+            out[-1].append(conflict)
+        else:
+            out.append([conflict])
+    return out

@@ -31,31 +31,29 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from hub.collisions import (
-    Conflict, avoidance, find_conflicts, keep_side, min_separation, segment_conflicts, side_faces, straight_hull, yielder,
-)
+from hub.collisions import Escalation, find_conflicts, min_separation, segment_conflicts, straight_hull
 from hub.groupprops import GroupView, group_view
 from hub.verdict import dense_plans, final_check, plan_hulls
 from hub.typeii import Assignment, assignment_cost, assignment_map, ranked_assignments, rewrite
-from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.messages import AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions
 from spec.mtl.ast import And, Formula, to_text
 from spec.semantics import Leaf, robustness, valuation
 from spec.semantics.dense import motion_model
 from spec.templates import TypeI, classify_group
+from spec.tube import dynamics_tube, planned_separation
 from spec.wire import HubStatus
 
 GROUP_TAG = "group/"
 COLLISION_TAG = "collision/"
 OUTCOMES = ("satisfied", "infeasible", "timeout")
-#: collision escalation per pair: (who yields: 0 the lower priority, 1 the other; how)
-_LEVELS = ((0, "side"), (1, "side"), (0, "squares"), (1, "squares"))
+#: how far (m) a pair may come inside the planned separation and still count as apart (the final check's too)
+SEPARATION_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -99,6 +97,13 @@ class HubConfig:
     continuous: bool = True
     #: that motion: "flat_unicycle" (Bezier curves from [p, v] states) or "linear" (segments)
     model: str = "flat_unicycle"
+    #: the centre distance the plans keep: safety_radius + 2 tube bounds (spec.tube.planned_separation);
+    #: None: the safety radius itself
+    planned_separation: float | None = None
+
+    @property
+    def separation(self) -> float:
+        return self.safety_radius if self.planned_separation is None else self.planned_separation
 
     @classmethod
     def from_scenario(cls, scenario: Any, run: str = "local") -> HubConfig:
@@ -107,7 +112,8 @@ class HubConfig:
                    rho=scenario.rho, safety_radius=scenario.safety_radius, regions=dict(scenario.regions),
                    group_formula=scenario.group_formula, group_spec=scenario.group_spec,
                    workspace=scenario.workspace, continuous=not getattr(scenario, "sampled", False),
-                   model=motion_model(scenario.dynamics))
+                   model=motion_model(scenario.dynamics),
+                   planned_separation=planned_separation(scenario.safety_radius, dynamics_tube(scenario.dynamics)))
 
 
 @dataclass(frozen=True)
@@ -175,11 +181,9 @@ class HubCore:
         self._blocked: set[Leaf] = set()
         self._backtracks = 0
         self._one_leaf = False
-        self._levels: dict[tuple[str, str], int] = {}
-        self._probes: dict[tuple[str, str, str], list[int]] = {}
+        self._escalation = Escalation(config.separation, config.rho, config.dt, config.workspace)
         self._counter = 0
         self._last_failure: str | None = None
-        self._points: Mapping[str, np.ndarray] | None = None  # control points of the plans of the last collision step
         self._assigner: _Assigner | None = None
         self._view: GroupView | None = None
         if config.group_formula is not None:
@@ -314,8 +318,7 @@ class HubCore:
         self._waiting = set()
         self._pending = defaultdict(list)
         self._executed = {}
-        self._levels = {}
-        self._probes = {}
+        self._escalation.reset()
         self._one_leaf = False
 
     def _send(self) -> list[HubCommand]:
@@ -452,7 +455,7 @@ class HubCore:
                 self._undo(batch)
             for batch in new:
                 if not batch.is_group:  # escalate this pair's collision rule
-                    self._levels[batch.pair] = self._levels.get(batch.pair, 0) + 1
+                    self._escalation.escalate(batch.pair)
                     self._undo(batch)
         return True
 
@@ -590,21 +593,14 @@ class HubCore:
 
     def _collision_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None,
                         busy: set[str]) -> str | None:
-        """For each pair closer than the safety radius, constraints at its close steps for one agent (§6.6).
+        """For each pair closer than the planned separation, constraints at its close steps for one agent
+        (§6.6, :class:`hub.collisions.Escalation`); the explanation when a pair is left where neither can yield.
 
-        Pairs with a ``busy`` agent (re-planning this round anyway, e.g. for a
-        group leaf) wait: their plans are about to change.
-
-        Per pair, cheapest first: the yielder (lower local robustness) avoids the
-        square at each close run's nearest step, letting its planner pick the
-        side; if the pair still collides, it is held to one side over each whole
-        run (linear rows). After failures: the other agent does the same,
-        then each in turn avoids every square of the run (face binaries).
-        Returns the explanation when a pair is left where neither can yield.
-        A robot in :attr:`parked` (its agent is gone) is an obstacle on its predicted path: the live agent
-        of such a pair always yields.
+        Pairs with a ``busy`` agent (re-planning this round anyway, e.g. for a group leaf) wait: their plans
+        are about to change. A robot in :attr:`parked` (its agent is gone) is an obstacle on its predicted
+        path: the live agent of such a pair always yields.
         """
-        radius = self.config.safety_radius
+        separation = self.config.separation - SEPARATION_TOLERANCE  # plans meet the rule to LP tolerance
         last = self.config.horizon
         if self.options.collision_lookahead is not None:
             last = min(last, self.step + self.options.collision_lookahead)
@@ -612,88 +608,63 @@ class HubCore:
         outputs = {**outputs, **standing}
         order = [a for a in (*self.agents, *standing) if a in outputs]
         if hulls is None:
-            conflicts = find_conflicts(outputs, order, radius, self.step + 1, last)
+            conflicts = find_conflicts(outputs, order, separation, self.step + 1, last)
         else:  # the motion over every step the plans can still change (from the next sample on)
             points = next(iter(hulls.values())).shape[1] if hulls else 2
             hulls = {**hulls, **{a: straight_hull(path, points) for a, path in standing.items()}}
-            conflicts = segment_conflicts(hulls, order, radius, self.step + 1, last - 1)
-        self._points = hulls
-        by_pair: dict[tuple[str, str], list[Conflict]] = defaultdict(list)
-        for conflict in conflicts:
-            if conflict.first not in busy and conflict.second not in busy:
-                by_pair[(conflict.first, conflict.second)].append(conflict)
+            conflicts = segment_conflicts(hulls, order, separation, self.step + 1, last - 1)
+        conflicts = [c for c in conflicts if c.first not in busy and c.second not in busy]
         priority = {a: r.robustness for a, r in self._usable.items()}
-        for pair, close in by_pair.items():
-            level = self._levels.get(pair, 0)
-            if level >= len(_LEVELS):
-                times = ", ".join(f"{c.step * self.config.dt:.1f}" for c in close)
-                return f"agents {pair[0]} and {pair[1]} cannot keep {radius:g} m apart at {times} s: neither can yield"
-            swap, how = _LEVELS[level]
-            who, other = yielder(close[0], priority, order)
-            if swap:
-                who, other = other, who
-            if who in standing:  # a robot nobody drives cannot yield
-                who, other = other, who
-            tag = self._tag(COLLISION_TAG)
-            if how == "squares":
-                constraints = self._squares(who, other, close, outputs, tag)
-            else:
-                constraints = self._sides(who, other, pair, close, outputs, tag)
-            self._add(_Batch(tag, {who: constraints}, pair=pair))
-        if by_pair:
+        rules, stuck = self._escalation.rules(conflicts, outputs, hulls, priority, order, tuple(standing),
+                                              self._held_reach(), lambda: self._tag(COLLISION_TAG))
+        for pair, steps, sentence in stuck:
+            if not self._shift_group(pair, steps, sentence):
+                return sentence
+        for rule in rules:  # made on the current plans: at its steps it replaces what the pair held (one batch)
+            merged = {a: list(cs) for a, cs in rule.constraints.items()}
+            steps = {c.step for cs in rule.constraints.values() for c in cs}
+            for batch in [b for b in self._batches.values() if b.pair == rule.pair]:
+                for agent, constraints in batch.constraints.items():
+                    merged.setdefault(agent, []).extend(replace(c, tag=rule.tag) for c in constraints
+                                                        if c.step not in steps)
+                self._undo(batch)
+            self._add(_Batch(rule.tag, {a: tuple(cs) for a, cs in merged.items() if cs}, pair=rule.pair))
+        if rules:
             self.events.append({"step": self.step, "kind": "collision_avoidance",
-                                "pairs": [[a, b, [c.step for c in close]] for (a, b), close in by_pair.items()]})
+                                "pairs": [[*r.pair, [c.step for c in conflicts if (c.first, c.second) == r.pair]]
+                                          for r in rules]})
         return None
 
-    def _squares(self, who: str, other: str, close: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
-                 tag: str) -> tuple[HubConstraint, ...]:
-        radius, dt = self.config.safety_radius, self.config.dt
-        return tuple(avoidance(who, other, c.step, self._where(other, c, outputs), radius, dt, tag) for c in close)
+    def _shift_group(self, pair: tuple[str, str], steps: Sequence[int], why: str) -> bool:
+        """A pair that cannot be kept apart near a group leaf one of them holds (a shared waypoint at one
+        step): block those leaves, so the next round picks another step for them (a time shift), and start
+        the pair's rules afresh. False when no such leaf is held."""
+        window = set(steps) | {k + 1 for k in steps}
+        leaves = [b for b in self._batches.values()
+                  if b.is_group and b.leaf.step in window and any(a in b.constraints for a in pair)]
+        if not leaves or self._backtracks >= self.options.max_backtracks:
+            return False
+        for batch in leaves + [b for b in self._batches.values() if b.pair == pair]:
+            if batch.is_group:
+                self._blocked.add(batch.leaf)
+                self._backtracks += 1
+                self.events.append({"step": self.step, "kind": "group_backtrack", "agents": list(pair),
+                                    "leaf": batch.leaf.prop, "at_step": batch.leaf.step})
+            self._undo(batch)
+        self._last_failure = why
+        self._escalation.levels.pop(pair, None)
+        return True
 
-    def _where(self, agent: str, conflict: Conflict, outputs: Mapping[str, np.ndarray]) -> np.ndarray:
-        """``agent``'s position at the conflict's step, or its control points over the conflict's segment."""
-        if conflict.segment:
-            return self._points[agent][conflict.step]
-        return outputs[agent][conflict.step]
-
-    def _sides(self, who: str, other: str, pair: tuple[str, str], close: Sequence[Conflict],
-               outputs: Mapping[str, np.ndarray], tag: str) -> tuple[HubConstraint, ...]:
-        """First time: the square at each run's nearest step (a probe, the planner picks the side); then one
-        side over each run: the side held just before the run, or the probe's for a run from the current step."""
-        runs = _runs(close)
-        probed = self._probes.get((*pair, who))
-        workspace = self.config.workspace
-        if probed is None or workspace is None:
-            nearest = [min(run, key=lambda c: c.distance) for run in runs]
-            self._probes[(*pair, who)] = [c.step for c in nearest]
-            return self._squares(who, other, nearest, outputs, tag)
-        radius, dt = self.config.safety_radius, self.config.dt
-        constraints: list[HubConstraint] = []
-        for run in runs:
-            before = run[0].step - 1  # stay on the side held before the run (no crossing); else the probe's
-            anchor = before if before > self.step else min(probed, key=lambda k: min(abs(k - c.step) for c in run))
-            for face in side_faces(outputs[who][anchor], outputs[other][anchor]):
-                try:
-                    constraints.extend(keep_side(who, other, c.step, self._where(other, c, outputs), face, radius,
-                                                 workspace, dt, tag) for c in run)
-                    break
-                except GeometryError:  # no room on that side within the workspace: next face
-                    continue
-            else:
-                constraints.extend(self._squares(who, other, run, outputs, tag))
-        return tuple(constraints)
-
-
-def _runs(close: Sequence[Conflict]) -> list[list[Conflict]]:
-    """Close steps of one pair split into runs of consecutive steps."""
-    ordered = sorted(close, key=lambda c: c.step)
-    runs = [[ordered[0]]]
-    for conflict in ordered[1:]:
-        if conflict.step == runs[-1][-1].step + 1:
-            runs[-1].append(conflict)
-        else:
-            runs.append([conflict])
-    return runs
+    def _held_reach(self) -> dict[str, dict[int, list[Polytope]]]:
+        """The reach sets of the group leaves each agent holds, by step."""
+        held: dict[str, dict[int, list[Polytope]]] = defaultdict(lambda: defaultdict(list))
+        for batch in self._batches.values():
+            if batch.is_group:
+                for agent, constraints in batch.constraints.items():
+                    for c in constraints:
+                        if c.kind == "reach":
+                            held[agent][c.step].append(c.polytope)
+        return held
 
 
 def _same_regions(a: Mapping[str, Polytope], b: Mapping[str, Polytope]) -> bool:

@@ -5,7 +5,7 @@ Bezier curve of its control points (flat unicycle: ``p_k``, ``p_k + dt/2 v_k``,
 ``p_{k+1}``) or the straight segment (any other model); the hub's valuation and
 collision search read those control points, and its last word on a cycle is
 :func:`final_check` on the dense joint motion (``DENSE_PER_STEP`` samples per
-step): the group spec at margin rho and the safety radius between every pair.
+step): the group spec at margin rho and the planned separation between every pair.
 """
 from __future__ import annotations
 
@@ -46,7 +46,8 @@ def final_check(config: Any, regions: Mapping[str, Polytope], reports: Mapping[s
     The group spec holds with margin rho on the dense joint motion (continuous)
     or on the samples (sampled); the executed past and the step from the
     measured state count at margin 0. No two robots come closer than the
-    safety radius at any dense sample from the next step on.
+    planned separation (``config.separation``: the safety radius plus two tube bounds) at any dense
+    sample from the next step on.
     """
     dense = dense_plans(config, reports)
     per_step = DENSE_PER_STEP if dense is not None else 1
@@ -66,13 +67,14 @@ def final_check(config: Any, regions: Mapping[str, Polytope], reports: Mapping[s
                 where = f": {who}{verb} {crit.leaf.prop} at {crit.leaf.step * config.dt / per_step:.2f} s"
             return (f"the group plan fails the final check: the group spec holds with margin "
                     f"{crit.value + config.rho:.3g} < rho = {config.rho:g}{where}")
-    radius = config.safety_radius
+    radius = config.separation
     for a, b in itertools.combinations([x for x in config.agents if x in motion], 2):
         gaps = np.linalg.norm(motion[a][first:] - motion[b][first:], axis=1)
         if len(gaps) and gaps.min() < radius - 1e-6:
             j = int(np.argmin(gaps))
             at = motion[a][first + j]
             return (f"the group plan fails the final check: agents {a} and {b} come {gaps[j]:.3f} m apart "
-                    f"(safety radius {radius:g} m) at {(first + j) * config.dt / per_step:.2f} s "
+                    f"(planned separation {radius:.3g} m: safety radius plus two tube bounds) "
+                    f"at {(first + j) * config.dt / per_step:.2f} s "
                     f"near ({at[0]:.2f}, {at[1]:.2f})")
     return None

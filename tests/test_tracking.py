@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.tracking import PRINTED_K, Tracker, design_tube, flat_to_unicycle, wheel_speeds, unicycle_from_wheels
+from agent.tracking import Tracker, flat_to_unicycle, wheel_speeds, unicycle_from_wheels
+from spec.tube import PRINTED_K, design_tube
 from env.world import World, initial_world
 from spec.dynamics import flat_unicycle
 from spec.scenario import load_scenario, default_scenario_path
