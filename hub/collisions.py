@@ -1,34 +1,38 @@
-"""Inter-agent collisions (dissertation §6.6).
+"""Inter-agent collisions (dissertation §6.6), with the plans kept a tube-covering distance apart.
 
-Agents ``l`` and ``j`` collide at step ``k`` when ``||y^l_k - y^j_k|| < r_s``.
-For every such pair the agent with the lower priority (lower local robustness)
-yields at each close step ``k``: it must leave the square of side ``2 r_s``
-centred on the other agent's predicted position at ``k`` (outside that square
-``||.||_inf >= r_s``, so ``||.||_2 >= r_s``). The hub first commits the yielder
-to one face of the square for the pair's whole run of close steps
-(:func:`keep_side`: linear rows, the side it is nearest to leaving through),
-and only if that fails sends the square itself (:func:`avoidance`: face
-binaries). The loop repeats until no pair is closer than ``r_s``.
+The plans keep ``separation = safety_radius + 2 delta`` between centres
+(:func:`spec.tube.planned_separation`: each executed robot is within the tube
+bound ``delta`` of its plan's motion, so the executed bodies keep the safety
+radius). Agents ``l`` and ``j`` conflict at step ``k`` when
+``||y^l_k - y^j_k|| < separation`` (sampled) or, in continuous time (DESIGN.md
+§7), when the hull of their relative motion over step ``k`` -- a Bezier curve
+or segment whose control points are the differences of theirs -- comes nearer
+the origin than ``separation`` (:func:`segment_conflicts`; outside that, a line
+separates the two motions by ``separation``).
 
-Continuous time (DESIGN.md §7): the relative motion of two robots over a step
-is again a Bezier curve (or segment) whose control points are the differences
-of theirs; the pair is apart over the step when those all lie on the outer side
-of one face of the square, so a conflict is a *segment* k without such a face
-(:func:`segment_conflicts`), and the yielder's constraint holds at every control
-point of its own curve, the square following the other's control points.
+:class:`Escalation` turns each conflicting pair's close steps into constraints,
+cheapest first: separation faces ``n . (q_i - q_j) >= separation`` on every
+control point (:func:`keep_face`: linear rows, no binaries) for one agent, the
+other, then both about their midline; then the squares (:func:`avoidance`,
+face binaries). :class:`CollisionRound` is the hub core's side of it: a pair's
+new rule replaces its old one at the same steps, and a pair that cannot be kept
+apart at a shared group waypoint makes the hub move that group leaf to another
+step (a time shift). The loop repeats until no pair conflicts.
 """
 from __future__ import annotations
 
 import itertools
 import math
+from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
+from spec.semantics import Leaf
 from spec.semantics.dense import curve_samples
 
 
@@ -208,6 +212,26 @@ def _support(poly: Polytope, normal: np.ndarray) -> float:
     return float((poly.vertices() @ normal).max())
 
 
+COLLISION_TAG = "collision/"
+#: how far (m) a pair may come inside the planned separation and still count as apart (the final check's too)
+SEPARATION_TOLERANCE = 1e-6
+
+
+@dataclass
+class Batch:
+    """Constraints added together under one tag: a group leaf for its members, or one pair's collision rule."""
+
+    tag: str
+    constraints: dict[str, tuple[HubConstraint, ...]]
+    leaf: Leaf | None = None
+    pair: tuple[str, str] | None = None  # the colliding pair, in agent order
+    retried: bool = False
+
+    @property
+    def is_group(self) -> bool:
+        return self.leaf is not None
+
+
 #: collision escalation per pair: (who yields: 0 the lower priority, 1 the other, 2 both; how)
 LEVELS = ((0, "face"), (1, "face"), (2, "face"), (0, "squares"), (1, "squares"))
 
@@ -381,3 +405,83 @@ def runs(close: Sequence[Conflict]) -> list[list[Conflict]]:
         else:
             out.append([conflict])
     return out
+
+
+class CollisionRound:
+    """The collision part of a hub round, mixed into :class:`hub.core.HubCore` (its state: ``config``,
+    ``options``, ``agents``, ``step``, ``parked``, ``events``, the batches and the group backtracking)."""
+
+    def _collision_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None,
+                        busy: set[str]) -> str | None:
+        """For each pair closer than the planned separation, constraints at its close steps for one agent
+        (§6.6, :class:`hub.collisions.Escalation`); the explanation when a pair is left where neither can yield.
+
+        Pairs with a ``busy`` agent (re-planning this round anyway, e.g. for a group leaf) wait: their plans
+        are about to change. A robot in :attr:`parked` (its agent is gone) is an obstacle on its predicted
+        path: the live agent of such a pair always yields.
+        """
+        separation = self.config.separation - SEPARATION_TOLERANCE  # plans meet the rule to LP tolerance
+        last = self.config.horizon
+        if self.options.collision_lookahead is not None:
+            last = min(last, self.step + self.options.collision_lookahead)
+        standing = {a: path for a, path in self.parked.items() if a not in self.agents}
+        outputs = {**outputs, **standing}
+        order = [a for a in (*self.agents, *standing) if a in outputs]
+        if hulls is None:
+            conflicts = find_conflicts(outputs, order, separation, self.step + 1, last)
+        else:  # the motion over every step the plans can still change (from the next sample on)
+            points = next(iter(hulls.values())).shape[1] if hulls else 2
+            hulls = {**hulls, **{a: straight_hull(path, points) for a, path in standing.items()}}
+            conflicts = segment_conflicts(hulls, order, separation, self.step + 1, last - 1)
+        conflicts = [c for c in conflicts if c.first not in busy and c.second not in busy]
+        priority = {a: r.robustness for a, r in self._usable.items()}
+        rules, stuck = self._escalation.rules(conflicts, outputs, hulls, priority, order, tuple(standing),
+                                              self._held_reach(), lambda: self._tag(COLLISION_TAG))
+        for pair, steps, sentence in stuck:
+            if not self._shift_group(pair, steps, sentence):
+                return sentence
+        for rule in rules:  # made on the current plans: at its steps it replaces what the pair held (one batch)
+            merged = {a: list(cs) for a, cs in rule.constraints.items()}
+            steps = {c.step for cs in rule.constraints.values() for c in cs}
+            for batch in [b for b in self._batches.values() if b.pair == rule.pair]:
+                for agent, constraints in batch.constraints.items():
+                    merged.setdefault(agent, []).extend(replace(c, tag=rule.tag) for c in constraints
+                                                        if c.step not in steps)
+                self._undo(batch)
+            self._add(Batch(rule.tag, {a: tuple(cs) for a, cs in merged.items() if cs}, pair=rule.pair))
+        if rules:
+            self.events.append({"step": self.step, "kind": "collision_avoidance",
+                                "pairs": [[*r.pair, [c.step for c in conflicts if (c.first, c.second) == r.pair]]
+                                          for r in rules]})
+        return None
+
+    def _shift_group(self, pair: tuple[str, str], steps: Sequence[int], why: str) -> bool:
+        """A pair that cannot be kept apart near a group leaf one of them holds (a shared waypoint at one
+        step): block those leaves, so the next round picks another step for them (a time shift), and start
+        the pair's rules afresh. False when no such leaf is held."""
+        window = set(steps) | {k + 1 for k in steps}
+        leaves = [b for b in self._batches.values()
+                  if b.is_group and b.leaf.step in window and any(a in b.constraints for a in pair)]
+        if not leaves or self._backtracks >= self.options.max_backtracks:
+            return False
+        for batch in leaves + [b for b in self._batches.values() if b.pair == pair]:
+            if batch.is_group:
+                self._blocked.add(batch.leaf)
+                self._backtracks += 1
+                self.events.append({"step": self.step, "kind": "group_backtrack", "agents": list(pair),
+                                    "leaf": batch.leaf.prop, "at_step": batch.leaf.step})
+            self._undo(batch)
+        self._last_failure = why
+        self._escalation.levels.pop(pair, None)
+        return True
+
+    def _held_reach(self) -> dict[str, dict[int, list[Polytope]]]:
+        """The reach sets of the group leaves each agent holds, by step."""
+        held: dict[str, dict[int, list[Polytope]]] = defaultdict(lambda: defaultdict(list))
+        for batch in self._batches.values():
+            if batch.is_group:
+                for agent, constraints in batch.constraints.items():
+                    for c in constraints:
+                        if c.kind == "reach":
+                            held[agent][c.step].append(c.polytope)
+        return held

@@ -31,17 +31,17 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from hub.collisions import Escalation, find_conflicts, min_separation, segment_conflicts, straight_hull
+from hub.collisions import COLLISION_TAG, Batch, CollisionRound, Escalation, min_separation
 from hub.groupprops import GroupView, group_view
 from hub.verdict import dense_plans, final_check, plan_hulls
 from hub.typeii import Assignment, assignment_cost, assignment_map, ranked_assignments, rewrite
 from spec.geometry import Polytope
-from spec.messages import AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions
+from spec.messages import AddConstraints, DropConstraints, HubCommand, PlanReport, Replan, UpdateRegions
 from spec.mtl.ast import And, Formula, to_text
 from spec.semantics import Leaf, robustness, valuation
 from spec.semantics.dense import motion_model
@@ -50,10 +50,7 @@ from spec.tube import dynamics_tube, planned_separation
 from spec.wire import HubStatus
 
 GROUP_TAG = "group/"
-COLLISION_TAG = "collision/"
 OUTCOMES = ("satisfied", "infeasible", "timeout")
-#: how far (m) a pair may come inside the planned separation and still count as apart (the final check's too)
-SEPARATION_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -130,21 +127,6 @@ class GroupOutcome:
 
 
 @dataclass
-class _Batch:
-    """Constraints added together under one tag: a group leaf for its members, or one pair's collision rule."""
-
-    tag: str
-    constraints: dict[str, tuple[HubConstraint, ...]]
-    leaf: Leaf | None = None
-    pair: tuple[str, str] | None = None  # the colliding pair, in agent order
-    retried: bool = False
-
-    @property
-    def is_group(self) -> bool:
-        return self.leaf is not None
-
-
-@dataclass
 class _Assigner:
     """Type II state: the template, the best-first stream of assignments, the current one."""
 
@@ -156,7 +138,7 @@ class _Assigner:
     failed: set = field(default_factory=set)  # assignments that failed since the regions last changed
 
 
-class HubCore:
+class HubCore(CollisionRound):
     """Pure hub state machine; see the module docstring for the protocol."""
 
     def __init__(self, config: HubConfig, options: HubOptions = HubOptions()) -> None:
@@ -177,7 +159,7 @@ class HubCore:
         self._waiting: set[str] = set()
         self._executed: dict[str, np.ndarray] = {}
         self._sent: dict[str, list[str]] = {}
-        self._batches: dict[str, _Batch] = {}
+        self._batches: dict[str, Batch] = {}
         self._blocked: set[Leaf] = set()
         self._backtracks = 0
         self._one_leaf = False
@@ -378,12 +360,12 @@ class HubCore:
         self._counter += 1
         return f"{prefix}{self._counter}/"
 
-    def _add(self, batch: _Batch) -> None:
+    def _add(self, batch: Batch) -> None:
         self._batches[batch.tag] = batch
         for agent, constraints in batch.constraints.items():
             self._pending[agent].append(AddConstraints(constraints))
 
-    def _undo(self, batch: _Batch, agents: Sequence[str] | None = None) -> None:
+    def _undo(self, batch: Batch, agents: Sequence[str] | None = None) -> None:
         """Drop ``batch`` from ``agents`` (default: all its members); forget it when nobody holds it."""
         for agent in list(batch.constraints) if agents is None else agents:
             if agent in batch.constraints:
@@ -588,83 +570,8 @@ class HubCore:
                 continue
             tag = self._tag(GROUP_TAG)
             constraints = view.constraints(leaf, self.regions, self.config.dt, tag)
-            self._add(_Batch(tag, {a: (c,) for a, c in constraints.items()}, leaf=leaf))
+            self._add(Batch(tag, {a: (c,) for a, c in constraints.items()}, leaf=leaf))
         return True
-
-    def _collision_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None,
-                        busy: set[str]) -> str | None:
-        """For each pair closer than the planned separation, constraints at its close steps for one agent
-        (§6.6, :class:`hub.collisions.Escalation`); the explanation when a pair is left where neither can yield.
-
-        Pairs with a ``busy`` agent (re-planning this round anyway, e.g. for a group leaf) wait: their plans
-        are about to change. A robot in :attr:`parked` (its agent is gone) is an obstacle on its predicted
-        path: the live agent of such a pair always yields.
-        """
-        separation = self.config.separation - SEPARATION_TOLERANCE  # plans meet the rule to LP tolerance
-        last = self.config.horizon
-        if self.options.collision_lookahead is not None:
-            last = min(last, self.step + self.options.collision_lookahead)
-        standing = {a: path for a, path in self.parked.items() if a not in self.agents}
-        outputs = {**outputs, **standing}
-        order = [a for a in (*self.agents, *standing) if a in outputs]
-        if hulls is None:
-            conflicts = find_conflicts(outputs, order, separation, self.step + 1, last)
-        else:  # the motion over every step the plans can still change (from the next sample on)
-            points = next(iter(hulls.values())).shape[1] if hulls else 2
-            hulls = {**hulls, **{a: straight_hull(path, points) for a, path in standing.items()}}
-            conflicts = segment_conflicts(hulls, order, separation, self.step + 1, last - 1)
-        conflicts = [c for c in conflicts if c.first not in busy and c.second not in busy]
-        priority = {a: r.robustness for a, r in self._usable.items()}
-        rules, stuck = self._escalation.rules(conflicts, outputs, hulls, priority, order, tuple(standing),
-                                              self._held_reach(), lambda: self._tag(COLLISION_TAG))
-        for pair, steps, sentence in stuck:
-            if not self._shift_group(pair, steps, sentence):
-                return sentence
-        for rule in rules:  # made on the current plans: at its steps it replaces what the pair held (one batch)
-            merged = {a: list(cs) for a, cs in rule.constraints.items()}
-            steps = {c.step for cs in rule.constraints.values() for c in cs}
-            for batch in [b for b in self._batches.values() if b.pair == rule.pair]:
-                for agent, constraints in batch.constraints.items():
-                    merged.setdefault(agent, []).extend(replace(c, tag=rule.tag) for c in constraints
-                                                        if c.step not in steps)
-                self._undo(batch)
-            self._add(_Batch(rule.tag, {a: tuple(cs) for a, cs in merged.items() if cs}, pair=rule.pair))
-        if rules:
-            self.events.append({"step": self.step, "kind": "collision_avoidance",
-                                "pairs": [[*r.pair, [c.step for c in conflicts if (c.first, c.second) == r.pair]]
-                                          for r in rules]})
-        return None
-
-    def _shift_group(self, pair: tuple[str, str], steps: Sequence[int], why: str) -> bool:
-        """A pair that cannot be kept apart near a group leaf one of them holds (a shared waypoint at one
-        step): block those leaves, so the next round picks another step for them (a time shift), and start
-        the pair's rules afresh. False when no such leaf is held."""
-        window = set(steps) | {k + 1 for k in steps}
-        leaves = [b for b in self._batches.values()
-                  if b.is_group and b.leaf.step in window and any(a in b.constraints for a in pair)]
-        if not leaves or self._backtracks >= self.options.max_backtracks:
-            return False
-        for batch in leaves + [b for b in self._batches.values() if b.pair == pair]:
-            if batch.is_group:
-                self._blocked.add(batch.leaf)
-                self._backtracks += 1
-                self.events.append({"step": self.step, "kind": "group_backtrack", "agents": list(pair),
-                                    "leaf": batch.leaf.prop, "at_step": batch.leaf.step})
-            self._undo(batch)
-        self._last_failure = why
-        self._escalation.levels.pop(pair, None)
-        return True
-
-    def _held_reach(self) -> dict[str, dict[int, list[Polytope]]]:
-        """The reach sets of the group leaves each agent holds, by step."""
-        held: dict[str, dict[int, list[Polytope]]] = defaultdict(lambda: defaultdict(list))
-        for batch in self._batches.values():
-            if batch.is_group:
-                for agent, constraints in batch.constraints.items():
-                    for c in constraints:
-                        if c.kind == "reach":
-                            held[agent][c.step].append(c.polytope)
-        return held
 
 
 def _same_regions(a: Mapping[str, Polytope], b: Mapping[str, Polytope]) -> bool:

@@ -265,8 +265,37 @@ def test_random_team_scenes_hold_on_their_dense_motion_and_keep_apart() -> None:
                                 "flat_unicycle") >= -TOL, (seed, agent.id)
         assert dense_group_margin(scenario.group_formula, states, scenario.dt, scenario.regions, scenario.rho,
                                   "flat_unicycle") >= -TOL, seed
-        assert dense_separation(states, scenario.dt, "flat_unicycle") >= scenario.safety_radius - 1e-6, seed
+        assert dense_separation(states, scenario.dt, "flat_unicycle") >= separation(scenario) - 1e-6, seed
     assert satisfied >= 8
+
+
+def separation(scenario) -> float:
+    """What the plans must keep: the safety radius plus two tube bounds (each executed robot is within one)."""
+    from spec.tube import dynamics_tube
+
+    delta = dynamics_tube(scenario.dynamics).delta
+    assert 0.1 < delta < 0.5  # the shipped robot's tube: the check below is not the bare safety radius
+    return scenario.safety_radius + 2 * delta
+
+
+def test_a_shared_waypoint_keeps_the_planned_separation_on_the_dense_motion() -> None:
+    """Two robots must be in one waypoint together; the hub keeps them safety + 2 delta apart throughout."""
+    text = "\n".join([
+        "dt = 0.5", "horizon = 4", "rho = 0.31", "safety_radius = 0.3",
+        "workspace = { x = [-6.0, 6.0], y = [-4.0, 4.0] }", "[dynamics]", 'model = "flat_unicycle"',
+        "a_max = 2.0", "v_max = 3.0", "[regions]", "wp = { box = { x = [-1.0, 1.0], y = [-1.0, 1.0] } }",
+        "[[agents]]", 'id = "1"', "start = [-3.0, 0.2, 0.0, 0.0]",
+        "[[agents]]", 'id = "2"', "start = [3.0, -0.2, 0.0, 0.0]",
+        "[group]", 'spec = "F[1,3] (wp@1 & wp@2)"'])
+    scenario = parse_scenario(text, "<shared waypoint>")
+    needed = separation(scenario)
+    result = plan_group(scenario)
+    assert result.status == "satisfied", result.explanation
+    states = {a: r.states for a, r in result.reports.items()}
+    assert dense_separation(states, scenario.dt, "flat_unicycle") >= needed - 1e-6
+    assert any(e["kind"] == "collision_avoidance" for e in result.events)  # they met in wp: the hub separated
+    assert dense_group_margin(scenario.group_formula, states, scenario.dt, scenario.regions, scenario.rho,
+                              "flat_unicycle") >= -TOL
 
 
 # ----------------------------------------------------------------------------- the switch and the wire
