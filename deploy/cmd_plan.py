@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 
@@ -45,6 +46,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    if args.sampled:  # the flag means the same as the key: the record says so
+        scenario = dataclasses.replace(scenario, sampled=True)
     check_margin(scenario)
     options = PlannerOptions(encoding=args.encoding, mode=args.mode, solver=args.solver,
                              time_limit_s=args.time_limit, seed=args.seed, nonholonomic_guard=args.guard,

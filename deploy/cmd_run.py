@@ -54,11 +54,11 @@ def run(args: argparse.Namespace) -> int:
         path = out / "scenario.toml"
         path.write_text(generate_scenario(args.agents), encoding="utf-8")
         scenario = parse_scenario(path.read_text(encoding="utf-8"), str(path))
-        check_margin(scenario)
+        check_margin(scenario, execute=True)
     else:
         path = Path(args.scenario) if args.scenario else default_scenario_path()
         scenario = load_scenario(path)  # a bad scenario leaves no output folder behind
-        check_margin(scenario)
+        check_margin(scenario, execute=True)
         out.mkdir(parents=True, exist_ok=True)
         if not (out / "scenario.toml").exists():
             shutil.copyfile(path, out / "scenario.toml")  # the run folder alone tells what ran (mtlplan view)

@@ -135,6 +135,31 @@ def test_a_margin_too_small_for_the_body_and_tube_is_refused_with_the_number_nee
         check_margin(small)
 
 
+def test_the_margin_check_applies_to_the_linear_model():
+    """[position, velocity] linear models get their own tube; a position-only model has none: rho must cover
+    the body, and run refuses it."""
+    text = default_scenario_path().read_text()
+    flat = 'model = "flat_unicycle"\na_max = 2.0\nv_max = 3.0\n'
+    assert flat in text
+    pv_text = text.replace(flat, 'model = "linear"\nA = [[1, 0, 0.5, 0], [0, 1, 0, 0.5], [0, 0, 1, 0], '
+                           '[0, 0, 0, 1]]\nB = [[0.125, 0], [0, 0.125], [0.5, 0], [0, 0.5]]\n'
+                           'C = [[1, 0, 0, 0], [0, 1, 0, 0]]\nu_min = [-2, -2]\nu_max = [2, 2]\n')
+    pv = parse_scenario(pv_text, "pv.toml")
+    assert scenario_tube(pv).delta == pytest.approx(scenario_tube(SCENARIO).delta)  # the flat model's matrices
+    check_margin(pv, execute=True)
+    with pytest.raises(ScenarioError, match="pv.toml: rho: 0.2 m is too small"):
+        check_margin(parse_scenario(pv_text.replace("rho = 0.31", "rho = 0.2"), "pv.toml"))
+    single = text.replace(flat, 'model = "linear"\nA = [[1, 0], [0, 1]]\nB = [[0.5, 0], [0, 0.5]]\n'
+                          'C = [[1, 0], [0, 1]]\nu_min = [-1, -1]\nu_max = [1, 1]\n').replace(", 0.0, 0.0]", "]")
+    position_only = parse_scenario(single, "single.toml")
+    assert scenario_tube(position_only) is None
+    check_margin(position_only)  # rho 0.31 covers the 0.1 m body
+    with pytest.raises(ScenarioError, match="single.toml: dynamics: run tracks plans .* 2 states and 2 outputs"):
+        check_margin(position_only, execute=True)
+    with pytest.raises(ScenarioError, match="single.toml: rho: 0.05 m .* at least 0.1 m .*no tracking tube"):
+        check_margin(parse_scenario(single.replace("rho = 0.31", "rho = 0.05"), "single.toml"))
+
+
 def test_a_solid_region_a_robot_starts_in_is_refused():
     text = default_scenario_path().read_text().replace(
         "[regions.wp1]\nbox = { x = [-5.0, -3.0], y = [2.5, 4.5] }",
