@@ -183,15 +183,15 @@ def keep_face(agent: str, other: str, step: int, other_position: np.ndarray, nor
     the step (a segment constraint: the row follows them, so it holds on the difference of the curves).
     ``midline``: ``c`` are the midpoints between the two robots' points (both keep their half).
 
-    A ``reach`` constraint for ``workspace ∩ {n . y >= n . c + separation}``, sent with rho added to every
-    offset because the planner shrinks a reach set by its rho. Raises GeometryError when that side leaves
-    no room in the workspace.
+    A ``reach`` constraint for ``workspace ∩ {n . y >= n . c + separation - rho}``: the planner shrinks a
+    reach set by its rho, so the face holds at ``separation`` and the robot stays rho inside the workspace
+    (its body clear of the walls). Raises GeometryError when that side leaves no room in the workspace.
     """
     n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
     at = np.asarray(other_position, dtype=float)
     segment = at.ndim == 2
     centre = at[0] if segment else at
-    side = Polytope(np.vstack([workspace.A, -n]), np.append(workspace.b, -n @ centre - separation) + rho)
+    side = Polytope(np.vstack([workspace.A, -n]), np.append(workspace.b, -n @ centre - separation + rho))
     angle = math.degrees(math.atan2(n[1], n[0])) if len(n) == 2 else None
     towards = f" on its {angle:.0f} degree side" if angle is not None else ""
     return HubConstraint(
