@@ -56,8 +56,10 @@ def test_mtlplan_run_with_no_arguments_runs_the_default_scenario(tmp_path):
 
 
 def test_realtime_run_with_a_live_inject_from_another_terminal(tmp_path):
+    """Also the `--sampled` run end to end (sample-only planning; the verdict still judges the dense
+    executed motion): one shared run, not one more."""
     out = tmp_path / "rt"
-    proc = subprocess.Popen([*MTLPLAN, "run", "--realtime", "--out", str(out)], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([*MTLPLAN, "run", "--realtime", "--sampled", "--out", str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         header = proc.stdout.readline()
@@ -80,3 +82,5 @@ def test_realtime_run_with_a_live_inject_from_another_terminal(tmp_path):
     assert added and added[0]["cause"] == "inject add rock" and added[0]["step"] >= 4
     assert record["runtime"]["clock"] == "realtime"
     assert record["runtime"]["wall_s"] >= SCENARIO.horizon * SCENARIO.dt
+    assert record["sampled"] is True and (out / "scenario.toml").read_text().startswith("sampled = true\n")
+    assert record["contacts"] == [] and record["min_separation"] >= record["safety_radius"]
