@@ -169,7 +169,8 @@ def avoidance(agent: str, other: str, step: int, other_position: np.ndarray, rad
         step=step,
         polytope=square,
         tag=tag,
-        label=f"keep {radius if keep is None else keep:.3g} m from agent {other} {_when(step, dt, segment)} (collision)",
+        label=f"keep {radius if keep is None else keep:.3g} m from agent {other} {_when(step, dt, segment)} "
+              "(collision)",
         segment=segment,
         shifts=_moving(square, np.arange(len(square.b)), at) if segment else None,
     )
