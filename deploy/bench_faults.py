@@ -19,8 +19,9 @@ last late one since the kill and before the next; without a late one, the
 first control of a later step: in lockstep, the step went on).  Per run:
 whether it ended satisfied (complete, the specs of every agent still driven at
 the end, the group spec), the deadlines missed, messages dropped, membership
-events, orphan processes.  Exit status 1 if any run is unsatisfied or leaves
-orphans.
+events, orphan processes, and whether its record passes the independent check
+of :mod:`deploy.record_check` (alignment, dynamics, separation, specs).  Exit
+status 1 if any run is unsatisfied, fails that check or leaves orphans.
 """
 from __future__ import annotations
 
@@ -43,6 +44,7 @@ import msgpack
 from deploy.fuzz import garbage, subscribers
 from deploy.launcher import Child, Launcher, Recorder
 from deploy.lifeline import survivors
+from deploy.record_check import check_run
 from spec.admission import admit_token
 from spec.caps import limits_for
 from spec.errors import MtlplanError, WireError
@@ -165,6 +167,7 @@ class FaultDrill:
     timeline: Timeline | None = None
     _session: ZenohTransport | None = None
     _burst: threading.Thread | None = None
+    _drawn: list[tuple[str, bytes]] = field(default_factory=list)
 
     def __call__(self, launcher: Launcher, recorder: Recorder) -> None:
         if self._session is None:
@@ -197,10 +200,15 @@ class FaultDrill:
             fault.done = True  # the hub's restart is the launcher's; an agent left dead stays dead
 
     def _hostile(self, launcher: Launcher) -> None:
-        """Bad payloads at every subscribed key, then the oversized ones, from the drill's session."""
+        """Bad payloads at every subscribed key, then the oversized ones, from the drill's session.
+
+        They were drawn before the run (:meth:`prepare`): making them costs this process (the
+        launcher's, which also records) far more CPU than sending them, and an attacker would not pay
+        that during the run.
+        """
         who = subscribers(launcher.keys, launcher.scenario)
         try:
-            for key, payload in garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed):
+            for key, payload in self._drawn:
                 self._session.publish(key, payload)
                 self.sent += 1
                 self.expected_drops += len(who[key])
@@ -211,6 +219,10 @@ class FaultDrill:
                 self.expected_drops += len(who[launcher.keys.regions])
         except Exception as err:  # the run ended under us: the session is closing
             self.log.append(f"hostile burst stopped: {type(err).__name__}")
+
+    def prepare(self, launcher: Launcher) -> None:
+        """Draw the bad payloads for ``launcher``'s run (before it starts)."""
+        self._drawn = list(garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed))
 
     def close(self) -> None:
         if self._burst is not None:
@@ -265,6 +277,7 @@ def _satisfied(record: dict[str, Any] | None, failure: str | None, dead: set[str
 def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock: str) -> dict[str, Any]:
     """Run with the drill; the row of the table."""
     launcher = Launcher(scenario, path.resolve(), out, clock=clock, quiet=True, timeout_s=600, on_tick=drill)
+    drill.prepare(launcher)
     failure = None
     record: dict[str, Any] | None = None
     with contextlib.redirect_stderr(io.StringIO()):  # the launcher's per-crash reports: the drill caused them
@@ -286,6 +299,7 @@ def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock:
     events = {} if record is None else {k: sum(e["kind"] == k for e in record["events"]) for k in MEMBERSHIP_EVENTS}
     missed = None if record is None else sum(e["kind"] == "deadline_missed" for e in record["events"])
     return {"faults": drill.injected, "satisfied": _satisfied(record, failure, dead), "failure": failure,
+            "check": check_run(out) if record is not None else ["no record"],
             "dropped": None if record is None else record["runtime"]["dropped_messages"]["total"],
             "expected": drill.expected_drops, "sent": drill.sent, "orphans": len(orphans), "events": events,
             "missed": missed, "log": drill.log, "killed": killed}
@@ -299,7 +313,9 @@ def _print_row(title: str, row: dict[str, Any]) -> None:
     events = ", ".join(f"{k} {v}" for k, v in row["events"].items() if v)
     print(f"{title}: faults {row['faults']}, {'satisfied' if row['satisfied'] else 'NOT satisfied'}, "
           f"deadlines missed {row['missed']}, dropped {row['dropped']} (expected {row['expected']} from "
-          f"{row['sent']} sent), orphans {row['orphans']}" + (f", failure: {row['failure']}" if row["failure"] else ""))
+          f"{row['sent']} sent), orphans {row['orphans']}, record check "
+          + ("passed" if not row["check"] else "FAILED: " + "; ".join(row["check"][:3]))
+          + (f", failure: {row['failure']}" if row["failure"] else ""))
     for line in row["log"]:
         print(f"    {line}")
     for fault in row["killed"]:
@@ -334,11 +350,12 @@ def run(args: argparse.Namespace) -> int:
     kills = [f for r in rows for f in r["killed"]]
     print(f"\nruns {len(rows)}  faults injected {total['faults']}  runs satisfied "
           f"{sum(r['satisfied'] for r in rows)}/{len(rows)}  messages dropped {total['dropped']} "
-          f"(of {total['expected']} deliveries of {total['sent']} bad payloads)  orphan processes {total['orphans']}")
+          f"(of {total['expected']} deliveries of {total['sent']} bad payloads)  orphan processes {total['orphans']}  "
+          f"records passing the independent check {sum(not r['check'] for r in rows)}/{len(rows)}")
     for name in ("noticed", "reassigned", "on_time"):
         seen = [f.times[name] for f in kills if f.times.get(name) is not None]
         if seen:
             print(f"  {name.replace('_', ' '):<10} median {statistics.median(seen):.2f} s, max {max(seen):.2f} s "
                   f"({len(seen)} of {len(kills)} kills)")
-    ok = total["orphans"] == 0 and all(r["satisfied"] for r in rows)
+    ok = total["orphans"] == 0 and all(r["satisfied"] and not r["check"] for r in rows)
     return 0 if ok else 1

@@ -30,19 +30,18 @@ from deploy.executed import aligned, dense_path, tracking_entry
 from deploy.guarantee import scenario_tube
 from deploy.verdict import judge
 from env.world import SUBSTEPS
-from spec.admission import admit, admit_token
-from spec.caps import limits_for
+from spec.admission import admit_token, admitted
 from spec.dynamics import Dynamics
 from spec.errors import WireError
 from spec.geometry import Polytope
-from spec.health import HubEvent, ProcessStats
+from spec.health import HubEvent, ProcessStats, log_drop
 from spec.keys import Keys
 from spec.messages import PlanReport
 from spec.scenario import Scenario
 from spec.semantics import critical_over_time
 from spec.transport import Transport
 from spec.tube import design_tube, dynamics_tube, planned_separation
-from spec.wire import AgentState, Control, HubStatus, RegionsUpdate, decode
+from spec.wire import AgentState, Control, HubStatus, RegionsUpdate
 
 log = logging.getLogger("mtlplan.launcher")
 
@@ -148,7 +147,7 @@ class AgentLog:
     paths: dict[int, tuple[tuple[float, float], ...]] = field(default_factory=dict)  # step k: sub-steps to k
     nominal: dict[int, np.ndarray] = field(default_factory=dict)  # step k: the tracked plan's states k, k+1
     plan: PlanReport | None = None
-    verified: PlanReport | None = None  # the latest feasible plan: what the agent tracks
+    feasible_from: dict[int, PlanReport] = field(default_factory=dict)  # from step s: the latest feasible plan from s
     in_fallback: bool = False
     replans: int = 0
     feasible: bool | None = None
@@ -236,13 +235,13 @@ class Recorder:
             if parsed.kind not in handlers:
                 return  # commands to agents or the env: not part of the record
             cls, handle = handlers[parsed.kind]
-            message = decode(payload, cls, limits_for(cls.__name__, self.scenario))  # cheap rejection first
-            admit(message, self.scenario, self.keys.run, None if parsed.kind == "stats" else parsed.ident)
+            message = admitted(payload, cls, self.scenario, self.keys.run,  # cheap rejection first
+                               None if parsed.kind == "stats" else parsed.ident)
             handle(message)
         except WireError as err:
             with self.lock:
                 self.malformed += 1
-            log.warning("recorder dropped a message on %s: %s", key, err)
+            log_drop(log, "recorder dropped a message on %s: %s", key, err)
 
     def _state(self, state: AgentState) -> None:
         if state.agent not in self.agents:
@@ -292,16 +291,17 @@ class Recorder:
                 agent.step_latencies[control.step] = control.step_s
             if control.late:
                 self._event(control.step, "deadline_missed", agent=control.agent, plan_step=control.plan_step)
-            tracked = agent.verified
-            if tracked is not None and tracked.from_step == control.plan_step and control.step + 1 < len(tracked.states):
+            tracked = agent.feasible_from.get(control.plan_step)  # the plan the control came from
+            if tracked is not None and control.step + 1 < len(tracked.states):
                 agent.nominal[control.step] = tracked.states[control.step:control.step + 2]
             fallback = control.status == "fallback"
             if fallback != agent.in_fallback:
                 latest = agent.plan
                 self._event(control.step, "fallback" if fallback else "fallback_over", agent=control.agent,
                             **({"plan_status": latest.status if latest else None,
-                                "detail": "the latest plan is not feasible: it is not executed; the robot keeps "
-                                          "to the last feasible plan, or brakes to rest without one"}
+                                "detail": "the latest plan is not executed (not feasible, or not released by the hub "
+                                          "with the team's): the robot keeps to the plan the hub last released, "
+                                          "else the last feasible one, or brakes to rest without one"}
                                if fallback else {}))
                 agent.in_fallback = fallback
 
@@ -312,7 +312,7 @@ class Recorder:
             agent = self.agents[report.agent]
             agent.plan = report
             if report.status == "feasible":
-                agent.verified = report
+                agent.feasible_from[report.from_step] = report
             agent.replans += 1
             agent.status_by_step[report.from_step] = report.status
             if agent.feasible is not None and agent.feasible != report.feasible:

@@ -94,12 +94,12 @@ class HubConfig:
     continuous: bool = True
     #: that motion: "flat_unicycle" (Bezier curves from [p, v] states) or "linear" (segments)
     model: str = "flat_unicycle"
-    #: the centre distance the plans keep: safety_radius + 2 tube bounds (spec.tube.planned_separation);
-    #: None: the safety radius itself
+    #: the centre distance the plans keep (None: the safety radius), see :attr:`separation`
     planned_separation: float | None = None
 
     @property
     def separation(self) -> float:
+        """safety_radius + 2 tube bounds from a scenario (:func:`spec.tube.planned_separation`)."""
         return self.safety_radius if self.planned_separation is None else self.planned_separation
 
     @classmethod
@@ -165,6 +165,9 @@ class HubCore(CollisionRound):
         self._one_leaf = False
         self._escalation = Escalation(config.separation, config.rho, config.dt, config.workspace)
         self._counter = 0
+        self._tag_base = ""  # a take-over's tags differ from those of the hub before it (see resume)
+        #: agent -> tag prefixes of the constraints a previous hub gave it, kept at a take-over (see resume)
+        self._inherited: dict[str, set[str]] = {}
         self._last_failure: str | None = None
         self._assigner: _Assigner | None = None
         self._view: GroupView | None = None
@@ -230,15 +233,26 @@ class HubCore(CollisionRound):
         return self._coordinate()
 
     def resume(self, step: int, regions: Mapping[str, Polytope], executed: Mapping[str, np.ndarray],
-               reports: Mapping[str, PlanReport], last_round: int) -> list[HubCommand]:
+               reports: Mapping[str, PlanReport], last_round: int, keep_constraints: bool = False) -> list[HubCommand]:
         """Take over at executed step ``step``: a restarted hub, or a new team after an agent was lost or came back.
 
         ``reports`` are the agents' current plans (recovered from them); a
         feasible one stands in for its agent if the first re-plan fails.
         Rounds go on after ``last_round``, so late answers to older rounds are
-        ignored. Every agent drops all hub constraints it holds (this core did
-        not make them) and re-plans its own spec from its executed past
-        (``executed`` where known, else its own); the loop goes on from there.
+        ignored. Every agent re-plans from its executed past (``executed``
+        where known, else its own); the loop goes on from there.
+
+        A new team (``keep_constraints`` false) makes every agent drop all hub
+        constraints it holds: they coordinated another team. A restarted hub
+        of the same team keeps them (``keep_constraints``): they are the
+        coordination the recovered plans already meet, so the agents re-plan
+        warm, as on any step, instead of re-planning alone and having the
+        group and collision constraints found again under the realtime budget
+        (which made them late for several steps). This core cannot undo them
+        one by one: an agent drops all of them when it fails with nothing of
+        this core's to blame, and everyone does when the regions or the
+        assignment change; this core's tags start after ``last_round`` so they
+        never name an old constraint.
         """
         self.round = max(self.round, last_round)
         self.regions = dict(regions)
@@ -248,9 +262,14 @@ class HubCore(CollisionRound):
                 if report.feasible:
                     self._usable[agent] = report
         self._new_cycle(step)
+        if keep_constraints:
+            self._tag_base = f"{last_round}-"
         for agent in self.agents:
-            self._pending[agent] += [DropConstraints(GROUP_TAG), DropConstraints(COLLISION_TAG),
-                                     UpdateRegions(dict(regions))]
+            if keep_constraints:
+                self._inherited[agent] = {GROUP_TAG, COLLISION_TAG}
+            else:
+                self._pending[agent] += [DropConstraints(GROUP_TAG), DropConstraints(COLLISION_TAG)]
+            self._pending[agent].append(UpdateRegions(dict(regions)))
             if agent in executed:
                 self._executed[agent] = np.asarray(executed[agent], dtype=float)
         return self._send()
@@ -290,7 +309,7 @@ class HubCore(CollisionRound):
         if len(self.reports) < len(self.agents):
             return -math.inf
         return robustness(self.config.group_formula, {a: r.outputs for a, r in self.reports.items()}, self.regions,
-                          hull=self._hulls(self.reports))
+                          hull=plan_hulls(self.config, self.reports))
 
     # ------------------------------------------------------------------ rounds
     def _new_cycle(self, step: int) -> None:
@@ -321,7 +340,7 @@ class HubCore(CollisionRound):
 
     def _finish(self, status: str, explanation: str | None = None) -> list[HubCommand]:
         self._pending = defaultdict(list)
-        outputs = self._dense(self.reports) or {a: r.outputs for a, r in self.reports.items()}
+        outputs = dense_plans(self.config, self.reports) or {a: r.outputs for a, r in self.reports.items()}
         self.outcome = GroupOutcome(
             status=status,
             explanation=explanation,
@@ -345,20 +364,9 @@ class HubCore(CollisionRound):
             margin[: self.step + 1] = 0.0
         return margin
 
-    def _hulls(self, reports: Mapping[str, PlanReport]) -> dict[str, np.ndarray] | None:
-        return plan_hulls(self.config, reports)
-
-    def _dense(self, reports: Mapping[str, PlanReport]) -> dict[str, np.ndarray] | None:
-        return dense_plans(self.config, reports)
-
-    def _verdict(self) -> str | None:
-        if len(self._usable) < len(self.agents):
-            return None
-        return final_check(self.config, self.regions, self._usable, self.step)
-
     def _tag(self, prefix: str) -> str:
         self._counter += 1
-        return f"{prefix}{self._counter}/"
+        return f"{prefix}{self._tag_base}{self._counter}/"
 
     def _add(self, batch: Batch) -> None:
         self._batches[batch.tag] = batch
@@ -381,6 +389,10 @@ class HubCore(CollisionRound):
             if batch.is_group and group or not batch.is_group and collision:
                 holders.update((a, GROUP_TAG if batch.is_group else COLLISION_TAG) for a in batch.constraints)
                 del self._batches[tag]
+        for agent, prefixes in self._inherited.items():
+            dropped = {p for p in prefixes if p == GROUP_TAG and group or p == COLLISION_TAG and collision}
+            holders.update((agent, p) for p in dropped)
+            prefixes -= dropped
         for agent, prefix in sorted(holders):
             self._pending[agent].append(DropConstraints(prefix))
         if group:
@@ -411,6 +423,9 @@ class HubCore(CollisionRound):
             groups = [b for b in new if b.is_group]
             self._pending.setdefault(agent, [])  # the failed agent re-plans in any case
             if not new:  # old constraints no longer fit (new regions, drift of the executed past): re-derive
+                if self._inherited.get(agent):  # those of the hub before this one: drop them all
+                    self._pending[agent] += [DropConstraints(prefix) for prefix in sorted(self._inherited.pop(agent))]
+                    continue
                 if not held:
                     self._finish("infeasible", f"agent {agent} cannot meet its own spec: {why}")
                     return False
@@ -519,7 +534,7 @@ class HubCore(CollisionRound):
         if self._assigner is not None and self._assigner.current is None and not self._next_assignment():
             return self._give_up()
         outputs = self._outputs()
-        hulls = self._hulls(self._usable)
+        hulls = plan_hulls(self.config, self._usable)
         group_ok = self.config.group_formula is None or robustness(self.config.group_formula, outputs,
                                                                    self.regions, self._margin(), hulls) >= -1e-5
         if not group_ok:
@@ -531,7 +546,8 @@ class HubCore(CollisionRound):
             return self._finish("infeasible", failure)
         if self._pending:
             return self._send()
-        failure = self._verdict()
+        complete = len(self._usable) == len(self.agents)  # the final check, once every agent has a plan
+        failure = final_check(self.config, self.regions, self._usable, self.step) if complete else None
         return self._finish("infeasible", failure) if failure is not None else self._finish("satisfied")
 
     def _group_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None = None) -> bool:
