@@ -147,8 +147,10 @@ class AgentPlanner:
         settings = SolverSettings(options.solver, options.threads, options.seed, LAZY_LP_OPTIONS,
                                   LAZY_MIP_OPTIONS if lazy else FULL_MIP_OPTIONS)
         start, weights = check_start_and_weights(dynamics, x0, cost_weights)
+        # the walls are solid: the planned centre keeps rho from them, like from any region it avoids
+        held = workspace.shrink(rho) if workspace is not None and rho > 0 else workspace
         self._problem = Problem(dynamics, start, formula, dict(regions), int(horizon), float(rho), weights,
-                                settings, workspace, options.nonholonomic_guard,
+                                settings, held, options.nonholonomic_guard,
                                 continuous=not options.sampled, quadratic=is_quadratic(dynamics))
         self._hub: list[tuple[HubConstraint, int]] = []
         self._hub_count = 0
