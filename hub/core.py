@@ -10,7 +10,7 @@ run and the hub process both feed it :class:`PlanReport` s and send the
   to Type I; if the group robustness is negative, the critical leaf of the
   valuation over joint propositions (Alg. 14) of every violated top-level
   conjunct goes, as "be in my block at step k", to exactly the agents it
-  names; and, for every pair of other agents closer than the safety radius,
+  names; and, for every pair of other agents closer than the planned separation,
   the lower-priority one is told to keep clear; when there is nothing to
   add, the cycle is settled (:attr:`HubCore.outcome`).
 - :meth:`HubCore.begin_step` -- Alg. 15, once per executed step: new regions,
