@@ -10,7 +10,7 @@ run and the hub process both feed it :class:`PlanReport` s and send the
   to Type I; if the group robustness is negative, the critical leaf of the
   valuation over joint propositions (Alg. 14) of every violated top-level
   conjunct goes, as "be in my block at step k", to exactly the agents it
-  names; and, for every pair of other agents closer than the safety radius,
+  names; and, for every pair of other agents closer than the planned separation,
   the lower-priority one is told to keep clear; when there is nothing to
   add, the cycle is settled (:attr:`HubCore.outcome`).
 - :meth:`HubCore.begin_step` -- Alg. 15, once per executed step: new regions,
@@ -36,27 +36,22 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hub.collisions import (
-    Conflict, avoidance, find_conflicts, keep_side, min_separation, segment_conflicts, side_faces, straight_hull, yielder,
-)
+from hub.collisions import COLLISION_TAG, Batch, CollisionRound, Escalation, min_separation
 from hub.groupprops import GroupView, group_view
-from hub.verdict import dense_plans, final_check, plan_hulls
 from hub.typeii import Assignment, AssignmentState, assignment_cost, assignment_map, ranked_assignments, rewrite
-from spec.errors import GeometryError
+from hub.verdict import dense_plans, final_check, plan_hulls
 from spec.geometry import Polytope
-from spec.messages import AddConstraints, DropConstraints, HubCommand, HubConstraint, PlanReport, Replan, UpdateRegions
+from spec.messages import AddConstraints, DropConstraints, HubCommand, PlanReport, Replan, UpdateRegions
 from spec.mtl.ast import And, Formula, to_text
 from spec.semantics import Leaf, robustness, valuation
 from spec.semantics.dense import motion_model
 from spec.templates import TypeI, classify_group
+from spec.tube import dynamics_tube, planned_separation
 from spec.wire import HubStatus
 
 GROUP_TAG = "group/"
-COLLISION_TAG = "collision/"
 #: how a hub cycle ends
 CycleStatus = Literal["satisfied", "infeasible", "timeout"]
-#: collision escalation per pair: (who yields: 0 the lower priority, 1 the other; how)
-_LEVELS = ((0, "side"), (1, "side"), (0, "squares"), (1, "squares"))
 
 
 @dataclass(frozen=True)
@@ -100,6 +95,13 @@ class HubConfig:
     continuous: bool = True
     #: that motion: "flat_unicycle" (Bezier curves from [p, v] states) or "linear" (segments)
     model: str = "flat_unicycle"
+    #: the centre distance the plans keep (None: the safety radius), see :attr:`separation`
+    planned_separation: float | None = None
+
+    @property
+    def separation(self) -> float:
+        """safety_radius + 2 tube bounds from a scenario (:func:`spec.tube.planned_separation`)."""
+        return self.safety_radius if self.planned_separation is None else self.planned_separation
 
     @classmethod
     def from_scenario(cls, scenario: Any, run: str = "local") -> HubConfig:
@@ -108,7 +110,8 @@ class HubConfig:
                    rho=scenario.rho, safety_radius=scenario.safety_radius, regions=dict(scenario.regions),
                    group_formula=scenario.group_formula, group_spec=scenario.group_spec,
                    workspace=scenario.workspace, continuous=not getattr(scenario, "sampled", False),
-                   model=motion_model(scenario.dynamics))
+                   model=motion_model(scenario.dynamics),
+                   planned_separation=planned_separation(scenario.safety_radius, dynamics_tube(scenario.dynamics)))
 
 
 @dataclass(frozen=True)
@@ -124,28 +127,7 @@ class GroupOutcome:
     rounds: int
 
 
-@dataclass
-class _Batch:
-    """Constraints added together under one tag: a group leaf for its members, or one pair's collision rule."""
-
-    tag: str
-    constraints: dict[str, tuple[HubConstraint, ...]]
-    leaf: Leaf | None = None
-    pair: tuple[str, str] | None = None  # the colliding pair, in agent order
-    retried: bool = False
-
-    @property
-    def is_group(self) -> bool:
-        return self.leaf is not None
-
-    @property
-    def group_leaf(self) -> Leaf:
-        """The leaf of a group batch."""
-        assert self.leaf is not None, "a collision batch has no group leaf"
-        return self.leaf
-
-
-class HubCore:
+class HubCore(CollisionRound):
     """Pure hub state machine; see the module docstring for the protocol."""
 
     def __init__(self, config: HubConfig, options: HubOptions = HubOptions()) -> None:
@@ -166,18 +148,16 @@ class HubCore:
         self._waiting: set[str] = set()
         self._executed: dict[str, np.ndarray] = {}
         self._sent: dict[str, list[str]] = {}
-        self._batches: dict[str, _Batch] = {}
+        self._batches: dict[str, Batch] = {}
         self._blocked: set[Leaf] = set()
         self._backtracks = 0
         self._one_leaf = False
-        self._levels: dict[tuple[str, str], int] = {}
-        self._probes: dict[tuple[str, str, str], list[int]] = {}
+        self._escalation = Escalation(config.separation, config.rho, config.dt, config.workspace)
         self._counter = 0
         self._tag_base = ""  # a take-over's tags differ from those of the hub before it (see resume)
         #: agent -> tag prefixes of the constraints a previous hub gave it, kept at a take-over (see resume)
         self._inherited: dict[str, set[str]] = {}
         self._last_failure: str | None = None
-        self._points: Mapping[str, np.ndarray] | None = None  # control points of the plans of the last collision step
         self._assigner: AssignmentState | None = None
         self._view: GroupView | None = None
         if config.group_formula is not None:
@@ -318,7 +298,7 @@ class HubCore:
         if len(self.reports) < len(self.agents):
             return -math.inf
         return robustness(self.config.group_formula, {a: r.outputs for a, r in self.reports.items()}, self.regions,
-                          hull=self._hulls(self.reports))
+                          hull=plan_hulls(self.config, self.reports))
 
     # ------------------------------------------------------------------ rounds
     def _new_cycle(self, step: int) -> None:
@@ -328,8 +308,7 @@ class HubCore:
         self._waiting = set()
         self._pending = defaultdict(list)
         self._executed = {}
-        self._levels = {}
-        self._probes = {}
+        self._escalation.reset()
         self._one_leaf = False
 
     def _send(self) -> list[HubCommand]:
@@ -350,7 +329,7 @@ class HubCore:
 
     def _finish(self, status: CycleStatus, explanation: str | None = None) -> list[HubCommand]:
         self._pending = defaultdict(list)
-        outputs = self._dense(self.reports) or {a: r.outputs for a, r in self.reports.items()}
+        outputs = dense_plans(self.config, self.reports) or {a: r.outputs for a, r in self.reports.items()}
         self.outcome = GroupOutcome(
             status=status,
             explanation=explanation,
@@ -374,27 +353,16 @@ class HubCore:
             margin[: self.step + 1] = 0.0
         return margin
 
-    def _hulls(self, reports: Mapping[str, PlanReport]) -> dict[str, np.ndarray] | None:
-        return plan_hulls(self.config, reports)
-
-    def _dense(self, reports: Mapping[str, PlanReport]) -> dict[str, np.ndarray] | None:
-        return dense_plans(self.config, reports)
-
-    def _verdict(self) -> str | None:
-        if len(self._usable) < len(self.agents):
-            return None
-        return final_check(self.config, self.regions, self._usable, self.step)
-
     def _tag(self, prefix: str) -> str:
         self._counter += 1
         return f"{prefix}{self._tag_base}{self._counter}/"
 
-    def _add(self, batch: _Batch) -> None:
+    def _add(self, batch: Batch) -> None:
         self._batches[batch.tag] = batch
         for agent, constraints in batch.constraints.items():
             self._pending[agent].append(AddConstraints(constraints))
 
-    def _undo(self, batch: _Batch, agents: Sequence[str] | None = None) -> None:
+    def _undo(self, batch: Batch, agents: Sequence[str] | None = None) -> None:
         """Drop ``batch`` from ``agents`` (default: all its members); forget it when nobody holds it."""
         for agent in list(batch.constraints) if agents is None else agents:
             if agent in batch.constraints:
@@ -474,7 +442,7 @@ class HubCore:
                 self._undo(batch)
             for batch in new:
                 if not batch.is_group:  # escalate this pair's collision rule
-                    self._levels[batch.pair] = self._levels.get(batch.pair, 0) + 1
+                    self._escalation.escalate(batch.pair)
                     self._undo(batch)
         return True
 
@@ -570,7 +538,7 @@ class HubCore:
         if self._assigner is not None and self._assigner.current is None and not self._next_assignment():
             return self._give_up()
         outputs = self._outputs()
-        hulls = self._hulls(self._usable)
+        hulls = plan_hulls(self.config, self._usable)
         group_ok = self.config.group_formula is None or robustness(self.config.group_formula, outputs,
                                                                    self.regions, self._margin(), hulls) >= -1e-5
         if not group_ok:
@@ -582,7 +550,8 @@ class HubCore:
             return self._finish("infeasible", failure)
         if self._pending:
             return self._send()
-        failure = self._verdict()
+        complete = len(self._usable) == len(self.agents)  # the final check, once every agent has a plan
+        failure = final_check(self.config, self.regions, self._usable, self.step) if complete else None
         return self._finish("infeasible", failure) if failure is not None else self._finish("satisfied")
 
     def _group_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None = None) -> bool:
@@ -621,115 +590,8 @@ class HubCore:
                 continue
             tag = self._tag(GROUP_TAG)
             constraints = view.constraints(leaf, self.regions, self.config.dt, tag)
-            self._add(_Batch(tag, {a: (c,) for a, c in constraints.items()}, leaf=leaf))
+            self._add(Batch(tag, {a: (c,) for a, c in constraints.items()}, leaf=leaf))
         return True
-
-    def _collision_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None,
-                        busy: set[str]) -> str | None:
-        """For each pair closer than the safety radius, constraints at its close steps for one agent (§6.6).
-
-        Pairs with a ``busy`` agent (re-planning this round anyway, e.g. for a
-        group leaf) wait: their plans are about to change.
-
-        Per pair, cheapest first: the yielder (lower local robustness) avoids the
-        square at each close run's nearest step, letting its planner pick the
-        side; if the pair still collides, it is held to one side over each whole
-        run (linear rows). After failures: the other agent does the same,
-        then each in turn avoids every square of the run (face binaries).
-        Returns the explanation when a pair is left where neither can yield.
-        A robot in :attr:`parked` (its agent is gone) is an obstacle on its predicted path: the live agent
-        of such a pair always yields.
-        """
-        radius = self.config.safety_radius
-        last = self.config.horizon
-        if self.options.collision_lookahead is not None:
-            last = min(last, self.step + self.options.collision_lookahead)
-        standing = {a: path for a, path in self.parked.items() if a not in self.agents}
-        outputs = {**outputs, **standing}
-        order = [a for a in (*self.agents, *standing) if a in outputs]
-        if hulls is None:
-            conflicts = find_conflicts(outputs, order, radius, self.step + 1, last)
-        else:  # the motion over every step the plans can still change (from the next sample on)
-            points = next(iter(hulls.values())).shape[1] if hulls else 2
-            hulls = {**hulls, **{a: straight_hull(path, points) for a, path in standing.items()}}
-            conflicts = segment_conflicts(hulls, order, radius, self.step + 1, last - 1)
-        self._points = hulls
-        by_pair: dict[tuple[str, str], list[Conflict]] = defaultdict(list)
-        for conflict in conflicts:
-            if conflict.first not in busy and conflict.second not in busy:
-                by_pair[(conflict.first, conflict.second)].append(conflict)
-        priority = {a: r.robustness for a, r in self._usable.items()}
-        for pair, close in by_pair.items():
-            level = self._levels.get(pair, 0)
-            if level >= len(_LEVELS):
-                times = ", ".join(f"{c.step * self.config.dt:.1f}" for c in close)
-                return f"agents {pair[0]} and {pair[1]} cannot keep {radius:g} m apart at {times} s: neither can yield"
-            swap, how = _LEVELS[level]
-            who, other = yielder(close[0], priority, order)
-            if swap:
-                who, other = other, who
-            if who in standing:  # a robot nobody drives cannot yield
-                who, other = other, who
-            tag = self._tag(COLLISION_TAG)
-            if how == "squares":
-                constraints = self._squares(who, other, close, outputs, tag)
-            else:
-                constraints = self._sides(who, other, pair, close, outputs, tag)
-            self._add(_Batch(tag, {who: constraints}, pair=pair))
-        if by_pair:
-            self.events.append({"step": self.step, "kind": "collision_avoidance",
-                                "pairs": [[a, b, [c.step for c in close]] for (a, b), close in by_pair.items()]})
-        return None
-
-    def _squares(self, who: str, other: str, close: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
-                 tag: str) -> tuple[HubConstraint, ...]:
-        radius, dt = self.config.safety_radius, self.config.dt
-        return tuple(avoidance(who, other, c.step, self._where(other, c, outputs), radius, dt, tag) for c in close)
-
-    def _where(self, agent: str, conflict: Conflict, outputs: Mapping[str, np.ndarray]) -> np.ndarray:
-        """``agent``'s position at the conflict's step, or its control points over the conflict's segment."""
-        if conflict.segment:
-            return self._points[agent][conflict.step]
-        return outputs[agent][conflict.step]
-
-    def _sides(self, who: str, other: str, pair: tuple[str, str], close: Sequence[Conflict],
-               outputs: Mapping[str, np.ndarray], tag: str) -> tuple[HubConstraint, ...]:
-        """First time: the square at each run's nearest step (a probe, the planner picks the side); then one
-        side over each run: the side held just before the run, or the probe's for a run from the current step."""
-        runs = _runs(close)
-        probed = self._probes.get((*pair, who))
-        workspace = self.config.workspace
-        if probed is None or workspace is None:
-            nearest = [min(run, key=lambda c: c.distance) for run in runs]
-            self._probes[(*pair, who)] = [c.step for c in nearest]
-            return self._squares(who, other, nearest, outputs, tag)
-        radius, dt = self.config.safety_radius, self.config.dt
-        constraints: list[HubConstraint] = []
-        for run in runs:
-            before = run[0].step - 1  # stay on the side held before the run (no crossing); else the probe's
-            anchor = before if before > self.step else min(probed, key=lambda k: min(abs(k - c.step) for c in run))
-            for face in side_faces(outputs[who][anchor], outputs[other][anchor]):
-                try:
-                    constraints.extend(keep_side(who, other, c.step, self._where(other, c, outputs), face, radius,
-                                                 workspace, dt, tag) for c in run)
-                    break
-                except GeometryError:  # no room on that side within the workspace: next face
-                    continue
-            else:
-                constraints.extend(self._squares(who, other, run, outputs, tag))
-        return tuple(constraints)
-
-
-def _runs(close: Sequence[Conflict]) -> list[list[Conflict]]:
-    """Close steps of one pair split into runs of consecutive steps."""
-    ordered = sorted(close, key=lambda c: c.step)
-    runs = [[ordered[0]]]
-    for conflict in ordered[1:]:
-        if conflict.step == runs[-1][-1].step + 1:
-            runs[-1].append(conflict)
-        else:
-            runs.append([conflict])
-    return runs
 
 
 def _same_regions(a: Mapping[str, Polytope], b: Mapping[str, Polytope]) -> bool:

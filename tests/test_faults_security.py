@@ -68,7 +68,8 @@ INTRUDER = textwrap.dedent('''
 
 def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_path):
     scenario = SCENARIOS / "default.toml"
-    run = LiveRun("--realtime", cwd=tmp_path)  # no scenario, no --out: the default, its folder under ./runs
+    # no scenario, no --out: the default, its folder under ./runs; --sampled: that run end to end too
+    run = LiveRun("--realtime", "--sampled", cwd=tmp_path)
     try:
         assert run.info is not None and run.info.secure
         folder = run.info.folder
@@ -101,6 +102,8 @@ def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_p
     record = check_record(folder)  # every spec and the group hold on the executed path, every process ended well
     assert record["runtime"]["clock"] == "realtime"
     assert record["runtime"]["wall_s"] >= DEFAULT.horizon * DEFAULT.dt
+    assert record["sampled"] is True and (folder / "scenario.toml").read_text().startswith("sampled = true\n")
+    assert record["contacts"] == []
     # the scripted changes and the inject, nothing forged (on a loaded machine the inject may share the
     # update of a scripted change: one update, both causes)
     causes = [part for e in events(record, "regions_changed") for part in e["cause"].split("; ")]

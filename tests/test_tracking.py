@@ -5,10 +5,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.tracking import PRINTED_K, Tracker, design_tube, flat_to_unicycle, wheel_speeds
+from agent.tracking import Tracker, flat_to_unicycle, wheel_speeds
 from env.world import World, initial_world
 from spec.dynamics import flat_unicycle
 from spec.scenario import default_scenario_path, load_scenario
+from spec.tube import PRINTED_K, design_tube
 from spec.wire import AgentState
 
 DYN = flat_unicycle(0.5, 2.0, 3.0)
