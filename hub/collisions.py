@@ -232,6 +232,12 @@ class Batch:
     def is_group(self) -> bool:
         return self.leaf is not None
 
+    @property
+    def group_leaf(self) -> Leaf:
+        """The leaf of a group batch."""
+        assert self.leaf is not None, "a collision batch has no group leaf"
+        return self.leaf
+
 
 #: collision escalation per pair: (who yields: 0 the lower priority, 1 the other, 2 both; how)
 LEVELS = ((0, "face"), (1, "face"), (2, "face"), (0, "squares"), (1, "squares"))
