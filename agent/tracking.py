@@ -43,7 +43,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 # DESIGN.md §4: the printed gain, stabilising for the flat unicycle model at dt = 0.5.
 PRINTED_K = np.array([[-1.25, 0.0, -2.39, 0.0], [0.0, -1.25, 0.0, -2.39]])
@@ -127,13 +126,47 @@ def design_tube(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> Tube:
     A, B, C = (np.asarray(m, dtype=float) for m in (A, B, C))
     K = PRINTED_K if PRINTED_K.shape == (B.shape[1], A.shape[0]) else None
     if K is None or max(abs(np.linalg.eigvals(A + B @ K))) >= 1.0:
-        S = scipy.linalg.solve_discrete_are(A, B, np.eye(A.shape[0]), np.eye(B.shape[1]))
+        S = _solve_dare(A, B)
         K = -np.linalg.solve(B.T @ S @ B + np.eye(B.shape[1]), B.T @ S @ A)
     A_cl = A + B @ K
-    P = scipy.linalg.solve_discrete_lyapunov(A_cl.T, np.eye(A.shape[0]))
+    P = _solve_discrete_lyapunov(A_cl.T, np.eye(A.shape[0]))
     P = 0.5 * (P + P.T)
     scale = float(max(np.linalg.eigvalsh(C @ np.linalg.solve(P, C.T))))
     return Tube(K=K, P=P * scale, A_cl=A_cl)
+
+
+def _solve_dare(A: np.ndarray, B: np.ndarray, tol: float = 1e-12, max_doublings: int = 64) -> np.ndarray:
+    """The stabilising ``S`` of ``S = A^T S A - A^T S B (I + B^T S B)^-1 B^T S A + I`` (``Q = R = I``).
+
+    Structure-preserving doubling (Chu, Fan & Lin 2005): from ``A_0 = A, G_0 = B B^T, H_0 = Q``,
+    ``W = I + G_k H_k``, ``A_k+1 = A_k W^-1 A_k``, ``G_k+1 = G_k + A_k W^-1 G_k A_k^T``,
+    ``H_k+1 = H_k + A_k^T H_k W^-1 A_k``; ``H_k -> S`` quadratically.
+    """
+    n = A.shape[0]
+    a, g, h = A.copy(), B @ B.T, np.eye(n)
+    for _ in range(max_doublings):
+        w = np.eye(n) + g @ h
+        w_a = np.linalg.solve(w, a)
+        h_next = h + a.T @ h @ w_a
+        g = g + a @ np.linalg.solve(w, g) @ a.T
+        a = a @ w_a
+        converged = np.linalg.norm(h_next - h) <= tol * max(1.0, np.linalg.norm(h_next))
+        h = h_next
+        if converged:
+            return 0.5 * (h + h.T)
+    raise ValueError("the tracking model's Riccati equation did not converge (is (A, B) stabilisable?)")
+
+
+def _solve_discrete_lyapunov(a: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``X`` with ``a X a^T - X + q = 0``, from ``(I - a (x) a) vec X = vec q`` (row-major ``vec``)."""
+    n = a.shape[0]
+    return np.linalg.solve(np.eye(n * n) - np.kron(a, a), q.ravel()).reshape(n, n)
+
+
+def _symmetric_sqrt(P: np.ndarray) -> np.ndarray:
+    """The principal square root ``V diag(sqrt w) V^T`` of a symmetric positive definite ``P``."""
+    w, V = np.linalg.eigh(0.5 * (P + P.T))
+    return (V * np.sqrt(w)) @ V.T
 
 
 @dataclass(frozen=True)
@@ -156,7 +189,7 @@ def drift_bound(u_min: np.ndarray, u_max: np.ndarray, dt: float) -> float:
 def tube_bound(tube: Tube, dt: float, drift: float, samples: int = 101) -> TubeBound:
     """``lambda``, ``gamma`` (on ``samples`` times in ``[0, dt]``) and ``delta`` for the flat model's tube
     (states ``[position, velocity]``) under a drift of at most ``drift`` per step."""
-    root = scipy.linalg.sqrtm(tube.P).real
+    root = _symmetric_sqrt(tube.P)
     inv_root = np.linalg.inv(root)
     contraction = float(np.linalg.norm(root @ tube.A_cl @ inv_root, 2))
     if contraction >= 1.0:

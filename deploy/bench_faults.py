@@ -180,7 +180,7 @@ class FaultDrill:
         now = time.monotonic()
         if fault.killed_at is None and step >= fault.step:
             victim = next((c for c in reversed(launcher.children) if (c.role, c.ident) == _who(fault.target)
-                           and c.proc.poll() is None), None)
+                           and c.poll() is None), None)
             if victim is None:  # already gone (the run is ending)
                 fault.done = True
                 return

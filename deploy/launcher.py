@@ -30,6 +30,7 @@ from deploy.plot import plot_record
 from deploy.record import Recorder
 from deploy.rundir import RunInfo, prepare_run
 from spec.errors import MtlplanError
+from spec.health import peak_rss_kib
 from spec.keys import Keys
 from spec.scenario import Scenario
 from spec.transport import Transport, ZenohTransport
@@ -61,15 +62,28 @@ class Child:
     log_path: Path
     log_file: TextIO
     argv: list[str] = field(default_factory=list)
+    #: the process's peak resident set (MiB) as last read from /proc; its own final report replaces it
+    #: in the record (wait4's ru_maxrss would not do: Linux starts a child's at its parent's RSS at fork)
+    max_rss_mb: float | None = None
 
     def describe(self) -> dict[str, Any]:
         return {"role": self.role, "id": self.ident, "pid": self.proc.pid, "host": socket.gethostname(),
-                "returncode": self.proc.poll(), "log": str(self.log_path)}
+                "returncode": self.poll(), "log": str(self.log_path),
+                "max_rss_mb": None if self.max_rss_mb is None else round(self.max_rss_mb, 1)}
 
-    def tail(self, lines: int = 5) -> str:
-        self.log_file.flush()
-        text = self.log_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
-        return "\n    ".join(text[-lines:]) or "(no output)"
+    def poll(self) -> int | None:
+        """The exit code once the process has ended, else None (and its peak RSS so far is read)."""
+        if self.proc.returncode is None:
+            peak = peak_rss_kib(self.proc.pid)
+            self.max_rss_mb = peak / 1024 if peak is not None else self.max_rss_mb
+        return self.proc.poll()
+
+    def wait(self, timeout: float) -> int | None:
+        """:meth:`poll` until the process ends or ``timeout`` seconds pass (then None)."""
+        deadline = time.monotonic() + timeout
+        while (code := self.poll()) is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return code
 
 
 class Launcher:
@@ -160,7 +174,8 @@ class Launcher:
             [c.describe() for c in self.children],
             {"clock": self.clock, "run": self.keys.run, "wall_s": wall, "steps": self.scenario.horizon,
              "agents": len(self.scenario.agents), "failure": failure,
-             "interrupted": None if interrupted is None else _signal_name(interrupted), "crashed": self.crashed},
+             "interrupted": None if interrupted is None else _signal_name(interrupted), "crashed": self.crashed,
+             "launcher_max_rss_mb": round((peak_rss_kib() or 0) / 1024, 1)},
         )
         (self.out_dir / "record.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
         plot_record(record, self.out_dir / "paths.png")
@@ -188,7 +203,7 @@ class Launcher:
                 pass
             reported = {c["pid"] for c in self.crashed}
             for child in list(self.children):
-                rc = child.proc.poll()
+                rc = child.poll()
                 if rc not in (None, 0) and child.proc.pid not in reported:
                     bound = {"env": ENV_RESTARTS, "hub": HUB_RESTARTS}.get(child.role, 0)
                     restart = sum(c["role"] == child.role for c in self.crashed) < bound
@@ -204,7 +219,7 @@ class Launcher:
                 next_poll = time.monotonic() + STATS_POLL_S
             if self.on_tick is not None:
                 self.on_tick(self, recorder)
-            if env.proc.poll() == 0:
+            if env.poll() == 0:
                 while not recorder.progress.empty():
                     self.say(recorder.progress_line(recorder.progress.get()))
                 return None
@@ -232,23 +247,18 @@ class Launcher:
     def _finish(self, grace_s: float) -> None:
         deadline = time.monotonic() + grace_s
         for child in self.children:
-            try:
-                child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
+            child.wait(max(0.0, deadline - time.monotonic()))
 
     def _stop_all(self) -> None:
         """Terminate what still runs (SIGTERM, then SIGKILL after 3 s) and close the logs."""
         for child in self.children:
-            if child.proc.poll() is None:
+            if child.poll() is None:
                 child.proc.terminate()
         deadline = time.monotonic() + 3.0
         for child in self.children:
-            try:
-                child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
+            if child.wait(max(0.0, deadline - time.monotonic())) is None:
                 child.proc.kill()
-                child.proc.wait()
+                child.wait(30.0)
             child.log_file.close()
 
 

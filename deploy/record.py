@@ -36,7 +36,7 @@ from spec.caps import limits_for
 from spec.dynamics import Dynamics
 from spec.errors import WireError
 from spec.geometry import Polytope
-from spec.health import HubEvent, ProcessStats
+from spec.health import PEAK_RSS_COUNTER, HubEvent, ProcessStats
 from spec.keys import Keys
 from spec.messages import PlanReport
 from spec.scenario import Scenario
@@ -475,12 +475,16 @@ class Recorder:
         return record
 
     def _with_counts(self, processes: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-        """Each process entry with its ``dropped_messages`` (None: it never reported) and counters."""
+        """Each process entry with its ``dropped_messages`` (None: it never reported), counters and
+        ``max_rss_mb``: its own last report of its peak RSS, else the launcher's last reading (or None)."""
         out = []
         for entry in processes:
             stats = self.stats.get(entry.get("pid", -1))
+            counters = {} if stats is None else dict(stats.counters)
+            reported = counters.pop(PEAK_RSS_COUNTER, None)
+            peak = round(reported / 1024, 1) if reported is not None else entry.get("max_rss_mb")
             out.append({**entry, "dropped_messages": None if stats is None else stats.dropped,
-                        "counters": {} if stats is None else dict(stats.counters)})
+                        "counters": counters, "max_rss_mb": peak})
         return out
 
     def _dropped_totals(self) -> dict[str, int]:

@@ -126,12 +126,16 @@ def newest_run_dir(base: Path = DEFAULT_BASE) -> Path:
 
 
 def client_config(endpoint: str, password: str | None) -> dict[str, Any]:
-    """A zenoh client config for a session on the run's router (user/password auth unless ``password`` is None)."""
+    """A zenoh client config for a session on the run's router (user/password auth unless ``password`` is None).
+
+    Zenoh's shared memory is off: the messages are small, and its 16 MiB segment, touched in every
+    process, was a fifth of an agent's resident memory.
+    """
     config: dict[str, Any] = {
         "mode": "client",
         "connect": {"endpoints": [endpoint], "timeout_ms": CONNECT_ATTEMPT_MS},
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": LEASE_MS}}},
+        "transport": {"link": {"tx": {"lease": LEASE_MS}}, "shared_memory": {"enabled": False}},
     }
     if password is not None:
         config["transport"]["auth"] = {"usrpwd": {"user": RUN_USER, "password": password}}
@@ -144,7 +148,7 @@ def router_config(endpoint: str, users_file: Path | None) -> dict[str, Any]:
         "mode": "router",
         "listen": {"endpoints": [endpoint]},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": LEASE_MS}}},
+        "transport": {"link": {"tx": {"lease": LEASE_MS}}, "shared_memory": {"enabled": False}},
     }
     if users_file is not None:
         config["transport"]["auth"] = {"usrpwd": {"dictionary_file": str(users_file)}}

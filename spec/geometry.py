@@ -15,6 +15,7 @@ other polytope.  All operations are vectorised over a trajectory of points.
 """
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -22,8 +23,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import block_diag
-from scipy.optimize import linprog, nnls
 
 from spec.errors import GeometryError
 
@@ -86,8 +85,8 @@ def _box_bounds(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray] |
 def _chebyshev_ball(A: FloatArray, b: FloatArray) -> tuple[FloatArray, float]:
     """Centre and radius of the largest ball in ``P``; raise GeometryError if ``P`` is empty, flat or unbounded.
 
-    Boxes in closed form; otherwise the LP ``max r s.t. a_i . c + r <= b_i`` (HiGHS) and the
-    recession-cone test ``P`` bounded <=> rank A = n and no ``d`` with ``A d <= 0, A d != 0``.
+    Boxes and 2-D polytopes in closed form (numpy); otherwise the LP ``max r s.t. a_i . c + r <= b_i``
+    and the recession-cone test ``P`` bounded <=> rank A = n and no ``d`` with ``A d <= 0, A d != 0``.
     """
     tol = _tolerance(b)
     box = _box_bounds(A, b)
@@ -105,18 +104,12 @@ def _chebyshev_ball(A: FloatArray, b: FloatArray) -> tuple[FloatArray, float]:
             raise GeometryError(f"polytope has no interior: coordinate {j} is pinned to {lo[j]:g} (flat box)")
         return (lo + hi) / 2, float(width.min() / 2)
     m, n = A.shape
-    ball = linprog(
-        c=np.r_[np.zeros(n), -1.0],
-        A_ub=np.column_stack([A, np.ones(m)]),
-        b_ub=b,
-        bounds=[(None, None)] * (n + 1),
-        method="highs",
-    )
-    if ball.status == 3:
+    if n == 2:
+        center, radius, escape = _planar_chebyshev_ball(A, b)
+    else:
+        center, radius, escape = _lp_chebyshev_ball(A, b)
+    if radius == np.inf:
         raise GeometryError("polytope is unbounded: it contains balls of any radius")
-    if ball.status != 0:
-        raise GeometryError(f"could not check the polytope: the Chebyshev-ball LP failed ({ball.message})")
-    radius = -float(ball.fun)
     if radius < -tol:
         raise GeometryError(
             f"polytope is empty: no point satisfies all {m} halfspaces "
@@ -127,11 +120,86 @@ def _chebyshev_ball(A: FloatArray, b: FloatArray) -> tuple[FloatArray, float]:
     if np.linalg.matrix_rank(A) < n:
         direction = np.linalg.svd(A)[2][-1]
         raise GeometryError(f"polytope is unbounded: it extends without end along {_fmt(direction)}")
-    cone = linprog(c=A.sum(axis=0), A_ub=A, b_ub=np.zeros(m), bounds=[(-1.0, 1.0)] * n, method="highs")
-    if cone.status == 0 and -float(cone.fun) > 1e-9:
-        direction = cone.x / np.linalg.norm(cone.x)
-        raise GeometryError(f"polytope is unbounded: it extends without end along {_fmt(direction)}")
-    return ball.x[:n].copy(), radius
+    if escape is not None:
+        raise GeometryError(f"polytope is unbounded: it extends without end along {_fmt(escape)}")
+    return center, radius
+
+
+def _planar_chebyshev_ball(A: FloatArray, b: FloatArray) -> tuple[FloatArray, float, FloatArray | None]:
+    """2-D Chebyshev ball in closed form: ``(centre, radius, escape)``, radius ``inf`` if unbounded.
+
+    The unit normals ``a_i`` at angles ``theta_i``: if some cyclic gap between consecutive angles
+    exceeds ``pi``, a ``d`` with ``A d < 0`` exists and the LP is unbounded; a gap of ``pi`` leaves a
+    recession direction ``escape`` (``A d <= 0``), the reverse of the middle of the arc of normals.
+    Otherwise the LP ``max r s.t. a_i . c + r <= b_i`` (rank 2, so it has a vertex) is solved by
+    its vertices: every nonsingular triple ``[a_i 1; a_j 1; a_k 1] (c, r) = b`` that is feasible;
+    the centre is the mean of the optimal vertices (it lies in the convex set of optimal centres).
+    """
+    m = len(b)
+    angles = np.sort(np.arctan2(A[:, 1], A[:, 0]))
+    gaps = np.diff(np.r_[angles, angles[0] + 2 * np.pi])
+    widest = int(gaps.argmax())
+    if gaps[widest] > np.pi + _PARALLEL:
+        return np.zeros(2), np.inf, None
+    escape = None
+    if gaps[widest] >= np.pi - _PARALLEL:
+        middle = angles[(widest + 1) % m] + (2 * np.pi - gaps[widest]) / 2
+        escape = -np.array([np.cos(middle), np.sin(middle)])
+    if np.linalg.matrix_rank(A) < 2:  # all normals on one line, both ways: a strip
+        return np.zeros(2), _strip_halfwidth(A, b), escape
+    lifted = np.column_stack([A, np.ones(m)])
+    triples = np.fromiter(itertools.chain.from_iterable(itertools.combinations(range(m), 3)), dtype=np.intp)
+    feasible = []
+    for chunk in np.array_split(triples.reshape(-1, 3), max(1, len(triples) // 60_000)):
+        systems = lifted[chunk]  # (T, 3, 3)
+        chunk_b = b[chunk]
+        keep = np.abs(np.linalg.det(systems)) > _PARALLEL
+        solutions = np.linalg.solve(systems[keep], chunk_b[keep][:, :, None])[:, :, 0]
+        slack = b[None, :] - solutions @ lifted.T
+        feasible.append(solutions[slack.min(axis=1) >= -_tolerance(b)])
+    feasible = np.concatenate(feasible)
+    if not len(feasible):
+        raise GeometryError("could not check the polytope: no vertex of its Chebyshev-ball LP is feasible (round-off)")
+    radius = float(feasible[:, 2].max())
+    best = feasible[feasible[:, 2] >= radius - _tolerance(b)]
+    return best[:, :2].mean(axis=0), radius, escape
+
+
+def _strip_halfwidth(A: FloatArray, b: FloatArray) -> float:
+    """Largest depth of ``P`` when all normals are parallel: half the narrowest opposite pair's width
+    (``(b_i + b_j)/2`` for ``a_j = -a_i``), or ``inf`` if every normal points the same way."""
+    opposite = A @ A.T < 0
+    if not opposite.any():
+        return np.inf
+    return float(((b[:, None] + b[None, :]) / 2)[opposite].min())
+
+
+def _lp_chebyshev_ball(A: FloatArray, b: FloatArray) -> tuple[FloatArray, float, FloatArray | None]:
+    """The Chebyshev-ball and recession-cone LPs for an n-D polytope (``n != 2``), by scipy's own HiGHS.
+
+    scipy is imported here only: an agent (2-D regions) never pays for it, and scipy's bundled
+    HiGHS keeps no state shared with the planner's highspy (whose ``threads`` is fixed at its first solve).
+    """
+    from scipy.optimize import linprog
+
+    m, n = A.shape
+    ball = linprog(
+        c=np.r_[np.zeros(n), -1.0],
+        A_ub=np.column_stack([A, np.ones(m)]),
+        b_ub=b,
+        bounds=[(None, None)] * (n + 1),
+        method="highs",
+    )
+    if ball.status == 3:
+        return np.zeros(n), np.inf, None
+    if ball.status != 0:
+        raise GeometryError(f"could not check the polytope: the Chebyshev-ball LP failed ({ball.message})")
+    escape = None
+    if np.linalg.matrix_rank(A) == n:
+        cone = linprog(c=A.sum(axis=0), A_ub=A, b_ub=np.zeros(m), bounds=[(-1.0, 1.0)] * n, method="highs")
+        if cone.status == 0 and -float(cone.fun) > 1e-9:
+            escape = cone.x / np.linalg.norm(cone.x)
+    return ball.x[:n].copy(), -float(ball.fun), escape
 
 
 def _polygon_edges(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -174,6 +242,8 @@ def _least_distance_projection(A: FloatArray, b: FloatArray, points: FloatArray)
     ``min_{u >= 0} ||E u - f||`` with ``E = [-A^T; (A y - b)^T]``, ``f = e_{n+1}``; for ``r = E u - f``
     the minimiser is ``z = -r_{1..n} / r_{n+1}``.
     """
+    from scipy.optimize import nnls  # n-D polytopes only (boxes and 2-D polygons project in closed form)
+
     n = A.shape[1]
     target = np.zeros(n + 1)
     target[n] = 1.0
@@ -305,7 +375,7 @@ class Polytope:
         if len(blocks) == 1:
             return blocks[0]
         return Polytope._trusted(
-            block_diag(*[p.A for p in blocks]),
+            _block_diagonal([p.A for p in blocks]),
             np.concatenate([p.b for p in blocks]),
             np.concatenate([p.center for p in blocks]),
             min(p.inradius for p in blocks),
@@ -487,6 +557,17 @@ class Polytope:
             return f"Polytope.box(lo={_fmt(box[0])}, hi={_fmt(box[1])})"
         kind = f", product of {len(self._blocks)}" if self._blocks else ""
         return f"Polytope(dim={self.dim}, halfspaces={len(self.b)}{kind})"
+
+
+def _block_diagonal(blocks: Sequence[FloatArray]) -> FloatArray:
+    """The block-diagonal matrix ``diag(B_1, ..., B_L)`` of these 2-D arrays."""
+    rows, cols = np.sum([block.shape for block in blocks], axis=0)
+    joint = np.zeros((rows, cols))
+    r = c = 0
+    for block in blocks:
+        joint[r:r + block.shape[0], c:c + block.shape[1]] = block
+        r, c = r + block.shape[0], c + block.shape[1]
+    return joint
 
 
 def _margin(margin: float) -> float:

@@ -102,6 +102,25 @@ class HubEvent:
         )
 
 
+def peak_rss_kib(pid: int | str = "self") -> int | None:
+    """A process's own peak resident set in KiB (``VmHWM`` of ``/proc/PID/status``), None where unknown.
+
+    Not ``getrusage``: Linux starts a process's ``ru_maxrss`` at its parent's RSS at the fork before exec.
+    """
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+#: the counter in every :class:`ProcessStats` that carries the process's peak RSS (KiB)
+PEAK_RSS_COUNTER = "peak_rss_kib"
+
+
 class StatsServer:
     """Answers ``stats/<role>/<id>`` with the current counts; :meth:`publish_final` sends them once at the end.
 
@@ -119,7 +138,12 @@ class StatsServer:
         transport.queryable(self.key, lambda _key: encode(self.stats()))
 
     def stats(self, final: bool = False) -> ProcessStats:
-        return ProcessStats(self.role, self.ident, os.getpid(), int(self._dropped()), dict(self._counters()), final)
+        """The counts now; ``counters["peak_rss_kib"]`` is the process's own peak RSS (see :func:`peak_rss_kib`)."""
+        counters = dict(self._counters())
+        peak = peak_rss_kib()
+        if peak is not None:
+            counters[PEAK_RSS_COUNTER] = peak
+        return ProcessStats(self.role, self.ident, os.getpid(), int(self._dropped()), counters, final)
 
     def publish_final(self) -> None:
         self.transport.publish(self.key, encode(self.stats(final=True)))

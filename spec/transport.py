@@ -113,6 +113,7 @@ def build_config(
             config = zenoh.Config.from_file(str(config_file))
         else:
             config = zenoh.Config()
+            config.insert_json5("transport/shared_memory/enabled", "false")  # small messages; saves 16 MiB RSS
             if lease_ms is not None:
                 config.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
         if mode is not None:

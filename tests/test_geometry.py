@@ -362,3 +362,24 @@ def test_bad_geometry_is_reported(build, message: str) -> None:
     with pytest.raises(GeometryError, match=message) as caught:
         build()
     assert isinstance(caught.value, MtlplanError)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_planar_chebyshev_ball_matches_the_lp(seed: int) -> None:
+    """The closed-form 2-D Chebyshev ball (no LP in the agents) has the LP's radius and a centre that attains it."""
+    from scipy.optimize import linprog
+
+    from spec.geometry import _normalised, _planar_chebyshev_ball
+
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(3, 12))
+    A, b = _normalised(rng.normal(size=(m, 2)), rng.normal(size=m) + rng.uniform(0, 2))
+    center, radius, _ = _planar_chebyshev_ball(A, b)
+    lp = linprog(np.r_[0.0, 0.0, -1.0], A_ub=np.column_stack([A, np.ones(m)]), b_ub=b,
+                 bounds=[(None, None)] * 3, method="highs")
+    if lp.status == 3:
+        assert radius == np.inf
+        return
+    assert radius == pytest.approx(-lp.fun, abs=1e-9)
+    assert (b - A @ center).min() == pytest.approx(radius, abs=1e-9)

@@ -33,6 +33,9 @@ def check_record(out: Path) -> dict:
     assert roles == ["agent"] * len(SCENARIO.agents) + ["env", "hub"]
     assert len({p["pid"] for p in record["processes"]}) == len(roles)
     assert all(p["returncode"] == 0 for p in record["processes"])
+    peaks = {(p["role"], p["id"]): p["max_rss_mb"] for p in record["processes"]}
+    assert all(isinstance(mb, float) and 10 < mb < 1000 for mb in peaks.values()), peaks  # each its own, not 0
+    assert all(mb < 90 for (role, _), mb in peaks.items() if role == "agent"), peaks  # lean agents (issue 13)
     return record
 
 

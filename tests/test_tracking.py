@@ -94,3 +94,21 @@ def test_tracking_in_the_pymunk_world_stays_inside_a_small_tube():
         world.advance({"1": command.wheels})
     final = world.robots["1"]
     assert np.linalg.norm(np.array(final.pose[:2]) - states[-1, :2]) < 0.1
+
+
+def test_numpy_riccati_lyapunov_and_root_match_scipy() -> None:
+    """The agent's numpy-only tube maths (no scipy import in an agent) agree with scipy.linalg."""
+    import scipy.linalg
+
+    from agent.tracking import _solve_dare, _solve_discrete_lyapunov, _symmetric_sqrt
+
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        A, B = rng.normal(size=(4, 4)), rng.normal(size=(4, 2))
+        np.testing.assert_allclose(_solve_dare(A, B), scipy.linalg.solve_discrete_are(A, B, np.eye(4), np.eye(2)),
+                                   rtol=1e-7, atol=1e-8)
+        a = rng.normal(size=(4, 4))
+        a /= 1.1 * max(abs(np.linalg.eigvals(a)))
+        X = _solve_discrete_lyapunov(a, np.eye(4))
+        np.testing.assert_allclose(X, scipy.linalg.solve_discrete_lyapunov(a, np.eye(4)), atol=1e-9)
+        np.testing.assert_allclose(_symmetric_sqrt(X), scipy.linalg.sqrtm(X).real, atol=1e-9)
