@@ -7,13 +7,20 @@ at their earlier places, and every agent's dense path (the executed motion
 at every physics sub-step for a run, the planned continuous motion for a
 plan; the sample path where the record has no dense one) as a line, the
 planned samples as dots, time labels along each path, a cyan ``*`` at the
-start, a yellow ``*`` at the end and a red ``x`` at every contact; the legend
-names every mark.  Right, top: for each agent, the time intervals it spent
-inside each region, with the region changes as dashed lines.  Right, bottom:
-per-step re-planning latency of every agent (when the record has it).
+start, a yellow ``*`` at the end, the agent's id at both ends and a red ``x``
+at every contact; the legend, below the map (never over it), names every mark
+and, up to :data:`DETAIL_AGENTS` agents, every agent.  Right, top: for each
+agent, the time intervals it spent inside each region, with the region
+changes as dashed lines.  Right, bottom: per-step re-planning latency of every
+agent (when the record has it).  Past :data:`DETAIL_AGENTS` agents both
+panels are grouped so that 100 agents stay legible: the number of agents
+inside each region over time, and the latency's median, 90th percentile and
+range over the agents.
 """
 from __future__ import annotations
 
+import re
+import textwrap
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -24,17 +31,49 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from matplotlib import patheffects  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from spec.errors import MtlplanError  # noqa: E402
 from spec.geometry import Polytope  # noqa: E402
 
 UNSAFE_WORDS = ("unsafe", "obstacle", "block")
+#: up to this many agents: one legend entry, time labels, time-panel rows and latency line per agent
+DETAIL_AGENTS = 12
+#: a title longer than this many characters per line is wrapped, to at most TITLE_LINES lines
+TITLE_WIDTH = 80
+TITLE_LINES = 3
+
+
+def agent_colours(n: int) -> list[Any]:
+    """``n`` colours, all different: tab10 up to 10, tab20 (its 10 dark, then its 10 light) up to 20,
+    else the turbo map at golden-ratio steps (neighbouring ids, often neighbouring robots, far apart)."""
+    if n <= 10:
+        return [plt.get_cmap("tab10")(i) for i in range(n)]
+    if n <= 20:
+        tab20 = plt.get_cmap("tab20")
+        return [tab20(2 * i) for i in range(10)] + [tab20(2 * i + 1) for i in range(n - 10)]
+    turbo = plt.get_cmap("turbo")
+    return [turbo(0.05 + 0.9 * ((i * 0.6180339887) % 1.0)) for i in range(n)]
+
+
+def _natural(name: str) -> list[Any]:
+    """Sort key that puts ``wp2`` before ``wp10``."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
+
+
+def _title(text: str) -> str:
+    """``text`` with its white space collapsed, wrapped to TITLE_WIDTH, cut after TITLE_LINES lines."""
+    lines = textwrap.wrap(" ".join(text.split()), TITLE_WIDTH)
+    if len(lines) > TITLE_LINES:
+        lines = lines[:TITLE_LINES]
+        lines[-1] = lines[-1][: TITLE_WIDTH - 2] + " …"
+    return "\n".join(lines)
 
 
 def _colour(name: str) -> str:
     lowered = name.lower()
-    if any(word in lowered for word in UNSAFE_WORDS):
+    if any(word in lowered for word in UNSAFE_WORDS) or lowered.startswith("obs"):
         return "tab:red"
     if "goal" in lowered:
         return "tab:green"
@@ -58,7 +97,8 @@ def _same(a: Polytope, b: Polytope) -> bool:
     return a.A.shape == b.A.shape and np.allclose(a.A, b.A) and np.allclose(a.b, b.b)
 
 
-def _draw_region(ax: Any, name: str, poly: Polytope, rho: float, faded: bool = False, label: str = "") -> None:
+def _draw_region(ax: Any, name: str, poly: Polytope, rho: float, faded: bool = False, label: str = "",
+                 size: float = 8) -> None:
     if poly.dim != 2:
         return
     verts = poly.vertices()
@@ -74,7 +114,7 @@ def _draw_region(ax: Any, name: str, poly: Polytope, rho: float, faded: bool = F
         except MtlplanError:
             pass  # a set thinner than 2 rho has no shrunk outline
     centre = verts.mean(axis=0)
-    ax.text(centre[0], centre[1], label or name, ha="center", va="center", fontsize=7 if faded else 8,
+    ax.text(centre[0], centre[1], label or name, ha="center", va="center", fontsize=size - 1 if faded else size,
             color=colour, alpha=0.6 if faded else 1.0)
 
 
@@ -118,6 +158,66 @@ def _regions_at(record: Mapping[str, Any]) -> list[tuple[int, dict[str, Polytope
             for h in history]
 
 
+def _inside(history: list[tuple[int, dict[str, Polytope]]], name: str, outputs: np.ndarray) -> np.ndarray:
+    """Per sample: is the output inside region ``name`` as it was at that step (NaN rows: outside)."""
+    inside = np.zeros(len(outputs), dtype=bool)
+    for j, (step, regions) in enumerate(history):
+        end = history[j + 1][0] if j + 1 < len(history) else len(outputs)
+        if name in regions:
+            seg = slice(step, min(end, len(outputs)))
+            inside[seg] = np.asarray(regions[name].contains(outputs[seg, :2]))
+    return inside
+
+
+def _time_rows(ax: Any, inside_of: Mapping[str, Mapping[str, np.ndarray]], dt: float) -> None:
+    """One row per (agent, region) that the agent entered: bars over the intervals spent inside."""
+    rows = [(f"{agent_id}: {name}", name, runs) for agent_id, by_name in inside_of.items()
+            for name, inside in by_name.items() if (runs := _intervals(inside))]
+    for r, (_, name, runs) in enumerate(rows):
+        ax.broken_barh([(a * dt, (b - a) * dt + dt * 0.5) for a, b in runs], (r - 0.35, 0.7), color=_colour(name))
+    ax.set_yticks(range(len(rows)), [label for label, _, _ in rows], fontsize=7)
+    ax.set_title("time inside each region", fontsize=9)
+
+
+def _time_counts(fig: Any, ax: Any, inside_of: Mapping[str, Mapping[str, np.ndarray]], names: list[str],
+                 dt: float) -> None:
+    """One row per region some agent entered: how many agents are inside it at each sample (a heat strip)."""
+    steps = max((len(v) for by_name in inside_of.values() for v in by_name.values()), default=1)
+    counts = np.zeros((len(names), steps))
+    for by_name in inside_of.values():
+        for r, name in enumerate(names):
+            counts[r, : len(by_name[name])] += by_name[name]
+    entered = counts.max(axis=1) > 0
+    skipped = [n for n, e in zip(names, entered) if not e]
+    names, counts = [n for n, e in zip(names, entered) if e], counts[entered]
+    image = ax.imshow(counts, aspect="auto", interpolation="nearest", cmap="viridis",
+                      extent=(-dt / 2, (steps - 0.5) * dt, len(names) - 0.5, -0.5))
+    ax.set_yticks(range(len(names)), [f"{n} (max {int(c.max())})" for n, c in zip(names, counts)], fontsize=7)
+    for label, name in zip(ax.get_yticklabels(), names):
+        label.set_color(_colour(name))
+    fig.colorbar(image, ax=ax, pad=0.01, fraction=0.05).set_label("agents inside", fontsize=7)
+    ax.set_title(f"agents inside each region ({len(inside_of)} agents"
+                 + (f"; {len(skipped)} regions nobody entered not shown)" if skipped else ")"), fontsize=9)
+
+
+def _latency_spread(ax: Any, latencies: Mapping[str, Any], dt: float) -> None:
+    """Re-plan latency over the agents per step: median and 90th percentile lines, min-max band."""
+    width = max((len(v) for v in latencies.values()), default=0)
+    table = np.full((len(latencies), width), np.nan)
+    for i, values in enumerate(latencies.values()):
+        table[i, : len(values)] = [np.nan if v is None else 1000 * float(v) for v in values]
+    seen = np.isfinite(table).any(axis=0)
+    if not seen.any():
+        return
+    t = np.flatnonzero(seen) * dt
+    part = table[:, seen]
+    ax.fill_between(t, np.nanmin(part, axis=0), np.nanmax(part, axis=0), color="tab:blue", alpha=0.2,
+                    lw=0, label="min to max over agents")
+    ax.plot(t, np.nanpercentile(part, 90, axis=0), "-", color="tab:orange", lw=0.9, label="90th percentile")
+    ax.plot(t, np.nanmedian(part, axis=0), "-", color="tab:blue", lw=1.1, label="median")
+    ax.legend(fontsize=6.5, loc="upper right")
+
+
 def plot_record(record: Mapping[str, Any], out: Path) -> Path:
     """Draw ``record`` (a run record dict) to the PNG file ``out``."""
     agents = record.get("agents")
@@ -129,7 +229,11 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
     final_regions = history[-1][1]
     latencies = record.get("latencies") or {}
 
-    fig = plt.figure(figsize=(13, 6.5))
+    detailed = len(agents) <= DETAIL_AGENTS
+    workspace = record.get("workspace")
+    wv = _polytope(workspace, "workspace").vertices() if workspace else None
+    tall = 1.0 if wv is None else float(np.ptp(wv[:, 1]) / max(np.ptp(wv[:, 0]), 1e-9))
+    fig = plt.figure(figsize=(13, float(np.clip(6.0 * tall + 1.5, 7.5, 26.0))))  # a tall arena gets a tall page
     grid = fig.add_gridspec(2, 2, width_ratios=(1.6, 1), height_ratios=(1, 1) if latencies else (1, 0.01))
     ax = fig.add_subplot(grid[:, 0])
     for j, (_, regions) in enumerate(history[:-1]):
@@ -139,34 +243,39 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
             if final is None or final.A.shape != poly.A.shape or not np.allclose(final.b, poly.b) \
                     or not np.allclose(final.A, poly.A):
                 _draw_region(ax, name, poly, rho, faded=True, label=f"{name}\nuntil {until:g} s")
+    label_size = 8 if len(final_regions) <= 20 else 6
     for name, poly in final_regions.items():
         since = next((s for s, regs in history if name in regs and _same(regs[name], poly)), 0)
-        _draw_region(ax, name, poly, rho, label=name if since == 0 else f"{name}\nfrom {since * dt:g} s")
-    workspace = record.get("workspace")
-    if workspace:
-        wv = _polytope(workspace, "workspace").vertices()
+        _draw_region(ax, name, poly, rho, label=name if since == 0 else f"{name}\nfrom {since * dt:g} s",
+                     size=label_size)
+    if wv is not None:
         ax.set_xlim(wv[:, 0].min(), wv[:, 0].max())
         ax.set_ylim(wv[:, 1].min(), wv[:, 1].max())
-    cmap = plt.get_cmap("tab10" if len(agents) <= 10 else "tab20")
-    colours = 10 if len(agents) <= 10 else 20
+    colour_of = dict(zip(agents, agent_colours(len(agents))))
+    id_size = 8 if len(agents) <= 20 else 5.5
+    outline = [patheffects.withStroke(linewidth=2, foreground="white")]
     paths = {}
-    for i, (agent_id, data) in enumerate(agents.items()):
+    for agent_id, data in agents.items():
         outputs = _points(data.get("outputs"))
         if not len(outputs) or not np.isfinite(outputs).any():
             continue
         paths[agent_id] = outputs
-        colour = cmap(i % colours)
+        colour = colour_of[agent_id]
         dense = data.get("dense") or {}
         per_step = int(dense.get("per_step", 1))
         line = _points(dense["outputs"]) if dense.get("outputs") else outputs
         samples = _points(data["planned_outputs"]) if data.get("planned_outputs") else outputs
-        ax.plot(line[:, 0], line[:, 1], "-", lw=1.1, color=colour, label=f"agent {agent_id}")
-        ax.plot(samples[:, 0], samples[:, 1], "o", ms=2.2, color=colour, alpha=0.7)
-        _time_labels(ax, line, per_step if dense.get("outputs") else 1, dt, colour)
+        ax.plot(line[:, 0], line[:, 1], "-", lw=1.1 if detailed else 0.8, color=colour, label=f"agent {agent_id}")
+        ax.plot(samples[:, 0], samples[:, 1], "o", ms=2.2 if detailed else 1.2, color=colour, alpha=0.7)
+        if detailed:
+            _time_labels(ax, line, per_step if dense.get("outputs") else 1, dt, colour)
         known = outputs[np.all(np.isfinite(outputs), axis=1)]
-        ax.plot(*known[0], "*", color="cyan", ms=11, mec="k", mew=0.4)
-        ax.plot(*known[-1], "*", color="yellow", ms=11, mec="k", mew=0.4)
-        ax.annotate(agent_id, known[0], textcoords="offset points", xytext=(-10, 4), fontsize=8)
+        star = 11 if detailed else 6
+        ax.plot(*known[0], "*", color="cyan", ms=star, mec="k", mew=0.4)
+        ax.plot(*known[-1], "*", color="yellow", ms=star, mec="k", mew=0.4)
+        for end, offset in ((known[0], (-10, 4)), (known[-1], (4, 3))):
+            ax.annotate(agent_id, end, textcoords="offset points", xytext=offset, fontsize=id_size,
+                        color=colour, path_effects=outline)
     for contact in record.get("contacts") or []:
         ax.plot(contact["x"], contact["y"], "x", color="red", ms=9, mew=2)
     ax.set_aspect("equal", adjustable="box")
@@ -176,43 +285,37 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
     title = f"{record.get('name', 'run')}"
     if group.get("spec"):
         title += f"   group: {group['spec']}"
-    ax.set_title(title, fontsize=9)
+    ax.set_title(_title(title), fontsize=9)
     if paths:
         handles, _ = ax.get_legend_handles_labels()
         marks = [
             Line2D([], [], color="k", lw=1.1, label="path (executed, every physics sub-step)"
                    if any(d.get("dense") for d in agents.values()) else "path"),
             Line2D([], [], color="k", marker="o", ls="", ms=3, label="planned samples"),
-            Line2D([], [], color="k", marker="|", ls="", ms=6, label=f"time label (every {LABEL_EVERY_S:g} s)"),
-            Line2D([], [], color="cyan", marker="*", ls="", ms=10, mec="k", label="start"),
-            Line2D([], [], color="yellow", marker="*", ls="", ms=10, mec="k", label="end"),
+            Line2D([], [], color="cyan", marker="*", ls="", ms=10, mec="k", label="start (agent id beside)"),
+            Line2D([], [], color="yellow", marker="*", ls="", ms=10, mec="k", label="end (agent id beside)"),
             Line2D([], [], color="grey", ls="--", lw=0.8, label=f"rho = {rho:g} m margin"),
             Line2D([], [], color="grey", ls=":", lw=0.8, label="region before it changed"),
         ]
+        if detailed:
+            marks.insert(2, Line2D([], [], color="k", marker="|", ls="", ms=6,
+                                   label=f"time label (every {LABEL_EVERY_S:g} s)"))
+        else:
+            marks.insert(0, Line2D([], [], color="grey", lw=1.1, label=f"{len(paths)} agents, one colour each"))
         if record.get("contacts"):
             marks.append(Line2D([], [], color="red", marker="x", ls="", ms=8, mew=2, label="contact"))
-        ax.legend(handles=handles + marks, fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.12),
-                  ncol=4, framealpha=0.8)  # below the map: no region hidden behind it
+        ax.legend(handles=(handles if detailed else []) + marks, fontsize=6.5, loc="upper center",
+                  bbox_to_anchor=(0.5, -0.1), ncol=4, framealpha=0.8)  # below the map: no region hidden behind it
 
     ax_t = fig.add_subplot(grid[0, 1])
-    names = sorted({n for _, regs in history for n in regs})
-    rows = []
-    for agent_id, outputs in paths.items():
-        for name in names:
-            inside = np.zeros(len(outputs), dtype=bool)  # NaN rows (no sample) count as outside
-            for j, (step, regions) in enumerate(history):
-                end = history[j + 1][0] if j + 1 < len(history) else len(outputs)
-                if name in regions:
-                    seg = slice(step, min(end, len(outputs)))
-                    inside[seg] = np.asarray(regions[name].contains(outputs[seg, :2]))
-            runs = _intervals(inside)
-            if runs:
-                rows.append((f"{agent_id}: {name}", name, runs))
-    for r, (label, name, runs) in enumerate(rows):
-        ax_t.broken_barh([(a * dt, (b - a) * dt + dt * 0.5) for a, b in runs], (r - 0.35, 0.7), color=_colour(name))
-    ax_t.set_yticks(range(len(rows)), [label for label, _, _ in rows], fontsize=7)
+    names = sorted({n for _, regs in history for n in regs}, key=_natural)
+    inside_of = {agent_id: {name: _inside(history, name, outputs) for name in names}
+                 for agent_id, outputs in paths.items()}
+    if detailed:
+        _time_rows(ax_t, inside_of, dt)
+    else:
+        _time_counts(fig, ax_t, inside_of, names, dt)
     ax_t.set_xlabel("time (s)")
-    ax_t.set_title("time inside each region", fontsize=9)
     ax_t.grid(axis="x", alpha=0.3)
     changes = [float(e["step"]) * dt for e in record.get("events") or [] if e.get("kind") == "regions_changed"]
     for when in changes:
@@ -224,10 +327,13 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
 
     if latencies:
         ax_l = fig.add_subplot(grid[1, 1])
-        for i, (agent_id, values) in enumerate(latencies.items()):
-            steps = [k for k, v in enumerate(values) if v is not None]
-            ax_l.plot([k * dt for k in steps], [values[k] * 1000 for k in steps], ".-", lw=0.8, ms=3,
-                      color=cmap(i % colours), label=agent_id)
+        if detailed:
+            for agent_id, values in latencies.items():
+                steps = [k for k, v in enumerate(values) if v is not None]
+                ax_l.plot([k * dt for k in steps], [values[k] * 1000 for k in steps], ".-", lw=0.8, ms=3,
+                          color=colour_of.get(agent_id, "k"), label=agent_id)
+        else:
+            _latency_spread(ax_l, latencies, dt)
         ax_l.set_xlabel("time (s)")
         ax_l.set_ylabel("re-plan latency (ms)")
         ax_l.set_yscale("log")
