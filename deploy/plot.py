@@ -305,7 +305,7 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
         if record.get("contacts"):
             marks.append(Line2D([], [], color="red", marker="x", ls="", ms=8, mew=2, label="contact"))
         ax.legend(handles=(handles if detailed else []) + marks, fontsize=6.5, loc="upper center",
-                  bbox_to_anchor=(0.5, -0.1), ncol=4, framealpha=0.8)  # below the map: no region hidden behind it
+                  bbox_to_anchor=(0.5, -0.12), ncol=4, framealpha=0.8)  # below the map: no region hidden behind it
 
     ax_t = fig.add_subplot(grid[0, 1])
     names = sorted({n for _, regs in history for n in regs}, key=_natural)
