@@ -14,6 +14,7 @@ BENCHES = (
     "runtime",
     "group",
     "faults",
+    "scale",
 )
 
 

@@ -28,7 +28,7 @@ import zenoh
 from deploy.lifeline import child_environment
 from deploy.plot import plot_record
 from deploy.record import Recorder
-from deploy.rundir import RunInfo, prepare_run
+from deploy.rundir import RunInfo, lease_for_team, prepare_run
 from spec.errors import MtlplanError
 from spec.health import peak_rss_kib
 from spec.keys import Keys
@@ -141,7 +141,8 @@ class Launcher:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         port = free_port()
         endpoint = self.endpoint = f"tcp/127.0.0.1:{port}"
-        self.info, config = prepare_run(self.out_dir, self.keys.run, endpoint, self.secure)
+        self.info, config = prepare_run(self.out_dir, self.keys.run, endpoint, self.secure,
+                                             lease_for_team(len(self.scenario.agents)))
         recorder = Recorder(self.keys, self.scenario)
         started = time.monotonic()
         with ZenohTransport(config) as transport:
@@ -173,6 +174,7 @@ class Launcher:
         record = recorder.build(
             [c.describe() for c in self.children],
             {"clock": self.clock, "run": self.keys.run, "wall_s": wall, "steps": self.scenario.horizon,
+             "startup_s": recorder.step_done_at[0] - started if 0 in recorder.step_done_at else None,
              "agents": len(self.scenario.agents), "failure": failure,
              "interrupted": None if interrupted is None else _signal_name(interrupted), "crashed": self.crashed,
              "launcher_max_rss_mb": round((peak_rss_kib() or 0) / 1024, 1)},

@@ -42,6 +42,15 @@ USERS_FILE = "zenoh-users.txt"
 RUN_USER = "mtlplan-run"
 #: every joining client's lease (s/1000): a killed process' tokens go within 1 s, as in the default config
 LEASE_MS = 1000
+#: a large team loads the machine and the router: leases grow by this much per agent, up to LEASE_MAX_MS,
+#: so that a process starved of CPU for a moment does not lose its tokens (false membership events)
+LEASE_PER_AGENT_MS = 100
+LEASE_MAX_MS = 10_000
+
+
+def lease_for_team(n_agents: int) -> int:
+    """The lease (ms) of a run with ``n_agents``: 1 s up to 10 agents, then 0.1 s per agent, at most 10 s."""
+    return int(min(LEASE_MAX_MS, max(LEASE_MS, LEASE_PER_AGENT_MS * n_agents)))
 #: per connection attempt of a client (the transport retries and says so; see spec.transport.open_session)
 CONNECT_ATTEMPT_MS = 1000
 DEFAULT_BASE = Path("runs")
@@ -125,7 +134,7 @@ def newest_run_dir(base: Path = DEFAULT_BASE) -> Path:
     return max(candidates)[1]
 
 
-def client_config(endpoint: str, password: str | None) -> dict[str, Any]:
+def client_config(endpoint: str, password: str | None, lease_ms: int = LEASE_MS) -> dict[str, Any]:
     """A zenoh client config for a session on the run's router (user/password auth unless ``password`` is None).
 
     Zenoh's shared memory is off: the messages are small, and its 16 MiB segment, touched in every
@@ -135,27 +144,28 @@ def client_config(endpoint: str, password: str | None) -> dict[str, Any]:
         "mode": "client",
         "connect": {"endpoints": [endpoint], "timeout_ms": CONNECT_ATTEMPT_MS},
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": LEASE_MS}}, "shared_memory": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": lease_ms}}, "shared_memory": {"enabled": False}},
     }
     if password is not None:
         config["transport"]["auth"] = {"usrpwd": {"user": RUN_USER, "password": password}}
     return config
 
 
-def router_config(endpoint: str, users_file: Path | None) -> dict[str, Any]:
+def router_config(endpoint: str, users_file: Path | None, lease_ms: int = LEASE_MS) -> dict[str, Any]:
     """The launcher's router: listens on ``endpoint`` only; with ``users_file`` it admits only its users."""
     config: dict[str, Any] = {
         "mode": "router",
         "listen": {"endpoints": [endpoint]},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"link": {"tx": {"lease": LEASE_MS}}, "shared_memory": {"enabled": False}},
+        "transport": {"link": {"tx": {"lease": lease_ms}}, "shared_memory": {"enabled": False}},
     }
     if users_file is not None:
         config["transport"]["auth"] = {"usrpwd": {"dictionary_file": str(users_file)}}
     return config
 
 
-def prepare_run(folder: Path, run: str, endpoint: str, secure: bool) -> tuple[RunInfo, zenoh.Config]:
+def prepare_run(folder: Path, run: str, endpoint: str, secure: bool,
+                lease_ms: int = LEASE_MS) -> tuple[RunInfo, zenoh.Config]:
     """Write the run's credential (if ``secure``) and ``connection.json``; returns them and the router config."""
     folder.mkdir(parents=True, exist_ok=True)
     users = None
@@ -164,7 +174,7 @@ def prepare_run(folder: Path, run: str, endpoint: str, secure: bool) -> tuple[Ru
         password = secrets.token_urlsafe(18)  # 144 random bits, never contains ':'
         users = (folder / USERS_FILE).resolve()
         _write_private(users, f"{RUN_USER}:{password}\n")
-    info = RunInfo(run, endpoint, client_config(endpoint, password), secure, folder)
+    info = RunInfo(run, endpoint, client_config(endpoint, password, lease_ms), secure, folder)
     write_run_info(folder, info)
-    router = zenoh.Config.from_json5(json.dumps(router_config(endpoint, users)))
+    router = zenoh.Config.from_json5(json.dumps(router_config(endpoint, users, lease_ms)))
     return info, router

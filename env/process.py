@@ -94,6 +94,8 @@ class EnvProcess:
         self.known_regions = set(scenario.regions) | {e.region for e in scenario.events if e.kind == "add"}
         self.live_added = 0  # regions added by injects that neither the scenario nor its events name
         self.first_plan_settled = False
+        self._plans_seen: set[str] = set()  # agents whose plan report went by during start-up
+        self._plan_reports = 0  # how many went by
         self._last_regions: bytes = b""
 
     # -- callbacks: decode and enqueue only
@@ -206,14 +208,21 @@ class EnvProcess:
         return self.world.step
 
     def _wait_for_team(self) -> None:
-        """Block until every scenario agent and the hub are alive and subscribed to their states."""
+        """Block until every scenario agent and the hub are alive and subscribed to their states.
+
+        The time-out counts from the last process that came up (a large team starts slowly)."""
         wanted = set(self.scenario.agent_ids)
         deadline = time.monotonic() + self.start_timeout_s
+        seen = 0
         while not (wanted <= self.alive_agents and self.hub_alive):
+            if len(self.alive_agents) + self.hub_alive > seen:
+                seen, deadline = len(self.alive_agents) + self.hub_alive, time.monotonic() + self.start_timeout_s
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                missing = sorted(wanted - self.alive_agents) + ([] if self.hub_alive else ["hub"])
-                raise MtlplanError(f"env: gave up after {self.start_timeout_s:.0f} s waiting for {', '.join(missing)}")
+                missing = [a for a in self.scenario.agent_ids if a not in self.alive_agents]
+                missing += [] if self.hub_alive else ["hub"]
+                raise MtlplanError(f"env: gave up waiting for {', '.join(missing)}: nobody new came up "
+                                   f"for {self.start_timeout_s:.0f} s")
             self._handle(timeout=min(remaining, 0.2))
         for agent_id in wanted:
             if not self.transport.wait_matching(self.keys.state(agent_id), max(0.0, deadline - time.monotonic())):
@@ -224,19 +233,46 @@ class EnvProcess:
 
         The hub's status may have gone out before this process subscribed, so
         the hub is also asked (its queryable keeps the latest status) every
-        ``RESEND_S`` seconds.
+        ``RESEND_S`` seconds.  The first round takes longer the larger the team
+        on a loaded machine, so the time-out counts from the last sign of
+        progress (a plan report from any agent, only its key is read), not
+        from the start; giving up names the agents that have not planned (an agent that never comes
+        up is named earlier, by :meth:`_wait_for_team`).
         """
-        deadline = time.monotonic() + self.start_timeout_s
+        planned: set[str] = set()
+        reports, last_progress = self._plan_reports, time.monotonic()
+
+        def on_plan(key: str, _payload: bytes) -> None:
+            try:
+                self.inbox.put(("plan_seen", self.keys.parse(key).ident))
+            except WireError as err:
+                self._drop(key, err)
+
+        watch = self.transport.subscribe(self.keys.all_plans, on_plan)
         next_ask = time.monotonic()
-        while not self.first_plan_settled:
-            now = time.monotonic()
-            if now >= deadline:
-                raise MtlplanError(f"env: no settled first plan from the hub within {self.start_timeout_s:.0f} s")
-            if now >= next_ask:
-                for key, payload in self.transport.query(self.keys.hub_status, timeout_s=RESEND_S):
-                    self._on_hub_status(key, payload)
-                next_ask = now + RESEND_S
-            self._handle(timeout=0.05)
+        try:
+            while not self.first_plan_settled:
+                now = time.monotonic()
+                if now - last_progress >= self.start_timeout_s:
+                    raise MtlplanError(self._no_first_plan(planned))
+                if now >= next_ask:
+                    for key, payload in self.transport.query(self.keys.hub_status, timeout_s=RESEND_S):
+                        self._on_hub_status(key, payload)
+                    next_ask = now + RESEND_S
+                self._handle(timeout=0.05)
+                if self._plan_reports > reports:  # a round went on
+                    reports, planned = self._plan_reports, set(self._plans_seen)
+                    last_progress = time.monotonic()
+        finally:
+            watch.undeclare()
+
+    def _no_first_plan(self, planned: set[str]) -> str:
+        """Why the open-loop plan did not settle: who has not planned, whether the hub is there."""
+        missing = [a for a in self.scenario.agent_ids if a not in planned]
+        who = (f"no plan yet from agent{'s' if len(missing) > 1 else ''} {', '.join(missing)}" if missing
+               else "every agent has planned, but the hub has not released step 0")
+        return (f"env: no settled first plan from the hub: nothing new for {self.start_timeout_s:.0f} s; {who}"
+                + ("" if self.hub_alive else "; the hub is not alive"))
 
     def _handle(self, timeout: float) -> Control | None:
         """Take one inbox item; liveliness and injects are booked here, a control is returned."""
@@ -260,6 +296,9 @@ class EnvProcess:
                 self.pending_injects.append((command, reply))
         elif kind == "planned":
             self.first_plan_settled = True
+        elif kind == "plan_seen":
+            self._plans_seen.add(item)  # type: ignore[arg-type]
+            self._plan_reports += 1
         elif kind == "control":
             return item  # type: ignore[return-value]
         return None

@@ -270,11 +270,15 @@ class HubProcess:
         deadline = time.monotonic() + self.start_timeout_s
         wanted = set(self.scenario.agent_ids)
         deferred: list[tuple[str, object]] = []
+        seen = 0
         while not wanted <= self.alive_agents:
+            if len(self.alive_agents) > seen:  # the time-out counts from the last agent that came up
+                seen, deadline = len(self.alive_agents), time.monotonic() + self.start_timeout_s
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise MtlplanError(f"hub: gave up after {self.start_timeout_s:.0f} s waiting for agents "
-                                   f"{', '.join(sorted(wanted - self.alive_agents))}")
+                missing = [a for a in self.scenario.agent_ids if a not in self.alive_agents]
+                raise MtlplanError(f"hub: gave up waiting for agents {', '.join(missing)}: none came up "
+                                   f"for {self.start_timeout_s:.0f} s")
             try:
                 kind, item = self.inbox.get(timeout=min(remaining, 0.2))
             except queue.Empty:
