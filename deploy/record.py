@@ -112,8 +112,10 @@ def plan_record(scenario: Scenario, plans: Mapping[str, PlanLike],
     }
 
 
-#: a token lost this shortly before the process's final counts arrive was a normal end, not a loss
-FAREWELL_S = 2.0
+#: a token lost this shortly before the process's final counts arrive was a normal end, not a loss (unless
+#: the process came back in between); generous, as a loaded machine (48 agents ending at once on 2 cores)
+#: delivers the final counts seconds behind the token's loss
+FAREWELL_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -217,6 +219,7 @@ class Recorder:
         with self.lock:
             if alive:
                 self.finished.discard((parsed.role, parsed.ident))
+                self._losses = [loss for loss in self._losses if loss[1] != (parsed.role, parsed.ident)]  # it was lost
             elif (parsed.role, parsed.ident) in self.finished:
                 return  # it said goodbye (final counts) first: a normal end
             who = {"agent": parsed.ident, "agents": [parsed.ident]} if parsed.role == "agent" else {}

@@ -64,3 +64,27 @@ def test_the_wait_for_the_team_counts_from_the_last_arrival_and_names_the_missin
     env = EnvProcess(CaptureTransport(), RUN, SCENARIO, start_timeout_s=1.0)
     with pytest.raises(MtlplanError, match=r"waiting for 1, 2, 3, hub: nobody new came up for 1 s"):
         env._wait_for_team()
+
+
+def test_a_process_that_said_goodbye_late_was_not_lost_unless_it_came_back(monkeypatch):
+    """Final counts seconds behind the token's loss (a loaded machine) mean a normal end; after a
+    re-join, the earlier loss was real."""
+    import numpy as np
+
+    import deploy.record
+    from deploy.record import Recorder
+    from spec.health import ProcessStats
+
+    clock = [100.0]
+    monkeypatch.setattr(deploy.record.time, "monotonic", lambda: clock[0])
+    recorder = Recorder(KEYS, SCENARIO)
+    for log_ in recorder.agents.values():
+        log_.states[0] = np.zeros(4)  # the run has started: step 0 is out
+    recorder._on_alive(KEYS.alive("agent", "1"), False)
+    clock[0] += 8.0
+    recorder._stats(ProcessStats("agent", "1", 11, 0, {}, True))
+    recorder._on_alive(KEYS.alive("agent", "2"), False)
+    recorder._on_alive(KEYS.alive("agent", "2"), True)  # restarted
+    recorder._stats(ProcessStats("agent", "2", 12, 0, {}, True))
+    kinds = [(e["kind"], e.get("agent")) for e in recorder.events]
+    assert kinds == [("agent_lost", "2"), ("agent_joined", "2")]
