@@ -15,6 +15,7 @@ BENCHES = (
     "runtime",
     "group",
     "faults",
+    "scale",
 )
 
 

@@ -34,7 +34,7 @@ from spec.admission import admit_token, admitted
 from spec.dynamics import Dynamics
 from spec.errors import WireError
 from spec.geometry import Polytope
-from spec.health import HubEvent, ProcessStats, log_drop
+from spec.health import PEAK_RSS_COUNTER, HubEvent, ProcessStats, log_drop
 from spec.keys import Keys
 from spec.messages import PlanReport
 from spec.scenario import Scenario
@@ -132,8 +132,10 @@ def plan_record(scenario: Scenario, plans: Mapping[str, PlanLike],
     }
 
 
-#: a token lost this shortly before the process's final counts arrive was a normal end, not a loss
-FAREWELL_S = 2.0
+#: a token lost this shortly before the process's final counts arrive was a normal end, not a loss (unless
+#: the process came back in between); generous, as a loaded machine (48 agents ending at once on 2 cores)
+#: delivers the final counts seconds behind the token's loss
+FAREWELL_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -237,6 +239,7 @@ class Recorder:
         with self.lock:
             if alive:
                 self.finished.discard((parsed.role, parsed.ident))
+                self._losses = [loss for loss in self._losses if loss[1] != (parsed.role, parsed.ident)]  # it was lost
             elif (parsed.role, parsed.ident) in self.finished:
                 return  # it said goodbye (final counts) first: a normal end
             who = {"agent": parsed.ident, "agents": [parsed.ident]} if parsed.role == "agent" else {}
@@ -504,12 +507,16 @@ class Recorder:
         return record
 
     def _with_counts(self, processes: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-        """Each process entry with its ``dropped_messages`` (None: it never reported) and counters."""
+        """Each process entry with its ``dropped_messages`` (None: it never reported), counters and
+        ``max_rss_mb``: its own last report of its peak RSS, else the launcher's last reading (or None)."""
         out = []
         for entry in processes:
             stats = self.stats.get(entry.get("pid", -1))
+            counters = {} if stats is None else dict(stats.counters)
+            reported = counters.pop(PEAK_RSS_COUNTER, None)
+            peak = round(reported / 1024, 1) if reported is not None else entry.get("max_rss_mb")
             out.append({**entry, "dropped_messages": None if stats is None else stats.dropped,
-                        "counters": {} if stats is None else dict(stats.counters)})
+                        "counters": counters, "max_rss_mb": peak})
         return out
 
     def _dropped_totals(self) -> dict[str, int]:

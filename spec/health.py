@@ -101,6 +101,25 @@ class HubEvent:
         )
 
 
+def peak_rss_kib(pid: int | str = "self") -> int | None:
+    """A process's own peak resident set in KiB (``VmHWM`` of ``/proc/PID/status``), None where unknown.
+
+    Not ``getrusage``: Linux starts a process's ``ru_maxrss`` at its parent's RSS at the fork before exec.
+    """
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+#: the counter in every :class:`ProcessStats` that carries the process's peak RSS (KiB)
+PEAK_RSS_COUNTER = "peak_rss_kib"
+
+
 #: one summary line per this many seconds at most
 DROP_SUMMARY_S = 1.0
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")

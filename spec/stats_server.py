@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Mapping
 
-from spec.health import ProcessStats
+from spec.health import PEAK_RSS_COUNTER, ProcessStats, peak_rss_kib
 from spec.keys import Keys
 from spec.transport import Transport
 from spec.wire import encode
@@ -32,7 +32,12 @@ class StatsServer:
         transport.queryable(self.key, lambda _key: encode(self.stats()))
 
     def stats(self, final: bool = False) -> ProcessStats:
-        return ProcessStats(self.role, self.ident, os.getpid(), int(self._dropped()), dict(self._counters()), final)
+        """The counts now; ``counters["peak_rss_kib"]`` is the process's own peak RSS (see :func:`peak_rss_kib`)."""
+        counters = dict(self._counters())
+        peak = peak_rss_kib()
+        if peak is not None:
+            counters[PEAK_RSS_COUNTER] = peak
+        return ProcessStats(self.role, self.ident, os.getpid(), int(self._dropped()), counters, final)
 
     def publish_final(self) -> None:
         self.transport.publish(self.key, encode(self.stats(final=True)))

@@ -1,0 +1,90 @@
+"""Start-up that scales: the env's and the hub's waits time out on no progress, naming who is missing."""
+from __future__ import annotations
+
+import threading
+
+import pytest
+from test_faults_fuzz import CaptureTransport
+
+from env.process import EnvProcess
+from hub.process import HubProcess
+from spec.errors import MtlplanError
+from spec.keys import Keys
+from spec.scenario import default_scenario_path, load_scenario
+
+RUN = "startup-test"
+KEYS = Keys(RUN)
+SCENARIO = load_scenario(default_scenario_path())
+
+
+def run_in_thread(target) -> tuple[threading.Thread, list[BaseException]]:
+    errors: list[BaseException] = []
+
+    def body() -> None:
+        try:
+            target()
+        except BaseException as exc:  # noqa: BLE001 - the test looks at it
+            errors.append(exc)
+
+    thread = threading.Thread(target=body, daemon=True)
+    thread.start()
+    return thread, errors
+
+
+def test_env_names_the_agents_that_never_planned():
+    """Everyone is up, one agent's plan went by, then nothing: the env gives up naming the other two."""
+    transport = CaptureTransport()
+    env = EnvProcess(transport, RUN, SCENARIO, start_timeout_s=1.0)
+    thread, errors = run_in_thread(env.run)
+    transport.wait_for(lambda: KEYS.alive("env", "env") in transport.tokens)
+    for agent in SCENARIO.agent_ids:
+        transport.token(KEYS.alive("agent", agent), True)
+    transport.token(KEYS.alive("hub", "hub"), True)
+    transport.wait_for(lambda: transport.callbacks(KEYS.plan(SCENARIO.agent_ids[0])))  # the env watches plans now
+    transport.deliver(KEYS.plan(SCENARIO.agent_ids[0]), b"a report (only its key is read)")
+    thread.join(timeout=60)
+    assert not thread.is_alive()
+    (error,) = errors
+    assert isinstance(error, MtlplanError)
+    others = ", ".join(SCENARIO.agent_ids[1:])
+    assert f"no plan yet from agents {others}" in str(error), error
+
+
+def test_the_wait_for_the_team_counts_from_the_last_arrival_and_names_the_missing():
+    transport = CaptureTransport()
+    hub = HubProcess(transport, RUN, SCENARIO, start_timeout_s=1.0)
+    thread, errors = run_in_thread(hub.run)
+    transport.wait_for(lambda: KEYS.alive("hub", "hub") in transport.tokens)
+    for agent in SCENARIO.agent_ids[:-1]:
+        transport.token(KEYS.alive("agent", agent), True)
+    thread.join(timeout=60)
+    assert not thread.is_alive()
+    (error,) = errors
+    assert f"waiting for agents {SCENARIO.agent_ids[-1]}: none came up for 1 s" in str(error), error
+    env = EnvProcess(CaptureTransport(), RUN, SCENARIO, start_timeout_s=1.0)
+    with pytest.raises(MtlplanError, match=r"waiting for 1, 2, 3, hub: nobody new came up for 1 s"):
+        env._wait_for_team()
+
+
+def test_a_process_that_said_goodbye_late_was_not_lost_unless_it_came_back(monkeypatch):
+    """Final counts seconds behind the token's loss (a loaded machine) mean a normal end; after a
+    re-join, the earlier loss was real."""
+    import numpy as np
+
+    import deploy.record
+    from deploy.record import Recorder
+    from spec.health import ProcessStats
+
+    clock = [100.0]
+    monkeypatch.setattr(deploy.record.time, "monotonic", lambda: clock[0])
+    recorder = Recorder(KEYS, SCENARIO)
+    for log_ in recorder.agents.values():
+        log_.states[0] = np.zeros(4)  # the run has started: step 0 is out
+    recorder._on_alive(KEYS.alive("agent", "1"), False)
+    clock[0] += 8.0
+    recorder._stats(ProcessStats("agent", "1", 11, 0, {}, True))
+    recorder._on_alive(KEYS.alive("agent", "2"), False)
+    recorder._on_alive(KEYS.alive("agent", "2"), True)  # restarted
+    recorder._stats(ProcessStats("agent", "2", 12, 0, {}, True))
+    kinds = [(e["kind"], e.get("agent")) for e in recorder.events]
+    assert kinds == [("agent_lost", "2"), ("agent_joined", "2")]
