@@ -31,7 +31,16 @@ from agent.backend import Rows
 from agent.evaluation import Evaluation
 from agent.full import FullEncoder
 from agent.program import TrajectoryProgram
-from agent.requirements import AVOID, GUARD, REACH, Requirement, add_avoid_binaries, add_reach, control_points
+from agent.requirements import (
+    AVOID,
+    GUARD,
+    REACH,
+    Requirement,
+    RequirementKey,
+    add_avoid_binaries,
+    add_reach,
+    control_points,
+)
 from agent.search_state import ROBUSTNESS_TOL, Problem, SearchState, new_program, spec_requirement
 from spec.mtl.ast import Eventually, Formula, Not, Or, Prop, Until
 from spec.semantics import Leaf, trajectory_leaves
@@ -136,8 +145,8 @@ def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray |
                          if isinstance(e.req.key, Leaf) and e.req.kind == AVOID}
     avoid = _negated_props(p.formula)
     others = [e.req for e in state.entries if not isinstance(e.req.key, Leaf)]
-    faces = {e.req.key: e.face for e in state.entries
-             if held_faces and isinstance(e.req.key, Leaf) and e.face is not None}
+    faces: dict[RequirementKey, int] = {e.req.key: e.face for e in state.entries
+                                        if held_faces and isinstance(e.req.key, Leaf) and e.face is not None}
 
     def avoid_leaf(program: TrajectoryProgram, req: Requirement, indicator: int | None = None) -> None:
         w = add_avoid_binaries(program, req, indicator=indicator)
@@ -154,7 +163,7 @@ def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray |
         out.rounds += 1
         program = new_program(tight)
 
-        def decided(leaf: Leaf) -> bool | None:
+        def decided(leaf: Leaf, chosen: set[Leaf] = chosen) -> bool | None:  # this round's leaves
             known_value = past(leaf)
             if known_value is not None:
                 return known_value
@@ -168,7 +177,8 @@ def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray |
             cost = program.cost
             bound = float(cost @ known[: len(cost)])
             cols = np.flatnonzero(cost).astype(np.int32)
-            program.model.add_rows(Rows(np.array([-math.inf]), np.array([bound - IMPROVE_REL_TOL * max(1.0, abs(bound))]),
+            program.model.add_rows(Rows(np.array([-math.inf]),
+                                        np.array([bound - IMPROVE_REL_TOL * max(1.0, abs(bound))]),
                                         np.array([0], np.int32), cols, cost[cols]))
         sol = program.model.solve(None if deadline is None else max(deadline - time.monotonic(), 1e-3))
         state.counters.solver_s += sol.seconds
@@ -179,6 +189,7 @@ def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray |
             return out
         if sol.status != "optimal":
             return out
+        assert sol.x is not None, "an optimal solve has a solution"
         states = program.states(sol.x)
         ev = Evaluation(state, states)
         if ev.value() >= -ROBUSTNESS_TOL:

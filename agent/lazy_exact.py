@@ -113,7 +113,8 @@ def verdict(state: SearchState, conflicts: Sequence[Sequence[Requirement]], dyna
     return Outcome("infeasible", None, text)
 
 
-def iis(state: SearchState, deadline: float | None, among: Sequence[Requirement] | None = None) -> list[Requirement] | None:
+def iis(state: SearchState, deadline: float | None,
+        among: Sequence[Requirement] | None = None) -> list[Requirement] | None:
     """GetIIS (Alg. 8) over the enforced constraints (or a subset known infeasible):
     elastic filter, then deletion filter. None: the time ran out or the set holds after all."""
     reqs = [e.req for e in state.entries] if among is None else list(among)

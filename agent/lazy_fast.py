@@ -27,7 +27,6 @@ move and no weighed branch is cheaper); :mod:`agent.improve` closes the gap.
 from __future__ import annotations
 
 import time
-from collections.abc import Hashable
 
 import numpy as np
 
@@ -35,7 +34,7 @@ from agent.backend import Solution
 from agent.evaluation import Evaluation
 from agent.improve import has_choices, relaxed_full
 from agent.lazy_exact import elastic, verdict
-from agent.requirements import AVOID, GUARD, REACH, SPEC, Requirement, possible_faces
+from agent.requirements import AVOID, GUARD, REACH, SPEC, Requirement, RequirementKey, possible_faces
 from agent.search_state import Choice, Entry, Outcome, SearchState, same_set, set_key, spec_requirement
 from spec.semantics import Leaf
 
@@ -169,9 +168,10 @@ class FastStrategy:
         if state.settled:
             return False
         sol = state.solution
+        assert sol is not None, "the faces are searched from a solved LP"
         improved = False
         work = self._face_moves(state, None)
-        tried: set[tuple[Hashable, int]] = set()
+        tried: set[tuple[RequirementKey, int]] = set()
         rescan = False  # something improved since the last scan of every chain
         while work or rescan:
             if deadline is not None and time.monotonic() >= deadline:
@@ -199,15 +199,17 @@ class FastStrategy:
         state.settled = True
         return improved
 
-    def _face_moves(self, state: SearchState, around: Requirement | None) -> list[tuple[Hashable, int]]:
+    def _face_moves(self, state: SearchState, around: Requirement | None) -> list[tuple[RequirementKey, int]]:
         """Candidate (entry, face) moves, at every switch and chain end (or only next to ``around``)."""
-        states = state.program.states(state.solution.x)
-        duals = state.solution.duals
+        sol = state.solution
+        assert sol is not None and sol.x is not None, "the faces are searched from a solved LP"
+        states = state.program.states(sol.x)
+        duals = sol.duals
         chains: dict[tuple, dict[int, Entry]] = {}
         for e in state.entries:
             if e.face is not None and e.req.source != GUARD:
                 chains.setdefault(set_key(e.req), {})[e.req.step] = e
-        moves = []
+        moves: list[tuple[RequirementKey, int]] = []
         for chain in chains.values():
             for k, e in chain.items():
                 if around is not None and (not same_set(e.req, around) or abs(k - around.step) > 1):
@@ -216,8 +218,10 @@ class FastStrategy:
                     continue  # a face that does not bind: trading it for another cannot lower the cost
                 for j in (k - 1, k + 1):
                     if j in chain:
-                        if chain[j].face != e.face:
-                            moves.append((e.req.key, chain[j].face))
+                        neighbour = chain[j].face
+                        assert neighbour is not None, "a chain holds committed faces only"
+                        if neighbour != e.face:
+                            moves.append((e.req.key, neighbour))
                     elif state.first_free_step <= j <= state.problem.horizon:
                         moves.append((e.req.key, e.req.best_face(states, j)))
         return moves
@@ -235,6 +239,7 @@ class FastStrategy:
             outcome.method, outcome.optimal = "relaxed-full", True
             return outcome
         if found.status == "optimal":
+            assert found.x is not None, "an optimal relaxed full encoding has a plan"
             return _adopt(state, found.x, "relaxed-full", optimal=True)
         return None
 
@@ -256,6 +261,7 @@ class FastStrategy:
             cap = min(cap, now + (deadline - now) / 2)
         found = relaxed_full(state, cap, outcome.x, held_faces=True)
         if found.status == "optimal":
+            assert found.x is not None, "an optimal relaxed full encoding has a plan"
             return _adopt(state, found.x, "improvement-milp", optimal=False)
         return outcome
 
@@ -280,9 +286,11 @@ class FastStrategy:
             state.set_faces(free)
             sol = state.solve(deadline)
             if sol.status == "optimal":
+                assert sol.x is not None, "an optimal solve has a solution"
                 _commit_faces(state, sol.x, set(free))
                 return state.solve(deadline).status == "optimal", None
-            if sol.status == "infeasible" and elastic(state, [e.req for e in suspects], [], deadline)[0].status == "infeasible":
+            if (sol.status == "infeasible"
+                    and elastic(state, [e.req for e in suspects], [], deadline)[0].status == "infeasible"):
                 return False, [e.req for e in suspects]
             near = {e.req.step for e in suspects}
             wider = {e.req.key: None for e in state.entries
@@ -290,13 +298,14 @@ class FastStrategy:
             state.set_faces(wider)
             sol = state.solve(deadline)
             if sol.status == "optimal":
+                assert sol.x is not None, "an optimal solve has a solution"
                 _commit_faces(state, sol.x, set(wider) | set(free))
                 return state.solve(deadline).status == "optimal", None
-        sol = _release_faces(state, deadline)
-        return sol is not None and sol.status == "optimal", None
+        released = _release_faces(state, deadline)
+        return released is not None and released.status == "optimal", None
 
 
-def _commit_faces(state: SearchState, x: np.ndarray, keys: set[Hashable] | None = None) -> None:
+def _commit_faces(state: SearchState, x: np.ndarray, keys: set[RequirementKey] | None = None) -> None:
     """Hold each avoid entry (in ``keys``, or all) on the face the solution ``x`` uses."""
     states = state.program.states(x)
     faces = {e.req.key: e.req.best_face(states) for e in state.entries
@@ -312,6 +321,7 @@ def _release_faces(state: SearchState, deadline: float | None) -> Solution | Non
     state.set_faces(committed)
     sol = state.solve(deadline)
     if sol.status == "optimal":
+        assert sol.x is not None, "an optimal solve has a solution"
         _commit_faces(state, sol.x)
         return state.solve(deadline)
     return sol

@@ -81,6 +81,7 @@ class LazySearch:
         if sol is None:
             sol = state.solve(deadline)
         while state.pending and sol.status == "optimal":  # hub constraints (fast: faces chosen by LP)
+            assert sol.x is not None, "an optimal solve has a solution"
             sol = strategy.enforce(state, [state.pending.pop(0)], sol.x, deadline)
         if state.pending:  # one made the model infeasible: hold the rest as they come, the loop repairs
             for req in state.pending:
@@ -95,8 +96,10 @@ class LazySearch:
                 if verdict is not None:
                     return verdict
                 sol = state.solution
+                assert sol is not None, "a repaired search has solved again"
                 continue
             x = sol.x
+            assert x is not None, "an optimal solve has a solution"
             state.counters.iterations += 1
             ev = state.evaluate(x)
             value = ev.value()
@@ -106,6 +109,7 @@ class LazySearch:
                 if not guards:
                     if strategy.improve(state, deadline):
                         sol = state.solution
+                        assert sol is not None, "an improved search holds its solution"
                         continue
                     return Outcome("feasible", x)
                 sol = strategy.enforce(state, guards, x, deadline)
@@ -143,9 +147,11 @@ class LazySearch:
         if repaired:
             return None
         if deadline is not None and time.monotonic() >= deadline:
+            assert state.solution is not None, "the search solved before its repair"
             return self._timeout(state.solution)
         conflict = iis(state, deadline, among)
         if conflict is None:
+            assert state.solution is not None, "the search solved before its repair"
             return self._timeout(state.solution)
         verdict = learn_conflict(state, conflict) or self.strategy.decide(state, deadline)
         if verdict is not None:
@@ -193,6 +199,7 @@ class LazySearch:
                 if outcome.status == "infeasible":  # the child's search is complete: so is the verdict
                     return outcome
                 if outcome.status == "feasible":
+                    assert child.state.solution is not None, "a feasible branch holds its solution"
                     cost = child.state.solution.objective
                     if best is None or cost < best[0]:
                         best = (cost, child, outcome)

@@ -20,6 +20,7 @@ from typing import Protocol
 import numpy as np
 
 from agent.backend import Solution, SolverSettings, new_model
+from agent.critical import CriticalPath
 from agent.evaluation import Evaluation
 from agent.program import TrajectoryProgram
 from agent.requirements import (
@@ -28,8 +29,11 @@ from agent.requirements import (
     HUB,
     REACH,
     SPEC,
+    GuardKey,
+    HubKey,
     Point,
     Requirement,
+    RequirementKey,
     add_avoid_binaries,
     add_face,
     add_reach,
@@ -142,7 +146,7 @@ def hub_requirement(problem: Problem, constraint: HubConstraint, index: int) -> 
     poly = constraint.polytope
     avoid = constraint.kind == "avoid"
     offsets = poly.b + problem.rho if avoid else poly.b - problem.rho
-    key = ("hub", constraint.tag, index)
+    key = HubKey("hub", constraint.tag, index)
     points: tuple[Point, ...] = ()
     if constraint.segment:  # over the step's motion, the set following the other robot's control points
         shifts = constraint.shifts
@@ -164,7 +168,7 @@ def guard_requirement(problem: Problem, step: int) -> Requirement:
     selector = np.hstack([np.zeros((ny, dyn.nx - ny)), np.eye(ny)])
     normals = np.vstack([np.eye(ny), -np.eye(ny)])
     label = f"keep moving at {seconds(step, dyn.dt)} (speed above {d:g} on some axis)"
-    return Requirement(("guard", step), AVOID, step, normals, np.full(2 * ny, d), selector, label, GUARD)
+    return Requirement(GuardKey("guard", step), AVOID, step, normals, np.full(2 * ny, d), selector, label, GUARD)
 
 
 def new_program(problem: Problem) -> TrajectoryProgram:
@@ -261,7 +265,7 @@ class SearchState:
         if index is not None:
             self.replay(self.rewind(index)[1:])
 
-    def set_faces(self, faces: Mapping[Hashable, int | None]) -> None:
+    def set_faces(self, faces: Mapping[RequirementKey, int | None]) -> None:
         """Re-encode the avoid entries named in ``faces`` (None = binaries), keeping the order.
 
         A committed face turned to another is changed in place (one row);
@@ -280,7 +284,7 @@ class SearchState:
         if index is None:
             return
         for e in self.rewind(index):
-            self.add(e.req, rest[e.req.key] if e.req.key in rest else e.face)
+            self.add(e.req, rest.get(e.req.key, e.face))
 
     def rebuild(self) -> None:
         """A fresh model with the same entries (after the problem changed)."""
@@ -371,7 +375,7 @@ class SearchState:
                 out.append(req)
         return out
 
-    def critical_leaf(self, ev: Evaluation) -> tuple[Leaf, object, set[Leaf]] | None:
+    def critical_leaf(self, ev: Evaluation) -> tuple[Leaf, CriticalPath, set[Leaf]] | None:
         """The critical leaf of the valuation with memory (Prop. 4.6), its path and the blocked leaves;
         None when the valuation is -inf (every extension is in NF)."""
         blocked = self.blocked()

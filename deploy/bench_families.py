@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from agent import AgentPlanner, PlannerOptions
+from spec.kinds import Encoding
 from spec.scenario import Scenario, parse_scenario
 
 FAMILIES = ("pairs", "keys", "hold", "stones", "tight")
@@ -57,7 +58,8 @@ def _scene(name: str, regions: list[str], start: tuple[float, float], spec: str,
     return parse_scenario(text, name)
 
 
-def _square(r: random.Random, side: float, lo: float = 1.0, hi: float = 19.0) -> tuple[tuple[float, float], tuple[float, float]]:
+def _square(r: random.Random, side: float, lo: float = 1.0,
+            hi: float = 19.0) -> tuple[tuple[float, float], tuple[float, float]]:
     x, y = r.uniform(lo, hi - side), r.uniform(lo, hi - side)
     return (x, x + side), (y, y + side)
 
@@ -119,7 +121,8 @@ def stones(seed: int, horizon: int) -> Scenario:
 def tight(seed: int, horizon: int) -> Scenario:
     r = random.Random(seed)
     gy = r.uniform(12.0, 17.0)
-    regions = [_box("obs", (7.0, 11.0), (r.uniform(3.0, 6.0), r.uniform(13.0, 16.0))), _box("goal", (15.5, 18.0), (gy, gy + 2.0))]
+    regions = [_box("obs", (7.0, 11.0), (r.uniform(3.0, 6.0), r.uniform(13.0, 16.0))),
+               _box("goal", (15.5, 18.0), (gy, gy + 2.0))]
     return _scene(f"tight s{seed} H={horizon}", regions, (1.0, r.uniform(2.0, 8.0)), "G !obs & F goal", horizon)
 
 
@@ -183,7 +186,7 @@ class Run:
     method: str
 
 
-def plan_once(scenario: Scenario, encoding: str, seed: int, limit: float, defaults: bool = False,
+def plan_once(scenario: Scenario, encoding: Encoding, seed: int, limit: float, defaults: bool = False,
               improve: bool = True) -> Run:
     """One fresh planner on ``scenario``; CPU seconds of this process (HiGHS runs single-threaded here).
     The lazy planner runs with the improvement MILP (``--improve``: these benches measure optimality)."""
@@ -214,6 +217,7 @@ def compare(scenario: Scenario, seeds: int, repeats: int, limit: float) -> dict:
             variants.append((statistics.median(r.cpu_s for r in vruns), vruns[-1]))
         best_t, full = min(variants, key=lambda v: v[0])
         full_t.append(best_t)
+    assert fast is not None and full is not None, "compare runs at least one seed"
     gap = None
     if fast.status == full.status == "feasible" and full.cost > 0:
         gap = 100 * (fast.cost / full.cost - 1)
@@ -223,7 +227,7 @@ def compare(scenario: Scenario, seeds: int, repeats: int, limit: float) -> dict:
 
 def _pct(values: list[float], q: float) -> float:
     ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(math.ceil(q * len(ordered))) - 1)]
+    return ordered[min(len(ordered) - 1, math.ceil(q * len(ordered)) - 1)]
 
 
 def run_families(families: list[str], instances: int, seeds: int, repeats: int, limit: float) -> int:
@@ -260,7 +264,9 @@ def run_random(count: int, limit: float) -> int:
         if fast.status == full.status == "feasible":
             gap = 100 * (fast.cost / full.cost - 1) if full.cost > 1e-9 else 100 * (fast.cost - full.cost)
             gaps.append(gap)
-            if only_and_always(scene.agents[0].spec_text):
+            spec_text = scene.agents[0].spec_text
+            assert spec_text is not None, "a random scene's agent has a spec"
+            if only_and_always(spec_text):
                 fragment.append(gap)
     print(f"random scenes: {count}, same status {agree}, both feasible {len(gaps)}")
     if gaps:

@@ -26,6 +26,7 @@ import math
 from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -34,6 +35,10 @@ from spec.geometry import Polytope
 from spec.messages import HubConstraint
 from spec.semantics import Leaf
 from spec.semantics.dense import curve_samples
+
+if TYPE_CHECKING:
+    from hub.core import HubConfig, HubOptions
+    from spec.messages import PlanReport
 
 
 @dataclass(frozen=True)
@@ -232,6 +237,12 @@ class Batch:
     def is_group(self) -> bool:
         return self.leaf is not None
 
+    @property
+    def group_leaf(self) -> Leaf:
+        """The leaf of a group batch."""
+        assert self.leaf is not None, "a collision batch has no group leaf"
+        return self.leaf
+
 
 #: collision escalation per pair: (who yields: 0 the lower priority, 1 the other, 2 both; how)
 LEVELS = ((0, "face"), (1, "face"), (2, "face"), (0, "squares"), (1, "squares"))
@@ -319,7 +330,10 @@ class Escalation:
     def _where(self, agent: str, conflict: Conflict, outputs: Mapping[str, np.ndarray],
                hulls: Mapping[str, np.ndarray] | None) -> np.ndarray:
         """``agent``'s position at the conflict's step, or its control points over the conflict's segment."""
-        return hulls[agent][conflict.step] if conflict.segment else outputs[agent][conflict.step]
+        if conflict.segment:
+            assert hulls is not None, "a segment conflict comes from the plans' hulls"
+            return hulls[agent][conflict.step]
+        return outputs[agent][conflict.step]
 
     def _squares(self, who: str, other: str, close: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
                  hulls: Mapping[str, np.ndarray] | None, tag: str) -> tuple[HubConstraint, ...]:
@@ -370,6 +384,7 @@ class Escalation:
                tag: str, both: bool) -> dict[str, tuple[HubConstraint, ...]]:
         """One separation face per run of close steps (see the class docstring), for ``who`` alone or, with
         ``both``, a face each about the midline; the squares where no direction leaves room in the workspace."""
+        assert self.workspace is not None, "separation faces are bounded by the workspace (squares without one)"
         constraints: dict[str, list[HubConstraint]] = {who: []} if not both else {who: [], other: []}
         gap = self.separation / 2 if both else self.separation
         for run in runs(close):
@@ -412,6 +427,27 @@ class CollisionRound:
     """The collision part of a hub round, mixed into :class:`hub.core.HubCore` (its state: ``config``,
     ``options``, ``agents``, ``step``, ``parked``, ``events``, the batches and the group backtracking)."""
 
+    # the hub core's state this part reads and changes (declared for the type checker; HubCore sets it)
+    config: HubConfig
+    options: HubOptions
+    agents: tuple[str, ...]
+    step: int
+    parked: dict[str, np.ndarray]
+    events: list[dict[str, Any]]
+    _usable: dict[str, PlanReport]
+    _batches: dict[str, Batch]
+    _blocked: set[Leaf]
+    _backtracks: int
+    _escalation: Escalation
+    _last_failure: str | None
+
+    if TYPE_CHECKING:  # HubCore's methods (defined there; no stubs here at run time to shadow them)
+        def _tag(self, prefix: str) -> str: ...
+
+        def _add(self, batch: Batch) -> None: ...
+
+        def _undo(self, batch: Batch, agents: Sequence[str] | None = None) -> None: ...
+
     def _collision_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None,
                         busy: set[str]) -> str | None:
         """For each pair closer than the planned separation, constraints at its close steps for one agent
@@ -443,11 +479,11 @@ class CollisionRound:
                 return sentence
         for rule in rules:  # made on the current plans: at its steps it replaces what the pair held (one batch)
             merged = {a: list(cs) for a, cs in rule.constraints.items()}
-            steps = {c.step for cs in rule.constraints.values() for c in cs}
+            rule_steps = {c.step for cs in rule.constraints.values() for c in cs}
             for batch in [b for b in self._batches.values() if b.pair == rule.pair]:
                 for agent, constraints in batch.constraints.items():
                     merged.setdefault(agent, []).extend(replace(c, tag=rule.tag) for c in constraints
-                                                        if c.step not in steps)
+                                                        if c.step not in rule_steps)
                 self._undo(batch)
             self._add(Batch(rule.tag, {a: tuple(cs) for a, cs in merged.items() if cs}, pair=rule.pair))
         if rules:
@@ -462,15 +498,15 @@ class CollisionRound:
         the pair's rules afresh. False when no such leaf is held."""
         window = set(steps) | {k + 1 for k in steps}
         leaves = [b for b in self._batches.values()
-                  if b.is_group and b.leaf.step in window and any(a in b.constraints for a in pair)]
+                  if b.is_group and b.group_leaf.step in window and any(a in b.constraints for a in pair)]
         if not leaves or self._backtracks >= self.options.max_backtracks:
             return False
         for batch in leaves + [b for b in self._batches.values() if b.pair == pair]:
             if batch.is_group:
-                self._blocked.add(batch.leaf)
+                self._blocked.add(batch.group_leaf)
                 self._backtracks += 1
                 self.events.append({"step": self.step, "kind": "group_backtrack", "agents": list(pair),
-                                    "leaf": batch.leaf.prop, "at_step": batch.leaf.step})
+                                    "leaf": batch.group_leaf.prop, "at_step": batch.group_leaf.step})
             self._undo(batch)
         self._last_failure = why
         self._escalation.levels.pop(pair, None)

@@ -318,7 +318,8 @@ class HubCore(CollisionRound):
         self._cycle_rounds += 1
         self.total_rounds += 1
         self._waiting = set(actions)
-        self._sent = {a: list(dict.fromkeys(c.tag for x in acts if isinstance(x, AddConstraints) for c in x.constraints))
+        self._sent = {a: list(dict.fromkeys(c.tag for x in acts if isinstance(x, AddConstraints)
+                                            for c in x.constraints))
                       for a, acts in actions.items()}
         commands = []
         for agent in self.agents:
@@ -442,6 +443,7 @@ class HubCore(CollisionRound):
                 self._undo(batch)
             for batch in new:
                 if not batch.is_group:  # escalate this pair's collision rule
+                    assert batch.pair is not None, "a collision batch names its pair"
                     self._escalation.escalate(batch.pair)
                     self._undo(batch)
         return True
@@ -451,6 +453,7 @@ class HubCore(CollisionRound):
         if self._assigner is None:
             return False
         self.events.append({"step": self.step, "kind": "assignment_failed", "assignment": self.assignment})
+        assert self._assigner.current is not None, "an assignment is in use when it fails"
         self._assigner.failed.add(self._assigner.current)
         self._assigner.current = None
         self._drop_all(group=True, collision=False)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -146,16 +147,16 @@ def test_the_margin_check_applies_to_the_linear_model():
     pv = parse_scenario(pv_text, "pv.toml")
     assert scenario_tube(pv).delta == pytest.approx(scenario_tube(SCENARIO).delta)  # the flat model's matrices
     check_margin(pv, execute=True)
-    with pytest.raises(ScenarioError, match="pv.toml: rho: 0.2 m is too small"):
+    with pytest.raises(ScenarioError, match=re.escape("pv.toml: rho: 0.2 m is too small")):
         check_margin(parse_scenario(pv_text.replace("rho = 0.31", "rho = 0.2"), "pv.toml"))
     single = text.replace(flat, 'model = "linear"\nA = [[1, 0], [0, 1]]\nB = [[0.5, 0], [0, 0.5]]\n'
                           'C = [[1, 0], [0, 1]]\nu_min = [-1, -1]\nu_max = [1, 1]\n').replace(", 0.0, 0.0]", "]")
     position_only = parse_scenario(single, "single.toml")
     assert scenario_tube(position_only) is None
     check_margin(position_only)  # rho 0.31 covers the 0.1 m body
-    with pytest.raises(ScenarioError, match="single.toml: dynamics: run tracks plans .* 2 states and 2 outputs"):
+    with pytest.raises(ScenarioError, match=r"single\.toml: dynamics: run tracks plans .* 2 states and 2 outputs"):
         check_margin(position_only, execute=True)
-    with pytest.raises(ScenarioError, match="single.toml: rho: 0.05 m .* at least 0.1 m .*no tracking tube"):
+    with pytest.raises(ScenarioError, match=r"single\.toml: rho: 0\.05 m .* at least 0\.1 m .*no tracking tube"):
         check_margin(parse_scenario(single.replace("rho = 0.31", "rho = 0.05"), "single.toml"))
 
 
