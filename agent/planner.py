@@ -45,7 +45,7 @@ from agent.search import (
 )
 from spec.dynamics import Dynamics
 from spec.errors import UnknownNameError, UsageError
-from spec.geometry import Polytope
+from spec.geometry import Polytope, same_regions
 from spec.kinds import ENCODINGS, MODES, Encoding, PlannerMode, PlanStatus
 from spec.messages import HubConstraint
 from spec.mtl.ast import Formula
@@ -226,7 +226,7 @@ class AgentPlanner:
         belonged to the old geometry. The same sets again (a restarted hub
         sends the regions it found) change nothing: the search stays warm.
         """
-        if _same_regions(self._problem.regions, regions):
+        if same_regions(self._problem.regions, regions):
             return
         self._problem.regions = dict(regions)
         if self._search is None:
@@ -358,12 +358,6 @@ class AgentPlanner:
             lp_solves=counters.lp_solves, milp_solves=counters.milp_solves,
             method=outcome.method, optimal=outcome.optimal and status == "feasible",
         )
-
-
-def _same_regions(a: Mapping[str, Polytope], b: Mapping[str, Polytope]) -> bool:
-    """The same names with the same ``A x <= b`` sets."""
-    return set(a) == set(b) and all(a[n].A.shape == b[n].A.shape and np.array_equal(a[n].A, b[n].A)
-                                    and np.array_equal(a[n].b, b[n].b) for n in a)
 
 
 def _coast(dynamics: Dynamics, start: np.ndarray, horizon: int, frozen) -> np.ndarray:

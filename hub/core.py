@@ -40,7 +40,7 @@ from hub.collisions import COLLISION_TAG, Batch, CollisionRound, Escalation, min
 from hub.groupprops import GroupView, group_view
 from hub.typeii import Assignment, AssignmentState, assignment_cost, assignment_map, ranked_assignments, rewrite
 from hub.verdict import dense_plans, final_check, plan_hulls
-from spec.geometry import Polytope
+from spec.geometry import Polytope, same_regions
 from spec.messages import AddConstraints, DropConstraints, HubCommand, PlanReport, Replan, UpdateRegions
 from spec.mtl.ast import And, Formula, to_text
 from spec.semantics import Leaf, robustness, valuation
@@ -204,7 +204,7 @@ class HubCore(CollisionRound):
         asks them to re-plan (from ``step``).
         """
         self._new_cycle(step)
-        if regions is not None and not _same_regions(regions, self.regions):
+        if regions is not None and not same_regions(regions, self.regions):
             self.regions = dict(regions)
             for agent in self.agents:
                 self._pending[agent].append(UpdateRegions(dict(regions)))
@@ -595,10 +595,3 @@ class HubCore(CollisionRound):
             constraints = view.constraints(leaf, self.regions, self.config.dt, tag)
             self._add(Batch(tag, {a: (c,) for a, c in constraints.items()}, leaf=leaf))
         return True
-
-
-def _same_regions(a: Mapping[str, Polytope], b: Mapping[str, Polytope]) -> bool:
-    if set(a) != set(b):
-        return False
-    return all(a[n].A.shape == b[n].A.shape and np.array_equal(a[n].A, b[n].A) and np.array_equal(a[n].b, b[n].b)
-               for n in a)

@@ -582,3 +582,9 @@ def _margin(margin: float) -> float:
     if not (np.isfinite(m) and m >= 0):
         raise GeometryError(f"margin must be a finite number >= 0; got {margin!r}")
     return m
+
+
+def same_regions(a: Mapping[str, Polytope], b: Mapping[str, Polytope]) -> bool:
+    """The same names with the same ``A x <= b`` sets (exactly: a region that moved is another set)."""
+    return set(a) == set(b) and all(a[n].A.shape == b[n].A.shape and np.array_equal(a[n].A, b[n].A)
+                                    and np.array_equal(a[n].b, b[n].b) for n in a)
