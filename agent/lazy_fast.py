@@ -274,7 +274,19 @@ class FastStrategy:
         held) and re-committed from its solution. If that fails and the
         suspects cannot hold together on any faces, they are where the IIS is
         (returned); otherwise every face is freed. Returns (repaired, suspects).
+
+        A repair that runs out of time puts the faces it freed back: the next
+        re-plan (the runtime keeps the search warm) then starts from the LP on
+        the held faces, not from the same slow MILP again and again.
         """
+        held = {e.req.key: e.face for e in state.entries if e.face is not None}
+        repaired, suspects = self._repair_faces(state, deadline)
+        if not repaired and deadline is not None and time.monotonic() >= deadline:
+            state.set_faces(held)
+        return repaired, suspects
+
+    def _repair_faces(self, state: SearchState, deadline: float | None) -> tuple[bool, list[Requirement] | None]:
+        """:meth:`repair`'s search: the suspects' faces, then those near them, then every face."""
         rows = state.program.model.conflict_rows()
         suspects: list[Entry] = []
         if rows:
