@@ -20,7 +20,7 @@ def test_a_bow_tie_vertex_order_is_called_a_crossing_boundary_not_collinear():
 def test_a_closed_pipe_ends_quietly_with_exit_0():
     """``mtlplan plan ... --json | true``: no 'Broken pipe' error, exit status 0."""
     script = ("import subprocess, sys\n"
-              "p = subprocess.Popen([sys.executable, '-m', 'deploy.cli', 'plan', 'scenarios/team6.toml', '--json'],"
+              "p = subprocess.Popen([sys.executable, '-m', 'deploy.cli', 'plan', 'scenarios/default.toml', '--json'],"
               " stdout=subprocess.PIPE, stderr=subprocess.PIPE)\n"
               "p.stdout.close()  # before the plan is printed\n"
               "err = p.stderr.read().decode(); code = p.wait()\n"
