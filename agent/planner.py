@@ -218,6 +218,11 @@ class AgentPlanner:
         for e in [e for e in search.entries if e.req.source == HUB and hub_index(e.req.key) in dropped]:
             search.remove(e.req.key)
 
+    @property
+    def regions(self) -> Mapping[str, Polytope]:
+        """The region sets the planner plans against now."""
+        return self._problem.regions
+
     def update_regions(self, regions: Mapping[str, Polytope]) -> None:
         """New region sets (moved, added, removed); NF is forgotten (it was about the old sets).
 

@@ -44,6 +44,7 @@ from agent.core import AgentCore
 from agent.tracking import Tracker
 from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
+from spec.geometry import same_regions
 from spec.health import log_drop
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan, UpdateRegions
@@ -196,7 +197,8 @@ class AgentProcess:
     def _command(self, command: HubCommand) -> None:
         started = time.monotonic()
         command = self._delay_compensated(command)
-        if any(isinstance(action, UpdateRegions) for action in command.actions):
+        if any(isinstance(action, UpdateRegions) and not same_regions(action.regions, self.core.planner.regions)
+               for action in command.actions):
             self.released = None  # it was checked in the old world: the newest feasible plan knows the new one
         try:
             report = self.core.handle(command)
