@@ -52,7 +52,10 @@ def final_check(config: Any, regions: Mapping[str, Polytope], reports: Mapping[s
     dense = dense_plans(config, reports)
     per_step = DENSE_PER_STEP if dense is not None else 1
     motion = dense if dense is not None else {a: r.outputs for a, r in reports.items()}
-    first = (step + 1) * per_step if step > 0 else 0
+    # decided: the past and the step from the measured state -- in realtime the plans start one step
+    # later (delay compensation), and that step is decided too, as the planner's own final check says
+    start = min((r.from_step for r in reports.values()), default=step)
+    first = (max(step, start) + 1) * per_step if step > 0 else 0
     formula = config.group_formula
     if formula is not None:
         margin = np.full(len(next(iter(motion.values()))), config.rho)

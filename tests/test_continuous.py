@@ -354,7 +354,7 @@ def test_the_hub_final_check_names_a_collision_between_the_samples() -> None:
     # agent 1 goes right, agent 2 left, 1 m apart at the samples, both at x = 0 at t = dt / 2
     one = np.array([[-0.5, 0.0, 2.0, 0.0], [0.5, 0.0, 2.0, 0.0], [1.5, 0.0, 2.0, 0.0]])
     two = np.array([[0.5, 0.0, -2.0, 0.0], [-0.5, 0.0, -2.0, 0.0], [-1.5, 0.0, -2.0, 0.0]])
-    reports = {a: SimpleNamespace(states=s, outputs=s[:, :2]) for a, s in (("1", one), ("2", two))}
+    reports = {a: SimpleNamespace(states=s, outputs=s[:, :2], from_step=0) for a, s in (("1", one), ("2", two))}
     two_agents = HubConfig(config.run, ("1", "2"), 2, dt, config.rho, 0.3, config.regions, None)
     message = final_check(two_agents, config.regions, reports, 0)
     assert message and "agents 1 and 2 come 0.000 m apart" in message and f"{dt / 2:.2f} s" in message
