@@ -18,7 +18,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -112,6 +112,7 @@ class Launcher:
         self.endpoint = ""
         self.secure = secure
         self.info: RunInfo | None = None  # connection.json: written before the first child starts
+        self.interrupts = Interrupts()
 
     def say(self, text: str) -> None:
         if not self.quiet:
@@ -147,13 +148,17 @@ class Launcher:
         port = free_port()
         endpoint = self.endpoint = f"tcp/127.0.0.1:{port}"
         self.info, config = prepare_run(self.out_dir, self.keys.run, endpoint, self.secure,
-                                             lease_for_team(len(self.scenario.agents)))
+                                        lease_for_team(len(self.scenario.agents)))
         recorder = Recorder(self.keys, self.scenario)
         started = time.monotonic()
+        with self.interrupts:
+            return self._run(recorder, started, config)
+
+    def _run(self, recorder: Recorder, started: float, config: zenoh.Config) -> dict[str, Any]:
         with ZenohTransport(config) as transport:
             recorder.attach(transport)
             self.say(f"run {self.keys.run}: {len(self.scenario.agents)} agents, H={self.scenario.horizon}, "
-                     f"dt={self.scenario.dt:g}s, {self.clock}, zenoh router on {endpoint}")
+                     f"dt={self.scenario.dt:g}s, {self.clock}, zenoh router on {self.endpoint}")
             if self.secure:
                 self.say(f"  join it with the credential in {self.out_dir / 'connection.json'}")
             else:
@@ -163,13 +168,13 @@ class Launcher:
             try:
                 self._spawn("hub", "hub", [])
                 for agent in self.scenario.agents:
+                    self.interrupts.check()
                     self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args])
                 env = self._spawn("env", "env", [])
                 failure = self._watch(recorder, env, started, transport)
                 self._finish(grace_s=10.0 if failure is None else 0.0)  # after a failure nobody will finish
             except (KeyboardInterrupt, SystemExit) as stop:  # Ctrl-C / SIGTERM: stop, but keep the record
-                interrupted = stop
-                held = _hold_signals()  # a second Ctrl-C must not cut the clean-up short
+                interrupted = stop  # from here on further signals are only noted: the clean-up is not cut short
                 failure = f"interrupted by {_signal_name(stop)} at step {recorder.latest_step()}"
             finally:
                 self._poll_stats(transport, recorder)  # the last counts of whoever still runs
@@ -189,7 +194,6 @@ class Launcher:
 
         plot_record(record, self.out_dir / "paths.png")
         if interrupted is not None:
-            _release_signals(held)
             raise interrupted
         if failure:
             raise MtlplanError(failure)
@@ -206,6 +210,7 @@ class Launcher:
         """
         next_poll = time.monotonic() + STATS_POLL_S
         while True:
+            self.interrupts.check()
             try:
                 step = recorder.progress.get(timeout=0.1)
                 self.say(recorder.progress_line(step))
@@ -257,7 +262,9 @@ class Launcher:
     def _finish(self, grace_s: float) -> None:
         deadline = time.monotonic() + grace_s
         for child in self.children:
-            child.wait(max(0.0, deadline - time.monotonic()))
+            while child.wait(min(0.1, max(0.0, deadline - time.monotonic()))) is None \
+                    and time.monotonic() < deadline:
+                self.interrupts.check()
 
     def _stop_all(self) -> None:
         """Terminate what still runs (SIGTERM, then SIGKILL after 3 s) and close the logs."""
@@ -279,13 +286,37 @@ def _signal_name(stop: BaseException) -> str:
     return "SIGINT"
 
 
-def _hold_signals() -> dict[int, Any]:
-    """Ignore SIGINT and SIGTERM (main thread only); returns the handlers to put back."""
-    if threading.current_thread() is not threading.main_thread():
-        return {}
-    return {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+class Interrupts:
+    """Ctrl-C and SIGTERM as a note that the run loop acts on at safe points (:meth:`check`).
 
+    An exception raised from a signal handler can land anywhere, e.g. inside ``queue.get`` between a lock's
+    acquire and release, and turn into "release unlocked lock"; so while a run is in progress the handlers
+    only note the first signal, and :meth:`check` raises it as ``KeyboardInterrupt`` (SIGINT) or
+    ``SystemExit(128 + n)`` (the CLI exits 130 / 143).  Signals after the first are ignored: the clean-up
+    that keeps the record is not cut short.  Outside the main thread nothing is installed.
+    """
 
-def _release_signals(held: Mapping[int, Any]) -> None:
-    for sig, handler in held.items():
-        signal.signal(sig, handler)
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._saved: dict[int, Any] = {}
+
+    def __enter__(self) -> Interrupts:
+        if threading.current_thread() is threading.main_thread():
+            self._saved = {sig: signal.signal(sig, self._note) for sig in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._saved.items():
+            signal.signal(sig, handler)
+
+    def _note(self, signum: int, _frame: object) -> None:
+        if self.received is None:
+            self.received = signum
+
+    def check(self) -> None:
+        """Raise the noted signal, once."""
+        received, self.received = self.received, None
+        if received == signal.SIGINT:
+            raise KeyboardInterrupt
+        if received is not None:
+            raise SystemExit(128 + received)

@@ -75,3 +75,24 @@ def test_a_killed_launcher_leaves_no_orphans(tmp_path):
     run.finish(timeout_s=10)
     assert stopped_within(pids, 5.0) < 5.0  # each child notices its parent is gone (deploy.lifeline)
     assert survivors(pids) == []
+
+
+@pytest.mark.parametrize("sig, raised", [(signal.SIGTERM, SystemExit), (signal.SIGINT, KeyboardInterrupt)])
+def test_a_signal_during_a_run_is_raised_at_a_safe_point_not_inside_a_lock(sig, raised):
+    """The launcher's handlers only note the signal: a blocking ``queue.get`` it lands in ends normally, the
+    next :meth:`Interrupts.check` raises it (once), and the previous handlers are back afterwards."""
+    import queue
+
+    from deploy.launcher import Interrupts
+
+    before = signal.getsignal(sig)
+    with Interrupts() as interrupts:
+        os.kill(os.getpid(), sig)
+        with pytest.raises(queue.Empty):
+            queue.Queue().get(timeout=0.2)  # where the launcher's watch loop waits
+        with pytest.raises(raised) as stop:
+            interrupts.check()
+        interrupts.check()  # raised once only
+    if raised is SystemExit:
+        assert stop.value.code == 128 + sig
+    assert signal.getsignal(sig) is before
