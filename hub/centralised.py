@@ -28,7 +28,7 @@ from scipy.linalg import block_diag
 
 from spec.dynamics import Dynamics, state_limits, workspace_box
 from spec.geometry import Polytope
-from spec.mtl.ast import UNBOUNDED, Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, literal
+from spec.mtl.ast import UNBOUNDED, Always, And, Const, Formula, Implies, Not, Or, Prop, Transformer, literal, props
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,45 +50,34 @@ class JointProblem:
 
 def _rename(node: Formula, agent: str | None, agents: Sequence[str]) -> Formula:
     """Props of one agent's spec (``agent`` set) or of the group spec (``agent`` None) over joint regions."""
-    def prop(p: Prop) -> Formula:
-        owner = agent if agent is not None else p.agent
+    return _Rename(agent, agents).visit(node)
+
+
+class _Rename(Transformer):
+    """``p`` of agent ``a`` becomes ``p@a``; a group's bare ``p`` becomes ``p@a1 | ... | p@aN`` (any agent),
+    so its negation becomes ``!p@a1 & ... & !p@aN``."""
+
+    def __init__(self, agent: str | None, agents: Sequence[str]) -> None:
+        self.agent, self.agents = agent, agents
+
+    def visit_Prop(self, node: Prop) -> Formula:
+        owner = self.agent if self.agent is not None else node.agent
         if owner is not None:
-            return Prop(f"{p.name}@{owner}")
-        return Or(tuple(Prop(f"{p.name}@{b}") for b in agents))
+            return Prop(f"{node.name}@{owner}")
+        return Or(tuple(Prop(f"{node.name}@{b}") for b in self.agents))
 
-    def visit(n: Formula) -> Formula:
-        if isinstance(n, Const):
-            return n
-        if isinstance(n, Prop):
-            return prop(n)
-        if isinstance(n, Not):
-            inner = prop(literal(n).prop)
-            if isinstance(inner, Or):
-                return And(tuple(Not(q) for q in inner.args))
-            return Not(inner)
-        if isinstance(n, (And, Or)):
-            return type(n)(tuple(visit(a) for a in n.args))
-        if isinstance(n, (Always, Eventually)):
-            return type(n)(visit(n.arg), n.interval)
-        if isinstance(n, Until):
-            return Until(visit(n.lhs), visit(n.rhs), n.interval)
-        raise TypeError(f"not a PNF MTL node: {n!r}")
+    def visit_Not(self, node: Not) -> Formula:
+        inner = self.visit_Prop(literal(node).prop)
+        if isinstance(inner, Or):
+            return And(tuple(Not(q) for q in inner.args))
+        return Not(inner)
 
-    return visit(node)
+    def visit_Implies(self, node: Implies) -> Formula:
+        raise TypeError(f"not a PNF MTL node: {node!r}")
 
 
 def _names(node: Formula) -> set[str]:
-    if isinstance(node, Prop):
-        return {node.name}
-    if isinstance(node, Not):
-        return _names(node.arg)
-    if isinstance(node, (And, Or)):
-        return set().union(*(_names(a) for a in node.args))
-    if isinstance(node, (Always, Eventually)):
-        return _names(node.arg)
-    if isinstance(node, Until):
-        return _names(node.lhs) | _names(node.rhs)
-    return set()
+    return {p.name for p in props(node)}
 
 
 def centralised_problem(scenario: Any, collisions: bool = True) -> JointProblem:

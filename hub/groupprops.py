@@ -30,7 +30,7 @@ import numpy as np
 
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, literal, to_text
+from spec.mtl.ast import And, Formula, Implies, Not, Prop, Transformer, Until, Visitor, children, literal, to_text
 from spec.semantics import Leaf
 from spec.semantics.engine import ReachAvoidUntil, is_reach_avoid
 
@@ -101,61 +101,67 @@ class GroupView:
         return f"{'!' if leaf.negated else ''}({leaf.prop}) {when}"
 
 
-def _leaf_kinds(node: Formula) -> set[tuple[str, bool]]:
-    if isinstance(node, Prop):
+class _LeafKinds(Visitor[set[tuple[str, bool]]]):
+    """The (region, negated) pairs of a PNF formula's leaves."""
+
+    def visit_Prop(self, node: Prop) -> set[tuple[str, bool]]:
         return {(node.name, False)}
-    if isinstance(node, Not):
+
+    def visit_Not(self, node: Not) -> set[tuple[str, bool]]:
         return {(literal(node).prop.name, True)}
-    if isinstance(node, (And, Or)):
-        return set().union(*(_leaf_kinds(a) for a in node.args))
-    if isinstance(node, (Always, Eventually)):
-        return _leaf_kinds(node.arg)
-    if isinstance(node, Until):
-        return _leaf_kinds(node.lhs) | _leaf_kinds(node.rhs)
-    return set()
+
+    def generic_visit(self, node: Formula) -> set[tuple[str, bool]]:
+        return set().union(*(self.visit(c) for c in children(node)))
+
+
+def _leaf_kinds(node: Formula) -> set[tuple[str, bool]]:
+    return _LeafKinds().visit(node)
 
 
 def group_view(formula: Formula) -> GroupView:
     """Rewrite a Type I (PNF, discretized) formula over joint propositions (Alg. 14)."""
-    joints: dict[str, JointProp] = {}
+    view = _JointView()
+    return GroupView(view.visit(formula), view.joints)
 
-    def joint(members: list[tuple[str, str]]) -> Prop:
+
+class _JointView(Transformer):
+    """Each ``p@a`` becomes a joint proposition; the ``p@a`` conjuncts of one ``&`` over distinct agents
+    merge into one joint proposition (their conjunction at one instant)."""
+
+    def __init__(self) -> None:
+        self.joints: dict[str, JointProp] = {}
+
+    def joint(self, members: list[tuple[str, str]]) -> Prop:
         name = " & ".join(f"{region}@{agent}" for agent, region in members)
-        joints.setdefault(name, JointProp(name, tuple(members)))
+        self.joints.setdefault(name, JointProp(name, tuple(members)))
         return Prop(name, name)
 
-    def single(prop: Prop) -> Prop:
+    def single(self, prop: Prop) -> Prop:
         if prop.agent is None:
             raise ValueError(f"proposition {prop.name!r} names no agent; rewrite Type II templates first")
-        return joint([(prop.agent, prop.name)])
+        return self.joint([(prop.agent, prop.name)])
 
-    def visit(node: Formula) -> Formula:
-        if isinstance(node, Const):
-            return node
-        if isinstance(node, Prop):
-            return single(node)
-        if isinstance(node, Not):
-            return Not(single(literal(node).prop))
-        if isinstance(node, And):
-            members: list[tuple[str, str]] = []
-            rest: list[Formula] = []
-            for arg in node.args:
-                if isinstance(arg, Prop) and arg.agent is not None and arg.agent not in {a for a, _ in members}:
-                    members.append((arg.agent, arg.name))
-                else:
-                    rest.append(visit(arg))
-            merged = [joint(members)] if members else []
-            args = tuple(merged + rest)
-            return args[0] if len(args) == 1 else And(args)
-        if isinstance(node, Or):
-            return Or(tuple(visit(a) for a in node.args))
-        if isinstance(node, Always):
-            return Always(visit(node.arg), node.interval)
-        if isinstance(node, Eventually):
-            return Eventually(visit(node.arg), node.interval)
-        if isinstance(node, Until):  # joint names hide the reach-avoid pattern: keep it (DESIGN.md §7)
-            until = ReachAvoidUntil if is_reach_avoid(node) else Until
-            return until(visit(node.lhs), visit(node.rhs), node.interval)
+    def visit_Prop(self, node: Prop) -> Formula:
+        return self.single(node)
+
+    def visit_Not(self, node: Not) -> Formula:
+        return Not(self.single(literal(node).prop))
+
+    def visit_And(self, node: And) -> Formula:
+        members: list[tuple[str, str]] = []
+        rest: list[Formula] = []
+        for arg in node.args:
+            if isinstance(arg, Prop) and arg.agent is not None and arg.agent not in {a for a, _ in members}:
+                members.append((arg.agent, arg.name))
+            else:
+                rest.append(self.visit(arg))
+        merged = [self.joint(members)] if members else []
+        args = tuple(merged + rest)
+        return args[0] if len(args) == 1 else And(args)
+
+    def visit_Until(self, node: Until) -> Formula:  # joint names hide the reach-avoid pattern: keep it (§7)
+        until = ReachAvoidUntil if is_reach_avoid(node) else Until
+        return until(self.visit(node.lhs), self.visit(node.rhs), node.interval)
+
+    def visit_Implies(self, node: Implies) -> Formula:
         raise TypeError(f"not a PNF MTL node: {to_text(node)}")
-
-    return GroupView(visit(formula), joints)

@@ -101,3 +101,27 @@ def test_unknown_names_suggest_the_closest():
         compile_spec("F wp1@7", 0.5, ["wp1"], agents=["1", "2"])
     with pytest.raises(FormulaError, match="own spec always speaks of itself"):
         compile_spec("F wp1@1", 0.5, ["wp1"])
+
+
+def test_the_visitor_base_dispatches_by_node_class_and_refuses_what_it_does_not_handle():
+    from spec.mtl.ast import Transformer, Visitor, children
+    from spec.semantics.engine import ReachAvoidUntil
+
+    class Depth(Visitor[int]):
+        def visit_Prop(self, node):
+            return 1
+
+        def generic_visit(self, node):
+            return 1 + max((self.visit(c) for c in children(node)), default=0)
+
+    class OnlyProps(Visitor[str]):
+        def visit_Prop(self, node):
+            return node.name
+
+    tree = parse("G (a & F[0,2] (b | !c))")
+    assert Depth().visit(tree) == 6  # G, &, F, |, !, c
+    with pytest.raises(TypeError, match="OnlyProps does not handle Always nodes"):
+        OnlyProps().visit(tree)
+    until = ReachAvoidUntil(Not(Prop("a")), Prop("b"))
+    rebuilt = Transformer().visit(until)  # a subclass of Until is visited as an Until and keeps its class
+    assert type(rebuilt) is ReachAvoidUntil and rebuilt == until

@@ -1,8 +1,10 @@
 """The MTL abstract syntax tree: immutable data, no semantics.
 
 Semantics live in their own modules (``spec.semantics`` for robustness and the
-valuation with memory, ``agent`` for the MILP encodings), each a function over
-these nodes, in the style of rtamt's one-AST-many-visitors.
+valuation with memory, ``agent`` for the MILP encodings), in the style of
+rtamt's one-AST-many-visitors: a traversal is a :class:`Visitor` subclass with
+one ``visit_<Node>`` method per node kind, a rewrite a :class:`Transformer`
+that overrides only the nodes it changes.
 
 Intervals are closed, ``[lo, hi]``; in a parsed formula they are seconds, in a
 :func:`spec.mtl.normal.discretize`-d formula they are integer steps. ``hi`` may
@@ -11,7 +13,9 @@ be ``math.inf`` (no bound: the rest of the horizon).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, ClassVar, Generic, TypeVar
 
 
 @dataclass(frozen=True)
@@ -146,31 +150,119 @@ def props(node: Formula) -> list[Prop]:
     return [p for child in children(node) for p in props(child)]
 
 
-def to_text(node: Formula) -> str:
-    """Render ``node`` in the concrete syntax accepted by :func:`spec.mtl.parse`."""
-    def wrap(child: Formula) -> str:
-        text = to_text(child)
+R = TypeVar("R")
+#: every node class, for the visitors' dispatch
+NODE_TYPES: tuple[type, ...] = (Const, Prop, Not, And, Or, Implies, Always, Eventually, Until)
+
+
+class Visitor(Generic[R]):
+    """A traversal of the AST: ``visit(node, *args)`` calls the subclass's ``visit_<Node>(node, *args)``.
+
+    The method is found along the node's class hierarchy (a subclass of ``Until`` is visited as an ``Until``
+    unless the visitor names it); a node kind without a method goes to ``generic_visit`` if the visitor has
+    one, else it is a ``TypeError`` naming the visitor and the node.  The dispatch table is built once per
+    visitor class.
+    """
+
+    _methods: ClassVar[dict[type, Callable[..., Any]]] = {}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls._methods = {}
+
+    def visit(self, node: Formula, *args: Any) -> R:
+        method = self._methods.get(type(node))
+        if method is None:
+            method = self._methods[type(node)] = self._method_for(type(node))
+        return method(self, node, *args)
+
+    @classmethod
+    def _method_for(cls, node_type: type) -> Callable[..., Any]:
+        for kind in node_type.__mro__:
+            method = getattr(cls, f"visit_{kind.__name__}", None)
+            if method is not None:
+                return method
+        generic = getattr(cls, "generic_visit", None)
+        if generic is not None:
+            return generic
+
+        def refuse(_self: Visitor[R], node: Any, *_args: Any) -> R:
+            raise TypeError(f"{cls.__name__} does not handle {type(node).__name__} nodes: {node!r}")
+
+        return refuse
+
+
+class Transformer(Visitor[Formula]):
+    """A rewrite of the AST: by default each node is rebuilt from its rewritten children, with the same
+    class, interval and span; a subclass overrides the node kinds it changes."""
+
+    def visit_Const(self, node: Const) -> Formula:
+        return node
+
+    def visit_Prop(self, node: Prop) -> Formula:
+        return node
+
+    def visit_Not(self, node: Not) -> Formula:
+        return Not(self.visit(node.arg), node.span)
+
+    def visit_And(self, node: And) -> Formula:
+        return type(node)(tuple(self.visit(a) for a in node.args), node.span)
+
+    def visit_Or(self, node: Or) -> Formula:
+        return type(node)(tuple(self.visit(a) for a in node.args), node.span)
+
+    def visit_Implies(self, node: Implies) -> Formula:
+        return Implies(self.visit(node.lhs), self.visit(node.rhs), node.span)
+
+    def visit_Always(self, node: Always) -> Formula:
+        return type(node)(self.visit(node.arg), node.interval, node.span)
+
+    def visit_Eventually(self, node: Eventually) -> Formula:
+        return type(node)(self.visit(node.arg), node.interval, node.span)
+
+    def visit_Until(self, node: Until) -> Formula:
+        return type(node)(self.visit(node.lhs), self.visit(node.rhs), node.interval, node.span)
+
+
+class _Text(Visitor[str]):
+    """The concrete syntax of a node; operands that are not atoms or prefix operators are parenthesised."""
+
+    def wrap(self, child: Formula) -> str:
+        text = self.visit(child)
         return text if isinstance(child, (Const, Prop, Not, Always, Eventually)) else f"({text})"
 
-    def iv(interval: Interval) -> str:
+    @staticmethod
+    def interval(interval: Interval) -> str:
         return "" if interval == UNBOUNDED else str(interval)
 
-    if isinstance(node, Const):
+    def visit_Const(self, node: Const) -> str:
         return "true" if node.value else "false"
-    if isinstance(node, Prop):
+
+    def visit_Prop(self, node: Prop) -> str:
         return node.name if node.agent is None else f"{node.name}@{node.agent}"
-    if isinstance(node, Not):
-        return f"!{wrap(node.arg)}"
-    if isinstance(node, And):
-        return " & ".join(wrap(a) for a in node.args)
-    if isinstance(node, Or):
-        return " | ".join(wrap(a) for a in node.args)
-    if isinstance(node, Implies):
-        return f"{wrap(node.lhs)} -> {wrap(node.rhs)}"
-    if isinstance(node, Always):
-        return f"G{iv(node.interval)} {wrap(node.arg)}"
-    if isinstance(node, Eventually):
-        return f"F{iv(node.interval)} {wrap(node.arg)}"
-    if isinstance(node, Until):
-        return f"{wrap(node.lhs)} U{iv(node.interval)} {wrap(node.rhs)}"
-    raise TypeError(f"not an MTL node: {node!r}")
+
+    def visit_Not(self, node: Not) -> str:
+        return f"!{self.wrap(node.arg)}"
+
+    def visit_And(self, node: And) -> str:
+        return " & ".join(self.wrap(a) for a in node.args)
+
+    def visit_Or(self, node: Or) -> str:
+        return " | ".join(self.wrap(a) for a in node.args)
+
+    def visit_Implies(self, node: Implies) -> str:
+        return f"{self.wrap(node.lhs)} -> {self.wrap(node.rhs)}"
+
+    def visit_Always(self, node: Always) -> str:
+        return f"G{self.interval(node.interval)} {self.wrap(node.arg)}"
+
+    def visit_Eventually(self, node: Eventually) -> str:
+        return f"F{self.interval(node.interval)} {self.wrap(node.arg)}"
+
+    def visit_Until(self, node: Until) -> str:
+        return f"{self.wrap(node.lhs)} U{self.interval(node.interval)} {self.wrap(node.rhs)}"
+
+
+def to_text(node: Formula) -> str:
+    """Render ``node`` in the concrete syntax accepted by :func:`spec.mtl.parse`."""
+    return _Text().visit(node)

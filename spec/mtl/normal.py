@@ -21,7 +21,9 @@ from spec.mtl.ast import (
     Not,
     Or,
     Prop,
+    Transformer,
     Until,
+    Visitor,
     children,
     to_text,
 )
@@ -30,34 +32,45 @@ from spec.mtl.parser import parse
 
 def pnf(node: Formula) -> Formula:
     """Positive normal form of ``node``, with constants folded and nested ``&``/``|`` flattened."""
-    return _pnf(node, negate=False)
+    return _Pnf().visit(node, False)
 
 
-def _pnf(node: Formula, negate: bool) -> Formula:
-    if isinstance(node, Const):
+class _Pnf(Visitor[Formula]):
+    """``visit(node, negate)``: the PNF of ``node``, or of ``!node`` when ``negate``."""
+
+    def visit_Const(self, node: Const, negate: bool) -> Formula:
         return Const(node.value != negate, node.span)
-    if isinstance(node, Prop):
+
+    def visit_Prop(self, node: Prop, negate: bool) -> Formula:
         return Not(node, node.span) if negate else node
-    if isinstance(node, Not):
-        return _pnf(node.arg, not negate)
-    if isinstance(node, Implies):
-        return _pnf(Or((Not(node.lhs), node.rhs), node.span), negate)
-    if isinstance(node, (And, Or)):
+
+    def visit_Not(self, node: Not, negate: bool) -> Formula:
+        return self.visit(node.arg, not negate)
+
+    def visit_Implies(self, node: Implies, negate: bool) -> Formula:
+        return self.visit(Or((Not(node.lhs), node.rhs), node.span), negate)
+
+    def visit_And(self, node: And | Or, negate: bool) -> Formula:
         conjunctive = isinstance(node, And) != negate
-        return _junction([_pnf(a, negate) for a in node.args], conjunctive, node.span)
-    if isinstance(node, (Always, Eventually)):
-        arg = _pnf(node.arg, negate)
+        return _junction([self.visit(a, negate) for a in node.args], conjunctive, node.span)
+
+    visit_Or = visit_And
+
+    def visit_Always(self, node: Always | Eventually, negate: bool) -> Formula:
+        arg = self.visit(node.arg, negate)
         if isinstance(arg, Const):
             return arg
         universal = isinstance(node, Always) != negate
         return (Always if universal else Eventually)(arg, node.interval, node.span)
-    if isinstance(node, Until):
+
+    visit_Eventually = visit_Always
+
+    def visit_Until(self, node: Until, negate: bool) -> Formula:
         if negate:
             raise FormulaError(
                 f"'!({to_text(node)})': the negation of an Until has no positive normal form in this grammar"
             )
-        return Until(_pnf(node.lhs, False), _pnf(node.rhs, False), node.interval, node.span)
-    raise TypeError(f"not an MTL node: {node!r}")
+        return Until(self.visit(node.lhs, False), self.visit(node.rhs, False), node.interval, node.span)
 
 
 def _junction(args: list[Formula], conjunctive: bool, span: tuple[int, int]) -> Formula:
@@ -90,20 +103,26 @@ def discretize(node: Formula, dt: float) -> Formula:
     """The same tree with every interval in integer steps of ``dt`` (``inf`` stays ``inf``)."""
     if dt <= 0:
         raise FormulaError(f"dt must be positive, got {dt}")
-    if isinstance(node, (Const, Prop)):
-        return node
-    if isinstance(node, Not):
-        return Not(discretize(node.arg, dt), node.span)
-    if isinstance(node, (And, Or)):
-        return type(node)(tuple(discretize(a, dt) for a in node.args), node.span)
-    if isinstance(node, Implies):
-        return Implies(discretize(node.lhs, dt), discretize(node.rhs, dt), node.span)
-    steps = Interval(_to_steps(node.interval.lo, dt, node), _to_steps(node.interval.hi, dt, node))
-    if isinstance(node, (Always, Eventually)):
-        return type(node)(discretize(node.arg, dt), steps, node.span)
-    if isinstance(node, Until):
-        return Until(discretize(node.lhs, dt), discretize(node.rhs, dt), steps, node.span)
-    raise TypeError(f"not an MTL node: {node!r}")
+    return _Discretize(dt).visit(node)
+
+
+class _Discretize(Transformer):
+    """Every interval ``[lo, hi]`` seconds becomes ``[lo/dt, hi/dt]`` steps."""
+
+    def __init__(self, dt: float) -> None:
+        self.dt = dt
+
+    def steps(self, node: Always | Eventually | Until) -> Interval:
+        return Interval(_to_steps(node.interval.lo, self.dt, node), _to_steps(node.interval.hi, self.dt, node))
+
+    def visit_Always(self, node: Always) -> Formula:
+        return Always(self.visit(node.arg), self.steps(node), node.span)
+
+    def visit_Eventually(self, node: Eventually) -> Formula:
+        return Eventually(self.visit(node.arg), self.steps(node), node.span)
+
+    def visit_Until(self, node: Until) -> Formula:
+        return Until(self.visit(node.lhs), self.visit(node.rhs), self.steps(node), node.span)
 
 
 def horizon_steps(node: Formula) -> int:
