@@ -41,10 +41,10 @@ import numpy as np
 
 from deploy.injecting import send_inject
 from deploy.rundir import newest_run_dir, read_run_info
-from spec.errors import GeometryError, MtlplanError, WireError
+from spec.errors import GeometryError, MtlplanError, UsageError, WireError
 from spec.geometry import Polytope
 from spec.health import HubEvent
-from spec.keys import Keys, check_name
+from spec.keys import Keys, name_problem
 from spec.kinds import RegionChange
 from spec.messages import InjectAnswer, PlanReport
 from spec.transport import ZenohTransport, build_config
@@ -84,8 +84,10 @@ def resolve_target(target: str | Path | None, endpoint: str | None = None) -> Ru
     if endpoint is not None:
         if target is None:
             raise MtlplanError("connect: give the run name together with its endpoint")
-        name = check_name("run name", str(target))
-        return RunTarget(name, endpoint, lambda: build_config(connect=[endpoint], mode="client",
+        problem = name_problem("run name", str(target))
+        if problem is not None:
+            raise UsageError("connect", "", problem)
+        return RunTarget(str(target), endpoint, lambda: build_config(connect=[endpoint], mode="client",
                                                               multicast_scouting=False))
     info = read_run_info(Path(target) if target is not None else newest_run_dir())
     return RunTarget(info.run, info.endpoint, info.zenoh_config, info.secure, info.folder)
@@ -189,10 +191,9 @@ class Injector:
         """Add a new region ``box=(x0, x1, y0, y1)`` or convex ``polygon=[(x, y), ...]``."""
         if (box is None) == (polygon is None):
             return self._refused("add needs exactly one of box=, polygon=")
-        try:
-            check_name("region name", region)
-        except WireError as err:
-            return self._refused(str(err))
+        problem = name_problem("region name", region)
+        if problem is not None:
+            return self._refused(problem)
         return await self._send("add", region, _shape(box, polygon), timeout)
 
     async def remove(self, region: str, *, timeout: float = DEFAULT_TIMEOUT_S) -> InjectAnswer:

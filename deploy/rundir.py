@@ -35,7 +35,7 @@ from typing import Any
 import zenoh
 
 from spec.errors import MtlplanError
-from spec.keys import check_name
+from spec.keys import name_problem
 
 CONNECTION_FILE = "connection.json"
 USERS_FILE = "zenoh-users.txt"
@@ -112,10 +112,9 @@ def read_run_info(folder: Path) -> RunInfo:
     for key, kind in (("run", str), ("endpoint", str), ("config", dict), ("secure", bool)):
         if not isinstance(data.get(key), kind):
             raise MtlplanError(f"{where}: {key!r} is missing or not a {kind.__name__}")
-    try:
-        check_name("run name", data["run"])
-    except MtlplanError as err:
-        raise MtlplanError(f"{where}: {err}") from None
+    problem = name_problem("run name", data["run"])
+    if problem is not None:
+        raise MtlplanError(f"{where}: {problem}")
     return RunInfo(data["run"], data["endpoint"], data["config"], data["secure"], Path(folder))
 
 

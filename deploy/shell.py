@@ -22,7 +22,7 @@ from deploy.lifeline import exit_on_sigterm, watch_parent
 from deploy.rundir import RunInfo, read_run_info
 from spec.errors import MtlplanError
 from spec.health import summarise_drops
-from spec.keys import check_name
+from spec.keys import name_problem
 from spec.scenario import Scenario, default_scenario_path, load_scenario
 from spec.transport import Transport, ZenohTransport, add_connection_arguments, config_from_args
 
@@ -30,10 +30,10 @@ DEFAULT_RUN = "mtlplan"
 
 
 def _run_name(text: str) -> str:
-    try:
-        return check_name("run name", text)
-    except MtlplanError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
+    problem = name_problem("run name", text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return text
 
 
 def agent_count(text: str) -> int:

@@ -33,12 +33,19 @@ ROLES = ("agent", "hub", "env", "launcher", "tool")
 _NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 
 
-def check_name(kind: str, name: str) -> str:
-    """Return ``name`` if it is a valid single key chunk (letters, digits, ``_.-``), else raise."""
+def name_problem(kind: str, name: object) -> str | None:
+    """Why ``name`` is not a valid single key chunk (letters, digits, ``_.-``), or None if it is."""
     if not isinstance(name, str) or not _NAME.match(name):
-        raise WireError(
-            f"{kind} {name!r} is not a valid name: use 1-64 letters, digits, '_', '.' or '-'"
-        )
+        return f"{kind} {name!r} is not a valid name: use 1-64 letters, digits, '_', '.' or '-'"
+    return None
+
+
+def check_name(kind: str, name: str) -> str:
+    """Return ``name`` read from a key or message if it is valid, else raise :class:`WireError` (a name a
+    user typed is checked with :func:`name_problem` and reported as a usage error)."""
+    problem = name_problem(kind, name)
+    if problem is not None:
+        raise WireError(problem)
     return name
 
 

@@ -57,3 +57,14 @@ def test_foreign_keys_are_rejected(key, problem):
 def test_key_of_another_run_is_rejected():
     with pytest.raises(WireError, match="belongs to run 'other'"):
         Keys("demo").parse(Keys("other").regions)
+
+
+def test_a_bad_name_typed_by_a_user_is_a_usage_error_and_one_read_from_the_wire_a_wire_error():
+    from deploy.client import resolve_target
+    from spec.errors import UsageError, WireError
+    from spec.keys import check_name
+
+    with pytest.raises(UsageError, match="run name 'bad!name' is not a valid name"):
+        resolve_target("bad!name", endpoint="tcp/127.0.0.1:7447")
+    with pytest.raises(WireError, match="process id 'x y' is not a valid name"):
+        check_name("process id", "x y")
