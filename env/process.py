@@ -39,7 +39,7 @@ import numpy as np
 
 from env.resume import resumed_world
 from env.watchdog import brake_wheels
-from env.world import World, initial_world
+from env.world import Command, FlatDrive, World, initial_world
 from spec.admission import admit_token, receive
 from spec.caps import MAX_LIVE_REGIONS
 from spec.errors import MtlplanError, WireError
@@ -370,9 +370,11 @@ class EnvProcess:
                                robot.path, contacts)
             self.transport.publish(self.keys.state(agent_id), encode(state))
 
-    def _collect_controls(self, k: int, t0: float) -> dict[str, tuple[tuple[float, float], ...]]:
-        """Wheel commands for step k, per the clock; commands for other steps are ignored."""
-        controls: dict[str, tuple[tuple[float, float], ...]] = {}
+    def _collect_controls(self, k: int, t0: float) -> dict[str, Command]:
+        """The robots' commands for step k, per the clock: each control's tracked flat acceleration, which the
+        robot's onboard loop follows (its wheel speeds are the agent's open-loop view of the same step);
+        controls for other steps are ignored."""
+        controls: dict[str, Command] = {}
         if self.clock == "realtime":
             deadline = t0 + (k + 1) * self.scenario.dt
         else:
@@ -387,7 +389,7 @@ class EnvProcess:
                 resend = now + RESEND_S
             control = self._handle(timeout=min(deadline - now, 0.2))
             if control is not None and control.step == k:
-                controls[control.agent] = control.wheels
+                controls[control.agent] = FlatDrive(control.accel)
         missing = sorted(set(self.world.robots) - set(controls))
         if missing:
             self.counters.controls_missed += len(missing)

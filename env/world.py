@@ -5,9 +5,15 @@ circle of the robot radius driven the way pymunk's top-down "tank" example
 drives a body: a kinematic *control body* is joined to it by a
 ``PivotJoint`` (``max_bias = 0``, ``max_force`` bounded: linear drive and
 the wheels' grip against sliding sideways) and a ``GearJoint`` (``max_bias = 0``,
-bounded: angular drive).  During every physics sub-step of ``dt / n`` the
-control body's velocity is set from the wheel speeds,
-``v = (v_r + v_l)/2`` along the robot's heading and ``w = (v_r - v_l)/(2 d)``,
+bounded: angular drive, the same wheel force on the lever of half the axle).
+Each physics step (``PHYSICS_STEPS`` per sub-step of ``dt / n``) sets the
+control body's velocity ``v`` along the robot's heading and its angular
+velocity ``w``, from one of two commands: a :class:`FlatDrive` (the flat
+acceleration the agent's tracker chose for the step: the robot's onboard
+loop follows the planning model's motion from the step's start state at the
+physics rate, turning as a unicycle must) or wheel speeds
+(``v = (v_r + v_l)/2``, ``w = (v_r - v_l)/(2 d)``, e.g. the brake of an
+orphaned robot),
 and ``space.step`` lets the joints pull the robot towards that motion while
 contacts with the workspace walls (static segments), solid regions (static
 polygons, ``solid = true``) and other robots push back.  Every contact that
@@ -15,7 +21,7 @@ begins is kept as a :class:`Contact` (time, place, with what).  Other regions
 are sensor shapes: they never push a robot; each robot's state lists the
 regions its body overlaps after the step.  Region changes (scripted events,
 injects) add, replace or remove shapes in the same space.  Optional wheel slip
-multiplies each wheel speed by ``1 + slip * N(0, 1)`` (seeded per step).
+multiplies each wheel speed by ``1 + slip * N(0, 1)`` (seeded per step) in every physics step.
 
 :class:`WorldState` is the world as data (what a restarted environment
 rebuilds a :class:`World` from, see :mod:`env.resume`).
@@ -36,13 +42,35 @@ ROBOT_MASS = 1.0
 WALL_THICKNESS = 0.05
 #: physics sub-steps per control step (every one is a sample of the dense executed motion)
 SUBSTEPS = 10
-#: the drive's force and torque bounds per unit mass / inertia (m/s^2, rad/s^2): far above what a plan asks
-#: (|a| <= a few m/s^2), far below what a contact with a wall or another robot can resist
+#: the drive's force bound per unit mass (m/s^2): far above what a plan asks (|a| <= a few m/s^2), far below
+#: what a contact with a wall or another robot can resist.  Its torque bound is the same wheel force on the
+#: lever of half the axle (the wheels pushing opposite ways), ``DRIVE_ACCEL * mass * d``: with the default body
+#: (radius 0.1 m, d = 0.05 m) an angular acceleration of 500 rad/s^2
 DRIVE_ACCEL = 50.0
-DRIVE_ANGULAR_ACCEL = 200.0
+#: physics steps per sub-step: the onboard tracking loop (:meth:`World._tracked_drive`) runs at this rate
+PHYSICS_STEPS = 4
+#: the onboard loop's correction rate (1/s): a position lag shrinks by ``1 - rate h`` per physics step of h
+TRACKING_RATE = 25.0
+#: below this aimed speed (m/s) the onboard loop keeps the heading (no direction to turn to)
+STANDSTILL_AIM = 1e-6
+#: the fraction of the angular drive bound a large turn plans to brake with (the rest absorbs the discrete steps)
+TURN_BRAKING = 0.8
 #: penetration pymunk tolerates before pushing apart (m); its default (0.1) is meant for pixels
 COLLISION_SLOP = 1e-3
 _ROBOT, _WALL, _SOLID, _SENSOR = 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class FlatDrive:
+    """One control step's command of a robot: the flat acceleration ``accel`` held over the step (the
+    tracked input ``u_k`` of the planning model).  The robot's onboard loop follows the model's motion from
+    the state the step started in (:meth:`World._tracked_drive`)."""
+
+    accel: tuple[float, float]
+
+
+#: what drives a robot over one step: a flat acceleration, or wheel speeds ``(v_r, v_l)`` spread over the step
+Command = FlatDrive | Sequence[tuple[float, float]]
 
 
 @dataclass(frozen=True)
@@ -127,6 +155,9 @@ class World:
         self._bodies: dict[str, pymunk.Body] = {}
         self._controls: dict[str, pymunk.Body] = {}
         self._began: list[Contact] = []
+        #: the angular acceleration the drive's torque bound gives the body (rad/s^2)
+        self._angular_accel = DRIVE_ACCEL * ROBOT_MASS * state.half_axle / pymunk.moment_for_circle(
+            ROBOT_MASS, 0.0, state.radius)
         self._now = state.time
         self._add_walls(state.workspace)
         for name, poly in state.regions.items():
@@ -200,7 +231,7 @@ class World:
         pivot.max_force = DRIVE_ACCEL * ROBOT_MASS
         gear = pymunk.GearJoint(control, body, 0.0, 1.0)
         gear.max_bias = 0.0
-        gear.max_force = DRIVE_ANGULAR_ACCEL * moment
+        gear.max_force = DRIVE_ACCEL * ROBOT_MASS * self._state.half_axle
         self.space.add(body, shape, control, pivot, gear)
         self._bodies[agent_id] = body
         self._controls[agent_id] = control
@@ -241,43 +272,50 @@ class World:
 
     # -- motion
 
-    def advance(self, wheels: Mapping[str, Sequence[tuple[float, float]]]) -> WorldState:
-        """Advance one control step of ``dt`` in :attr:`substeps` physics sub-steps; returns the new state.
+    def advance(self, commands: Mapping[str, Command]) -> WorldState:
+        """Advance one control step of ``dt`` in :attr:`substeps` sub-steps of :data:`PHYSICS_STEPS` physics
+        steps each; returns the new state.
 
-        Every robot's command list is spread evenly over the sub-steps (entry
-        ``j * len // n`` is the motion of sub-step j); a robot without commands
-        coasts straight at its speed.  pymunk moves a body in step j with the
-        velocity solved in step j-1 (positions are integrated before the
-        solver runs), so the drive is set one sub-step ahead (see :func:`_wheels_ahead`).
+        A robot's command is a :class:`FlatDrive` (its onboard loop tracks the flat motion of the step, see
+        :meth:`_tracked_drive`) or a list of wheel speeds spread evenly over the step (entry ``g * len // N``
+        drives physics step g of N); a robot without a command coasts straight at its speed.  pymunk moves a
+        body in physics step g with the velocity solved in step g-1 (positions are integrated before the
+        solver runs), so every drive is set one physics step ahead, and along the heading the body will have
+        when that velocity moves it (so a body that does not slide has its velocity along its heading).
         """
         state = self._state
-        n = self.substeps
-        h = state.dt / n
+        n, m = self.substeps, PHYSICS_STEPS
+        h = state.dt / (n * m)
         rng = np.random.default_rng([state.seed, state.step])
         speeds = {a: r.speed for a, r in state.robots.items()}
         paths: dict[str, list[tuple[float, float]]] = {a: [] for a in self._bodies}
         self._began = []
-        for j in range(n):
+        for g in range(n * m):
             for agent_id, body in self._bodies.items():
-                commands = wheels.get(agent_id)
-                if commands:
-                    v_r, v_l = _wheels_ahead(commands, j, n)
-                    if state.slip > 0:
-                        v_r *= 1.0 + state.slip * rng.standard_normal()
-                        v_l *= 1.0 + state.slip * rng.standard_normal()
+                command = commands.get(agent_id)
+                if isinstance(command, FlatDrive):
+                    v, w = self._tracked_drive(body, state.robots[agent_id], command, g * h, h)
+                elif command:
+                    v_r, v_l = _wheels_ahead(command, g, n * m)
                     v, w = 0.5 * (v_r + v_l), (v_r - v_l) / (2.0 * state.half_axle)
                 else:
                     v, w = speeds[agent_id], 0.0
+                if state.slip > 0 and command:
+                    v_r = (v + state.half_axle * w) * (1.0 + state.slip * rng.standard_normal())
+                    v_l = (v - state.half_axle * w) * (1.0 + state.slip * rng.standard_normal())
+                    v, w = 0.5 * (v_r + v_l), (v_r - v_l) / (2.0 * state.half_axle)
+                heading = body.angle + body.angular_velocity * h  # the angle after this step's integration
                 control = self._controls[agent_id]
                 control.position = body.position
-                control.velocity = (v * math.cos(body.angle), v * math.sin(body.angle))
+                control.velocity = (v * math.cos(heading), v * math.sin(heading))
                 control.angular_velocity = w
-            self._now = state.time + (j + 1) * h
+            self._now = state.time + (g + 1) * h
             self.space.step(h)
-            for agent_id, body in self._bodies.items():
-                paths[agent_id].append((float(body.position.x), float(body.position.y)))
-                heading = (math.cos(body.angle), math.sin(body.angle))
-                speeds[agent_id] = float(body.velocity.x * heading[0] + body.velocity.y * heading[1])
+            if (g + 1) % m == 0:
+                for agent_id, body in self._bodies.items():
+                    paths[agent_id].append((float(body.position.x), float(body.position.y)))
+                    heading = (math.cos(body.angle), math.sin(body.angle))
+                    speeds[agent_id] = float(body.velocity.x * heading[0] + body.velocity.y * heading[1])
         robots = {}
         for agent_id, body in self._bodies.items():
             robots[agent_id] = RobotState(
@@ -287,6 +325,48 @@ class World:
         self._state = replace(state, step=state.step + 1, robots=robots)
         return self._state
 
+    def _tracked_drive(self, body: pymunk.Body, start: RobotState, drive: FlatDrive, t: float,
+                       h: float) -> tuple[float, float]:
+        """The robot's onboard loop: ``(v, w)`` for the physics step after the one starting at ``t``.
+
+        The reference is the flat model's step from the state the step started in, ``r(t) = p_0 + v_0 t +
+        a t^2 / 2`` (``v_0 = speed (cos th_0, sin th_0)``, what the agent measured).  The velocity set now
+        moves the body from ``p' = p + V h`` (where this step takes it) over ``[t + h, t + 2h]``; the aim
+        is ``V* = (r(t + 2h) - r(t + h)) / h + TRACKING_RATE (r(t + h) - p')`` (exact for the quadratic
+        reference, and a lag ``e`` shrinks to ``(1 - TRACKING_RATE h) e`` per physics step).  At the end
+        of the control step it is the model's end velocity ``v_0 + a dt`` (plus the same correction), the
+        velocity the next step starts from.  A unicycle moves along its heading only: ``v`` is ``V*``'s
+        component on the heading the body will have, and ``w`` turns the heading towards the next aim
+        ``V* + a h`` (or its opposite, driving backwards, whichever is nearer): dead-beat for small angles,
+        at most ``sqrt(2 f alpha |error|)`` for large ones (braking at the fraction ``f = TURN_BRAKING`` of
+        the drive's angular acceleration ``alpha``, so that the turn stops on the aim).
+        """
+        x0, y0, th0 = start.pose
+        p0 = np.array([x0, y0])
+        v0 = start.speed * np.array([math.cos(th0), math.sin(th0)])
+        a = np.array(drive.accel, dtype=float)
+        dt = self._state.dt
+
+        def reference(time: float) -> np.ndarray:
+            return p0 + v0 * time + 0.5 * a * time * time
+
+        p_next = np.array(body.position) + np.array(body.velocity) * h
+        heading = body.angle + body.angular_velocity * h
+        t_next = t + h
+        if t_next < dt - 0.5 * h:
+            aim = (reference(t_next + h) - reference(t_next)) / h + TRACKING_RATE * (reference(t_next) - p_next)
+        else:
+            aim = v0 + a * dt
+        v = float(aim[0] * math.cos(heading) + aim[1] * math.sin(heading))
+        towards = aim + a * h
+        if math.hypot(towards[0], towards[1]) < STANDSTILL_AIM:
+            return v, 0.0
+        error = _wrap(math.atan2(towards[1], towards[0]) - heading)
+        if abs(error) > math.pi / 2:
+            error = _wrap(error + math.pi)
+        rate = min(abs(error) / h, math.sqrt(2.0 * TURN_BRAKING * self._angular_accel * abs(error)))
+        return v, math.copysign(rate, error)
+
     def _touching(self, agent_id: str) -> tuple[str, ...]:
         (circle,) = self._bodies[agent_id].shapes
         names = (self._names.get(hit.shape) for hit in self.space.shape_query(circle))
@@ -295,8 +375,8 @@ class World:
 
 
 def _wheels_ahead(commands: Sequence[tuple[float, float]], j: int, n: int) -> tuple[float, float]:
-    """The wheel speeds the drive aims at in sub-step j: those meant for sub-step j+1, whose motion pymunk
-    integrates with the velocity solved now.  Past the last one the speeds are extrapolated linearly (a held
+    """The wheel speeds the drive aims at in physics step j of n: those meant for step j+1, whose motion
+    pymunk integrates with the velocity solved now.  Past the last one the speeds are extrapolated linearly (a held
     acceleration changes them linearly); the next control step's commands are not known yet."""
     def at(i: int) -> tuple[float, float]:
         return commands[min(len(commands) - 1, i * len(commands) // n)]

@@ -4,7 +4,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from env.world import SUBSTEPS, RobotState, World, initial_world
+from env.world import PHYSICS_STEPS, SUBSTEPS, RobotState, World, initial_world
 from spec.geometry import Polytope
 from spec.scenario import default_scenario_path, load_scenario, parse_scenario
 
@@ -40,8 +40,8 @@ def test_wheel_speeds_move_and_turn_a_unicycle():
     before = world.state
     after = world.advance({"1": ((v + d * w, v - d * w),) * 10})
     x, y, th = after.robots["1"].pose
-    h = SCENARIO.dt / SUBSTEPS
-    # the body has inertia: the first sub-step still goes straight, then it turns at w (an arc of radius v/w)
+    h = SCENARIO.dt / (SUBSTEPS * PHYSICS_STEPS)
+    # the body has inertia: the first physics step still goes straight, then it turns at w (an arc of radius v/w)
     assert abs(th - w * (SCENARIO.dt - h)) < 1e-6
     x0, y0 = -8.0 + v * h, 2.0
     assert abs(x - (x0 + v / w * math.sin(th))) < 0.02  # sub-steps of 0.05 s: Euler's error
@@ -58,7 +58,8 @@ def test_robots_head_on_push_back_instead_of_passing_through_each_other():
         for p1, p2 in zip(state.robots["1"].path, state.robots["2"].path):
             closest = min(closest, math.dist(p1, p2))
         contacts += state.robots["1"].contacts
-    assert closest >= 2 * SCENARIO.robot.radius - 0.01
+    # pymunk finds a contact once the bodies overlap: at most one physics step of their closing speed (2 m/s)
+    assert closest >= 2 * SCENARIO.robot.radius - 2.0 * SCENARIO.dt / (SUBSTEPS * PHYSICS_STEPS) - 1e-9
     assert state.robots["1"].pose[0] < state.robots["2"].pose[0]  # still in their order: nobody passed
     assert [(c.kind, c.agent, c.other) for c in contacts] == [("robot", "1", "2")]
     assert 0.0 < contacts[0].time <= 3.0 and abs(contacts[0].x - 0.5) < 0.05 and abs(contacts[0].y - 4.0) < 1e-6
@@ -73,7 +74,8 @@ def test_a_robot_driven_into_a_wall_stops_there_and_the_contact_is_kept():
         assert max(x for x, _ in state.robots["1"].path) <= 10.0 - SCENARIO.robot.radius + 0.01
     assert state.robots["1"].pose[0] > 9.8
     assert [(c.kind, c.other) for c in contacts] == [("wall", "wall")]
-    assert contacts[0].time == 1.0 and abs(contacts[0].x - 10.0) < 0.06  # 0.9 m at 2 m/s after 0.5 s of 8.9
+    # the body (radius 0.1) meets the wall (half thickness 0.05) at x = 9.85: 1.85 m at 2 m/s, from rest
+    assert 0.92 <= contacts[0].time <= 1.0 and abs(contacts[0].x - 10.0) < 0.06
     assert 0.5 <= contacts[0].time <= 1.0
 
 
