@@ -14,7 +14,10 @@ whichever is nearer) instead of dividing by ``v``.
 
 Tube: the gain ``K`` and metric ``P`` of :mod:`spec.tube` (shared with the hub and the
 margin check); the tracker applies ``u_k = v_k + K (X_k - X_nom_k)`` and reports
-``psi(X - X_nom)`` per step.
+``psi(X - X_nom)`` per step.  The simulated robot follows ``u_k`` itself with its
+onboard loop (:class:`env.world.FlatDrive`, closed at the physics rate); the wheel
+speeds computed here are the open-loop profile of the same step (flatness along
+the predicted heading), which the control carries for a robot driven by wheels.
 """
 from __future__ import annotations
 

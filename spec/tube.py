@@ -16,8 +16,13 @@ Tube bound (:func:`tube_bound`), how far the executed robot can be from the
 plan's continuous motion.  The real step is the model's step plus a drift,
 ``e_{k+1} = A_cl e_k + w_k``; assume ``psi(w_k) <= W = f a_max dt^2``
 (:data:`DRIFT_FRACTION` f: the unicycle and the physics against the double
-integrator, measured by every run) and that the tracked input stays inside
-the input box (no clipping).
+integrator) and that the tracked input stays inside the input box (no
+clipping).  The simulated robot earns the assumption with its onboard loop
+(:class:`env.world.FlatDrive`: it follows the model's motion of the step at
+the physics rate, turning on the spot as a unicycle must and catching up
+with the drive's headroom above ``a_max``); every run measures it
+(``tracking.max_drift`` against ``drift_bound``) and the record says when it
+failed.
 ``psi`` contracts by ``lambda = ||P^1/2 A_cl P^-1/2||_2 < 1`` per step, so from
 ``e_0 = 0`` (a plan starts at the measured state) ``psi(e_k) <= W / (1 - lambda)``
 at every sample.  Within a step, at ``t`` in ``[0, dt]`` with ``u = v + K e_k``
@@ -41,7 +46,8 @@ import numpy as np
 PRINTED_K = np.array([[-1.25, 0.0, -2.39, 0.0], [0.0, -1.25, 0.0, -2.39]])
 #: assumed bound W on the physics' drift per control step, in psi (m), as a fraction of ``a_max dt^2`` (how far
 #: the largest acceleration moves the robot in a step): how far one executed step may end from the model's
-#: step ``A x + B u`` under the same input.  Each run measures it (``tracking.max_drift``).
+#: step ``A x + B u`` under the same input.  Each run measures it (``tracking.max_drift``): below 0.01 m in the
+#: default and team12 runs, below 0.02 m on hard manoeuvres (tests/test_tracking.py), against W = 0.03 m there.
 DRIFT_FRACTION = 0.06
 
 

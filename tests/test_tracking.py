@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -6,10 +7,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.tracking import Tracker, flat_to_unicycle, wheel_speeds
-from env.world import World, initial_world
+from deploy.executed import max_drift
+from env.world import FlatDrive, RobotState, World, initial_world
 from spec.dynamics import flat_unicycle
 from spec.scenario import default_scenario_path, load_scenario
-from spec.tube import PRINTED_K, design_tube
+from spec.tube import PRINTED_K, design_tube, drift_bound
 from spec.wire import AgentState
 
 DYN = flat_unicycle(0.5, 2.0, 3.0)
@@ -92,9 +94,40 @@ def test_tracking_in_the_pymunk_world_stays_inside_a_small_tube():
         state = AgentState("1", k, world.time, robot.pose, robot.speed)
         command = tracker.command(k, state.flat, robot.pose[2], states, inputs)
         assert command.tube < 0.15
-        world.advance({"1": command.wheels})
+        world.advance({"1": FlatDrive(tuple(command.accel))})
     final = world.robots["1"]
     assert np.linalg.norm(np.array(final.pose[:2]) - states[-1, :2]) < 0.1
+
+
+@pytest.mark.parametrize("heading", [0.0, math.pi / 2, math.pi, 2.5])
+def test_a_tracked_robot_drifts_less_per_step_than_the_tube_assumes(heading: float) -> None:
+    """The tube bound assumes ``psi(x_{k+1} - A x_k - B u_k) <= W`` (:func:`spec.tube.drift_bound`) for the
+    input ``u_k`` the robot was sent and its measured states: check it, with the run record's measure, on a
+    manoeuvre a unicycle finds hard (from rest across its heading, a turn at speed, a stop, backwards at 45
+    degrees, through rest sideways), from several start headings."""
+    scenario = load_scenario(default_scenario_path())
+    d = scenario.dynamics
+    tube = design_tube(d.A, d.B, d.C)
+    inputs = np.array([[0.0, 2.0]] * 2 + [[2.0, -1.0]] * 2 + [[-2.0, -2.0]] * 2 + [[0.0, 0.0], [-2.0, 2.0]]
+                      + [[1.6, 0.4]] * 2 + [[2.0, -2.0]] * 2)
+    states = [np.array([-4.0, 0.0, 0.0, 0.0])]
+    for u in inputs:
+        states.append(d.A @ states[-1] + d.B @ u)
+    states = np.array(states)
+    start = initial_world(scenario)
+    world = World(replace(start, robots={**start.robots, "1": RobotState((-4.0, 0.0, heading), 0.0)}))
+    tracker = Tracker(tube, scenario.dt, d.u_min, d.u_max, scenario.robot.axle)
+    measured, sent = {}, {}
+    for k in range(len(inputs) + 1):
+        robot = world.robots["1"]
+        measured[k] = AgentState("1", k, world.time, robot.pose, robot.speed).flat
+        if k < len(inputs):
+            sent[k] = tracker.command(k, measured[k], robot.pose[2], states, inputs).accel
+            world.advance({"1": FlatDrive((float(sent[k][0]), float(sent[k][1])))})
+    bound = drift_bound(d.u_min, d.u_max, d.dt)
+    drifts = [max_drift({k: measured[k], k + 1: measured[k + 1]}, {k: sent[k]}, d, tube.P) for k in sent]
+    assert max(drifts) <= bound, f"drift per step {np.round(drifts, 3)} above the assumed {bound:.3f}"
+    assert np.linalg.norm(measured[len(inputs)] - states[-1]) < 0.05  # and it went where the plan went
 
 
 def test_numpy_riccati_lyapunov_and_root_match_scipy() -> None:
