@@ -304,10 +304,10 @@ class World:
                     v_r = (v + state.half_axle * w) * (1.0 + state.slip * rng.standard_normal())
                     v_l = (v - state.half_axle * w) * (1.0 + state.slip * rng.standard_normal())
                     v, w = 0.5 * (v_r + v_l), (v_r - v_l) / (2.0 * state.half_axle)
-                heading = body.angle + body.angular_velocity * h  # the angle after this step's integration
+                ahead = body.angle + body.angular_velocity * h  # the angle after this step's integration
                 control = self._controls[agent_id]
                 control.position = body.position
-                control.velocity = (v * math.cos(heading), v * math.sin(heading))
+                control.velocity = (v * math.cos(ahead), v * math.sin(ahead))
                 control.angular_velocity = w
             self._now = state.time + (g + 1) * h
             self.space.step(h)
@@ -333,9 +333,10 @@ class World:
         a t^2 / 2`` (``v_0 = speed (cos th_0, sin th_0)``, what the agent measured).  The velocity set now
         moves the body from ``p' = p + V h`` (where this step takes it) over ``[t + h, t + 2h]``; the aim
         is ``V* = (r(t + 2h) - r(t + h)) / h + TRACKING_RATE (r(t + h) - p')`` (exact for the quadratic
-        reference, and a lag ``e`` shrinks to ``(1 - TRACKING_RATE h) e`` per physics step).  At the end
-        of the control step it is the model's end velocity ``v_0 + a dt`` (plus the same correction), the
-        velocity the next step starts from.  A unicycle moves along its heading only: ``v`` is ``V*``'s
+        reference, and a lag ``e`` shrinks to ``(1 - TRACKING_RATE h) e`` per physics step; catching up may
+        ask more than the plan's ``a_max``, within the drive's ``DRIVE_ACCEL``).  In the last physics step
+        of the control step it is the model's end velocity ``v_0 + a dt`` (no correction: the velocity the
+        next step starts from, as the model's state has it).  A unicycle moves along its heading only: ``v`` is ``V*``'s
         component on the heading the body will have, and ``w`` turns the heading towards the next aim
         ``V* + a h`` (or its opposite, driving backwards, whichever is nearer): dead-beat for small angles,
         at most ``sqrt(2 f alpha |error|)`` for large ones (braking at the fraction ``f = TURN_BRAKING`` of
