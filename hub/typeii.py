@@ -7,7 +7,12 @@ For template proposition ``p_j`` and agent ``l`` the cost is
 - sequencing: ``phi_lj = F[W_j] p_j``, ``W_j`` the accumulated window
   ``[sum lo_i, sum hi_i]`` over the first j windows,
 
-evaluated on agent l's current trajectory with its constrained steps (Def. 4.5).
+evaluated on agent l's current trajectory with its constrained steps (Def. 4.5),
+in the semantics the hub coordinates in: with ``hulls`` (each agent's control
+points of every step's curve, :func:`hub.verdict.plan_hulls`) the continuous
+one of DESIGN.md §7 (a ``G`` window holds on the whole motion between its
+samples, as the rewritten Type I formula must), else at the samples only
+(``--sampled``).
 A ``-inf`` valuation (no way to get there) forbids the pair; ``+inf`` is
 clipped below the finite costs. Each template instance of an ``&``/``|``
 combination is assigned on its own (one distinct agent per proposition), and
@@ -73,13 +78,16 @@ def _probe(instance: Instance, j: int) -> Formula:
 
 
 def cost_matrix(instance: Instance, agents: Sequence[str], outputs: Mapping[str, np.ndarray],
-                constrained_steps: Mapping[str, Sequence[int]], regions: Mapping[str, Polytope]) -> np.ndarray:
-    """``Phi[j, l] = -valuation`` (rows: the instance's propositions, columns: agents)."""
+                constrained_steps: Mapping[str, Sequence[int]], regions: Mapping[str, Polytope],
+                hulls: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+    """``Phi[j, l] = -valuation`` (rows: the instance's propositions, columns: agents); continuous with
+    ``hulls`` (agent -> control points ``(H, m, ny)``), else sampled."""
     values = np.empty((len(instance.props), len(agents)))
     for j in range(len(instance.props)):
         probe = _probe(instance, j)
         for col, agent in enumerate(agents):
-            values[j, col] = valuation(probe, outputs[agent], regions, constrained_steps.get(agent, ())).value
+            values[j, col] = valuation(probe, outputs[agent], regions, constrained_steps.get(agent, ()),
+                                       hull=None if hulls is None else hulls[agent]).value
     cost = -values
     finite = cost[np.isfinite(cost)]
     floor = (finite.min() - 1.0 - np.ptp(finite)) if finite.size else 0.0
@@ -88,23 +96,25 @@ def cost_matrix(instance: Instance, agents: Sequence[str], outputs: Mapping[str,
 
 
 def ranked_assignments(template: Template, agents: Sequence[str], outputs: Mapping[str, np.ndarray],
-                       constrained_steps: Mapping[str, Sequence[int]],
-                       regions: Mapping[str, Polytope]) -> Iterator[tuple[float, Assignment]]:
-    """Every assignment for ``template`` in non-decreasing total cost (Murty per instance, then products)."""
+                       constrained_steps: Mapping[str, Sequence[int]], regions: Mapping[str, Polytope],
+                       hulls: Mapping[str, np.ndarray] | None = None) -> Iterator[tuple[float, Assignment]]:
+    """Every assignment for ``template`` in non-decreasing total cost (Murty per instance, then products);
+    ``hulls`` as in :func:`cost_matrix`."""
     streams = []
     for instance in instances(template):
-        cost = cost_matrix(instance, agents, outputs, constrained_steps, regions)
+        cost = cost_matrix(instance, agents, outputs, constrained_steps, regions, hulls)
         streams.append(((total, tuple(agents[c] for c in cols)) for total, cols in k_best_assignments(cost)))
     return k_best_product(streams)
 
 
 def assignment_cost(template: Template, assignment: Assignment, agents: Sequence[str],
                     outputs: Mapping[str, np.ndarray], constrained_steps: Mapping[str, Sequence[int]],
-                    regions: Mapping[str, Polytope]) -> float:
-    """Total cost of a given assignment on the current trajectories (``inf`` if a pair is forbidden)."""
+                    regions: Mapping[str, Polytope], hulls: Mapping[str, np.ndarray] | None = None) -> float:
+    """Total cost of a given assignment on the current trajectories (``inf`` if a pair is forbidden);
+    ``hulls`` as in :func:`cost_matrix`."""
     total = 0.0
     for instance, chosen in zip(instances(template), assignment):
-        cost = cost_matrix(instance, agents, outputs, constrained_steps, regions)
+        cost = cost_matrix(instance, agents, outputs, constrained_steps, regions, hulls)
         total += float(sum(cost[j, agents.index(a)] for j, a in enumerate(chosen)))
     return total
 
