@@ -336,30 +336,28 @@ class World:
         reference, and a lag ``e`` shrinks to ``(1 - TRACKING_RATE h) e`` per physics step; catching up may
         ask more than the plan's ``a_max``, within the drive's ``DRIVE_ACCEL``).  In the last physics step
         of the control step it is the model's end velocity ``v_0 + a dt`` (no correction: the velocity the
-        next step starts from, as the model's state has it).  A unicycle moves along its heading only: ``v`` is ``V*``'s
-        component on the heading the body will have, and ``w`` turns the heading towards the next aim
-        ``V* + a h`` (or its opposite, driving backwards, whichever is nearer): dead-beat for small angles,
-        at most ``sqrt(2 f alpha |error|)`` for large ones (braking at the fraction ``f = TURN_BRAKING`` of
-        the drive's angular acceleration ``alpha``, so that the turn stops on the aim).
+        next step starts from, as the model's state has it).  A unicycle moves along its heading only:
+        ``v`` is ``V*``'s component on the heading the body will have, and ``w`` turns the heading towards
+        the next aim ``V* + a h`` (or its opposite, driving backwards, whichever is nearer): dead-beat for
+        small angles, at most ``sqrt(2 f alpha |error|)`` for large ones (braking at the fraction
+        ``f = TURN_BRAKING`` of the drive's angular acceleration ``alpha``, so that the turn stops on the aim).
         """
         x0, y0, th0 = start.pose
-        p0 = np.array([x0, y0])
-        v0 = start.speed * np.array([math.cos(th0), math.sin(th0)])
-        a = np.array(drive.accel, dtype=float)
+        vx0, vy0 = start.speed * math.cos(th0), start.speed * math.sin(th0)
+        ax, ay = drive.accel
         dt = self._state.dt
-
-        def reference(time: float) -> np.ndarray:
-            return p0 + v0 * time + 0.5 * a * time * time
-
-        p_next = np.array(body.position) + np.array(body.velocity) * h
+        t_next = t + h  # plain floats: this runs for every robot in every physics step
+        px = body.position.x + body.velocity.x * h
+        py = body.position.y + body.velocity.y * h
         heading = body.angle + body.angular_velocity * h
-        t_next = t + h
         if t_next < dt - 0.5 * h:
-            aim = (reference(t_next + h) - reference(t_next)) / h + TRACKING_RATE * (reference(t_next) - p_next)
+            mid = t_next + 0.5 * h  # (r(t' + h) - r(t')) / h = v_0 + a (t' + h / 2)
+            aim_x = vx0 + ax * mid + TRACKING_RATE * (x0 + vx0 * t_next + 0.5 * ax * t_next * t_next - px)
+            aim_y = vy0 + ay * mid + TRACKING_RATE * (y0 + vy0 * t_next + 0.5 * ay * t_next * t_next - py)
         else:
-            aim = v0 + a * dt
-        v = float(aim[0] * math.cos(heading) + aim[1] * math.sin(heading))
-        towards = aim + a * h
+            aim_x, aim_y = vx0 + ax * dt, vy0 + ay * dt
+        v = aim_x * math.cos(heading) + aim_y * math.sin(heading)
+        towards = (aim_x + ax * h, aim_y + ay * h)
         if math.hypot(towards[0], towards[1]) < STANDSTILL_AIM:
             return v, 0.0
         error = _wrap(math.atan2(towards[1], towards[0]) - heading)
