@@ -503,7 +503,8 @@ class HubCore(CollisionRound):
         """Assignments over the agents with a feasible plan (one that just joined may have none yet)."""
         steps = {a: r.constrained_steps for a, r in self._usable.items()}
         planned = tuple(a for a in self.agents if a in self._usable)
-        return ranked_assignments(self._typeii.template, planned, self._outputs(), steps, self.regions)
+        return ranked_assignments(self._typeii.template, planned, self._outputs(), steps, self.regions,
+                                  plan_hulls(self.config, self._usable))
 
     def _use(self, assignment: Assignment) -> None:
         assigner = self._typeii
@@ -525,7 +526,7 @@ class HubCore(CollisionRound):
         assigner.ranking, assigner.tried = None, 0  # a later failure re-ranks on the plans of that time
         steps = {a: r.constrained_steps for a, r in self._usable.items()}
         current = assignment_cost(assigner.template, assigner.current, self.agents, self._outputs(), steps,
-                                  self.regions)
+                                  self.regions, plan_hulls(self.config, self._usable))
         margin = self.options.reassign_margin * abs(current) + 1e-9
         if best is None or best[1] == assigner.current or best[1] in assigner.failed or not best[0] < current - margin:
             return
