@@ -22,7 +22,9 @@ Zenoh callbacks only decode and enqueue.  The main thread:
   check) is reported but not tracked; before any release, and after a change
   of the regions until the next, the latest feasible plan is tracked, and
   without one the robot brakes to rest where it is; such
-  controls carry status ``fallback``;
+  controls carry status ``fallback``; every control also carries the tracked
+  plan's remaining nominal states and inputs, which the env tracks itself
+  when a later control is late (a re-plan keeps this loop busy);
 - the same state again (the env asks again) -> the same control again;
 - after the state of step H the process ends.
 
@@ -236,6 +238,8 @@ class AgentProcess:
             step_s=time.monotonic() - self.state_arrived,
             late=(plan.from_step < k and self.hub_alive) or (self.plan is not None and self.plan.status == "timeout"),
             status="fallback" if fallback else plan.status, robustness=plan.robustness,
+            ahead_states=tuple(tuple(row) for row in plan.states[k + 1:len(plan.inputs)].tolist()),
+            ahead_inputs=tuple(tuple(row) for row in plan.inputs[k + 1:].tolist()),
         )
         self._last_control = encode(control)
         self.transport.publish(self.keys.control(self.agent_id), self._last_control)

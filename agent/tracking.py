@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from spec.tube import Tube
+from spec.tube import Tube, tracked_input
 
 # Below this speed (m/s) the heading is taken from the commanded acceleration, not the velocity.
 STANDSTILL_SPEED = 1e-3
@@ -111,13 +111,11 @@ class Tracker:
         """
         X = np.asarray(X, dtype=float)
         if step < len(plan_inputs):
-            error = X - plan_states[step]
-            u = plan_inputs[step] + self.tube.K @ error
-            psi = self.tube.psi(error)
+            u = tracked_input(self.tube, X, plan_states[step], plan_inputs[step], self.u_min, self.u_max)
+            psi = self.tube.psi(X - plan_states[step])
         else:
-            u = -X[2:] / self.dt
+            u = np.clip(-X[2:] / self.dt, self.u_min, self.u_max)
             psi = self.tube.psi(X - plan_states[-1]) if len(plan_states) else 0.0
-        u = np.clip(u, self.u_min, self.u_max)
         h = self.dt / self.substeps
         wheels = []
         for j in range(self.substeps):

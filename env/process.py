@@ -29,6 +29,7 @@ states (``env/state/*`` queries) and picks the world up from there
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import time
 from collections.abc import Callable
@@ -50,6 +51,7 @@ from spec.messages import InjectAnswer
 from spec.scenario import Scenario
 from spec.stats_server import StatsServer
 from spec.transport import Transport
+from spec.tube import design_tube, tracked_input
 from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, encode
 
 log = logging.getLogger("mtlplan.env")
@@ -69,6 +71,7 @@ class EnvCounters:
 
     malformed: int = 0
     controls_missed: int = 0
+    controls_from_plan: int = 0  # of the missed: robots that tracked the plan-ahead of their last control
     injects_applied: int = 0
     injects_rejected: int = 0
 
@@ -88,6 +91,10 @@ class EnvProcess:
         self.start_timeout_s = start_timeout_s
         self.step_timeout_s = step_timeout_s
         self.world = World(initial_world(scenario, slip=slip, seed=seed))
+        d = scenario.dynamics
+        self.tube = design_tube(d.A, d.B, d.C)
+        self.latest_controls: dict[str, Control] = {}  # each agent's newest control (its plan-ahead)
+        self.driven: dict[str, tuple[str, tuple[float, float] | None]] = {}  # what drove each robot last step
         self.counters = EnvCounters()
         self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
         self.alive_agents: set[str] = set()
@@ -303,7 +310,11 @@ class EnvProcess:
             self._plans_seen.add(item)  # type: ignore[arg-type]
             self._plan_reports += 1
         elif kind == "control":
-            return item  # type: ignore[return-value]
+            control = cast(Control, item)
+            newest = self.latest_controls.get(control.agent)
+            if newest is None or control.step >= newest.step:
+                self.latest_controls[control.agent] = control
+            return control
         return None
 
     def _apply_due_changes(self) -> None:
@@ -366,15 +377,19 @@ class EnvProcess:
         for agent_id, robot in w.robots.items():
             contacts = tuple((c.time, c.kind, c.agent if c.other == agent_id else c.other, c.x, c.y)
                              for c in robot.contacts)
+            driven, applied = self.driven.get(agent_id, ("control", None))
             state = AgentState(agent_id, w.step, w.time, robot.pose, robot.speed, w.revision, robot.touching,
-                               robot.path, contacts)
+                               robot.path, contacts, driven, applied)
             self.transport.publish(self.keys.state(agent_id), encode(state))
 
     def _collect_controls(self, k: int, t0: float) -> dict[str, Command]:
         """The robots' commands for step k, per the clock: each control's tracked flat acceleration, which the
         robot's onboard loop follows (its wheel speeds are the agent's open-loop view of the same step);
-        controls for other steps are ignored."""
+        controls for other steps are ignored.  A robot whose control did not come in time tracks the
+        plan-ahead of its agent's last control (:meth:`_from_plan`), else coasts; one whose agent is gone
+        brakes.  What drove each robot goes out with the next state (``driven``, ``applied``)."""
         controls: dict[str, Command] = {}
+        driven: dict[str, tuple[str, tuple[float, float] | None]] = {}
         if self.clock == "realtime":
             deadline = t0 + (k + 1) * self.scenario.dt
         else:
@@ -390,12 +405,42 @@ class EnvProcess:
             control = self._handle(timeout=min(deadline - now, 0.2))
             if control is not None and control.step == k:
                 controls[control.agent] = FlatDrive(control.accel)
+                driven[control.agent] = ("control", control.accel)
         missing = sorted(set(self.world.robots) - set(controls))
         if missing:
             self.counters.controls_missed += len(missing)
-            log.info("step %d: no control from %s; those robots coast", k, ", ".join(missing))
         decel = float(np.min(np.abs(np.concatenate([self.scenario.dynamics.u_min, self.scenario.dynamics.u_max]))))
+        coasting = []
         for agent_id in missing:
             if agent_id not in self.alive_agents:  # its agent is gone: brake instead of coasting on
                 controls[agent_id] = brake_wheels(self.world.robots[agent_id].speed, self.scenario.dt, decel)
+                driven[agent_id] = ("brake", None)
+            elif (accel := self._from_plan(agent_id, k)) is not None:
+                controls[agent_id] = FlatDrive(accel)
+                driven[agent_id] = ("plan", accel)
+                self.counters.controls_from_plan += 1
+            else:
+                coasting.append(agent_id)
+                driven[agent_id] = ("coast", None)
+        if missing:
+            log.info("step %d: no control from %s%s", k, ", ".join(missing),
+                     f"; {', '.join(coasting)} coast" if coasting else "; they track their plan-ahead")
+        self.driven = driven
         return controls
+
+    def _from_plan(self, agent_id: str, k: int) -> tuple[float, float] | None:
+        """Step k's input from the plan-ahead of the agent's newest control: the tube's law
+        ``u = v_k + K (X - X_nom_k)`` on the robot's measured flat state; None if that plan does not reach k."""
+        control = self.latest_controls.get(agent_id)
+        if control is None or not 0 <= k - control.step - 1 < len(control.ahead_inputs):
+            return None
+        j = k - control.step - 1
+        robot = self.world.robots[agent_id]
+        x, y, theta = robot.pose
+        flat = np.array([x, y, robot.speed * math.cos(theta), robot.speed * math.sin(theta)])
+        if len(control.ahead_states[j]) != len(flat):
+            return None
+        d = self.scenario.dynamics
+        u = tracked_input(self.tube, flat, np.array(control.ahead_states[j]), np.array(control.ahead_inputs[j]),
+                          d.u_min, d.u_max)
+        return (float(u[0]), float(u[1]))

@@ -256,6 +256,15 @@ def _control(control: Control, scenario: Scenario) -> None:
         raise WireError(f"Control.wheels: a wheel speed above {limit:g} m/s is absurd")
     if max(abs(a) for a in control.accel) > ABSURD_FACTOR * _accel_bound(scenario):
         raise WireError("Control.accel: an acceleration of absurd size")
+    d = scenario.dynamics
+    rest = scenario.horizon - control.step - 1
+    for name, width in (("ahead_states", d.A.shape[0]), ("ahead_inputs", d.B.shape[1])):
+        rows = getattr(control, name)
+        if len(rows) > rest or any(len(row) != width for row in rows):
+            raise WireError(f"Control.{name}: expected at most {rest} rows of {width} numbers (the plan's "
+                            f"remaining steps), got {len(rows)}")
+    if any(abs(u) > ABSURD_FACTOR * _accel_bound(scenario) for row in control.ahead_inputs for u in row):
+        raise WireError("Control.ahead_inputs: an acceleration of absurd size")
 
 
 def _report(report: PlanReport, scenario: Scenario) -> None:

@@ -15,7 +15,7 @@ never per-number Python work.  The caps follow from the scenario
 - a ``HubCommand``: that many constraints (each a polytope of at most
   :func:`face_cap` faces), one regions update, an executed past of ``H+1``
   states;
-- a ``Control``: at most :data:`MAX_WHEEL_SUBSTEPS` wheel pairs; an
+- a ``Control``: at most :data:`MAX_WHEEL_SUBSTEPS` wheel pairs and a plan-ahead of ``H`` steps; an
   ``AgentState`` as many sub-step path points and contacts; the small
   messages (statuses, stats, events, inject answers) a few KiB.
 
@@ -96,7 +96,9 @@ def _limits(name: str, scenario: Scenario) -> Limits:
         "AgentState": (SMALL_BYTES + regions * NAME_BYTES + MAX_WHEEL_SUBSTEPS * (2 * FLOAT_BYTES + 2)
                        + MAX_WHEEL_SUBSTEPS * (3 * FLOAT_BYTES + 2 * NAME_BYTES + 1),
                        max(regions, 3, MAX_WHEEL_SUBSTEPS)),
-        "Control": (SMALL_BYTES + MAX_WHEEL_SUBSTEPS * (2 * FLOAT_BYTES + 1), MAX_WHEEL_SUBSTEPS),
+        # the wheel pairs and the plan-ahead: a nominal state and input per remaining step
+        "Control": (SMALL_BYTES + MAX_WHEEL_SUBSTEPS * (2 * FLOAT_BYTES + 1) + h * ((nx + nu) * FLOAT_BYTES + 2),
+                    max(MAX_WHEEL_SUBSTEPS, h)),
         "InjectCommand": (SMALL_BYTES + _polytope_bytes(faces, ny), faces),
         "HubStatus": (TEXT_BYTES + regions * 2 * NAME_BYTES, regions),
         "PlanReport": (trajectory + (h + 1) * FLOAT_BYTES + constraints * LABEL_BYTES + 2 * TEXT_BYTES,

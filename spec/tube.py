@@ -64,6 +64,13 @@ class Tube:
         return float(math.sqrt(max(0.0, e @ self.P @ e)))
 
 
+def tracked_input(tube: Tube, x: np.ndarray, x_nom: np.ndarray, v_nom: np.ndarray,
+                  u_min: np.ndarray, u_max: np.ndarray) -> np.ndarray:
+    """The tube's tracking law ``u = v_nom + K (x - x_nom)``, clipped to the input box ``[u_min, u_max]``."""
+    return np.clip(np.asarray(v_nom, float) + tube.K @ (np.asarray(x, float) - np.asarray(x_nom, float)),
+                   u_min, u_max)
+
+
 def design_tube(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> Tube:
     """The tube of DESIGN.md §4 for ``x+ = A x + B u``, ``y = C x``.
 

@@ -126,6 +126,10 @@ class AgentState:
     ended here (the executed motion between samples; empty at step 0) and
     ``contacts`` the contacts that began during it, each
     ``(time, kind, other, x, y)`` with kind ``robot``/``wall``/``solid``.
+    ``driven`` says what drove the robot over that step (:data:`DRIVEN`: its
+    agent's control, the plan-ahead of its last control when the control was
+    late, coasting, braking) and ``applied`` the flat input the onboard loop
+    followed (None when it coasted or braked on wheel speeds).
     """
 
     agent: str
@@ -137,6 +141,8 @@ class AgentState:
     touching: tuple[str, ...] = ()
     path: tuple[tuple[float, float], ...] = ()
     contacts: tuple[tuple[float, str, str, float, float], ...] = ()
+    driven: str = "control"
+    applied: tuple[float, float] | None = None
 
     @property
     def flat(self) -> np.ndarray:
@@ -148,7 +154,8 @@ class AgentState:
                 "pose": [float(p) for p in self.pose], "speed": float(self.speed),
                 "revision": self.revision, "touching": list(self.touching),
                 "path": [[float(x), float(y)] for x, y in self.path],
-                "contacts": [[float(c[0]), c[1], c[2], float(c[3]), float(c[4])] for c in self.contacts]}
+                "contacts": [[float(c[0]), c[1], c[2], float(c[3]), float(c[4])] for c in self.contacts],
+                "driven": self.driven, "applied": None if self.applied is None else [float(a) for a in self.applied]}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> AgentState:
@@ -164,7 +171,28 @@ class AgentState:
             touching=tuple(as_str(t, f"{w}.touching") for t in as_list(get(d, "touching", w), f"{w}.touching")),
             path=_state_path(get(d, "path", w), f"{w}.path"),
             contacts=tuple(_contact(c, f"{w}.contacts") for c in _bounded(get(d, "contacts", w), f"{w}.contacts")),
+            driven=_driven(get(d, "driven", w), f"{w}.driven"),
+            applied=_pair(get(d, "applied", w), f"{w}.applied"),
         )
+
+
+#: what drove a robot over a step: its control, the plan-ahead of an earlier control (this one was late),
+#: nothing (it coasted at its speed), a brake (its agent is gone)
+DRIVEN = ("control", "plan", "coast", "brake")
+
+
+def _driven(value: Any, where: str) -> str:
+    text = as_str(value, where)
+    if text not in DRIVEN:
+        raise WireError(f"{where}: {text!r} is not one of {', '.join(DRIVEN)}")
+    return text
+
+
+def _pair(value: Any, where: str) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    pair = as_array(value, where, 1, (2,))
+    return (float(pair[0]), float(pair[1]))
 
 
 #: sub-steps (path points) and contacts one state may carry
@@ -202,7 +230,11 @@ class Control:
     ``psi(x, x_nom)``; ``replan_s`` the planner's wall time spent on this step,
     ``step_s`` the time from the state's arrival to this command (hub rounds
     included); ``late`` marks a command computed from a plan older than the
-    clock allows (a missed re-planning deadline).
+    clock allows (a missed re-planning deadline).  ``ahead_states`` /
+    ``ahead_inputs`` are the tracked plan's nominal ``(X_nom_j, v_j)`` for the
+    steps ``j = step+1, step+2, ...`` to its end: should the next control be
+    late, the env tracks them with the tube's law itself (the robot keeps
+    executing the plan its agent tracks instead of coasting).
     """
 
     agent: str
@@ -216,6 +248,8 @@ class Control:
     late: bool = False
     status: str = "feasible"
     robustness: float | None = None
+    ahead_states: tuple[tuple[float, ...], ...] = ()
+    ahead_inputs: tuple[tuple[float, ...], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -225,6 +259,8 @@ class Control:
             "tube": float(self.tube), "replan_s": self.replan_s, "step_s": self.step_s, "late": self.late,
             "status": self.status,
             "robustness": None if self.robustness is None else extended_out(self.robustness),
+            "ahead_states": [[float(x) for x in row] for row in self.ahead_states],
+            "ahead_inputs": [[float(u) for u in row] for row in self.ahead_inputs],
         }
 
     @classmethod
@@ -246,7 +282,28 @@ class Control:
             late=as_bool(get(d, "late", w), f"{w}.late"),
             status=as_str(get(d, "status", w), f"{w}.status"),
             robustness=None if get(d, "robustness", w) is None else as_extended(d["robustness"], f"{w}.robustness"),
+            **_plan_ahead(d, w),
         )
+
+
+#: plan-ahead steps one control may carry, and the widest state or input
+MAX_AHEAD_STEPS, MAX_AHEAD_WIDTH = 1000, 16
+
+
+def _plan_ahead(d: Mapping[str, Any], w: str) -> dict[str, tuple[tuple[float, ...], ...]]:
+    """``ahead_states`` (n, nx) and ``ahead_inputs`` (n, nu): finite, as many rows each, bounded."""
+    rows = {}
+    for name in ("ahead_states", "ahead_inputs"):
+        value = get(d, name, w)
+        if isinstance(value, list) and len(value) > MAX_AHEAD_STEPS:
+            raise WireError(f"{w}.{name}: {len(value)} steps, at most {MAX_AHEAD_STEPS}")
+        arr = as_array(value, f"{w}.{name}", 2, (None, None))
+        if arr.shape[1] > MAX_AHEAD_WIDTH:
+            raise WireError(f"{w}.{name}: rows of {arr.shape[1]} numbers, at most {MAX_AHEAD_WIDTH}")
+        rows[name] = tuple(tuple(float(x) for x in row) for row in arr)
+    if len(rows["ahead_states"]) != len(rows["ahead_inputs"]):
+        raise WireError(f"{w}: {len(rows['ahead_states'])} plan-ahead states but {len(rows['ahead_inputs'])} inputs")
+    return rows
 
 
 INJECT_KINDS = REGION_CHANGES
