@@ -26,6 +26,7 @@ COMMANDS = (
     "deploy.cmd_env",
     "deploy.cmd_router",
     "deploy.cmd_inject",
+    "deploy.cmd_record",
     "deploy.cmd_view",
     "deploy.cmd_plot",
     "deploy.cmd_plan",

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from deploy.shell import add_process_arguments, finite_at_least_zero, scenario_of, serve
 from env.process import EnvProcess
@@ -23,9 +24,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_of(args)
+    text = Path(scenario.source).read_text(encoding="utf-8")  # answered on env/scenario (`mtlplan record`)
 
     def body(transport: Transport) -> None:
-        counters = EnvProcess(transport, args.run, scenario, args.clock, args.slip, args.seed).run()
+        counters = EnvProcess(transport, args.run, scenario, args.clock, args.slip, args.seed,
+                              scenario_text=text).run()
         print(f"env: {scenario.horizon} steps, {counters.controls_missed} missing controls, "
               f"{counters.malformed} malformed messages dropped, {counters.injects_applied} injects applied",
               flush=True)

@@ -4,7 +4,8 @@ The launcher opens a zenoh session in router mode on a free loopback port,
 secured by a per-run credential unless ``secure=False`` (:mod:`deploy.rundir`
 writes it and ``connection.json`` into the run folder); every child joins it
 as a client with ``--run-dir FOLDER``.  The :class:`deploy.record.Recorder`
-subscribes to the whole run and keeps what the record needs.
+subscribes to the whole run and keeps what the record needs (the bulky part in
+``journal.jsonl`` of the run folder).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from typing import Any, TextIO
 
 import zenoh
 
+from deploy.journal import JOURNAL_FILE
 from deploy.lifeline import child_environment
 from deploy.record import Recorder
 from deploy.rundir import RunInfo, lease_for_team, prepare_run
@@ -148,7 +150,7 @@ class Launcher:
         endpoint = self.endpoint = f"tcp/127.0.0.1:{port}"
         self.info, config = prepare_run(self.out_dir, self.keys.run, endpoint, self.secure,
                                              lease_for_team(len(self.scenario.agents)))
-        recorder = Recorder(self.keys, self.scenario)
+        recorder = Recorder(self.keys, self.scenario, self.out_dir / JOURNAL_FILE)
         started = time.monotonic()
         with ZenohTransport(config) as transport:
             recorder.attach(transport)
@@ -184,6 +186,7 @@ class Launcher:
              "interrupted": None if interrupted is None else _signal_name(interrupted), "crashed": self.crashed,
              "launcher_max_rss_mb": round((peak_rss_kib() or 0) / 1024, 1)},
         )
+        recorder.close()
         (self.out_dir / "record.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
         from deploy.plot import plot_record  # matplotlib only once the run is over: the children start sooner
 

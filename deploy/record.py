@@ -10,7 +10,12 @@ Base format (the planner issue)::
 
 Other parts add keys to this dict ("group", "regions_history", "events",
 "processes", ...): :class:`Recorder` collects a run from the network and
-builds its record. Non-finite numbers (robustness without a spec, an
+builds its record.  While the run goes on it keeps in memory what the progress
+lines and the events need (one state, input and latency per agent and step, the
+hub's statuses, each agent's latest plan) and streams the bulky rest, the
+sub-step paths and the tracked nominal states, to its :class:`deploy.journal.Journal`
+(``journal.jsonl`` in the run folder), from which :meth:`Recorder.build` reads
+them back at the end. Non-finite numbers (robustness without a spec, an
 infeasible plan) are written as ``null``: JSON has no infinity.
 """
 from __future__ import annotations
@@ -22,12 +27,14 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
 from deploy.executed import aligned, dense_path, tracking_entry
 from deploy.guarantee import scenario_tube
+from deploy.journal import Journal
 from deploy.verdict import judge
 from env.world import SUBSTEPS
 from spec.admission import admit_token, admitted
@@ -165,10 +172,9 @@ class AgentLog:
     latencies: dict[int, float] = field(default_factory=dict)
     step_latencies: dict[int, float] = field(default_factory=dict)
     tube: dict[int, float] = field(default_factory=dict)
-    paths: dict[int, tuple[tuple[float, float], ...]] = field(default_factory=dict)  # step k: sub-steps to k
-    nominal: dict[int, np.ndarray] = field(default_factory=dict)  # step k: the tracked plan's states k, k+1
     plan: PlanReport | None = None
-    feasible_from: dict[int, PlanReport] = field(default_factory=dict)  # from step s: the latest feasible plan from s
+    #: from step s: the states of the latest feasible plan from s, while a control may still track it
+    feasible_from: dict[int, np.ndarray] = field(default_factory=dict)
     in_fallback: bool = False
     replans: int = 0
     feasible: bool | None = None
@@ -187,18 +193,20 @@ def live_changes(cause: str) -> list[tuple[str, str, str]]:
 
 
 class Recorder:
-    """Collects the run from the network (callbacks only take a lock and append)."""
+    """Collects the run from the network (callbacks only take a lock and append); the sub-step paths and
+    nominal states go to ``journal`` (a JSON-lines file; None: a temporary one)."""
 
-    def __init__(self, keys: Keys, scenario: Scenario) -> None:
+    def __init__(self, keys: Keys, scenario: Scenario, journal: Path | None = None) -> None:
         self.keys = keys
         self.scenario = scenario
+        self.journal = Journal(journal)
         self.lock = threading.Lock()
         self.agents: dict[str, AgentLog] = {a: AgentLog() for a in scenario.agent_ids}
         self.regions_history: list[tuple[int, dict[str, Polytope]]] = []
         self.hub: dict[int, HubStatus] = {}
         self.events: list[dict[str, Any]] = []
         self.malformed = 0
-        self.stats: dict[int, ProcessStats] = {}  # by pid: the latest dropped-message counts
+        self.stats: dict[tuple[str, str, int], ProcessStats] = {}  # by (role, id, pid): the latest counts
         self.finished: set[tuple[str, str | None]] = set()  # (role, id) that sent final counts: leaving, not lost
         self._losses: list[tuple[float, tuple[str, str | None], dict[str, Any]]] = []  # (when, who, event)
         self.step_done_at: dict[int, float] = {}
@@ -272,7 +280,7 @@ class Recorder:
         with self.lock:
             self.agents[state.agent].states[state.step] = state.flat
             if state.path:
-                self.agents[state.agent].paths[state.step] = state.path
+                self.journal.append({"path": state.agent, "step": state.step, "points": [list(p) for p in state.path]})
             for when, kind, other, x, y in state.contacts:
                 pair = tuple(sorted((state.agent, other))) if kind == "robot" else (state.agent, other)
                 key = (round(when, 6), kind, *pair)
@@ -315,8 +323,11 @@ class Recorder:
             if control.late:
                 self._event(control.step, "deadline_missed", agent=control.agent, plan_step=control.plan_step)
             tracked = agent.feasible_from.get(control.plan_step)  # the plan the control came from
-            if tracked is not None and control.step + 1 < len(tracked.states):
-                agent.nominal[control.step] = tracked.states[control.step:control.step + 2]
+            if tracked is not None and control.step + 1 < len(tracked):
+                self.journal.append({"nominal": control.agent, "step": control.step,
+                                     "states": tracked[control.step:control.step + 2].tolist()})
+            for older in [s for s in agent.feasible_from if s < control.plan_step]:
+                del agent.feasible_from[older]  # robots track released plans, never an older one than now
             fallback = control.status == "fallback"
             if fallback != agent.in_fallback:
                 latest = agent.plan
@@ -335,7 +346,7 @@ class Recorder:
             agent = self.agents[report.agent]
             agent.plan = report
             if report.status == "feasible":
-                agent.feasible_from[report.from_step] = report
+                agent.feasible_from[report.from_step] = np.asarray(report.states, float)
             agent.replans += 1
             agent.status_by_step[report.from_step] = report.status
             if agent.feasible is not None and agent.feasible != report.feasible:
@@ -358,9 +369,10 @@ class Recorder:
 
     def _stats(self, stats: ProcessStats) -> None:
         with self.lock:
-            known = self.stats.get(stats.pid)
+            who = (stats.role, stats.ident, stats.pid)
+            known = self.stats.get(who)
             if known is None or stats.final or (not known.final and stats.dropped >= known.dropped):
-                self.stats[stats.pid] = stats
+                self.stats[who] = stats
             if stats.final:
                 self.finished.add((stats.role, stats.ident))
                 now = time.monotonic()
@@ -415,6 +427,7 @@ class Recorder:
     def build(self, processes: Sequence[Mapping[str, Any]], runtime: Mapping[str, Any]) -> dict[str, Any]:
         """The run record: the planner issue's format plus regions_history, latencies, processes, events."""
         sc = self.scenario
+        paths, nominal = self._journalled()
         with self.lock:
             history = list(self.regions_history) or [(0, dict(sc.regions))]
             executed = {a: np.array([log_.states[k] for k in sorted(log_.states)]) for a, log_ in self.agents.items()}
@@ -446,10 +459,10 @@ class Recorder:
                     "inputs": aligned(log_.inputs, sc.horizon),
                     "driven_steps": sorted(log_.inputs),
                     "dense": {"per_step": SUBSTEPS,
-                              "outputs": dense_path(log_.states, log_.paths, sc.horizon, SUBSTEPS, C)},
+                              "outputs": dense_path(log_.states, paths[cfg.id], sc.horizon, SUBSTEPS, C)},
                     "tracking": None if self.bound is None else tracking_entry(
-                        log_.paths, log_.nominal, log_.states, log_.inputs, sc.dynamics, self.tube.P, self.bound,
-                        sc.dt, SUBSTEPS),
+                        paths[cfg.id], nominal[cfg.id], log_.states, log_.inputs, sc.dynamics, self.tube.P,
+                        self.bound, sc.dt, SUBSTEPS),
                 }
             group = None
             if sc.group_formula is not None:
@@ -506,12 +519,28 @@ class Recorder:
             record["group"]["satisfied"] = bool(judged and judged["satisfied"])
         return record
 
+    def _journalled(self) -> tuple[dict[str, dict[int, tuple[tuple[float, float], ...]]], dict[str, dict[int, np.ndarray]]]:
+        """Per agent, from the journal: the sub-step path that led to each step, and the nominal states
+        (plan states k, k+1) tracked at each step k; a later entry for the same step replaces an earlier one."""
+        paths: dict[str, dict[int, tuple[tuple[float, float], ...]]] = {a: {} for a in self.agents}
+        nominal: dict[str, dict[int, np.ndarray]] = {a: {} for a in self.agents}
+        for entry in self.journal.entries():
+            if "path" in entry:
+                paths[entry["path"]][entry["step"]] = tuple((x, y) for x, y in entry["points"])
+            else:
+                nominal[entry["nominal"]][entry["step"]] = np.array(entry["states"], float)
+        return paths, nominal
+
+    def close(self) -> None:
+        """Close the journal (after :meth:`build`; its file stays in the run folder)."""
+        self.journal.close()
+
     def _with_counts(self, processes: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
         """Each process entry with its ``dropped_messages`` (None: it never reported), counters and
         ``max_rss_mb``: its own last report of its peak RSS, else the launcher's last reading (or None)."""
         out = []
         for entry in processes:
-            stats = self.stats.get(entry.get("pid", -1))
+            stats = self.stats.get((entry.get("role", ""), entry.get("id", ""), entry.get("pid", -1)))
             counters = {} if stats is None else dict(stats.counters)
             reported = counters.pop(PEAK_RSS_COUNTER, None)
             peak = round(reported / 1024, 1) if reported is not None else entry.get("max_rss_mb")

@@ -22,6 +22,8 @@ A region change asked on ``env/inject`` (a query carrying an
 once with the reason when it does not fit the run, else once the step that
 applies it has published its regions (applied, with that revision) or
 rejected then (no such region, region exists, too many live regions).
+The env also answers ``env/scenario`` queries with the scenario text it was started with and its clock
+(:class:`ScenarioText`: how ``mtlplan record`` on another host learns the run).
 A restarted env finds the run going on by asking the agents for their last
 states (``env/state/*`` queries) and picks the world up from there
 (:mod:`env.resume`).
@@ -50,7 +52,7 @@ from spec.messages import InjectAnswer
 from spec.scenario import Scenario
 from spec.stats_server import StatsServer
 from spec.transport import Transport
-from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, encode
+from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, ScenarioText, encode
 
 log = logging.getLogger("mtlplan.env")
 
@@ -78,7 +80,7 @@ class EnvProcess:
 
     def __init__(self, transport: Transport, run: str, scenario: Scenario, clock: str = "lockstep",
                  slip: float = 0.0, seed: int = 0, start_timeout_s: float = 120.0,
-                 step_timeout_s: float = 120.0) -> None:
+                 step_timeout_s: float = 120.0, scenario_text: str | None = None) -> None:
         if clock not in CLOCKS:
             raise MtlplanError(f"clock {clock!r} is not one of {', '.join(CLOCKS)}")
         self.transport = transport
@@ -99,6 +101,9 @@ class EnvProcess:
         self._plans_seen: set[str] = set()  # agents whose plan report went by during start-up
         self._plan_reports = 0  # how many went by
         self._last_regions: bytes = b""
+        #: the answer on ``env/scenario`` (None: started without the scenario's text, nothing to answer)
+        self._scenario_reply = (None if scenario_text is None
+                                else encode(ScenarioText(scenario.source, scenario_text, clock)))
 
     # -- callbacks: decode and enqueue only
 
@@ -162,6 +167,7 @@ class EnvProcess:
         t.subscribe(self.keys.hub_status, self._on_hub_status)
         t.subscribe_liveliness(self.keys.all_alive(), self._on_alive, history=True)
         t.queryable(self.keys.regions, self._regions_reply)
+        t.queryable(self.keys.scenario, lambda _key: self._scenario_reply)
         stats = StatsServer(t, self.keys, "env", "env",
                             lambda: self.counters.malformed + self.counters.injects_rejected,
                             lambda: vars(self.counters))

@@ -11,6 +11,7 @@ key (after the run prefix)  meaning
 ``env/state/<agent>``       measured state of one robot at a step (env -> all)
 ``env/cmd``                 inject a region change (any tool -> env), no answer
 ``env/inject``              inject a region change and hear whether it was applied (queryable of the env)
+``env/scenario``            the run's scenario text and clock (queryable of the env; ``mtlplan record``)
 ``agent/<id>/plan``         plan report (agent -> hub, recorder); queryable
 ``agent/<id>/control``      wheel commands for a step (agent -> env)
 ``hub/cmd/<id>``            hub command for one agent (hub -> agent)
@@ -51,7 +52,7 @@ class ParsedKey:
     """A key split into its parts: ``kind`` is one of the table rows, ``ident`` the agent/id chunk."""
 
     run: str
-    #: "regions" | "state" | "env_cmd" | "env_inject" | "plan" | "control" | "hub_cmd" | "hub_status" | "alive"
+    #: "regions" | "state" | "env_cmd" | "env_inject" | "scenario" | "plan" | "control" | "hub_cmd" | "hub_status" | "alive"
     #: | "stats" | "hub_event"
     kind: str
     ident: str | None = None
@@ -93,6 +94,11 @@ class Keys:
     def inject(self) -> str:
         """The env's queryable: the query carries an ``InjectCommand``, the reply an ``InjectAnswer``."""
         return f"{self.prefix}/env/inject"
+
+    @property
+    def scenario(self) -> str:
+        """The env's queryable: the reply is a ``ScenarioText`` (the run's scenario and clock)."""
+        return f"{self.prefix}/env/scenario"
 
     def plan(self, agent_id: str) -> str:
         return f"{self.prefix}/agent/{self._agent(agent_id)}/plan"
@@ -157,6 +163,7 @@ _SHAPES: dict[tuple[str, ...], str] = {
     ("env", "state", "*"): "state",
     ("env", "cmd"): "env_cmd",
     ("env", "inject"): "env_inject",
+    ("env", "scenario"): "scenario",
     ("agent", "*", "plan"): "plan",
     ("agent", "*", "control"): "control",
     ("hub", "cmd", "*"): "hub_cmd",

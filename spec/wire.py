@@ -11,7 +11,8 @@ value that may be infinite (a robustness) travels as the string ``"inf"`` or
 Besides the hub<->agent messages of :mod:`spec.messages` (``HubCommand``,
 ``PlanReport``) this module defines the environment's messages
 :class:`RegionsUpdate`, :class:`AgentState`, :class:`InjectCommand`, the
-agent's :class:`Control` and the hub's per-step :class:`HubStatus`.
+agent's :class:`Control`, the hub's per-step :class:`HubStatus` and the env's answer with the
+run's scenario, :class:`ScenarioText` (what a recorder joining from elsewhere learns the run from).
 """
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ from spec.fields import (
     polytope_out,
 )
 from spec.health import HubEvent, ProcessStats
-from spec.kinds import REGION_CHANGES, RegionChange
+from spec.kinds import CLOCKS, REGION_CHANGES, RegionChange
 from spec.messages import HubCommand, InjectAnswer, PlanReport
 
 PROTOCOL_VERSION = 1
@@ -320,9 +321,43 @@ class HubStatus:
         )
 
 
+#: the longest scenario text the env answers with (a generated 100-agent scenario is about 30 KB)
+MAX_SCENARIO_CHARS = 1_000_000
+
+
+@dataclass(frozen=True)
+class ScenarioText:
+    """The run's scenario as the environment loaded it: the TOML ``text``, the file it was read from
+    (``source``, a name on the env's host) and the env's ``clock``.  The env answers ``env/scenario``
+    queries with it, so that a process that has no copy of the file (``mtlplan record`` on another
+    host) learns the regions, agents, specs and dynamics from the run itself; the receiver parses the
+    text with the scenario loader (:func:`spec.scenario.parse_scenario`), which checks all of it."""
+
+    source: str
+    text: str
+    clock: str
+
+    def __post_init__(self) -> None:
+        if self.clock not in CLOCKS:
+            raise WireError(f"ScenarioText.clock: {self.clock!r} is not one of {', '.join(CLOCKS)}")
+        if len(self.text) > MAX_SCENARIO_CHARS:
+            raise WireError(f"ScenarioText.text: {len(self.text)} characters, at most {MAX_SCENARIO_CHARS}")
+        if len(self.source) > 4096:
+            raise WireError(f"ScenarioText.source: {len(self.source)} characters, at most 4096")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"source": self.source, "text": self.text, "clock": self.clock}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> ScenarioText:
+        w = "ScenarioText"
+        return cls(source=as_str(get(d, "source", w), f"{w}.source"), text=as_str(get(d, "text", w), f"{w}.text"),
+                   clock=as_str(get(d, "clock", w), f"{w}.clock"))  # sizes and the clock checked in __post_init__
+
+
 #: every message type of the protocol, by its envelope type name (the class name)
 MESSAGE_TYPES: dict[str, type[WireMessage]] = {
-    cls.__name__: cls for cls in (RegionsUpdate, AgentState, Control, InjectCommand, HubStatus,  # this module's
+    cls.__name__: cls for cls in (RegionsUpdate, AgentState, Control, InjectCommand, HubStatus, ScenarioText,  # here
                                   HubCommand, PlanReport, InjectAnswer,  # spec.messages
                                   ProcessStats, HubEvent)  # spec.health
 }

@@ -1,11 +1,17 @@
-"""Hub, env and router in one Linux network namespace, the agents in another, joined by a veth pair."""
+"""Hub, env and router in one Linux network namespace, the agents in another, joined by a veth pair.
+
+The agents' side also runs ``mtlplan record`` (a fleet's record, written by a process on another host than
+the env): it learns the scenario from the run, and its record passes the checks a `mtlplan run` record does.
+"""
 import os
 import shutil
 import subprocess
 import sys
 
 import pytest
+from faults_live import check_record
 
+from deploy.record_check import check_run
 from spec.scenario import default_scenario_path, load_scenario
 
 pytestmark = pytest.mark.slow
@@ -56,7 +62,7 @@ def _start(ns: str, *argv: str) -> subprocess.Popen:
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
-def test_agents_in_another_namespace_over_a_veth_pair(namespaces):
+def test_agents_in_another_namespace_over_a_veth_pair_and_a_record_from_there(namespaces, tmp_path):
     endpoint = f"tcp/{ADDR_A}:7447"
     client = ["--run", "netns", "--mode", "client", "--connect", endpoint, "--no-multicast-scouting"]
     scenario = str(default_scenario_path())
@@ -65,6 +71,7 @@ def test_agents_in_another_namespace_over_a_veth_pair(namespaces):
     try:
         procs.append(_start(NS_A, "hub", scenario, *client))
         procs += [_start(NS_B, "agent", scenario, "--id", a, *client) for a in SCENARIO.agent_ids]
+        recorder = _start(NS_B, "record", "--out", str(tmp_path / "record"), *client)  # no scenario: from the env
         env = _start(NS_A, "env", scenario, *client)
         procs.append(env)
         out, _ = env.communicate(timeout=240)
@@ -73,8 +80,15 @@ def test_agents_in_another_namespace_over_a_veth_pair(namespaces):
         for proc in procs[:-1]:
             text, _ = proc.communicate(timeout=30)
             assert proc.returncode == 0, text
+        said, _ = recorder.communicate(timeout=60)
+        assert recorder.returncode == 0, said
+        assert f"step {SCENARIO.horizon:3d}/{SCENARIO.horizon}" in said and "run satisfied" in said
+        record = check_record(tmp_path / "record")  # the checks of a `mtlplan run` record
+        assert check_run(tmp_path / "record") == []  # and the independent checker's
+        assert record["runtime"]["joined"]["recorded_from_step"] == 0 and record["runtime"]["complete"]
+        assert record["verdict"]["satisfied"] and not record["runtime"]["crashed"]
     finally:
-        for proc in [*procs, router]:
+        for proc in [*procs, *([recorder] if "recorder" in locals() else []), router]:
             if proc.poll() is None:
                 proc.terminate()
                 try:
