@@ -32,8 +32,9 @@ class Journal:
 
     def __init__(self, path: Path | None = None) -> None:
         self.path = path
-        self._file: IO[str] = (open(path, "w+", encoding="utf-8") if path is not None  # noqa: SIM115 - closed by close()
-                               else tempfile.TemporaryFile("w+", encoding="utf-8"))
+        # both closed by close(): the journal lives as long as its recorder
+        self._file: IO[str] = (open(path, "w+", encoding="utf-8") if path is not None  # noqa: SIM115
+                               else tempfile.TemporaryFile("w+", encoding="utf-8"))  # noqa: SIM115
         self._queue: queue.Queue[dict[str, Any] | None] = queue.Queue()
         self._lock = threading.Lock()  # the writer's appends against a reader's seek
         self._writer = threading.Thread(target=self._write, name="recorder-journal", daemon=True)

@@ -51,6 +51,8 @@ from spec.tube import design_tube, dynamics_tube, planned_separation
 from spec.wire import AgentState, Control, HubStatus, RegionsUpdate
 
 log = logging.getLogger("mtlplan.launcher")
+#: the positions after each physics sub-step of one step (``AgentState.path``)
+SubSteps = tuple[tuple[float, float], ...]
 
 
 class PlanLike(Protocol):
@@ -369,10 +371,10 @@ class Recorder:
 
     def _stats(self, stats: ProcessStats) -> None:
         with self.lock:
-            who = (stats.role, stats.ident, stats.pid)
-            known = self.stats.get(who)
+            reporter = (stats.role, stats.ident, stats.pid)
+            known = self.stats.get(reporter)
             if known is None or stats.final or (not known.final and stats.dropped >= known.dropped):
-                self.stats[who] = stats
+                self.stats[reporter] = stats
             if stats.final:
                 self.finished.add((stats.role, stats.ident))
                 now = time.monotonic()
@@ -519,10 +521,10 @@ class Recorder:
             record["group"]["satisfied"] = bool(judged and judged["satisfied"])
         return record
 
-    def _journalled(self) -> tuple[dict[str, dict[int, tuple[tuple[float, float], ...]]], dict[str, dict[int, np.ndarray]]]:
+    def _journalled(self) -> tuple[dict[str, dict[int, SubSteps]], dict[str, dict[int, np.ndarray]]]:
         """Per agent, from the journal: the sub-step path that led to each step, and the nominal states
         (plan states k, k+1) tracked at each step k; a later entry for the same step replaces an earlier one."""
-        paths: dict[str, dict[int, tuple[tuple[float, float], ...]]] = {a: {} for a in self.agents}
+        paths: dict[str, dict[int, SubSteps]] = {a: {} for a in self.agents}
         nominal: dict[str, dict[int, np.ndarray]] = {a: {} for a in self.agents}
         for entry in self.journal.entries():
             if "path" in entry:

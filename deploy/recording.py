@@ -12,9 +12,10 @@ run and
    what the run's processes still hold: the regions in force, the latest hub
    status, each agent's latest plan and state;
 3. prints the same progress lines as ``mtlplan run`` and polls every
-   process's counts, until every agent's state of step H has arrived (the run's
-   end), then waits a little for the processes' final counts; an env that goes
-   and does not come back, or SIGINT / SIGTERM, ends it early with what it has;
+   process's counts, until every agent's state of step H has arrived or the env
+   has sent its final counts and left (the run's end), then waits a little for
+   the processes' final counts; an env that goes without them and does not come
+   back, or SIGINT / SIGTERM, ends it early with what it has;
 4. writes ``OUT/record.json`` (the launcher's fields) and ``OUT/paths.png``.
 
 It cannot see what it did not receive: joined late, the steps before the first
@@ -131,15 +132,16 @@ class JoinedRecorder:
         (self.out / "scenario.toml").write_text(answer.text, encoding="utf-8")
         recorder = Recorder(self.keys, scenario, self.out / JOURNAL_FILE)
         recorder.attach(self.transport)
-        self._catch_up(recorder)
-        self.say(f"record {self.keys.run}: {len(scenario.agents)} agents, H={scenario.horizon}, "
-                 f"dt={scenario.dt:g}s, {answer.clock}; scenario {answer.source} (from the env); writing {self.out}")
-        joined_step = recorder.latest_step()
-        if joined_step > 0:
-            self.say(f"  joined at step {joined_step}: steps 0..{joined_step - 1} happened before, they are "
-                     "absent from the record")
         failure, interrupted, held = None, None, {}
         try:
+            self._catch_up(recorder)
+            self.say(f"record {self.keys.run}: {len(scenario.agents)} agents, H={scenario.horizon}, "
+                     f"dt={scenario.dt:g}s, {answer.clock}; scenario {answer.source} (from the env); "
+                     f"writing {self.out}")
+            joined_step = recorder.latest_step()
+            if joined_step > 0:
+                self.say(f"  joined at step {joined_step}: steps 0..{joined_step - 1} happened before, they are "
+                         "absent from the record")
             failure = self._watch(recorder, scenario)
         except (KeyboardInterrupt, SystemExit) as stop:  # Ctrl-C / SIGTERM: write what there is
             interrupted = stop
@@ -188,8 +190,12 @@ class JoinedRecorder:
             if horizon in recorder.step_done_at:
                 self._await_farewells(recorder)
                 return None
-            with self._lock:
+            with self._lock, recorder.lock:
                 env = self.sightings.get(("env", "env"))
+                env_done = ("env", "env") in recorder.finished  # its final counts: it ended the run
+            if env is not None and not env.alive and env_done:  # the end, though a last state went missing here
+                self._await_farewells(recorder)
+                return None
             if env is not None and not env.alive and time.monotonic() - env.since > ENV_RETURN_S:
                 return (f"the env left at step {recorder.latest_step()} and did not come back within "
                         f"{ENV_RETURN_S:g} s; the run did not reach step {horizon}")
@@ -219,12 +225,11 @@ class JoinedRecorder:
         newest = {(s.role, s.ident): s.pid for s in reports}  # a restarted process: the latest pid is the live one
         for stats in reports:
             seen = sightings.get((stats.role, stats.ident))
-            left = seen is not None and not seen.alive
-            ended = stats.final and (left or newest[(stats.role, stats.ident)] != stats.pid)
+            gone = (seen is not None and not seen.alive) or newest[(stats.role, stats.ident)] != stats.pid
+            ended = stats.final and gone
             out.append({"role": stats.role, "id": stats.ident, "pid": stats.pid, "host": None,
                         "returncode": 0 if ended else None, "log": None, "max_rss_mb": None,
-                        "seen_end": ("sent its final counts and left" if ended
-                                     else "lost: no final counts" if left or newest[(stats.role, stats.ident)] != stats.pid
+                        "seen_end": ("sent its final counts and left" if ended else "lost: no final counts" if gone
                                      else "still running when the record ended")})
         reported = {(s.role, s.ident) for s in reports}
         for (role, ident), seen in sorted(sightings.items()):

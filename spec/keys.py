@@ -52,8 +52,8 @@ class ParsedKey:
     """A key split into its parts: ``kind`` is one of the table rows, ``ident`` the agent/id chunk."""
 
     run: str
-    #: "regions" | "state" | "env_cmd" | "env_inject" | "scenario" | "plan" | "control" | "hub_cmd" | "hub_status" | "alive"
-    #: | "stats" | "hub_event"
+    #: "regions" | "state" | "env_cmd" | "env_inject" | "scenario" | "plan" | "control" | "hub_cmd" | "hub_status"
+    #: | "alive" | "stats" | "hub_event"
     kind: str
     ident: str | None = None
     role: str | None = None

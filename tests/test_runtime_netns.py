@@ -68,10 +68,11 @@ def test_agents_in_another_namespace_over_a_veth_pair_and_a_record_from_there(na
     scenario = str(default_scenario_path())
     router = _start(NS_A, "router", "--listen", endpoint, "--no-multicast-scouting")
     procs = []
+    recorder = None
     try:
+        recorder = _start(NS_B, "record", "--out", str(tmp_path / "record"), *client)  # no scenario: from the env
         procs.append(_start(NS_A, "hub", scenario, *client))
         procs += [_start(NS_B, "agent", scenario, "--id", a, *client) for a in SCENARIO.agent_ids]
-        recorder = _start(NS_B, "record", "--out", str(tmp_path / "record"), *client)  # no scenario: from the env
         env = _start(NS_A, "env", scenario, *client)
         procs.append(env)
         out, _ = env.communicate(timeout=240)
@@ -88,7 +89,7 @@ def test_agents_in_another_namespace_over_a_veth_pair_and_a_record_from_there(na
         assert record["runtime"]["joined"]["recorded_from_step"] == 0 and record["runtime"]["complete"]
         assert record["verdict"]["satisfied"] and not record["runtime"]["crashed"]
     finally:
-        for proc in [*procs, *([recorder] if "recorder" in locals() else []), router]:
+        for proc in [*procs, *([recorder] if recorder is not None else []), router]:
             if proc.poll() is None:
                 proc.terminate()
                 try:
