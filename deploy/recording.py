@@ -29,6 +29,7 @@ one lost without them or still running when the record ended.
 from __future__ import annotations
 
 import json
+import logging
 import queue
 import socket
 import threading
@@ -41,12 +42,15 @@ from typing import Any
 from deploy.journal import JOURNAL_FILE
 from deploy.launcher import _hold_signals, _release_signals, _signal_name
 from deploy.record import Recorder
+from spec.admission import admitted
 from spec.errors import MtlplanError, ScenarioError, WireError
 from spec.health import peak_rss_kib
 from spec.keys import ROOT, VERSION_CHUNK, Keys, parse_key
 from spec.scenario import Scenario, parse_scenario
 from spec.transport import Transport
-from spec.wire import ScenarioText, decode
+from spec.wire import RegionsUpdate, ScenarioText, decode
+
+log = logging.getLogger("mtlplan.record")
 
 #: seconds between two queries of every process's counts (as the launcher)
 STATS_POLL_S = 1.0
@@ -78,6 +82,7 @@ class JoinedRecorder:
     say: Callable[[str], None] = print
     sightings: dict[tuple[str, str], Sighting] = field(default_factory=dict)
     runs_seen: set[str] = field(default_factory=set)
+    regions_at_join: RegionsUpdate | None = None
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def _on_any_alive(self, key: str, alive: bool) -> None:
@@ -147,11 +152,9 @@ class JoinedRecorder:
             interrupted = stop
             held = _hold_signals()  # a second Ctrl-C must not cut the writing short
             failure = f"interrupted by {_signal_name(stop)} at step {recorder.latest_step()}"
+            self.say(f"record: {failure}: writing what was recorded so far")
         self._poll_stats(recorder)
-        with recorder.lock:
-            history = recorder.regions_history
-            if not history or history[0][0] > 0:  # joined after a change: before it, the scenario's own regions
-                history.insert(0, (0, dict(recorder.scenario.regions)))
+        self._regions_before_the_join(recorder)
         record = recorder.build(self._processes(recorder), self._runtime(recorder, scenario, answer, started,
                                                                             failure, interrupted))
         recorder.close()
@@ -169,10 +172,31 @@ class JoinedRecorder:
         return record
 
     def _catch_up(self, recorder: Recorder) -> None:
-        """What the processes still hold: regions, the latest hub status, each agent's plan and state."""
-        for key_expr in (self.keys.regions, self.keys.hub_status, self.keys.all_plans, self.keys.all_states):
+        """What the processes still hold: the latest hub status, each agent's plan and state, and the regions
+        in force (kept aside: see :meth:`_regions_before_the_join`)."""
+        for key_expr in (self.keys.hub_status, self.keys.all_plans, self.keys.all_states):
             for key, payload in self.transport.query(key_expr, timeout_s=2.0):
                 recorder._on_sample(key, payload)
+        for _key, payload in self.transport.query(self.keys.regions, timeout_s=2.0):
+            try:
+                self.regions_at_join = admitted(payload, RegionsUpdate, recorder.scenario, self.keys.run)
+            except WireError as err:
+                with recorder.lock:
+                    recorder.malformed += 1
+                log.warning("record dropped the env's regions answer: %s", err)
+
+    def _regions_before_the_join(self, recorder: Recorder) -> None:
+        """The regions history starts at step 0: before the first update received come the regions in force
+        when it joined (asked of the env; not news, so no event), and before those the scenario's own (the
+        env starts with them).  Changes between step 0 and the join that it did not see stay unknown."""
+        at_join = self.regions_at_join
+        with recorder.lock:
+            history = recorder.regions_history
+            if at_join is not None and not any(step == at_join.step for step, _ in history) and (
+                    not history or history[0][0] >= at_join.step):
+                history.insert(0, (at_join.step, dict(at_join.regions)))
+            if not history or history[0][0] > 0:
+                history.insert(0, (0, dict(recorder.scenario.regions)))
 
     def _watch(self, recorder: Recorder, scenario: Scenario) -> str | None:
         """Progress lines until the run ends (None) or the env left for good (the reason)."""

@@ -3,6 +3,7 @@ tests/test_runtime_netns.py).  The scenario comes from the wire, a late join say
 invents nothing, Ctrl-C writes what there is, nothing answering is one sentence naming what was awaited."""
 import json
 
+import numpy as np
 import pytest
 
 from deploy.journal import Journal
@@ -11,18 +12,20 @@ from spec.errors import MtlplanError, WireError
 from spec.keys import Keys
 from spec.scenario import default_scenario_path, load_scenario
 from spec.transport import MemoryBus, MemoryTransport
-from spec.wire import AgentState, Control, ScenarioText, decode, encode
+from spec.wire import AgentState, Control, RegionsUpdate, ScenarioText, decode, encode
 
 PATH = default_scenario_path()
 SCENARIO = load_scenario(PATH)
 KEYS = Keys("field")
 
 
-def fake_env(bus: MemoryBus) -> MemoryTransport:
-    """An env that answers only the scenario query (and whose robots are then fed by the test)."""
+def fake_env(bus: MemoryBus, regions: RegionsUpdate | None = None) -> MemoryTransport:
+    """An env that answers the scenario query and (given) the regions query; the test feeds its robots."""
     env = MemoryTransport(bus)
     answer = encode(ScenarioText(str(PATH), PATH.read_text(encoding="utf-8"), "lockstep"))
     env.queryable(KEYS.scenario, lambda _key: answer)
+    if regions is not None:
+        env.queryable(KEYS.regions, lambda _key: encode(regions))
     return env
 
 
@@ -51,7 +54,8 @@ def test_the_scenario_message_round_trips_and_refuses_what_cannot_be_a_run():
 
 def test_joining_late_records_from_the_first_step_seen_and_leaves_the_rest_absent(tmp_path):
     bus = MemoryBus()
-    env = fake_env(bus)
+    moved = {**SCENARIO.regions, "wp1": SCENARIO.regions["wp1"].translate(np.array([1.0, 0.0]))}
+    env = fake_env(bus, RegionsUpdate(3, 1.5, 1, moved, "scripted move wp1"))  # a change before the join
     lines: list[str] = []
 
     def say(text: str) -> None:
@@ -70,7 +74,10 @@ def test_joining_late_records_from_the_first_step_seen_and_leaves_the_rest_absen
         assert entry["inputs"][:5] == [None] * 5 and entry["driven_steps"] == list(range(5, SCENARIO.horizon))
         assert entry["dense"]["outputs"][:41] == [None] * 41  # no motion made up before the sub-steps into step 5
     assert any("cannot be judged" in f for f in record["verdict"]["failures"])
-    assert record["regions_history"][0]["step"] == 0  # the scenario's own regions, known exactly
+    history = record["regions_history"]  # the scenario's own regions, then those in force at the join: exact
+    assert [h["step"] for h in history] == [0, 3] and history[0]["regions"] == record["regions"]
+    assert history[1]["regions"]["wp1"] == moved["wp1"].to_dict() != history[0]["regions"]["wp1"]
+    assert not [e for e in record["events"] if e["kind"] == "regions_changed"]  # before the join: not seen happen
     on_disk = json.loads((tmp_path / "record.json").read_text())
     assert on_disk["runtime"]["joined"] == joined and (tmp_path / "paths.png").stat().st_size > 10_000
     assert (tmp_path / "scenario.toml").read_text() == PATH.read_text(encoding="utf-8")
@@ -122,3 +129,15 @@ def test_the_journal_gives_back_exactly_what_went_in(tmp_path):
     assert len(list(journal.entries())) == 5
     journal.close()
     assert len((tmp_path / "j.jsonl").read_text().splitlines()) == 5
+
+
+def test_processes_on_two_hosts_with_the_same_pid_keep_their_own_counts():
+    from deploy.record import Recorder
+    from spec.health import ProcessStats
+
+    recorder = Recorder(KEYS, SCENARIO)
+    recorder._stats(ProcessStats("agent", "1", 4242, 3, {"peak_rss_kib": 61440}, True))
+    recorder._stats(ProcessStats("agent", "2", 4242, 5, {"peak_rss_kib": 71680}, True))  # another host, same pid
+    rows = recorder._with_counts([{"role": "agent", "id": a, "pid": 4242} for a in ("1", "2")])
+    assert [(r["dropped_messages"], r["max_rss_mb"]) for r in rows] == [(3, 60.0), (5, 70.0)]
+    recorder.close()
