@@ -16,8 +16,10 @@ import time
 from pathlib import Path
 
 from deploy.cmd_run import summarize
+from deploy.journal import JOURNAL_FILE
 from deploy.lifeline import exit_on_sigterm
 from deploy.recording import JoinedRecorder
+from deploy.rundir import CONNECTION_FILE
 from deploy.shell import _run_name, add_run_dir_argument, positive_seconds, session_config
 from spec.errors import MtlplanError
 from spec.health import summarise_drops
@@ -33,7 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Join the run NAME (started by hand, host by host, or by `mtlplan run` elsewhere) as one "
                     "more zenoh client; learn its scenario from its environment process; print the progress "
                     "lines; and when the run ends write DIR/record.json, DIR/paths.png and DIR/scenario.toml, "
-                    "as `mtlplan run` does.  Joined late, the steps before it joined are absent from the "
+                    "as `mtlplan run` does (DIR/journal.jsonl holds the per-step data streamed meanwhile).  "
+                    "Joined late, the steps before it joined are absent from the "
                     "record (runtime.joined says from which step it holds data).  Ctrl-C or SIGTERM writes what "
                     "it has.  Example: `mtlplan record --run field --out field-record --mode client "
                     "--connect tcp/192.168.1.10:7447`.",
@@ -55,10 +58,11 @@ def run(args: argparse.Namespace) -> int:
     if args.run is None:
         raise MtlplanError("record: give --run NAME (with the connection flags that reach its router), "
                            "or --run-dir DIR")
-    config = session_config(args)
     out = args.out or Path("runs") / f"{time.strftime('%Y%m%d-%H%M%S')}-record-{args.run}"
-    if (out / "record.json").exists():
-        raise MtlplanError(f"record: {out / 'record.json'} exists already; give another --out")
+    for taken in ("record.json", JOURNAL_FILE, CONNECTION_FILE):  # a record, or a run writing one there now
+        if (out / taken).exists():
+            raise MtlplanError(f"record: {out} already holds {taken} (another run's folder); give another --out")
+    config = session_config(args)
     exit_on_sigterm()
     logging.basicConfig(level=logging.WARNING, format="mtlplan record: %(message)s", stream=sys.stderr)
     drops = summarise_drops()

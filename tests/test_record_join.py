@@ -141,3 +141,14 @@ def test_processes_on_two_hosts_with_the_same_pid_keep_their_own_counts():
     rows = recorder._with_counts([{"role": "agent", "id": a, "pid": 4242} for a in ("1", "2")])
     assert [(r["dropped_messages"], r["max_rss_mb"]) for r in rows] == [(3, 60.0), (5, 70.0)]
     recorder.close()
+
+
+def test_the_command_refuses_before_connecting_what_cannot_work(tmp_path, capsys):
+    from deploy.cli import main
+
+    assert main(["record"]) == 2
+    assert "give --run NAME" in capsys.readouterr().err
+    (tmp_path / "journal.jsonl").write_text("")  # a run folder being written
+    assert main(["record", "--run", "x", "--out", str(tmp_path), "-e", "tcp/127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mtlplan: error: record:") and "journal.jsonl" in err and "\n" not in err
