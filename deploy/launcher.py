@@ -4,7 +4,8 @@ The launcher opens a zenoh session in router mode on a free loopback port,
 secured by a per-run credential unless ``secure=False`` (:mod:`deploy.rundir`
 writes it and ``connection.json`` into the run folder); every child joins it
 as a client with ``--run-dir FOLDER``.  The :class:`deploy.record.Recorder`
-subscribes to the whole run and keeps what the record needs.
+subscribes to the whole run and keeps what the record needs (the bulky part in
+``journal.jsonl`` of the run folder).
 """
 from __future__ import annotations
 
@@ -16,7 +17,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -25,7 +25,8 @@ from typing import Any, TextIO
 
 import zenoh
 
-from deploy.lifeline import child_environment
+from deploy.journal import JOURNAL_FILE
+from deploy.lifeline import Interrupts, child_environment, signal_name
 from deploy.record import Recorder
 from deploy.rundir import RunInfo, lease_for_team, prepare_run
 from spec.errors import MtlplanError
@@ -149,7 +150,7 @@ class Launcher:
         endpoint = self.endpoint = f"tcp/127.0.0.1:{port}"
         self.info, config = prepare_run(self.out_dir, self.keys.run, endpoint, self.secure,
                                         lease_for_team(len(self.scenario.agents)))
-        recorder = Recorder(self.keys, self.scenario)
+        recorder = Recorder(self.keys, self.scenario, self.out_dir / JOURNAL_FILE)
         started = time.monotonic()
         with self.interrupts:
             return self._run(recorder, started, config)
@@ -175,7 +176,7 @@ class Launcher:
                 self._finish(grace_s=10.0 if failure is None else 0.0)  # after a failure nobody will finish
             except (KeyboardInterrupt, SystemExit) as stop:  # Ctrl-C / SIGTERM: stop, but keep the record
                 interrupted = stop  # from here on further signals are only noted: the clean-up is not cut short
-                failure = f"interrupted by {_signal_name(stop)} at step {recorder.latest_step()}"
+                failure = f"interrupted by {signal_name(stop)} at step {recorder.latest_step()}"
             finally:
                 self._poll_stats(transport, recorder)  # the last counts of whoever still runs
                 self._stop_all()
@@ -186,9 +187,10 @@ class Launcher:
             {"clock": self.clock, "run": self.keys.run, "wall_s": wall, "steps": self.scenario.horizon,
              "startup_s": recorder.step_done_at[0] - started if 0 in recorder.step_done_at else None,
              "agents": len(self.scenario.agents), "failure": failure,
-             "interrupted": None if interrupted is None else _signal_name(interrupted), "crashed": self.crashed,
+             "interrupted": None if interrupted is None else signal_name(interrupted), "crashed": self.crashed,
              "launcher_max_rss_mb": round((peak_rss_kib() or 0) / 1024, 1)},
         )
+        recorder.close()
         (self.out_dir / "record.json").write_text(json.dumps(record, indent=1), encoding="utf-8")
         from deploy.plot import plot_record  # matplotlib only once the run is over: the children start sooner
 
@@ -277,46 +279,3 @@ class Launcher:
                 child.proc.kill()
                 child.wait(30.0)
             child.log_file.close()
-
-
-def _signal_name(stop: BaseException) -> str:
-    """The signal behind an interruption: Ctrl-C is SIGINT, ``SystemExit(128 + n)`` signal n."""
-    if isinstance(stop, SystemExit) and isinstance(stop.code, int) and stop.code > 128:
-        return signal.Signals(stop.code - 128).name
-    return "SIGINT"
-
-
-class Interrupts:
-    """Ctrl-C and SIGTERM as a note that the run loop acts on at safe points (:meth:`check`).
-
-    An exception raised from a signal handler can land anywhere, e.g. inside ``queue.get`` between a lock's
-    acquire and release, and turn into "release unlocked lock"; so while a run is in progress the handlers
-    only note the first signal, and :meth:`check` raises it as ``KeyboardInterrupt`` (SIGINT) or
-    ``SystemExit(128 + n)`` (the CLI exits 130 / 143).  Signals after the first are ignored: the clean-up
-    that keeps the record is not cut short.  Outside the main thread nothing is installed.
-    """
-
-    def __init__(self) -> None:
-        self.received: int | None = None
-        self._saved: dict[int, Any] = {}
-
-    def __enter__(self) -> Interrupts:
-        if threading.current_thread() is threading.main_thread():
-            self._saved = {sig: signal.signal(sig, self._note) for sig in (signal.SIGINT, signal.SIGTERM)}
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, handler in self._saved.items():
-            signal.signal(sig, handler)
-
-    def _note(self, signum: int, _frame: object) -> None:
-        if self.received is None:
-            self.received = signum
-
-    def check(self) -> None:
-        """Raise the noted signal, once."""
-        received, self.received = self.received, None
-        if received == signal.SIGINT:
-            raise KeyboardInterrupt
-        if received is not None:
-            raise SystemExit(128 + received)

@@ -10,7 +10,12 @@ Base format (the planner issue)::
 
 Other parts add keys to this dict ("group", "regions_history", "events",
 "processes", ...): :class:`Recorder` collects a run from the network and
-builds its record. Non-finite numbers (robustness without a spec, an
+builds its record.  While the run goes on it keeps in memory what the progress
+lines and the events need (one state, input and latency per agent and step, the
+hub's statuses, each agent's latest plan) and streams the bulky rest, the
+sub-step paths and the tracked nominal states, to its :class:`deploy.journal.Journal`
+(``journal.jsonl`` in the run folder), from which :meth:`Recorder.build` reads
+them back at the end. Non-finite numbers (robustness without a spec, an
 infeasible plan) are written as ``null``: JSON has no infinity.
 """
 from __future__ import annotations
@@ -22,12 +27,14 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
 from deploy.executed import aligned, dense_path, tracking_entry
 from deploy.guarantee import scenario_tube
+from deploy.journal import Journal
 from deploy.verdict import judge
 from env.world import SUBSTEPS
 from spec.admission import admit_token, admitted
@@ -44,6 +51,8 @@ from spec.tube import design_tube, dynamics_tube, planned_separation
 from spec.wire import AgentState, Control, HubStatus, RegionsUpdate
 
 log = logging.getLogger("mtlplan.launcher")
+#: the positions after each physics sub-step of one step (``AgentState.path``)
+SubSteps = tuple[tuple[float, float], ...]
 
 
 class PlanLike(Protocol):
@@ -165,14 +174,15 @@ class AgentLog:
     latencies: dict[int, float] = field(default_factory=dict)
     step_latencies: dict[int, float] = field(default_factory=dict)
     tube: dict[int, float] = field(default_factory=dict)
-    paths: dict[int, tuple[tuple[float, float], ...]] = field(default_factory=dict)  # step k: sub-steps to k
-    nominal: dict[int, np.ndarray] = field(default_factory=dict)  # step k: the tracked plan's states k, k+1
     plan: PlanReport | None = None
-    feasible_from: dict[int, PlanReport] = field(default_factory=dict)  # from step s: the latest feasible plan from s
+    #: from step s: the states of the latest feasible plan from s, while a control may still track it
+    feasible_from: dict[int, np.ndarray] = field(default_factory=dict)
     in_fallback: bool = False
     replans: int = 0
     feasible: bool | None = None
     status_by_step: dict[int, str] = field(default_factory=dict)
+    #: what drove the robot over step k when it was not its control in time (the env's word): plan, coast, brake
+    not_by_control: dict[int, str] = field(default_factory=dict)
 
 
 def live_changes(cause: str) -> list[tuple[str, str, str]]:
@@ -187,18 +197,20 @@ def live_changes(cause: str) -> list[tuple[str, str, str]]:
 
 
 class Recorder:
-    """Collects the run from the network (callbacks only take a lock and append)."""
+    """Collects the run from the network (callbacks only take a lock and append); the sub-step paths and
+    nominal states go to ``journal`` (a JSON-lines file; None: a temporary one)."""
 
-    def __init__(self, keys: Keys, scenario: Scenario) -> None:
+    def __init__(self, keys: Keys, scenario: Scenario, journal: Path | None = None) -> None:
         self.keys = keys
         self.scenario = scenario
+        self.journal = Journal(journal)
         self.lock = threading.Lock()
         self.agents: dict[str, AgentLog] = {a: AgentLog() for a in scenario.agent_ids}
         self.regions_history: list[tuple[int, dict[str, Polytope]]] = []
         self.hub: dict[int, HubStatus] = {}
         self.events: list[dict[str, Any]] = []
         self.malformed = 0
-        self.stats: dict[int, ProcessStats] = {}  # by pid: the latest dropped-message counts
+        self.stats: dict[tuple[str, str, int], ProcessStats] = {}  # by (role, id, pid): the latest counts
         self.finished: set[tuple[str, str | None]] = set()  # (role, id) that sent final counts: leaving, not lost
         self._losses: list[tuple[float, tuple[str, str | None], dict[str, Any]]] = []  # (when, who, event)
         self.step_done_at: dict[int, float] = {}
@@ -270,9 +282,12 @@ class Recorder:
         if state.agent not in self.agents:
             raise WireError(f"state of unknown agent {state.agent!r}")
         with self.lock:
-            self.agents[state.agent].states[state.step] = state.flat
+            agent = self.agents[state.agent]
+            agent.states[state.step] = state.flat
+            if state.step > 0:
+                self._driven(state.agent, agent, state.step - 1, state.driven, state.applied)
             if state.path:
-                self.agents[state.agent].paths[state.step] = state.path
+                self.journal.append({"path": state.agent, "step": state.step, "points": [list(p) for p in state.path]})
             for when, kind, other, x, y in state.contacts:
                 pair = tuple(sorted((state.agent, other))) if kind == "robot" else (state.agent, other)
                 key = (round(when, 6), kind, *pair)
@@ -301,12 +316,33 @@ class Recorder:
                     self._event(update.step, "inject", source=source, action=action, region=region,
                                 revision=update.revision)
 
+    def _driven(self, agent_id: str, agent: AgentLog, step: int, driven: str,
+                applied: tuple[float, float] | None) -> None:
+        """The env's word on what drove the robot over ``step``: the input it applied is the record's (a
+        control that came too late was not executed); a step without one (coasting, braking) has none."""
+        if driven == "control":
+            if applied is not None:
+                agent.inputs.setdefault(step, np.array(applied))
+            return
+        if step in agent.not_by_control:
+            return  # the same state again (the env asked again)
+        agent.not_by_control[step] = driven
+        if applied is not None:
+            agent.inputs[step] = np.array(applied)
+        else:
+            agent.inputs.pop(step, None)
+        self._event(step, {"plan": "plan_ahead", "coast": "coasted", "brake": "braked"}[driven], agent=agent_id,
+                    detail={"plan": "its control was late: the env tracked the plan its last control carried",
+                            "coast": "its control was late and no plan reached this step: the robot coasted",
+                            "brake": "its agent is gone: the robot brakes"}[driven])
+
     def _control(self, control: Control) -> None:
         if control.agent not in self.agents:
             raise WireError(f"control of unknown agent {control.agent!r}")
         with self.lock:
             agent = self.agents[control.agent]
-            agent.inputs[control.step] = np.array(control.accel)
+            if control.step not in agent.not_by_control:  # else it came after the env drove the step without it
+                agent.inputs[control.step] = np.array(control.accel)
             agent.tube[control.step] = control.tube
             if control.replan_s is not None:
                 agent.latencies[control.step] = control.replan_s
@@ -315,8 +351,11 @@ class Recorder:
             if control.late:
                 self._event(control.step, "deadline_missed", agent=control.agent, plan_step=control.plan_step)
             tracked = agent.feasible_from.get(control.plan_step)  # the plan the control came from
-            if tracked is not None and control.step + 1 < len(tracked.states):
-                agent.nominal[control.step] = tracked.states[control.step:control.step + 2]
+            if tracked is not None and control.step + 1 < len(tracked):
+                self.journal.append({"nominal": control.agent, "step": control.step,
+                                     "states": tracked[control.step:control.step + 2].tolist()})
+            for older in [s for s in agent.feasible_from if s < control.plan_step]:
+                del agent.feasible_from[older]  # robots track released plans, never an older one than now
             fallback = control.status == "fallback"
             if fallback != agent.in_fallback:
                 latest = agent.plan
@@ -335,7 +374,7 @@ class Recorder:
             agent = self.agents[report.agent]
             agent.plan = report
             if report.status == "feasible":
-                agent.feasible_from[report.from_step] = report
+                agent.feasible_from[report.from_step] = np.asarray(report.states, float)
             agent.replans += 1
             agent.status_by_step[report.from_step] = report.status
             if agent.feasible is not None and agent.feasible != report.feasible:
@@ -358,9 +397,10 @@ class Recorder:
 
     def _stats(self, stats: ProcessStats) -> None:
         with self.lock:
-            known = self.stats.get(stats.pid)
+            reporter = (stats.role, stats.ident, stats.pid)
+            known = self.stats.get(reporter)
             if known is None or stats.final or (not known.final and stats.dropped >= known.dropped):
-                self.stats[stats.pid] = stats
+                self.stats[reporter] = stats
             if stats.final:
                 self.finished.add((stats.role, stats.ident))
                 now = time.monotonic()
@@ -415,6 +455,7 @@ class Recorder:
     def build(self, processes: Sequence[Mapping[str, Any]], runtime: Mapping[str, Any]) -> dict[str, Any]:
         """The run record: the planner issue's format plus regions_history, latencies, processes, events."""
         sc = self.scenario
+        paths, nominal = self._journalled()
         with self.lock:
             history = list(self.regions_history) or [(0, dict(sc.regions))]
             executed = {a: np.array([log_.states[k] for k in sorted(log_.states)]) for a, log_ in self.agents.items()}
@@ -446,10 +487,10 @@ class Recorder:
                     "inputs": aligned(log_.inputs, sc.horizon),
                     "driven_steps": sorted(log_.inputs),
                     "dense": {"per_step": SUBSTEPS,
-                              "outputs": dense_path(log_.states, log_.paths, sc.horizon, SUBSTEPS, C)},
+                              "outputs": dense_path(log_.states, paths[cfg.id], sc.horizon, SUBSTEPS, C)},
                     "tracking": None if self.bound is None else tracking_entry(
-                        log_.paths, log_.nominal, log_.states, log_.inputs, sc.dynamics, self.tube.P, self.bound,
-                        sc.dt, SUBSTEPS),
+                        paths[cfg.id], nominal[cfg.id], log_.states, log_.inputs, sc.dynamics, self.tube.P,
+                        self.bound, sc.dt, SUBSTEPS),
                 }
             group = None
             if sc.group_formula is not None:
@@ -506,12 +547,28 @@ class Recorder:
             record["group"]["satisfied"] = bool(judged and judged["satisfied"])
         return record
 
+    def _journalled(self) -> tuple[dict[str, dict[int, SubSteps]], dict[str, dict[int, np.ndarray]]]:
+        """Per agent, from the journal: the sub-step path that led to each step, and the nominal states
+        (plan states k, k+1) tracked at each step k; a later entry for the same step replaces an earlier one."""
+        paths: dict[str, dict[int, SubSteps]] = {a: {} for a in self.agents}
+        nominal: dict[str, dict[int, np.ndarray]] = {a: {} for a in self.agents}
+        for entry in self.journal.entries():
+            if "path" in entry:
+                paths[entry["path"]][entry["step"]] = tuple((x, y) for x, y in entry["points"])
+            else:
+                nominal[entry["nominal"]][entry["step"]] = np.array(entry["states"], float)
+        return paths, nominal
+
+    def close(self) -> None:
+        """Close the journal (after :meth:`build`; its file stays in the run folder)."""
+        self.journal.close()
+
     def _with_counts(self, processes: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
         """Each process entry with its ``dropped_messages`` (None: it never reported), counters and
         ``max_rss_mb``: its own last report of its peak RSS, else the launcher's last reading (or None)."""
         out = []
         for entry in processes:
-            stats = self.stats.get(entry.get("pid", -1))
+            stats = self.stats.get((entry.get("role", ""), entry.get("id", ""), entry.get("pid", -1)))
             counters = {} if stats is None else dict(stats.counters)
             reported = counters.pop(PEAK_RSS_COUNTER, None)
             peak = round(reported / 1024, 1) if reported is not None else entry.get("max_rss_mb")

@@ -131,3 +131,59 @@ def test_slip_perturbs_reproducibly():
     a, b = World(world).advance(wheels), World(world).advance(wheels)
     clean = World(initial_world(SCENARIO)).advance(wheels)
     assert a == b and a.robots["1"].pose != clean.robots["1"].pose
+
+
+def test_a_robot_whose_control_is_late_tracks_the_plan_its_last_control_carried_and_the_record_says_so():
+    """Realtime, step 1's controls missed the deadline: agent 1's step-0 control carried its plan's nominal
+    (X_nom_j, v_j) for j >= 1, so the env drives robot 1 with the tube's law on it; robot 2 had no plan-ahead
+    and coasts; robot 3's agent is gone and it brakes.  The next states say so, the record takes the applied
+    input, ignores the late control and has one event each."""
+    import time
+
+    from test_faults_fuzz import CaptureTransport
+
+    from deploy.record import Recorder
+    from env.process import EnvProcess
+    from env.world import FlatDrive
+    from spec.keys import Keys
+    from spec.tube import design_tube
+    from spec.wire import AgentState, Control, decode
+
+    d = SCENARIO.dynamics
+    env = EnvProcess(CaptureTransport(), "late", SCENARIO, clock="realtime")
+    env.alive_agents = {"1", "2"}
+    x0 = np.array([*SCENARIO.agents[0].start[:2], 0.0, 0.0])
+    nominal = [x0 + [0.05 * j, 0.0, 0.1, 0.0] for j in range(1, 4)]
+    inputs = [np.array([0.2 * j, -0.1]) for j in range(1, 4)]
+    ahead = Control("1", 0, 0, (0.0, 0.0), ((0.0, 0.0),), 0.0, ahead_states=tuple(tuple(x) for x in nominal),
+                    ahead_inputs=tuple(tuple(u) for u in inputs))
+    env.inbox.put(("control", ahead))
+    env._handle(timeout=0)
+    env.world.advance({"1": FlatDrive((0.0, 0.0)), "2": FlatDrive((0.0, 0.0)), "3": FlatDrive((0.0, 0.0))})  # step 0
+    controls = env._collect_controls(1, t0=time.monotonic() - 10.0)  # the deadline of step 1 is long past
+    robot = env.world.robots["1"]
+    flat = np.array([*robot.pose[:2], robot.speed * math.cos(robot.pose[2]), robot.speed * math.sin(robot.pose[2])])
+    want = np.clip(inputs[0] + design_tube(d.A, d.B, d.C).K @ (flat - nominal[0]), d.u_min, d.u_max)
+    assert isinstance(controls["1"], FlatDrive) and np.allclose(controls["1"].accel, want)
+    assert "2" not in controls  # coasts
+    assert not isinstance(controls["3"], FlatDrive)  # wheel speeds that brake
+    assert env.driven["1"] == ("plan", tuple(controls["1"].accel)) and env.driven["2"] == ("coast", None)
+    assert env.counters.controls_missed == 3 and env.counters.controls_from_plan == 1
+
+    env.world.advance(controls)
+    env.transport.published.clear()
+    env._publish_states()  # the states of step 2, telling what drove step 1
+    recorder = Recorder(Keys("late"), SCENARIO)
+    late = Control("2", 1, 1, (0.3, 0.3), ((0.0, 0.0),), 0.0)
+    for key, payload in env.transport.published:
+        if "/state/" in key:
+            state = decode(payload, AgentState)
+            assert state.driven == env.driven[state.agent][0]
+            recorder._state(state)
+    recorder._control(late)  # arrived after the env had driven step 1 without it
+    log = recorder.agents
+    assert np.allclose(log["1"].inputs[1], controls["1"].accel)
+    assert 1 not in log["2"].inputs and 1 not in log["3"].inputs
+    kinds = sorted((e["kind"], e["agent"]) for e in recorder.events if e["step"] == 1)
+    assert kinds == [("braked", "3"), ("coasted", "2"), ("plan_ahead", "1")]
+    recorder.close()

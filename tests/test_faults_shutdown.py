@@ -83,7 +83,7 @@ def test_a_signal_during_a_run_is_raised_at_a_safe_point_not_inside_a_lock(sig, 
     next :meth:`Interrupts.check` raises it (once), and the previous handlers are back afterwards."""
     import queue
 
-    from deploy.launcher import Interrupts
+    from deploy.lifeline import Interrupts
 
     before = signal.getsignal(sig)
     with Interrupts() as interrupts:
