@@ -7,9 +7,10 @@ kills ``--faults`` targets with SIGKILL, each at a random step of the first
 half of the run: an agent (restarted by the drill, same id and flags, after a
 random outage, or left dead with ``--no-restart``) or, a share ``--hub-share``
 of the time, the hub (restarted by the launcher itself).  In realtime runs it
-also throws, from step 1 on and from a thread of its own, ``--garbage`` bad
-payloads at every subscribed key and ``--oversized`` 4 MB ``RegionsUpdate`` messages
-(lists of 199,999 zeros).
+also throws, from step 1 on and from an attacker process of its own (holding
+the run's credential: :func:`deploy.fuzz.attack`), ``--garbage`` bad payloads
+at every subscribed key and ``--oversized`` 4 MB ``RegionsUpdate`` messages
+(lists of 199,999 zeros), drawn before the run.
 
 Per fault it prints the time from the kill to: the loss being *noticed* (the
 victim's liveliness token gone), the *reassignment* (the hub's
@@ -31,8 +32,11 @@ import io
 import json
 import os
 import random
+import re
 import signal
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -41,9 +45,9 @@ from typing import Any
 
 import msgpack
 
-from deploy.fuzz import garbage, subscribers
+from deploy.fuzz import garbage, subscribers, write_payloads
 from deploy.launcher import Child, Launcher, Recorder
-from deploy.lifeline import survivors
+from deploy.lifeline import child_environment, survivors
 from deploy.record_check import check_run
 from spec.admission import admit_token
 from spec.caps import limits_for
@@ -96,7 +100,7 @@ def plan_faults(rng: random.Random, scenario: Scenario, count: int, hub_share: f
 class Timeline:
     """What a session of the drill's own sees, with arrival times: tokens, hub events, controls."""
 
-    def __init__(self, transport: ZenohTransport, keys: Keys, scenario: Scenario) -> None:
+    def __init__(self, transport: ZenohTransport, keys: Keys, scenario: Scenario, controls: bool = True) -> None:
         self.keys, self.scenario = keys, scenario
         self.lock = threading.Lock()
         self.tokens: list[tuple[float, str, bool]] = []  # (t, "agent/3" | "hub/hub", alive)
@@ -104,7 +108,8 @@ class Timeline:
         self.controls: list[tuple[float, str, int, bool]] = []  # (t, agent, step, late)
         transport.subscribe_liveliness(keys.all_alive(), self._alive, history=False)
         transport.subscribe(keys.hub_event, self._event)
-        transport.subscribe(keys.all_controls, self._control)
+        if controls:  # only kills need them (on time again); without, the drill decodes no hostile controls
+            transport.subscribe(keys.all_controls, self._control)
 
     def _alive(self, key: str, up: bool) -> None:
         try:
@@ -168,15 +173,21 @@ class FaultDrill:
     timeline: Timeline | None = None
     _session: ZenohTransport | None = None
     _burst: threading.Thread | None = None
-    _drawn: list[tuple[str, bytes]] = field(default_factory=list)
+    _attacker: subprocess.Popen | None = None
+    _payloads: Path | None = None
+    _deliveries: list[int] = field(default_factory=list)  # per stored payload: the processes that decode it
 
     def __call__(self, launcher: Launcher, recorder: Recorder) -> None:
         if self._session is None:
             self._session = ZenohTransport(launcher.client_config())
-            self.timeline = Timeline(self._session, launcher.keys, launcher.scenario)
+            self.timeline = Timeline(self._session, launcher.keys, launcher.scenario, controls=bool(self.faults))
+            if self._payloads is not None:  # the attacker joins now (the run folder holds the credential)
+                self._attacker = subprocess.Popen(
+                    [sys.executable, "-m", "deploy.fuzz", str(launcher.out_dir), str(self._payloads)],
+                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=child_environment())
         step = recorder.latest_step()
-        if self._burst is None and step >= 1 and (self.garbage_per_key or self.oversized):
-            self._burst = threading.Thread(target=self._hostile, args=(launcher,), name="hostile", daemon=True)
+        if self._burst is None and step >= 1 and self._attacker is not None:
+            self._burst = threading.Thread(target=self._hostile, args=(recorder,), name="hostile", daemon=True)
             self._burst.start()
         fault = next((f for f in self.faults if not f.done), None)
         if fault is None:
@@ -200,36 +211,47 @@ class FaultDrill:
         elif fault.killed_at is not None and fault.outage_s is None and now >= fault.killed_at + OUTAGE_S[1]:
             fault.done = True  # the hub's restart is the launcher's; an agent left dead stays dead
 
-    def _hostile(self, launcher: Launcher) -> None:
-        """Bad payloads at every subscribed key, then the oversized ones, from the drill's session.
-
-        They were drawn before the run (:meth:`prepare`): making them costs this process (the
-        launcher's, which also records) far more CPU than sending them, and an attacker would not pay
-        that during the run.
-        """
-        who = subscribers(launcher.keys, launcher.scenario)
-        session = self._session
-        assert session is not None, "the drill opens its session before the burst starts"
-        try:
-            for key, payload in self._drawn:
-                session.publish(key, payload)
-                self.sent += 1
-                self.expected_drops += len(who[key])
-            attack = issue_attack()
-            for _ in range(self.oversized):
-                session.publish(launcher.keys.regions, attack)
-                self.sent += 1
-                self.expected_drops += len(who[launcher.keys.regions])
-        except Exception as err:  # noqa: BLE001 - the run ended under us: the session is closing
-            self.log.append(f"hostile burst stopped: {type(err).__name__}")
+    def _hostile(self, recorder: Recorder) -> None:
+        """Tell the attacker process to send, once it is ready; count what it sent."""
+        attacker = self._attacker
+        assert attacker is not None and attacker.stdin is not None and attacker.stdout is not None
+        if attacker.stdout.readline().strip() != "ready":
+            self.log.append("hostile burst: the attacker process did not join the run")
+            return
+        step = recorder.latest_step()
+        attacker.stdin.write("go\n")
+        attacker.stdin.flush()
+        report = attacker.stdout.read().strip().splitlines()
+        sent = re.fullmatch(r"sent (\d+) payloads in .*", report[-1]) if report else None
+        self.sent = int(sent.group(1)) if sent else 0
+        self.expected_drops = sum(self._deliveries[:self.sent])
+        self.log.append(f"step {step}: hostile burst (an attacker process): {'; '.join(report)}")
 
     def prepare(self, launcher: Launcher) -> None:
-        """Draw the bad payloads for ``launcher``'s run (before it starts)."""
-        self._drawn = list(garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed))
+        """Draw the bad payloads for ``launcher``'s run (before it starts: drawing them costs far more CPU
+        than sending them, and an attacker would not pay that during the run) and store them for the
+        attacker process (:func:`deploy.fuzz.attack`), the issue's oversized ones last."""
+        if not (self.garbage_per_key or self.oversized):
+            return
+        drawn = list(garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed))
+        drawn += [(launcher.keys.regions, issue_attack())] * self.oversized
+        who = subscribers(launcher.keys, launcher.scenario)
+        self._deliveries = [len(who[key]) for key, _ in drawn]
+        launcher.out_dir.mkdir(parents=True, exist_ok=True)
+        self._payloads = launcher.out_dir / "hostile-payloads.msgpack"  # the attacker removes it once read
+        write_payloads(self._payloads, drawn)
 
     def close(self) -> None:
+        if self._attacker is not None:
+            try:
+                self._attacker.wait(timeout=30)
+            except subprocess.TimeoutExpired:  # stuck on a router that is gone
+                self._attacker.kill()
+                self._attacker.wait()
         if self._burst is not None:
             self._burst.join(timeout=10)
+        if self._payloads is not None:
+            self._payloads.unlink(missing_ok=True)
         if self._session is not None:
             self._session.close()
 
@@ -261,7 +283,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--oversized", type=int, default=8, metavar="M",
                         help="realtime runs: 4 MB hostile RegionsUpdates (default 8)")
     parser.add_argument("--baseline", action="store_true",
-                        help="also one realtime run without faults or hostile payloads, to compare deadlines missed")
+                        help="after each realtime run, the same run without faults or hostile payloads (its "
+                             "baseline: the machine's load is alike), to compare deadlines missed")
     parser.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario (default faults6)")
     parser.add_argument("--clock", choices=("lockstep", "realtime", "both"), default="both",
                         help="which clocks to run (default both)")
@@ -338,6 +361,7 @@ def run(args: argparse.Namespace) -> int:
           f"{args.seed}; realtime runs also get {args.garbage} bad payloads per key and {args.oversized} "
           f"4 MB payloads; records in {out}")
     rows = []
+    pairs: list[tuple[dict[str, Any], dict[str, Any]]] = []  # (realtime run, its baseline)
     for clock in clocks:
         for i in range(args.runs):
             seed = args.seed * 1000 + i
@@ -346,10 +370,11 @@ def run(args: argparse.Namespace) -> int:
             drill = FaultDrill(faults, args.garbage if hostile else 0, args.oversized if hostile else 0, seed=seed)
             rows.append(one_run(scenario, args.scenario, out / f"{clock}-{i}", drill, clock))
             _print_row(f"{clock} run {i}", rows[-1])
-    if args.baseline:  # the same realtime run, untouched: what "no more deadlines missed" compares with
-        rows.append(one_run(scenario, args.scenario, out / "realtime-baseline", FaultDrill([], 0, 0, args.seed),
-                            "realtime"))
-        _print_row("realtime baseline (no faults, no hostile payloads)", rows[-1])
+            if hostile and args.baseline:  # the same run untouched, right after: the load of the machine is alike
+                pairs.append((rows[-1], one_run(scenario, args.scenario, out / f"realtime-baseline-{i}",
+                                                FaultDrill([], 0, 0, seed), "realtime")))
+                rows.append(pairs[-1][1])
+                _print_row(f"realtime baseline {i} (no faults, no hostile payloads)", rows[-1])
     total = {k: sum(r[k] or 0 for r in rows) for k in ("faults", "dropped", "expected", "sent", "orphans")}
     kills = [f for r in rows for f in r["killed"]]
     print(f"\nruns {len(rows)}  faults injected {total['faults']}  runs satisfied "
@@ -361,5 +386,9 @@ def run(args: argparse.Namespace) -> int:
         if seen:
             print(f"  {name.replace('_', ' '):<10} median {statistics.median(seen):.2f} s, max {max(seen):.2f} s "
                   f"({len(seen)} of {len(kills)} kills)")
+    if pairs:
+        hostile, calm = ([r["missed"] or 0 for r in side] for side in zip(*pairs))
+        print(f"  deadlines missed under the hostile burst {sum(hostile)} ({', '.join(map(str, hostile))}), "
+              f"in the paired baselines {sum(calm)} ({', '.join(map(str, calm))})")
     ok = total["orphans"] == 0 and all(r["satisfied"] and not r["check"] for r in rows)
     return 0 if ok else 1

@@ -21,7 +21,10 @@ from __future__ import annotations
 import copy
 import math
 import random
-from collections.abc import Callable, Iterator, Mapping
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -296,3 +299,58 @@ def subscribers(keys: Keys, scenario: Scenario) -> Mapping[str, list[str]]:
     out[keys.regions] = ["hub", "recorder"]
     out[keys.env_cmd] = ["env"]
     return out
+
+
+# ---------------------------------------------------------------------------
+# the attacker as a process of its own: ``python -m deploy.fuzz RUN_DIR PAYLOADS``
+
+#: the attacker waits this long after its last put before it closes its session
+FLUSH_S = 1.0
+
+
+def write_payloads(path: Path, payloads: Iterable[tuple[str, bytes]]) -> int:
+    """Store ``(key, payload)`` pairs for :func:`attack` (msgpack, one pair after another); returns the count."""
+    count = 0
+    with open(path, "wb") as out:
+        for key, payload in payloads:
+            out.write(_pack([key, payload]))
+            count += 1
+    return count
+
+
+def read_payloads(path: Path) -> list[tuple[str, bytes]]:
+    """The pairs :func:`write_payloads` stored at ``path``."""
+    with open(path, "rb") as source:
+        return [(str(key), bytes(payload)) for key, payload in msgpack.Unpacker(source, raw=False, max_buffer_size=0)]
+
+
+def attack(run_dir: Path, payloads: Path) -> None:
+    """Join the run of ``run_dir`` with its credential, load the pairs stored at ``payloads`` (the file is
+    removed), say ``ready`` on stdout, wait for a line on stdin, publish them all, and report
+    ``sent N payloads in S s``.  An attacker is a process of its own: its CPU is not the launcher's, and its
+    sending does not take the launcher's interpreter lock from the recorder."""
+    from deploy.rundir import read_run_info
+    from spec.transport import ZenohTransport
+
+    pairs = read_payloads(payloads)
+    payloads.unlink()
+    with ZenohTransport(read_run_info(run_dir).zenoh_config()) as session:
+        for key in {key for key, _ in pairs}:
+            session.wait_matching(key, 5.0)
+        print("ready", flush=True)
+        sys.stdin.readline()
+        started = time.monotonic()
+        sent = 0
+        try:
+            for key, payload in pairs:
+                session.publish(key, payload)
+                sent += 1
+        except Exception as err:  # noqa: BLE001 - the run ended under us: the router is gone
+            print(f"stopped: {type(err).__name__}", flush=True)
+        elapsed = time.monotonic() - started
+        time.sleep(FLUSH_S)  # closing the session at once would drop what its queues still hold
+        print(f"sent {sent} payloads in {elapsed:.2f} s", flush=True)
+
+
+if __name__ == "__main__":
+    attack(Path(sys.argv[1]), Path(sys.argv[2]))

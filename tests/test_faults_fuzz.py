@@ -19,7 +19,7 @@ import zenoh
 
 from agent.core import AgentCore
 from agent.process import AgentProcess
-from deploy.fuzz import MUTATIONS, bad_payloads, garbage, samples, subscribers
+from deploy.fuzz import MUTATIONS, bad_payloads, garbage, read_payloads, samples, subscribers, write_payloads
 from deploy.launcher import Recorder
 from env.process import EnvProcess
 from env.world import initial_world
@@ -240,3 +240,10 @@ def test_the_payloads_are_varied():
         seen = {next(stream)[0] for _ in range(2000)}
         assert seen >= set(MUTATIONS) - {"oversized"}, (kind, set(MUTATIONS) - seen)
 
+
+
+def test_the_attackers_payloads_survive_the_file_unchanged(tmp_path):
+    """bench faults hands the drawn payloads to its attacker process in a file (deploy.fuzz.attack)."""
+    drawn = list(garbage(KEYS, SCENARIO, 3, seed=1)) + [(KEYS.regions, b"\0" * 70_000)]
+    assert write_payloads(tmp_path / "p.msgpack", drawn) == len(drawn)
+    assert read_payloads(tmp_path / "p.msgpack") == drawn
