@@ -44,17 +44,20 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import numpy as np
 
 from deploy.fuzz import garbage, subscribers, write_payloads
 from deploy.launcher import Child, Launcher, Recorder
 from deploy.lifeline import child_environment, survivors
 from deploy.record_check import check_run
+from hub.assignment import earliest_arrival, soonest_joint_arrival
 from spec.admission import admit_token
 from spec.caps import limits_for
 from spec.errors import MtlplanError, WireError
 from spec.health import HubEvent
 from spec.keys import Keys
 from spec.scenario import Scenario, load_scenario
+from spec.templates import Reachability, ReachAvoid, classify_group
 from spec.transport import ZenohTransport
 from spec.wire import Control, decode
 
@@ -81,6 +84,7 @@ class Fault:
     restarted: bool = False
     done: bool = False
     times: dict[str, float | None] = field(default_factory=dict)
+    verdict: str | None = None  # could the agents left still make the Type II task (:func:`reach_verdict`)
 
 
 def plan_faults(rng: random.Random, scenario: Scenario, count: int, hub_share: float,
@@ -322,6 +326,7 @@ def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock:
         next_kill = killed[i + 1].killed_at if i + 1 < len(killed) else None
         until = ended if next_kill is None else next_kill
         fault.times = drill.timeline.measure(fault, until) if drill.timeline else {}
+        fault.verdict = None if record is None else reach_verdict(record, scenario, fault)
     dead = {f.target for f in killed if f.target != "hub" and not f.restarted}
     events = {} if record is None else {k: sum(e["kind"] == k for e in record["events"]) for k in MEMBERSHIP_EVENTS}
     missed = None if record is None else sum(e["kind"] == "deadline_missed" for e in record["events"])
@@ -330,6 +335,38 @@ def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock:
             "dropped": None if record is None else record["runtime"]["dropped_messages"]["total"],
             "expected": drill.expected_drops, "sent": drill.sent, "orphans": len(orphans), "events": events,
             "missed": missed, "log": drill.log, "killed": killed}
+
+
+def reach_verdict(record: dict[str, Any], scenario: Scenario, fault: Fault) -> str | None:
+    """Could the agents left after an agent's kill still make the Type II reachability task at all?
+
+    From the recorded states at the kill, a lower bound on when each survivor can be in each region
+    (shrunk by rho; :func:`hub.assignment.earliest_arrival`, obstacles ignored) and the soonest all
+    regions can hold distinct survivors (:func:`hub.assignment.soonest_joint_arrival`), against the
+    task's deadline.  None when there is no such task, no kill of an agent, or no flat model to bound.
+    """
+    template = None if scenario.group_formula is None else classify_group(scenario.group_formula)
+    d = scenario.dynamics
+    ny = d.C.shape[0]
+    if (not isinstance(template, (Reachability, ReachAvoid)) or fault.target == "hub" or fault.killed_step is None
+            or d.A.shape[0] != 2 * ny):
+        return None
+    step, dt = fault.killed_step, scenario.dt
+    here = {a: np.asarray(agent["states"][step], dtype=float) for a, agent in record["agents"].items()
+            if a != fault.target and step < len(agent["states"]) and agent["states"][step] is not None}
+    survivors = sorted(here, key=scenario.agent_ids.index)
+    boxes = [scenario.regions[name].shrink(scenario.rho).vertices() for name in template.props]
+    times = np.array([[step * dt + earliest_arrival(here[a][:ny], here[a][ny:], box.min(axis=0), box.max(axis=0),
+                                                    d.x_max[ny:], d.u_max) for a in survivors] for box in boxes])
+    deadline = template.reach.hi * dt
+    soonest = soonest_joint_arrival(times)
+    regions = ", ".join(template.props)
+    if soonest is None or soonest[0] > deadline:
+        return (f"impossible after the kill at {step * dt:g} s: no {len(template.props)} of the agents left can be "
+                f"in {regions} by {deadline:g} s (a lower bound that ignores obstacles)")
+    who = ", ".join(f"{name} {survivors[col]}" for name, col in zip(template.props, soonest[1], strict=True))
+    return (f"not ruled out by the kill at {step * dt:g} s: the agents left can be in {regions} by {soonest[0]:.1f} s "
+            f"at the earliest ({who}; a lower bound that ignores obstacles), the deadline is {deadline:g} s")
 
 
 def _seconds(value: float | None) -> str:
@@ -349,6 +386,8 @@ def _print_row(title: str, row: dict[str, Any]) -> None:
         t = fault.times
         print(f"    kill {fault.target} at step {fault.killed_step}: noticed {_seconds(t.get('noticed'))}, "
               f"reassigned {_seconds(t.get('reassigned'))}, on time {_seconds(t.get('on_time'))}")
+        if fault.verdict and not row["satisfied"]:
+            print(f"      the group task was {fault.verdict}")
     print(f"    events: {events or '-'}")
 
 

@@ -12,6 +12,10 @@ is dropped.
 
 :func:`k_best_product` combines several independent such streams (one per
 template of an ``&``/``|`` group spec) into tuples in non-decreasing total cost.
+
+Whether a team can still make a Type II task at all: :func:`earliest_arrival`
+bounds from below when a robot can be in a region, :func:`soonest_joint_arrival`
+the soonest all regions can hold distinct robots (a bottleneck assignment).
 """
 from __future__ import annotations
 
@@ -127,3 +131,50 @@ def _seen(entry: tuple[float, T] | None) -> tuple[float, T]:
     """An item already read from its stream (the heap only holds index vectors of read items)."""
     assert entry is not None, "an index vector on the heap points at items already read"
     return entry
+
+
+def earliest_arrival(position: np.ndarray, velocity: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                     v_max: np.ndarray, a_max: np.ndarray) -> float:
+    """A lower bound on the time a double integrator at ``(position, velocity)`` needs to enter the box
+    ``[lo, hi]`` under ``|v_i| <= v_max_i`` and ``|a_i| <= a_max_i``.
+
+    Per axis: brake any speed away from the box, then accelerate to ``v_max`` and cruise (bang-coast,
+    without stopping at the box); the larger of the axes' times.  Obstacles and the coupling of the
+    axes only add time, so a box this says is out of reach in time is out of reach.
+    """
+    worst = 0.0
+    for x, v, a, b, vm, am in zip(position, velocity, lo, hi, v_max, a_max, strict=True):
+        if a <= x <= b:
+            continue
+        gap, towards = (a - x, v) if x < a else (x - b, -v)
+        worst = max(worst, _axis_time(float(gap), float(towards), float(vm), float(am)))
+    return worst
+
+
+def _axis_time(gap: float, speed: float, v_max: float, a_max: float) -> float:
+    """Least time to cover ``gap > 0`` from ``speed`` (positive: towards it), ``|v| <= v_max``, ``|a| <= a_max``."""
+    if speed < 0:  # brake first: that takes -speed / a_max and adds speed^2 / (2 a_max) to the way
+        return -speed / a_max + _axis_time(gap + speed * speed / (2 * a_max), 0.0, v_max, a_max)
+    speed = min(speed, v_max)
+    ramp = (v_max * v_max - speed * speed) / (2 * a_max)
+    if gap <= ramp:
+        return (np.sqrt(speed * speed + 2 * a_max * gap) - speed) / a_max
+    return (v_max - speed) / a_max + (gap - ramp) / v_max
+
+
+def soonest_joint_arrival(times: np.ndarray) -> tuple[float, tuple[int, ...]] | None:
+    """The least ``T`` such that every row (a region) gets a distinct column (an agent) arriving by ``T``
+    (``times[j, l]``: when agent l can be in region j), with that assignment; None without enough columns.
+
+    A bottleneck assignment: the smallest threshold on ``times`` that still leaves a full assignment.
+    """
+    times = np.asarray(times, dtype=float)
+    if times.ndim != 2 or times.shape[0] > times.shape[1]:
+        return None
+    if times.shape[0] == 0:
+        return 0.0, ()
+    for threshold in np.unique(times[np.isfinite(times)]):
+        solved = _solve(np.where(times <= threshold, 0.0, np.inf))
+        if solved is not None:
+            return float(threshold), solved[1]
+    return None

@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from hub.assignment import k_best_assignments, k_best_product
+from hub.assignment import earliest_arrival, k_best_assignments, k_best_product, soonest_joint_arrival
 from hub.collisions import Conflict, avoidance, find_conflicts, yielder
 
 
@@ -55,3 +55,24 @@ def test_crossing_pair_is_found_at_its_closest_step():
     assert square.kind == "avoid" and square.step == 5
     assert square.polytope.contains(np.array([[0.29, 0.0]]))[0]
     assert not square.polytope.contains(np.array([[0.31, 0.0]]))[0]
+
+
+def test_earliest_arrival_is_bang_coast_per_axis_and_brakes_first_when_moving_away():
+    v_max, a_max = np.array([3.0, 3.0]), np.array([2.0, 2.0])
+    box_lo, box_hi = np.array([10.0, -1.0]), np.array([12.0, 1.0])
+    # at rest 10 m short: 1.5 s to reach 3 m/s over 2.25 m, then 7.75 m at 3 m/s
+    assert earliest_arrival(np.zeros(2), np.zeros(2), box_lo, box_hi, v_max, a_max) == pytest.approx(1.5 + 7.75 / 3)
+    # moving away at 1 m/s: 0.5 s of braking, 0.25 m more to go
+    away = earliest_arrival(np.zeros(2), np.array([-1.0, 0.0]), box_lo, box_hi, v_max, a_max)
+    assert away == pytest.approx(0.5 + 1.5 + 8.0 / 3)
+    # a short way is covered before top speed; inside the box is no way at all
+    assert earliest_arrival(np.array([9.5, 0.0]), np.zeros(2), box_lo, box_hi, v_max, a_max) == pytest.approx(
+        np.sqrt(2 * 0.5 / 2.0))
+    assert earliest_arrival(np.array([11.0, 0.5]), np.array([3.0, 3.0]), box_lo, box_hi, v_max, a_max) == 0.0
+
+
+def test_soonest_joint_arrival_minimises_the_latest_arrival():
+    times = np.array([[1.0, 5.0, 9.0], [2.0, 3.0, 9.0]])  # regions x agents
+    assert soonest_joint_arrival(times) == (3.0, (0, 1))
+    assert soonest_joint_arrival(np.array([[1.0], [2.0]])) is None  # two regions, one robot
+    assert soonest_joint_arrival(np.array([[np.inf, 4.0], [np.inf, 1.0]])) is None  # agent 0 reaches nothing
