@@ -15,6 +15,10 @@ Every candidate is invalid *by construction*; byte flips, which might by
 chance produce a valid message, are kept only when msgpack itself (not the
 code under test) shows the envelope broken.  So a subscriber must count every
 payload drawn here as dropped, and none may change its state.
+
+:func:`attack` (``python -m deploy.fuzz RUN_DIR PAYLOADS``) is the attacker of
+``mtlplan bench faults``: a process of its own that joins a run with its
+credential and publishes payloads stored by :func:`write_payloads`.
 """
 from __future__ import annotations
 
