@@ -308,8 +308,8 @@ def subscribers(keys: Keys, scenario: Scenario) -> Mapping[str, list[str]]:
 # ---------------------------------------------------------------------------
 # the attacker as a process of its own: ``python -m deploy.fuzz RUN_DIR PAYLOADS``
 
-#: the attacker waits this long after its last put before it closes its session
-FLUSH_S = 1.0
+#: after its last put the attacker waits at most this long for its payloads to have left (a query round trip)
+FLUSH_S = 30.0
 
 
 def write_payloads(path: Path, payloads: Iterable[tuple[str, bytes]]) -> int:
@@ -338,7 +338,8 @@ def attack(run_dir: Path, payloads: Path) -> None:
 
     pairs = read_payloads(payloads)
     payloads.unlink()
-    with ZenohTransport(read_run_info(run_dir).zenoh_config()) as session:
+    info = read_run_info(run_dir)
+    with ZenohTransport(info.zenoh_config()) as session:
         for key in {key for key, _ in pairs}:
             session.wait_matching(key, 5.0)
         print("ready", flush=True)
@@ -352,7 +353,9 @@ def attack(run_dir: Path, payloads: Path) -> None:
         except Exception as err:  # noqa: BLE001 - the run ended under us: the router is gone
             print(f"stopped: {type(err).__name__}", flush=True)
         elapsed = time.monotonic() - started
-        time.sleep(FLUSH_S)  # closing the session at once would drop what its queues still hold
+        # closing the session at once would drop what its queue still holds: the router answers a query only
+        # after the puts before it on this link (the env's regions queryable is there for the whole run)
+        session.query(Keys(info.run).regions, timeout_s=FLUSH_S)
         print(f"sent {sent} payloads in {elapsed:.2f} s", flush=True)
 
 
