@@ -15,13 +15,20 @@ Every candidate is invalid *by construction*; byte flips, which might by
 chance produce a valid message, are kept only when msgpack itself (not the
 code under test) shows the envelope broken.  So a subscriber must count every
 payload drawn here as dropped, and none may change its state.
+
+:func:`attack` (``python -m deploy.fuzz RUN_DIR PAYLOADS``) is the attacker of
+``mtlplan bench faults``: a process of its own that joins a run with its
+credential and publishes payloads stored by :func:`write_payloads`.
 """
 from __future__ import annotations
 
 import copy
 import math
 import random
-from collections.abc import Callable, Iterator, Mapping
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -296,3 +303,61 @@ def subscribers(keys: Keys, scenario: Scenario) -> Mapping[str, list[str]]:
     out[keys.regions] = ["hub", "recorder"]
     out[keys.env_cmd] = ["env"]
     return out
+
+
+# ---------------------------------------------------------------------------
+# the attacker as a process of its own: ``python -m deploy.fuzz RUN_DIR PAYLOADS``
+
+#: after its last put the attacker waits at most this long for its payloads to have left (a query round trip)
+FLUSH_S = 30.0
+
+
+def write_payloads(path: Path, payloads: Iterable[tuple[str, bytes]]) -> int:
+    """Store ``(key, payload)`` pairs for :func:`attack` (msgpack, one pair after another); returns the count."""
+    count = 0
+    with open(path, "wb") as out:
+        for key, payload in payloads:
+            out.write(_pack([key, payload]))
+            count += 1
+    return count
+
+
+def read_payloads(path: Path) -> list[tuple[str, bytes]]:
+    """The pairs :func:`write_payloads` stored at ``path``."""
+    with open(path, "rb") as source:
+        return [(str(key), bytes(payload)) for key, payload in msgpack.Unpacker(source, raw=False, max_buffer_size=0)]
+
+
+def attack(run_dir: Path, payloads: Path) -> None:
+    """Join the run of ``run_dir`` with its credential, load the pairs stored at ``payloads`` (the file is
+    removed), say ``ready`` on stdout, wait for a line on stdin, publish them all, and report
+    ``sent N payloads in S s``.  An attacker is a process of its own: its CPU is not the launcher's, and its
+    sending does not take the launcher's interpreter lock from the recorder."""
+    from deploy.rundir import read_run_info
+    from spec.transport import ZenohTransport
+
+    pairs = read_payloads(payloads)
+    payloads.unlink()
+    info = read_run_info(run_dir)
+    with ZenohTransport(info.zenoh_config()) as session:
+        for key in {key for key, _ in pairs}:
+            session.wait_matching(key, 5.0)
+        print("ready", flush=True)
+        sys.stdin.readline()
+        started = time.monotonic()
+        sent = 0
+        try:
+            for key, payload in pairs:
+                session.publish(key, payload)
+                sent += 1
+        except Exception as err:  # noqa: BLE001 - the run ended under us: the router is gone
+            print(f"stopped: {type(err).__name__}", flush=True)
+        elapsed = time.monotonic() - started
+        # closing the session at once would drop what its queue still holds: the router answers a query only
+        # after the puts before it on this link (the env's regions queryable is there for the whole run)
+        session.query(Keys(info.run).regions, timeout_s=FLUSH_S)
+        print(f"sent {sent} payloads in {elapsed:.2f} s", flush=True)
+
+
+if __name__ == "__main__":
+    attack(Path(sys.argv[1]), Path(sys.argv[2]))
