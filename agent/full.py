@@ -26,14 +26,17 @@ In receding horizon, leaves at executed steps are constants (held or not).
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from agent.backend import Rows
+from agent.backend import Rows, Solution
 from agent.program import TrajectoryProgram
-from agent.requirements import REACH, Requirement, add_avoid_binaries, add_reach, add_soft_reach
+from agent.requirements import AVOID, REACH, Requirement, add_avoid_binaries, add_reach, add_soft_reach, control_points
+from agent.search_state import Problem, guard_requirement, new_program, spec_requirement
 from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Temporal, Until, literal
-from spec.semantics import Leaf
+from spec.semantics import Leaf, trajectory_leaves
 from spec.semantics.engine import is_reach_avoid
 
 Indicator = int | None  # None: the node must hold
@@ -113,6 +116,13 @@ class FullEncoder:
         out += [((node.rhs, j, True), [(lhs, i, True) for i in range(k, j + 1)]) for j in self._segments(node, k)]
         return out
 
+    def _leaf(self, req: Requirement, g: Indicator) -> None:
+        """A leaf's constraint, hard or switched by ``g``."""
+        if req.kind == REACH:
+            add_reach(self.program, req) if g is None else add_soft_reach(self.program, req, g)
+        else:
+            self.avoid(self.program, req, indicator=g)
+
     def encode(self, node: Formula, k: int, g: Indicator = None, seg: bool = False) -> None:
         """Make ``node`` hold at step k (over segment k if ``seg``) (``g`` None) or whenever ``g = 1``."""
         if isinstance(node, Const):
@@ -127,11 +137,7 @@ class FullEncoder:
                 if not known:
                     self._fail(g)
                 return
-            req: Requirement = self.requirement(leaf)
-            if req.kind == REACH:
-                add_reach(self.program, req) if g is None else add_soft_reach(self.program, req, g)
-            else:
-                self.avoid(self.program, req, indicator=g)
+            self._leaf(self.requirement(leaf), g)
             return
         if isinstance(node, And):
             for a in node.args:
@@ -180,3 +186,110 @@ class FullEncoder:
                     self.encode(node.lhs, i, int(hi), part_seg)
             return
         raise TypeError(f"not an MTL node: {node!r}")
+
+
+def decided_leaves(problem: Problem, first: int) -> Callable[[Leaf], bool | None]:
+    """Receding horizon: a leaf at an executed step (a segment with both ends executed) is a constant
+    (held without margin)."""
+    if problem.frozen is None:
+        return lambda leaf: None
+    states = problem.frozen[1]
+    executed = states @ problem.dynamics.C.T
+    hull = control_points(problem.dynamics, states, problem.quadratic) if len(states) > 1 else None
+    _, base, _ = trajectory_leaves(executed, problem.regions, 0.0, hull)
+
+    def decided(leaf: Leaf) -> bool | None:
+        if leaf.step + int(leaf.segment) >= first:
+            return None
+        values, _ = base(Prop(leaf.prop, leaf.agent), leaf.negated, leaf.segment)
+        return bool(values[leaf.step] >= 0)
+
+    return decided
+
+
+def _first_free(problem: Problem) -> int:
+    return 0 if problem.frozen is None else problem.frozen[0] + 1
+
+
+def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float | None) -> tuple[TrajectoryProgram,
+                                                                                                  Solution]:
+    """The full encoding of the spec, the constraints ``others`` (the hub's) and the guard at every free
+    step, solved within the deadline."""
+    p = problem
+    program = new_program(p)
+    first = _first_free(p)
+    if p.formula is not None:
+        FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided_leaves(p, first),
+                    p.continuous).encode(p.formula, 0)
+    for req in others:
+        (add_reach if req.kind != AVOID else add_avoid_binaries)(program, req)
+    if p.guard is not None:
+        for k in range(max(first, 1), p.horizon + 1):
+            add_avoid_binaries(program, guard_requirement(p, k))
+    return program, program.model.solve(None if deadline is None else deadline - time.monotonic())
+
+
+class _Enough(Exception):
+    """The count passed its limit."""
+
+
+class _CountingModel:
+    """Stands in for a model: hands out column indices and counts the integer ones (up to a limit)."""
+
+    def __init__(self, limit: float) -> None:
+        self.num_cols = 0
+        self.num_integer = 0
+        self.limit = limit
+
+    def count(self, n: int) -> None:
+        self.num_integer += n
+        if self.num_integer > self.limit:
+            raise _Enough
+
+    def add_columns(self, lower: np.ndarray, upper: np.ndarray, cost: np.ndarray, integer: bool = False) -> np.ndarray:
+        cols = np.arange(self.num_cols, self.num_cols + len(lower))
+        self.num_cols += len(lower)
+        if integer:
+            self.count(len(lower))
+        return cols
+
+    def add_rows(self, rows: Rows) -> None:
+        pass
+
+    def set_col_bounds(self, cols: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+        pass
+
+
+class _BinaryCounter(FullEncoder):
+    """The full encoding's walk without a model: counts its binaries (one per face of an avoided set)."""
+
+    def __init__(self, problem: Problem, limit: float) -> None:
+        self.problem = problem
+        self.counter = _CountingModel(limit)
+        self.model = self.counter  # type: ignore[assignment]  # the walk only adds columns and rows
+        self.continuous = problem.continuous
+        self.requirement = lambda leaf: leaf
+        self.decided = decided_leaves(problem, _first_free(problem))
+        self.last = problem.horizon
+
+    def _leaf(self, req, g: Indicator) -> None:
+        leaf: Leaf = req
+        region = self.problem.regions.get(leaf.prop)
+        if leaf.negated:
+            self.counter.count(1 if region is None else len(region.b))
+
+
+def full_binaries(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> int:
+    """How many binaries the full encoding of :func:`solve_full` has, without building it (the walk
+    stops once the count passes ``limit``: then some count above it)."""
+    count = sum(r.faces for r in others if r.kind == AVOID)
+    if problem.guard is not None:
+        count += 2 * problem.dynamics.ny * (problem.horizon - max(_first_free(problem), 1) + 1)
+    if problem.formula is None or count > limit:
+        return count
+    counter = _BinaryCounter(problem, limit - count)
+    try:
+        counter.encode(problem.formula, 0)
+    except _Enough:
+        pass
+    return count + counter.counter.num_integer

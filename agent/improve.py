@@ -22,28 +22,18 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from agent.backend import Rows
 from agent.evaluation import Evaluation
-from agent.full import FullEncoder
+from agent.full import FullEncoder, decided_leaves
 from agent.program import TrajectoryProgram
-from agent.requirements import (
-    AVOID,
-    GUARD,
-    REACH,
-    Requirement,
-    RequirementKey,
-    add_avoid_binaries,
-    add_reach,
-    control_points,
-)
+from agent.requirements import AVOID, GUARD, REACH, Requirement, RequirementKey, add_avoid_binaries, add_reach
 from agent.search_state import ROBUSTNESS_TOL, Problem, SearchState, new_program, spec_requirement
 from spec.mtl.ast import Eventually, Formula, Not, Or, Prop, Until
-from spec.semantics import Leaf, trajectory_leaves
+from spec.semantics import Leaf
 
 #: a cheaper plan must beat the known one by this (relative) to count
 IMPROVE_REL_TOL = 1e-6
@@ -61,25 +51,6 @@ class Relaxed:
     x: np.ndarray | None = None
     rounds: int = 0
     milp_solves: int = 0
-
-
-def decided_leaves(problem: Problem, first: int) -> Callable[[Leaf], bool | None]:
-    """Receding horizon: a leaf at an executed step (a segment with both ends executed) is a constant
-    (held without margin)."""
-    if problem.frozen is None:
-        return lambda leaf: None
-    states = problem.frozen[1]
-    executed = states @ problem.dynamics.C.T
-    hull = control_points(problem.dynamics, states, problem.quadratic) if len(states) > 1 else None
-    _, base, _ = trajectory_leaves(executed, problem.regions, 0.0, hull)
-
-    def decided(leaf: Leaf) -> bool | None:
-        if leaf.step + int(leaf.segment) >= first:
-            return None
-        values, _ = base(Prop(leaf.prop, leaf.agent), leaf.negated, leaf.segment)
-        return bool(values[leaf.step] >= 0)
-
-    return decided
 
 
 def has_choices(formula: Formula | None) -> bool:

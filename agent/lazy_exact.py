@@ -62,7 +62,10 @@ class ExactStrategy:
     def improve(self, state: SearchState, deadline: float | None) -> bool:
         return False  # the MILP optimum over the constraints found is the plan
 
-    def decide(self, state: SearchState, deadline: float | None) -> Outcome | None:
+    def begin(self, started: float) -> None:
+        pass
+
+    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False) -> Outcome | None:
         return None  # NF and backtracking run to the end, as in the dissertation
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:

@@ -32,16 +32,20 @@ import numpy as np
 
 from agent.backend import Solution
 from agent.evaluation import Evaluation
-from agent.improve import has_choices, relaxed_full
+from agent.full import solve_full
+from agent.improve import relaxed_full
 from agent.lazy_exact import elastic, verdict
-from agent.requirements import AVOID, GUARD, REACH, SPEC, Requirement, RequirementKey, possible_faces
+from agent.requirements import AVOID, GUARD, HUB, REACH, SPEC, Requirement, RequirementKey, possible_faces
 from agent.search_state import Choice, Entry, Outcome, SearchState, same_set, set_key, spec_requirement
 from spec.semantics import Leaf
 
 #: fast repair: faces within this many steps of a conflict are freed together before all are
 REPAIR_REACH = 3
-#: sets in NF (conflicts learnt, dead ends) after which the relaxed full encoding decides
+#: sets in NF (conflicts learnt, dead ends, in any branch) after which the full encoding decides
 DECIDE_AFTER = 4
+#: the full encoding deciding a stalled search may take this many times the search's time (at least the floor)
+DECIDE_FACTOR = 4.0
+DECIDE_FLOOR_S = 0.5
 #: the improvement MILP may take this many times the search's own time (and at least POLISH_FLOOR_S)
 POLISH_FACTOR = 20.0
 POLISH_FLOOR_S = 0.05
@@ -54,7 +58,8 @@ class FastStrategy:
     restarts_on_change = True  # the committed faces may only have suited what changed
 
     def __init__(self, polish_choices: bool = False) -> None:
-        self.polish_choices = polish_choices  # feasible plans of specs with choices: the improvement MILP
+        self.polish_choices = polish_choices  # feasible plans: the improvement MILP
+        self.begin(time.monotonic())
 
     # ------------------------------------------------------------------ what to enforce
     def choose(self, state: SearchState, ev: Evaluation) -> Choice | None:
@@ -226,43 +231,56 @@ class FastStrategy:
                         moves.append((e.req.key, e.req.best_face(states, j)))
         return moves
 
-    # ------------------------------------------------------------------ the portfolio (agent.improve)
-    def decide(self, state: SearchState, deadline: float | None) -> Outcome | None:
-        """From the DECIDE_AFTER-th set in NF the search is exploring alternatives that may all fail: the
-        relaxed full encoding settles it (infeasible, or the optimal plan); else the search goes on."""
-        if state.decided or len(state.nf) < DECIDE_AFTER:
+    # ------------------------------------------------------------------ the portfolio
+    def begin(self, started: float) -> None:
+        self._started, self._decide_at = started, DECIDE_AFTER
+
+    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False) -> Outcome | None:
+        """A conflict on the search's own path, or DECIDE_AFTER more sets in NF (in any branch): the
+        search is about to explore alternatives that may all fail. The full encoding settles it --
+        infeasible, or the optimal plan -- if it can within DECIDE_FACTOR times the time spent so far
+        (at least DECIDE_FLOOR_S, within the deadline); else the search goes on, and asks again at the
+        next stall with a cap grown by the time spent meanwhile: the caps grow geometrically, so a
+        stalled search ends within about ``(1 + 1 / DECIDE_FACTOR)`` times the full encoding's time
+        plus its own."""
+        if not (conflict or len(state.nf) >= self._decide_at):
             return None
-        state.decided = True
-        found = relaxed_full(state, deadline, None)
-        if found.status == "infeasible":
+        self._decide_at = len(state.nf) + DECIDE_AFTER
+        now = time.monotonic()
+        cap = now + max(DECIDE_FLOOR_S, DECIDE_FACTOR * (now - self._started))
+        _, sol = solve_full(state.problem, [e.req for e in state.entries if e.req.source == HUB],
+                                  cap if deadline is None else min(cap, deadline))
+        state.counters.solver_s += sol.seconds
+        state.counters.milp_solves += 1
+        if sol.status == "infeasible":
             outcome = verdict(state, state.conflicts)
-            outcome.method, outcome.optimal = "relaxed-full", True
+            outcome.method, outcome.optimal = "full", True
             return outcome
-        if found.status == "optimal":
-            assert found.x is not None, "an optimal relaxed full encoding has a plan"
-            return _adopt(state, found.x, "relaxed-full", optimal=True)
+        if sol.status == "optimal":
+            assert sol.x is not None, "an optimal solve has a solution"
+            return _adopt(state, sol.x, "full", optimal=True)
         return None
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
-        """A feasible plan of the search: look for a cheaper one with the improvement MILP -- the full
-        encoding of the spec's choices with the avoid leaves the search holds on their committed faces
-        and every other avoid leaf added when violated (``relaxed_full(held_faces=True)``) -- for at most
-        ``POLISH_FACTOR`` times the search's time (and half of what is left of a budget). Adopted only
-        when cheaper and meeting the spec."""
-        if outcome.method:  # decided by the relaxed full encoding already
+        """A feasible plan of the search: look for a cheaper one with the improvement MILP, the relaxed
+        full encoding from the avoid leaves the search holds (``relaxed_full``, faces free: a relaxation,
+        so its answer is a proof) with the cut ``J < J(plan)``, for at most ``POLISH_FACTOR`` times the
+        search's time (and half of what is left of a budget). "optimal": its plan is the optimum;
+        "no-better": the search's plan is; else (out of time) the search's plan stays, unproven."""
+        if outcome.method:  # decided by the full encoding already
             return outcome
         outcome.method = self.name
-        if (not self.polish_choices or outcome.status != "feasible" or outcome.x is None
-                or not has_choices(state.problem.formula)):
-            return outcome  # without a choice, the MILP on the held faces is the search's own LP
+        if not self.polish_choices or outcome.status != "feasible" or outcome.x is None:
+            return outcome
         now = time.monotonic()
         cap = now + max(POLISH_FLOOR_S, POLISH_FACTOR * spent_s)
         if deadline is not None:  # a budget (the runtime's re-plans): at most half of what is left
             cap = min(cap, now + (deadline - now) / 2)
-        found = relaxed_full(state, cap, outcome.x, held_faces=True)
+        found = relaxed_full(state, cap, outcome.x)
         if found.status == "optimal":
             assert found.x is not None, "an optimal relaxed full encoding has a plan"
-            return _adopt(state, found.x, "improvement-milp", optimal=False)
+            return _adopt(state, found.x, "improvement-milp", optimal=True)
+        outcome.optimal = found.status == "no-better"
         return outcome
 
     # ------------------------------------------------------------------ repairing a conflict

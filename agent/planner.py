@@ -27,20 +27,19 @@ from typing import cast
 
 import numpy as np
 
-from agent.backend import HIGHS, SolverSettings, check_solver, new_model
-from agent.full import FullEncoder
-from agent.improve import decided_leaves
+from agent.backend import HIGHS, SolverSettings, check_solver
+from agent.full import solve_full
 from agent.program import TrajectoryProgram, check_start_and_weights
-from agent.requirements import AVOID, HUB, add_avoid_binaries, add_reach, control_points, hub_index, is_quadratic
+from agent.requirements import HUB, control_points, hub_index, is_quadratic
 from agent.search import (
     ROBUSTNESS_TOL,
     Counters,
     LazySearch,
     Outcome,
     Problem,
-    guard_requirement,
     hub_requirement,
     make_strategy,
+    small_for_full,
     spec_requirement,
 )
 from spec.dynamics import Dynamics
@@ -175,6 +174,7 @@ class AgentPlanner:
         self._hub: list[tuple[HubConstraint, int]] = []
         self._hub_count = 0
         self._search: LazySearch | None = None
+        self._small: bool | None = None  # the full encoding is small (fast mode plans with it)
         self._last_inputs = np.zeros((int(horizon), dynamics.nu))
 
     # ------------------------------------------------------------------ hub and runtime hooks
@@ -234,6 +234,7 @@ class AgentPlanner:
         if same_regions(self._problem.regions, regions):
             return
         self._problem.regions = dict(regions)
+        self._small = None
         if self._search is None:
             return
         if self._search.strategy.restarts_on_change:
@@ -292,7 +293,7 @@ class AgentPlanner:
         t0 = time.monotonic()
         budgets = [b for b in (deadline_s, self.options.time_limit_s) if b is not None]
         deadline = t0 + min(budgets) if budgets else None
-        if self.options.encoding == "full":
+        if self.options.encoding == "full" or self._small_for_full():
             return self._plan_full(t0, deadline)
         if self._search is None:
             self._search = LazySearch(self._problem, make_strategy(self.options.mode, self.options.improve))
@@ -304,24 +305,18 @@ class AgentPlanner:
         return self._result(outcome, state.program, state.counters, state.binaries,
                             [e.req.label for e in state.entries], t0, search.best)
 
+    def _small_for_full(self) -> bool:
+        """Fast mode's portfolio: a problem whose full encoding is small goes to it (agent.search.small_for_full)."""
+        if self._search is not None or self.options.mode != "fast" or self._hub:
+            return False
+        if self._small is None:
+            self._small = small_for_full(self._problem)
+        return self._small
+
     def _plan_full(self, t0: float, deadline: float | None) -> PlanResult:
-        p = self._problem
-        model = new_model(p.settings)
-        program = TrajectoryProgram(model, p.dynamics, p.start, p.horizon, p.cost_weights, p.workspace)
-        if p.frozen is not None:
-            program.freeze(*p.frozen)
-        first = 0 if p.frozen is None else p.frozen[0] + 1
-        decided = decided_leaves(p, first)
-        if p.formula is not None:
-            FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided, p.continuous).encode(p.formula, 0)
-        labels = []
-        for req in self._hub_requirements():
-            (add_reach if req.kind != AVOID else add_avoid_binaries)(program, req)
-            labels.append(req.label)
-        if p.guard is not None:
-            for k in range(max(first, 1), p.horizon + 1):
-                add_avoid_binaries(program, guard_requirement(p, k))
-        sol = model.solve(None if deadline is None else deadline - time.monotonic())
+        hub = self._hub_requirements()
+        program, sol = solve_full(self._problem, hub, deadline)
+        model, labels = program.model, [req.label for req in hub]
         counters = Counters(iterations=1, milp_solves=1 if sol.integer else 0,
                             lp_solves=0 if sol.integer else 1, solver_s=sol.seconds)
         if sol.status == "infeasible":

@@ -22,6 +22,7 @@ from collections.abc import Generator
 import numpy as np
 
 from agent.backend import Solution
+from agent.full import full_binaries
 from agent.lazy_exact import ExactStrategy, backtrack, iis, learn_conflict
 from agent.lazy_fast import FastStrategy
 from agent.requirements import Requirement
@@ -38,10 +39,14 @@ from agent.search_state import (
 )
 
 __all__ = ["BRANCH_DEPTH", "ROBUSTNESS_TOL", "Counters", "LazySearch", "Outcome", "Problem", "guard_requirement",
-           "hub_requirement", "make_strategy", "spec_requirement"]
+           "hub_requirement", "make_strategy", "small_for_full", "spec_requirement"]
 
 #: how many nested critical disjunctions are weighed by complete sub-plans
 BRANCH_DEPTH = 1
+#: fast mode: a problem whose full encoding has at most this many binaries is planned with it (it is
+#: then about as fast as the lazy search's overhead, and optimal); chosen on the test scenes (phi1 at
+#: H = 20 has 80 and stays lazy; the small infeasible scenes, 40-50, went 5-20x faster)
+SMALL_FULL_BINARIES = 64
 
 STRATEGIES: dict[str, type] = {"fast": FastStrategy, "exact": ExactStrategy}
 
@@ -49,6 +54,12 @@ STRATEGIES: dict[str, type] = {"fast": FastStrategy, "exact": ExactStrategy}
 def make_strategy(mode: str, improve: bool = False) -> Strategy:
     """The strategy of a planner mode ("fast" or "exact"); ``improve``: fast mode's improvement MILP."""
     return FastStrategy(improve) if mode == "fast" else STRATEGIES[mode]()
+
+
+def small_for_full(problem: Problem) -> bool:
+    """Whether the full encoding of the problem is small (:data:`SMALL_FULL_BINARIES`): fast mode's
+    portfolio plans it with the full encoding directly."""
+    return full_binaries(problem, limit=SMALL_FULL_BINARIES) <= SMALL_FULL_BINARIES
 
 
 class LazySearch:
@@ -67,6 +78,7 @@ class LazySearch:
     def run(self, deadline: float | None) -> Outcome:
         """Algorithm 5 from the current constraint set until feasible, infeasible or the deadline."""
         t0 = time.monotonic()
+        self.strategy.begin(t0)
         steps = self.steps(deadline)
         while True:
             try:
@@ -153,7 +165,8 @@ class LazySearch:
         if conflict is None:
             assert state.solution is not None, "the search solved before its repair"
             return self._timeout(state.solution)
-        verdict = learn_conflict(state, conflict) or self.strategy.decide(state, deadline)
+        own_path = self.branch_depth == BRANCH_DEPTH  # not a weighed branch's
+        verdict = learn_conflict(state, conflict) or self.strategy.decide(state, deadline, conflict=own_path)
         if verdict is not None:
             return verdict
         state.solve(deadline)

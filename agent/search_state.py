@@ -212,8 +212,6 @@ class SearchState:
         self.settled = False
         #: the leaf of the last valuation (named if nothing else explains an infeasible verdict)
         self.dead_end: Leaf | None = None
-        #: the relaxed full encoding already decided on this state (fast: it is asked once per stall)
-        self.decided = False
         self._margin_sets: tuple[Mapping[str, Polytope], dict[str, Polytope], dict[str, Polytope]] | None = None
 
     def copy(self) -> SearchState:
@@ -425,8 +423,12 @@ class Strategy(Protocol):
     def improve(self, state: SearchState, deadline: float | None) -> bool:
         """The plan meets the spec: lower its cost within the same constraints; whether it changed."""
 
-    def decide(self, state: SearchState, deadline: float | None) -> Outcome | None:
-        """A conflict was learnt (NF grew): settle the answer another way if the search looks stalled."""
+    def begin(self, started: float) -> None:
+        """A planning call starts (``time.monotonic()`` then): what the strategy decides is per call."""
+
+    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False) -> Outcome | None:
+        """NF grew (``conflict``: by a conflict learnt on the search's own path, not a weighed branch's):
+        settle the answer another way if the search looks stalled; None: the search goes on."""
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
         """The search's final outcome (``spent_s`` seconds in): a better plan or a proof, if there is time."""

@@ -77,7 +77,7 @@ def test_phi2_fast_cost_is_within_two_percent_of_the_full_optimum() -> None:
 def test_goal_unreachable_in_time_is_infeasible_in_spec_terms(mode: str) -> None:
     r = planner(variant("G[8.5,10] goal", "G[1,2] goal"), mode=mode).plan()
     assert r.status == "infeasible"
-    assert "'be in goal at 1.0 s'" in r.explanation
+    assert re.search(r"'be in goal at (1\.0|1\.5|2\.0) s'", r.explanation)  # fast: the first conflict it met
     assert "start state (x=-8, y=1.5, vx=0, vy=0)" in r.explanation
     assert "row" not in r.explanation
 
@@ -87,9 +87,10 @@ def test_goal_inside_the_unsafe_set_names_both_requirements(mode: str) -> None:
     scenario = variant("box = { x = [6.0, 9.0], y = [-2.0, 1.0] }", "box = { x = [-2.5, 0.5], y = [-1.5, 1.5] }")
     r = planner(scenario, mode=mode).plan()
     assert r.status == "infeasible"
-    # continuous: the unsafe constraint that meets the goal at 8.5 s is a segment ending or starting there
-    assert re.search(r"'be in goal at 8\.5 s' and 'stay out of unsafe (at 8\.5 s|from 8\.0 s to 8\.5 s|"
-                     r"from 8\.5 s to 9\.0 s)'", r.explanation)
+    # continuous: the unsafe constraint that meets the goal at t is a segment ending or starting there
+    # (exact: t = 8.5 s, where G[8.5,10] starts; fast: the first conflict it met, which may be later)
+    found = re.search(r"'be in goal at (\d+\.\d) s' and 'stay out of unsafe (at|from) ([\d.]+) s", r.explanation)
+    assert found and 8.5 <= float(found[1]) <= 10.0 and abs(float(found[3]) - float(found[1])) <= 0.5
 
 
 TRAP_SCENE = parse_scenario(

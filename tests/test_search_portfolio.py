@@ -5,7 +5,9 @@ from __future__ import annotations
 import pytest
 
 from agent import AgentPlanner, PlannerOptions
+from agent.full import full_binaries
 from agent.improve import has_choices, relaxed_full
+from agent.search import small_for_full
 from deploy.bench_families import random_scene, tight
 from spec.mtl import compile_spec
 from spec.scenario import Scenario, default_scenario_path, load_scenario, parse_scenario
@@ -56,12 +58,27 @@ def test_the_improvement_milp_takes_the_cheaper_disjunct() -> None:
     assert has_choices(scenario.agents[0].formula) and not has_choices(PHI1.agents[0].formula)
 
 
-def test_a_stalled_search_is_decided_by_the_relaxed_full_encoding() -> None:
-    scene = tight(0, 5)  # the goal is out of reach in 5 s: every step of F goal is a conflict
-    r = planner(scene, time_limit_s=60.0).plan()
-    assert r.status == "infeasible" and r.method == "relaxed-full"
-    assert "goal" in r.explanation
-    assert planner(scene, encoding="full").plan().status == "infeasible"
+def test_a_small_problem_goes_to_the_full_encoding_and_says_so() -> None:
+    scene = tight(0, 5)  # the goal is out of reach in 5 s; the full encoding has 26 binaries
+    p = planner(scene, time_limit_s=60.0)
+    assert small_for_full(p._problem) and full_binaries(p._problem) == 26
+    r = p.plan()
+    assert r.status == "infeasible" and r.method == "full" and r.binaries == 26
+    assert planner(scene, mode="exact").plan().method == "exact"  # the portfolio is fast mode's
+
+
+def test_a_conflict_on_the_search_path_is_decided_by_the_full_encoding() -> None:
+    # goal inside unsafe: the first conflict learnt, the full encoding proves there is no plan at all
+    text = (SCENARIOS / "phi1.toml").read_text().replace("[regions.goal]\nbox = { x = [6.0, 9.0], y = [-2.0, 1.0] }",
+                                                         "[regions.goal]\nbox = { x = [-2.5, 0.5], y = [-1.5, 1.5] }")
+    scene = parse_scenario(text, "goal in unsafe")
+    p = planner(scene, time_limit_s=60.0)
+    assert not small_for_full(p._problem)
+    r = p.plan()
+    assert r.status == "infeasible" and r.method == "full"
+    assert "'be in goal" in r.explanation and "unsafe" in r.explanation
+    feasible = planner(PHI1, time_limit_s=60.0).plan()
+    assert feasible.method == "fast"  # no conflict: no full encoding
 
 
 def test_random_scenes_are_reproducible() -> None:
