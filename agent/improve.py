@@ -1,4 +1,4 @@
-"""The relaxed full encoding: the fast strategy's improvement MILP and its decision when the lazy search stalls.
+"""The relaxed full encoding: fast mode's improvement MILP (``--improve``), a proof of optimality or a cheaper plan.
 
 ``R(S)``, for a set ``S`` of avoid leaves, is the full encoding of the spec
 (:mod:`agent.full`: every ``|``, ``F``, ``U`` a choice, every reach leaf at
@@ -29,10 +29,9 @@ import numpy as np
 from agent.backend import Rows
 from agent.evaluation import Evaluation
 from agent.full import FullEncoder, decided_leaves
-from agent.program import TrajectoryProgram
-from agent.requirements import AVOID, GUARD, REACH, Requirement, RequirementKey, add_avoid_binaries, add_reach
+from agent.requirements import AVOID, GUARD, REACH, add_avoid_binaries, add_reach
 from agent.search_state import ROBUSTNESS_TOL, Problem, SearchState, new_program, spec_requirement
-from spec.mtl.ast import Eventually, Formula, Not, Or, Prop, Until
+from spec.mtl.ast import Formula, Not, Prop
 from spec.semantics import Leaf
 
 #: a cheaper plan must beat the known one by this (relative) to count
@@ -51,18 +50,6 @@ class Relaxed:
     x: np.ndarray | None = None
     rounds: int = 0
     milp_solves: int = 0
-
-
-def has_choices(formula: Formula | None) -> bool:
-    """Whether the formula has a ``|``, ``F`` or ``U`` (a choice of branch or of step)."""
-    stack = [] if formula is None else [formula]
-    while stack:
-        node = stack.pop()
-        if isinstance(node, (Or, Eventually, Until)):
-            return True
-        stack.extend(c for c in (getattr(node, n, None) for n in ("arg", "lhs", "rhs")) if c is not None)
-        stack.extend(getattr(node, "args", ()))
-    return False
 
 
 def _negated_props(formula: Formula) -> set[tuple[str, str | None]]:
@@ -95,17 +82,12 @@ def _violated_avoid_leaves(ev: Evaluation, problem: Problem, avoid: set[tuple[st
     return out
 
 
-def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray | None,
-                 held_faces: bool = False) -> Relaxed:
+def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray | None) -> Relaxed:
     """The counter-example guided relaxed full encoding from the state's avoid leaves (module docstring).
 
     ``known``: a plan that meets the spec (the lazy one); only a cheaper plan is
-    looked for. ``held_faces``: the avoid leaves the state holds on a committed
-    face keep that face (one binary, for a soft context), so the MILP's
-    binaries are the spec's choices and the leaves new to it: no longer a
-    relaxation ("optimal" then means: best with those faces), but small. The
-    hub's and the guard's constraints the state holds are kept as they are
-    (rows, face binaries); other guard violations end the rounds.
+    looked for. The hub's and the guard's constraints the state holds are kept
+    as they are (rows, face binaries); other guard violations end the rounds.
     """
     p = state.problem
     if p.formula is None:
@@ -116,15 +98,6 @@ def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray |
                          if isinstance(e.req.key, Leaf) and e.req.kind == AVOID}
     avoid = _negated_props(p.formula)
     others = [e.req for e in state.entries if not isinstance(e.req.key, Leaf)]
-    faces: dict[RequirementKey, int] = {e.req.key: e.face for e in state.entries
-                                        if held_faces and isinstance(e.req.key, Leaf) and e.face is not None}
-
-    def avoid_leaf(program: TrajectoryProgram, req: Requirement, indicator: int | None = None) -> None:
-        w = add_avoid_binaries(program, req, indicator=indicator)
-        face = faces.get(req.key)
-        if face is not None:  # only the committed face may serve
-            others_w = np.delete(w, face)
-            program.model.set_col_bounds(others_w, np.zeros(len(others_w)), np.zeros(len(others_w)))
     # integrality within 1e-9, so a binary's big-M rows hold to the planner's tolerance (1e-6 lets them slip by M 1e-6)
     tight = replace(p, settings=replace(p.settings, highs_mip_options=(*p.settings.highs_mip_options, *TIGHT)))
     out = Relaxed("timeout")
@@ -140,8 +113,7 @@ def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray |
                 return known_value
             return True if leaf.negated and leaf not in chosen else None
 
-        FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided, p.continuous,
-                    avoid_leaf).encode(p.formula, 0)
+        FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided, p.continuous).encode(p.formula, 0)
         for req in others:
             (add_reach if req.kind == REACH else add_avoid_binaries)(program, req)
         if known is not None:

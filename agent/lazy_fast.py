@@ -18,11 +18,22 @@
   of constraints infeasible on every face goes to the exact IIS/NF machinery
   (:mod:`agent.lazy_exact`).
 
+The portfolio around it: a problem whose full encoding is small
+(:func:`agent.search.small_for_full`) is not searched but planned with the
+full encoding; a conflict learnt on the search's own path, or a stall (NF
+growing in the branches), hands the problem to the full encoding under a
+time cap that grows with the time spent (:meth:`FastStrategy.decide`), so
+"infeasible" costs about what the full encoding costs; ``--improve``
+(:meth:`FastStrategy.polish`) follows a feasible plan with the relaxed full
+encoding of :mod:`agent.improve`, which proves it optimal or finds the optimum.
+
 Guarantees: every plan it returns meets the spec with margin rho (as the
-exact strategy's); "infeasible" only from the complete IIS/NF machinery, so
-it is never wrong. Not optimal by itself: committed faces and the
-disjunction chosen by the valuation make each plan locally optimal (no face
-move and no weighed branch is cheaper); :mod:`agent.improve` closes the gap.
+exact strategy's); "infeasible" only with a proof (the full encoding, or the
+complete IIS/NF machinery), so it is never wrong; complete, given the time
+(the full encoding's cap grows without bound). Not optimal by itself:
+committed faces and the disjunction chosen by the valuation make each
+plan locally optimal (no face move and no weighed branch is cheaper); plans
+of the full encoding and of ``--improve`` are optimal (``optimal`` is set).
 """
 from __future__ import annotations
 

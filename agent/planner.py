@@ -83,9 +83,9 @@ class PlannerOptions:
     nonholonomic_guard: float | None = None
     #: constraints at the samples only (today's discrete semantics) instead of over the whole motion
     sampled: bool = False
-    #: fast mode on a spec with choices (``|``, ``F``, ``U``): after the search, look for a cheaper plan with
-    #: the improvement MILP (agent.improve; up to 20x the search's time). Off by default: it makes plans
-    #: cheaper on choice-heavy specs but the search slower where nothing cheaper exists (bench single)
+    #: fast mode: after the search, prove the plan optimal or find the optimum with the improvement MILP
+    #: (agent.improve; up to 20x the search's time). Off by default: it costs a MILP on every plan, where
+    #: the search is a few LPs (bench single)
     improve: bool = False
 
     def for_scenario(self, scenario: Scenario) -> PlannerOptions:
@@ -138,10 +138,11 @@ class PlanResult:
     lp_solves: int = 0
     milp_solves: int = 0
     #: which method produced the plan: "fast" or "exact" (the lazy search), "improvement-milp" (fast
-    #: mode's final MILP over the spec's choices found it cheaper), "relaxed-full" (fast mode's decision
-    #: after a stall, proven), "full" (the full encoding); see agent.improve
+    #: mode with --improve: its final MILP found it cheaper, see agent.improve), "full" (the full
+    #: encoding: asked for, or fast mode's portfolio on a small problem, a conflict or a stall)
     method: str = ""
-    #: the cost is proven optimal (within the MIP gap): "relaxed-full" and "full" plans
+    #: the cost is proven optimal (within the MIP gap): "full" and "improvement-milp" plans, and fast
+    #: plans that --improve proved optimal
     optimal: bool = False
 
 

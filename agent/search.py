@@ -11,7 +11,9 @@ and keeps the cheapest complete plan.
 Strategies: :class:`agent.lazy_exact.ExactStrategy` (the dissertation as
 written; complete, optimal for ``&``/``G`` specs) and
 :class:`agent.lazy_fast.FastStrategy` (LP-first, committed faces; sound,
-locally optimal). The state they act on is :class:`agent.search_state.SearchState`.
+locally optimal, with the full encoding as its portfolio partner: small
+problems go to it, conflicts on the search's path ask it, see
+:func:`small_for_full`). The state they act on is :class:`agent.search_state.SearchState`.
 """
 from __future__ import annotations
 

@@ -30,7 +30,8 @@ from spec.kinds import Encoding
 from spec.scenario import Scenario, parse_scenario
 
 FAMILIES = ("pairs", "keys", "hold", "stones", "tight")
-HORIZONS = {"pairs": 20, "keys": 20, "hold": 16, "stones": 16}
+#: two horizons per family (tight: one step short of the shortest feasible one, and that one)
+HORIZONS = {"pairs": (16, 20), "keys": (20, 24), "hold": (14, 16), "stones": (12, 16)}
 RANDOM_TEMPLATES = (
     "G !obs & G[4.5,6] goal",
     "G !obs & G !obs2 & G[5,6] goal",
@@ -138,16 +139,18 @@ def shortest_feasible(seed: int, feasible: Callable[[Scenario], bool], longest: 
     return None
 
 
-def family_scenes(family: str, seeds: int, feasible: Callable[[Scenario], bool] | None = None) -> list[Scenario]:
-    """The seeded instances of a family (``tight``: one step short of the shortest feasible horizon)."""
-    out = []
+def family_scenes(family: str, seeds: int, feasible: Callable[[Scenario], bool] | None = None
+                  ) -> dict[str, list[Scenario]]:
+    """The seeded instances of a family at each of its horizons, by a label of the horizon (``tight``:
+    one step short of the shortest feasible horizon, "infeasible", and that one, "shortest")."""
+    if family != "tight":
+        return {f"H={h}": [BUILDERS[family](seed, h) for seed in range(seeds)] for h in HORIZONS[family]}
+    out: dict[str, list[Scenario]] = {"infeasible": [], "shortest": []}
     for seed in range(seeds):
-        if family == "tight":
-            shortest = shortest_feasible(seed, feasible) if feasible is not None else None
-            if shortest is not None and shortest > 4:
-                out.append(tight(seed, shortest - 1))
-        else:
-            out.append(BUILDERS[family](seed, HORIZONS[family]))
+        shortest = shortest_feasible(seed, feasible) if feasible is not None else None
+        if shortest is not None and shortest > 4:
+            out["infeasible"].append(tight(seed, shortest - 1))
+            out["shortest"].append(tight(seed, shortest))
     return out
 
 
@@ -176,6 +179,8 @@ def only_and_always(spec: str) -> bool:
 #: the full encoding's HiGHS MIP options: the planner's tuned ones (RINS/RENS off, chosen on the phi1/phi2
 #: scenes, which are not family or random cases) and HiGHS's defaults; the better time of the two counts
 FULL_VARIANTS = ("tuned", "defaults")
+#: the lazy planners measured: the default (fast mode and its portfolio) and fast mode with --improve
+LAZY_VARIANTS = {"fast": False, "improved": True}
 
 
 @dataclass
@@ -187,9 +192,8 @@ class Run:
 
 
 def plan_once(scenario: Scenario, encoding: Encoding, seed: int, limit: float, defaults: bool = False,
-              improve: bool = True) -> Run:
-    """One fresh planner on ``scenario``; CPU seconds of this process (HiGHS runs single-threaded here).
-    The lazy planner runs with the improvement MILP (``--improve``: these benches measure optimality)."""
+              improve: bool = False) -> Run:
+    """One fresh planner on ``scenario``; CPU seconds of this process (HiGHS runs single-threaded here)."""
     agent = scenario.agents[0]
     planner = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions,
                            scenario.horizon, scenario.rho, agent.cost_weights,
@@ -202,27 +206,31 @@ def plan_once(scenario: Scenario, encoding: Encoding, seed: int, limit: float, d
     return Run(result.status, result.cost, time.process_time() - t0, result.method)
 
 
+def _gap(lazy: Run, full: Run) -> float | None:
+    """The lazy plan's cost over the full optimum - 1, in % (absolute x 100 at a zero optimum)."""
+    if lazy.status != "feasible" or full.status != "feasible":
+        return None
+    return 100 * (lazy.cost / full.cost - 1) if full.cost > 1e-9 else 100 * (lazy.cost - full.cost)
+
+
 def compare(scenario: Scenario, seeds: int, repeats: int, limit: float) -> dict:
-    """Per HiGHS seed: ``repeats`` runs of fast and of the full encoding at both option sets (the better
-    median counts); medians over seeds; the gap of the last fast plan to the full optimum."""
-    fast_t, full_t = [], []
-    fast = full = None
+    """Per HiGHS seed: ``repeats`` runs of each lazy variant and of the full encoding at both option sets
+    (the better median counts); medians over seeds; the gap of the last lazy plans to the full optimum."""
+    times: dict[str, list[float]] = {m: [] for m in (*LAZY_VARIANTS, "full")}
+    last: dict[str, Run] = {}
     for seed in range(seeds):
-        runs = [plan_once(scenario, "lazy", seed, limit) for _ in range(repeats)]
-        fast_t.append(statistics.median(r.cpu_s for r in runs))
-        fast = runs[-1]
+        for name, improve in LAZY_VARIANTS.items():
+            runs = [plan_once(scenario, "lazy", seed, limit, improve=improve) for _ in range(repeats)]
+            times[name].append(statistics.median(r.cpu_s for r in runs))
+            last[name] = runs[-1]
         variants = []
         for variant in FULL_VARIANTS:
             vruns = [plan_once(scenario, "full", seed, limit, variant == "defaults") for _ in range(repeats)]
             variants.append((statistics.median(r.cpu_s for r in vruns), vruns[-1]))
-        best_t, full = min(variants, key=lambda v: v[0])
-        full_t.append(best_t)
-    assert fast is not None and full is not None, "compare runs at least one seed"
-    gap = None
-    if fast.status == full.status == "feasible" and full.cost > 0:
-        gap = 100 * (fast.cost / full.cost - 1)
-    return {"name": scenario.name, "fast": fast, "full": full, "fast_s": statistics.median(fast_t),
-            "full_s": statistics.median(full_t), "gap": gap}
+        best_t, last["full"] = min(variants, key=lambda v: v[0])
+        times["full"].append(best_t)
+    return {"name": scenario.name, "runs": last, "times": {m: statistics.median(t) for m, t in times.items()},
+            "gaps": {m: _gap(last[m], last["full"]) for m in LAZY_VARIANTS}}
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -230,49 +238,72 @@ def _pct(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, math.ceil(q * len(ordered)) - 1)]
 
 
+def _fmt_gap(gap: float | None) -> str:
+    return "-" if gap is None else f"{gap:+.1f}"
+
+
 def run_families(families: list[str], instances: int, seeds: int, repeats: int, limit: float) -> int:
-    """``mtlplan bench single --family ...``: one line per instance and a summary per family."""
-    print(f"{'instance':<18} {'fast ms':>9} {'full ms':>9} {'full/fast':>9} {'fast cost':>10} {'full cost':>10} "
-          f"{'gap %':>7}  statuses (fast/full), fast method")
+    """``mtlplan bench single --family ...``: one line per instance and a summary per family and horizon."""
+    print(f"{'instance':<20} {'fast ms':>9} {'impr. ms':>9} {'full ms':>9} {'full cost':>10} {'gap fast':>8} "
+          f"{'gap impr':>8}  statuses fast/improved/full, methods fast/improved")
     for family in families:
-        feasible = (lambda s: plan_once(s, "lazy", 0, limit).status == "feasible") if family == "tight" else None
-        rows = [compare(s, seeds, repeats, limit) for s in family_scenes(family, instances, feasible)]
-        for row in rows:
-            gap = "-" if row["gap"] is None else f"{row['gap']:+.1f}"
-            print(f"{row['name']:<18} {1000 * row['fast_s']:9.1f} {1000 * row['full_s']:9.1f} "
-                  f"{row['full_s'] / row['fast_s']:9.2f} {row['fast'].cost:10.3f} {row['full'].cost:10.3f} {gap:>7}  "
-                  f"{row['fast'].status}/{row['full'].status}, {row['fast'].method}", flush=True)
-        if rows:
-            gaps = [r["gap"] for r in rows if r["gap"] is not None]
-            print(f"  {family}: median fast {1000 * statistics.median(r['fast_s'] for r in rows):.1f} ms, "
-                  f"full {1000 * statistics.median(r['full_s'] for r in rows):.1f} ms; gap max "
-                  f"{max(gaps):+.1f} %" if gaps else f"  {family}: no gap (not both feasible)", flush=True)
-    print("(CPU ms of this process, medians over HiGHS seeds of the per-seed median of --repeats runs; full: the "
-          "better of HiGHS defaults and the tuned options, tuned on phi1/phi2, not on these cases)")
+        feasible = (lambda s: plan_once(s, "full", 0, limit).status == "feasible") if family == "tight" else None
+        for which, scenes in family_scenes(family, instances, feasible).items():
+            rows = [compare(s, seeds, repeats, limit) for s in scenes]
+            for row in rows:
+                runs, t = row["runs"], row["times"]
+                print(f"{row['name']:<20} {1000 * t['fast']:9.1f} {1000 * t['improved']:9.1f} {1000 * t['full']:9.1f} "
+                      f"{runs['full'].cost:10.3f} {_fmt_gap(row['gaps']['fast']):>8} "
+                      f"{_fmt_gap(row['gaps']['improved']):>8}  {runs['fast'].status}/{runs['improved'].status}/"
+                      f"{runs['full'].status}, {runs['fast'].method}/{runs['improved'].method}", flush=True)
+            if not rows:
+                continue
+            medians = {m: 1000 * statistics.median(r["times"][m] for r in rows) for m in ("fast", "improved", "full")}
+            gaps = {m: [r["gaps"][m] for r in rows if r["gaps"][m] is not None] for m in LAZY_VARIANTS}
+            worst = {m: f"{max(g):+.1f} %" if g else "-" for m, g in gaps.items()}
+            print(f"  {family} {which}: median ms fast {medians['fast']:.1f}, improved {medians['improved']:.1f}, "
+                  f"full {medians['full']:.1f}; gap max fast {worst['fast']}, improved {worst['improved']}", flush=True)
+    print("(CPU ms of this process, medians over HiGHS seeds of the per-seed median of --repeats runs, every method "
+          "the same runs; full: the better of HiGHS defaults and the tuned options, tuned on phi1/phi2, not on these "
+          "cases; gap = cost / full cost - 1, against a full plan that timed out too when it did)")
     return 0
 
 
 def run_random(count: int, limit: float) -> int:
-    """``mtlplan bench single --random N``: the fast plan's gap to the full optimum over N seeded scenes."""
-    gaps: list[float] = []
-    fragment: list[float] = []
-    agree = 0
+    """``mtlplan bench single --random N``: each lazy variant's gap to the full optimum over N seeded scenes."""
+    gaps: dict[str, list[float]] = {m: [] for m in LAZY_VARIANTS}
+    fragment: dict[str, list[float]] = {m: [] for m in LAZY_VARIANTS}
+    by_method: dict[str, dict[str, list[float]]] = {m: {} for m in LAZY_VARIANTS}
+    agree = dict.fromkeys(LAZY_VARIANTS, 0)
+    times: dict[str, float] = dict.fromkeys((*LAZY_VARIANTS, "full"), 0.0)
     for seed in range(count):
         scene = random_scene(seed)
-        fast, full = plan_once(scene, "lazy", 0, limit), plan_once(scene, "full", 0, limit)
-        agree += fast.status == full.status
-        if fast.status == full.status == "feasible":
-            gap = 100 * (fast.cost / full.cost - 1) if full.cost > 1e-9 else 100 * (fast.cost - full.cost)
-            gaps.append(gap)
-            spec_text = scene.agents[0].spec_text
-            assert spec_text is not None, "a random scene's agent has a spec"
+        full = plan_once(scene, "full", 0, limit)
+        times["full"] += full.cpu_s
+        spec_text = scene.agents[0].spec_text
+        assert spec_text is not None, "a random scene's agent has a spec"
+        for name, improve in LAZY_VARIANTS.items():
+            lazy = plan_once(scene, "lazy", 0, limit, improve=improve)
+            times[name] += lazy.cpu_s
+            agree[name] += lazy.status == full.status
+            gap = _gap(lazy, full)
+            if gap is None:
+                continue
+            gaps[name].append(gap)
+            by_method[name].setdefault(lazy.method, []).append(gap)
             if only_and_always(spec_text):
-                fragment.append(gap)
-    print(f"random scenes: {count}, same status {agree}, both feasible {len(gaps)}")
-    if gaps:
-        print(f"  gap % (fast/full optimum - 1): median {statistics.median(gaps):+.2f}, p99 {_pct(gaps, 0.99):+.2f}, "
-              f"max {max(gaps):+.2f}; above 2 %: {sum(g > 2 for g in gaps)}, above 10 %: {sum(g > 10 for g in gaps)}")
-    if fragment:
-        print(f"  '&'/'G'-only specs: {len(fragment)}, max gap {max(fragment):+.2f} %, "
-              f"equal within 1e-4: {sum(abs(g) <= 1e-2 for g in fragment)}")
+                fragment[name].append(gap)
+    print(f"random scenes: {count}; CPU s in all: " + ", ".join(f"{m} {t:.1f}" for m, t in times.items()))
+    for name in LAZY_VARIANTS:
+        g = gaps[name]
+        print(f"{name}: same status as full {agree[name]}, both feasible {len(g)}")
+        if g:
+            print(f"  gap % (lazy/full optimum - 1): median {statistics.median(g):+.2f}, p99 {_pct(g, 0.99):+.2f}, "
+                  f"max {max(g):+.2f}; above 2 %: {sum(x > 2 for x in g)}, above 10 %: {sum(x > 10 for x in g)}")
+            print("  by method: " + ", ".join(f"{m} {len(v)} (max {max(v):+.2f} %)"
+                                              for m, v in sorted(by_method[name].items())))
+        if fragment[name]:
+            f = fragment[name]
+            print(f"  '&'/'G'-only specs: {len(f)}, max gap {max(f):+.2f} %, "
+                  f"equal within 0.01 %: {sum(abs(x) <= 1e-2 for x in f)}")
     return 0

@@ -3,6 +3,7 @@ and by the full encoding; its critical path agrees with ``spec.semantics.valuati
 from __future__ import annotations
 
 import math
+from unittest.mock import patch
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
@@ -52,10 +53,12 @@ def plan(scene: dict, **options):
     return formula, regions, p.plan()
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(scenes)
 def test_lazy_plans_satisfy_the_spec_and_infeasible_only_where_full_agrees(scene: dict) -> None:
-    formula, regions, lazy = plan(scene)
+    with patch("agent.search.SMALL_FULL_BINARIES", -1):  # these scenes are small: search them anyway
+        formula, regions, lazy = plan(scene)
+    assert lazy.method in ("fast", "full")
     assert lazy.status in ("feasible", "infeasible")
     if lazy.status == "feasible":
         assert robustness(formula, lazy.outputs, regions) >= RHO - 1e-6
@@ -69,7 +72,7 @@ def test_lazy_plans_satisfy_the_spec_and_infeasible_only_where_full_agrees(scene
         assert lazy.cost >= full.cost * (1 - 1e-3)  # the full optimum, up to the MIP gap
 
 
-@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=10, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(scenes)
 def test_exact_mode_agrees_with_the_full_encoding_on_feasibility(scene: dict) -> None:
     formula, regions, exact = plan(scene, mode="exact")

@@ -1,12 +1,14 @@
-"""Fast mode's portfolio (agent.improve): the relaxed full encoding bounds, improves and decides,
-and every plan says which method produced it."""
+"""Fast mode's portfolio: small problems and conflicts go to the full encoding, the relaxed full
+encoding (agent.improve, --improve) bounds and improves, and every plan says which method produced it."""
 from __future__ import annotations
+
+from unittest.mock import patch
 
 import pytest
 
 from agent import AgentPlanner, PlannerOptions
 from agent.full import full_binaries
-from agent.improve import has_choices, relaxed_full
+from agent.improve import relaxed_full
 from agent.search import small_for_full
 from deploy.bench_families import random_scene, tight
 from spec.mtl import compile_spec
@@ -55,7 +57,6 @@ def test_the_improvement_milp_takes_the_cheaper_disjunct() -> None:
     assert r.status == full.status == "feasible"
     assert robustness(scenario.agents[0].formula, r.outputs, scenario.regions) >= scenario.rho - 1e-6
     assert r.cost <= full.cost * 1.05 + 1e-9
-    assert has_choices(scenario.agents[0].formula) and not has_choices(PHI1.agents[0].formula)
 
 
 def test_a_small_problem_goes_to_the_full_encoding_and_says_so() -> None:
@@ -86,3 +87,16 @@ def test_random_scenes_are_reproducible() -> None:
     assert a.agents[0].spec_text == b.agents[0].spec_text
     assert {n: r.b.tolist() for n, r in a.regions.items()} == {n: r.b.tolist() for n, r in b.regions.items()}
     compile_spec(a.agents[0].spec_text, a.dt, a.regions)
+
+
+@pytest.mark.parametrize("seed", [122, 276])  # (!obs) U[0,6] goal: the lazy plans were 9.6 and 17.5 % above
+def test_the_improvement_milp_proves_the_optimum_on_random_scenes(seed: int) -> None:
+    scene = random_scene(seed)
+    with patch("agent.search.SMALL_FULL_BINARIES", -1):  # search it, do not hand it to the full encoding
+        r = planner(scene, improve=True, time_limit_s=60.0).plan()
+        plain = planner(scene, time_limit_s=60.0).plan()
+    full = planner(scene, encoding="full").plan()
+    assert r.status == full.status == plain.status == "feasible"
+    assert r.optimal and r.method in ("improvement-milp", "fast", "full")
+    assert r.cost == pytest.approx(full.cost, rel=1e-4) and r.cost <= plain.cost + 1e-9
+    assert robustness(scene.agents[0].formula, r.outputs, scene.regions) >= scene.rho - 1e-6
