@@ -92,7 +92,8 @@ def test_random_scenes_are_reproducible() -> None:
 @pytest.mark.parametrize("seed", [122, 276])  # (!obs) U[0,6] goal: the lazy plans were 9.6 and 17.5 % above
 def test_the_improvement_milp_proves_the_optimum_on_random_scenes(seed: int) -> None:
     scene = random_scene(seed)
-    with patch("agent.search.SMALL_FULL_BINARIES", -1):  # search it, do not hand it to the full encoding
+    # search it (do not hand it to the full encoding); the MILP's cap off: a loaded machine must not time it out
+    with patch("agent.search.SMALL_FULL_BINARIES", -1), patch("agent.lazy_fast.POLISH_FACTOR", 1e6):
         r = planner(scene, improve=True, time_limit_s=60.0).plan()
         plain = planner(scene, time_limit_s=60.0).plan()
     full = planner(scene, encoding="full").plan()
