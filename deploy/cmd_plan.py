@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="lazy: a MILP that gets constraints only where a plan breaks the spec; "
                              "full: the whole spec encoded in one MILP (default: lazy)")
     parser.add_argument("--mode", choices=MODES, default="fast",
-                        help="lazy mode: fast (LP-first search; a stalled search is decided by the relaxed full "
+                        help="lazy mode: fast (LP-first search; small problems and conflicts go to the full "
                              "encoding; see --improve) or exact (the "
                              "dissertation's Algorithms 5-8 as written: complete, optimal for &/G-only specs)")
     parser.add_argument("--solver", default=HIGHS, metavar="NAME",
@@ -44,8 +44,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="constraints at the samples only (discrete-time semantics), not over the motion "
                              "between them (also: sampled = true in the scenario)")
     parser.add_argument("--improve", action="store_true",
-                        help="fast mode, specs with choices (|, F, U): after the search, look for a cheaper plan "
-                             "with an improvement MILP over those choices (up to 20x the search's time)")
+                        help="fast mode: after the search, prove the plan optimal or find the optimum with an "
+                             "improvement MILP (the relaxed full encoding; up to 20x the search's time)")
     parser.add_argument("--json", action="store_true", help="print the run record (JSON) instead of a summary")
     parser.set_defaults(func=run)
 
