@@ -211,10 +211,23 @@ def _first_free(problem: Problem) -> int:
     return 0 if problem.frozen is None else problem.frozen[0] + 1
 
 
-def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float | None) -> tuple[TrajectoryProgram,
-                                                                                                  Solution]:
+#: a cheaper plan must beat the known one by this (relative) to count
+IMPROVE_REL_TOL = 1e-6
+
+
+def add_cost_cut(program: TrajectoryProgram, known: np.ndarray) -> None:
+    """``J(u) <= J(known) - eps``: only a plan cheaper than ``known`` (a solution of the same trajectory)."""
+    cost = program.cost
+    bound = float(cost @ known[: len(cost)])
+    cols = np.flatnonzero(cost).astype(np.int32)
+    program.model.add_rows(Rows(np.array([-math.inf]), np.array([bound - IMPROVE_REL_TOL * max(1.0, abs(bound))]),
+                                np.array([0], np.int32), cols, cost[cols]))
+
+
+def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float | None,
+               cheaper_than: np.ndarray | None = None) -> tuple[TrajectoryProgram, Solution]:
     """The full encoding of the spec, the constraints ``others`` (the hub's) and the guard at every free
-    step, solved within the deadline."""
+    step, solved within the deadline (``cheaper_than``: with :func:`add_cost_cut` below that plan)."""
     p = problem
     program = new_program(p)
     first = _first_free(p)
@@ -226,6 +239,8 @@ def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float 
     if p.guard is not None:
         for k in range(max(first, 1), p.horizon + 1):
             add_avoid_binaries(program, guard_requirement(p, k))
+    if cheaper_than is not None:
+        add_cost_cut(program, cheaper_than)
     return program, program.model.solve(None if deadline is None else deadline - time.monotonic())
 
 

@@ -20,22 +20,18 @@ the choice structure of the spec.
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from agent.backend import Rows
 from agent.evaluation import Evaluation
-from agent.full import FullEncoder, decided_leaves
+from agent.full import FullEncoder, add_cost_cut, decided_leaves
 from agent.requirements import AVOID, GUARD, REACH, add_avoid_binaries, add_reach
 from agent.search_state import ROBUSTNESS_TOL, Problem, SearchState, new_program, spec_requirement
 from spec.mtl.ast import Formula, Not, Prop
 from spec.semantics import Leaf
 
-#: a cheaper plan must beat the known one by this (relative) to count
-IMPROVE_REL_TOL = 1e-6
 #: rounds of adding violated avoid leaves before giving up
 MAX_ROUNDS = 12
 #: HiGHS options of its MILPs on top of the planner's
@@ -117,12 +113,7 @@ def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray |
         for req in others:
             (add_reach if req.kind == REACH else add_avoid_binaries)(program, req)
         if known is not None:
-            cost = program.cost
-            bound = float(cost @ known[: len(cost)])
-            cols = np.flatnonzero(cost).astype(np.int32)
-            program.model.add_rows(Rows(np.array([-math.inf]),
-                                        np.array([bound - IMPROVE_REL_TOL * max(1.0, abs(bound))]),
-                                        np.array([0], np.int32), cols, cost[cols]))
+            add_cost_cut(program, known)
         sol = program.model.solve(None if deadline is None else max(deadline - time.monotonic(), 1e-3))
         state.counters.solver_s += sol.seconds
         state.counters.milp_solves += 1

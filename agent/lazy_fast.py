@@ -43,11 +43,11 @@ import numpy as np
 
 from agent.backend import Solution
 from agent.evaluation import Evaluation
-from agent.full import solve_full
+from agent.full import full_binaries, solve_full
 from agent.improve import relaxed_full
 from agent.lazy_exact import elastic, verdict
 from agent.requirements import AVOID, GUARD, HUB, REACH, SPEC, Requirement, RequirementKey, possible_faces
-from agent.search_state import Choice, Entry, Outcome, SearchState, same_set, set_key, spec_requirement
+from agent.search_state import ROBUSTNESS_TOL, Choice, Entry, Outcome, SearchState, same_set, set_key, spec_requirement
 from spec.semantics import Leaf
 
 #: fast repair: faces within this many steps of a conflict are freed together before all are
@@ -57,6 +57,9 @@ DECIDE_AFTER = 4
 #: the full encoding deciding a stalled search may take this many times the search's time (at least the floor)
 DECIDE_FACTOR = 4.0
 DECIDE_FLOOR_S = 0.5
+#: up to this many binaries the improvement MILP is the full encoding with the cost cut (one MILP, faster
+#: than the relaxation's rounds on the choice-heavy families and random scenes), above it the relaxation
+IMPROVE_FULL_BINARIES = 400
 #: the improvement MILP may take this many times the search's own time (and at least POLISH_FLOOR_S)
 POLISH_FACTOR = 20.0
 POLISH_FLOOR_S = 0.05
@@ -273,11 +276,12 @@ class FastStrategy:
         return None
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
-        """A feasible plan of the search: look for a cheaper one with the improvement MILP, the relaxed
-        full encoding from the avoid leaves the search holds (``relaxed_full``, faces free: a relaxation,
-        so its answer is a proof) with the cut ``J < J(plan)``, for at most ``POLISH_FACTOR`` times the
-        search's time (and half of what is left of a budget). "optimal": its plan is the optimum;
-        "no-better": the search's plan is; else (out of time) the search's plan stays, unproven."""
+        """A feasible plan of the search: look for a cheaper one with the improvement MILP under the cut
+        ``J < J(plan)`` -- the full encoding (up to IMPROVE_FULL_BINARIES binaries), else the relaxed full
+        encoding from the avoid leaves the search holds (``relaxed_full``, a relaxation); either way its
+        answer is a proof -- for at most ``POLISH_FACTOR`` times the search's time (and half of what is
+        left of a budget). "optimal": its plan (checked against the spec) is the optimum; "no-better":
+        the search's plan is; else (out of time) the search's plan stays, unproven."""
         if outcome.method:  # decided by the full encoding already
             return outcome
         outcome.method = self.name
@@ -287,11 +291,21 @@ class FastStrategy:
         cap = now + max(POLISH_FLOOR_S, POLISH_FACTOR * spent_s)
         if deadline is not None:  # a budget (the runtime's re-plans): at most half of what is left
             cap = min(cap, now + (deadline - now) / 2)
-        found = relaxed_full(state, cap, outcome.x)
-        if found.status == "optimal":
-            assert found.x is not None, "an optimal relaxed full encoding has a plan"
-            return _adopt(state, found.x, "improvement-milp", optimal=True)
-        outcome.optimal = found.status == "no-better"
+        hub = [e.req for e in state.entries if e.req.source == HUB]
+        if full_binaries(state.problem, hub, IMPROVE_FULL_BINARIES) <= IMPROVE_FULL_BINARIES:
+            _, sol = solve_full(state.problem, hub, cap, cheaper_than=outcome.x)
+            state.counters.solver_s += sol.seconds
+            state.counters.milp_solves += 1
+            status, x = {"optimal": "optimal", "infeasible": "no-better"}.get(sol.status, "timeout"), sol.x
+        else:
+            found = relaxed_full(state, cap, outcome.x)
+            status, x = found.status, found.x
+        if status == "optimal":
+            assert x is not None, "an optimal MILP has a plan"
+            if state.evaluate(x).value() >= -ROBUSTNESS_TOL:
+                return _adopt(state, x, "improvement-milp", optimal=True)
+            return outcome
+        outcome.optimal = status == "no-better"
         return outcome
 
     # ------------------------------------------------------------------ repairing a conflict
