@@ -266,9 +266,11 @@ class FastStrategy:
                                   cap if deadline is None else min(cap, deadline))
         state.counters.solver_s += sol.seconds
         state.counters.milp_solves += 1
-        if sol.status == "infeasible":
-            outcome = verdict(state, state.conflicts)
-            outcome.method, outcome.optimal = "full", True
+        if sol.status == "infeasible":  # explained by the conflicts the search found, if any
+            outcome = verdict(state, state.conflicts) if state.conflicts else Outcome(
+                "infeasible", None, "infeasible: no trajectory satisfies the specification within the horizon "
+                "(the full MILP encoding is infeasible)")
+            outcome.method = "full"
             return outcome
         if sol.status == "optimal":
             assert sol.x is not None, "an optimal solve has a solution"
