@@ -8,8 +8,9 @@ half of the run: an agent (restarted by the drill, same id and flags, after a
 random outage, or left dead with ``--no-restart``) or, a share ``--hub-share``
 of the time, the hub (restarted by the launcher itself).  In realtime runs it
 also throws, from step 1 on and from an attacker process of its own (holding
-the run's credential: :func:`deploy.fuzz.attack`), ``--garbage`` bad payloads
-at every subscribed key and ``--oversized`` 4 MB ``RegionsUpdate`` messages
+the run's user credential, ``connection.json``: :func:`deploy.fuzz.attack`), ``--garbage`` bad payloads
+at every subscribed key (the router refuses that credential's puts on every key but
+``env/cmd``: only those reach a process, see :mod:`deploy.rundir`) and ``--oversized`` 4 MB ``RegionsUpdate`` messages
 (lists of 199,999 zeros), drawn before the run.
 
 Per fault it prints the time from the kill to: the loss being *noticed* (the
@@ -49,6 +50,7 @@ import numpy as np
 from deploy.fuzz import garbage, subscribers, write_payloads
 from deploy.launcher import Child, Launcher, Recorder
 from deploy.lifeline import child_environment, survivors
+from deploy.rundir import user_may_put
 from deploy.record_check import check_run
 from hub.assignment import earliest_arrival, soonest_joint_arrival
 from spec.admission import admit_token
@@ -240,7 +242,8 @@ class FaultDrill:
         drawn = list(garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed))
         drawn += [(launcher.keys.regions, issue_attack())] * self.oversized
         who = subscribers(launcher.keys, launcher.scenario)
-        self._deliveries = [len(who[key]) for key, _ in drawn]
+        reach = {key: not launcher.secure or user_may_put(launcher.keys, key) for key, _ in drawn}
+        self._deliveries = [len(who[key]) if reach[key] else 0 for key, _ in drawn]
         launcher.out_dir.mkdir(parents=True, exist_ok=True)
         self._payloads = launcher.out_dir / "hostile-payloads.msgpack"  # the attacker removes it once read
         write_payloads(self._payloads, drawn)

@@ -1,9 +1,11 @@
 """``mtlplan run``'s machinery: start env, hub and one OS process per agent, watch, record.
 
 The launcher opens a zenoh session in router mode on a free loopback port,
-secured by a per-run credential unless ``secure=False`` (:mod:`deploy.rundir`
-writes it and ``connection.json`` into the run folder); every child joins it
-as a client with ``--run-dir FOLDER``.  The :class:`deploy.record.Recorder`
+secured by per-run credentials unless ``secure=False`` (:mod:`deploy.rundir`
+writes them, ``process.json`` and ``connection.json``, into the run folder;
+the router's access control gives the user's tools, who hold only
+``connection.json``, read and inject rights); every child joins it as a
+client with ``--run-dir FOLDER``, which makes it read ``process.json``.  The :class:`deploy.record.Recorder`
 subscribes to the whole run and keeps what the record needs (the bulky part in
 ``journal.jsonl`` of the run folder).
 """

@@ -3,7 +3,8 @@
 ``mtlplan agent|hub|env`` take a scenario, ``--run NAME`` (the key prefix every
 process of one run shares), the clock (``--lockstep`` / ``--realtime``) and
 zenoh's connection flags, or ``--run-dir DIR``: join the run of that folder
-with the run name and credential of its ``connection.json`` (:mod:`deploy.rundir`).
+with the run name and process credential of its ``process.json`` (the tools'
+``--run-dir`` reads ``connection.json``: :mod:`deploy.rundir`).
 :func:`serve` opens the session, runs the process body, and closes the session
 on every way out (normal end, error, SIGINT, SIGTERM -> exit codes 0, 2, 130, 143).
 """
@@ -19,7 +20,7 @@ from pathlib import Path
 import zenoh
 
 from deploy.lifeline import exit_on_sigterm, watch_parent
-from deploy.rundir import RunInfo, read_run_info
+from deploy.rundir import CONNECTION_FILE, PROCESS_FILE, RunInfo, read_run_info
 from spec.errors import MtlplanError
 from spec.health import summarise_drops
 from spec.keys import name_problem
@@ -51,10 +52,12 @@ class _RunDir(argparse.Action):
     """``--run-dir DIR``: read ``DIR/connection.json`` while parsing (a bad folder is a usage error) and take
     its run name (a later ``--run`` must agree, see :func:`session_config`)."""
 
+    credential = CONNECTION_FILE  # a tool's; the run's own processes read PROCESS_FILE
+
     def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, value: object,
                  option_string: str | None = None) -> None:
         try:
-            info = read_run_info(Path(str(value)))
+            info = read_run_info(Path(str(value)), self.credential)
         except MtlplanError as err:
             parser.error(f"argument {option_string}: {err}")
         namespace.run_info = info
@@ -62,8 +65,16 @@ class _RunDir(argparse.Action):
             namespace.run = info.run
 
 
-def add_run_dir_argument(parser: argparse.ArgumentParser, help_text: str) -> None:
-    parser.add_argument("--run-dir", action=_RunDir, dest="run_dir", metavar="DIR", default=None, help=help_text)
+class _ProcessRunDir(_RunDir):
+    """``--run-dir DIR`` of env, hub and agents: ``DIR/process.json``, the run's process credential."""
+
+    credential = PROCESS_FILE
+
+
+def add_run_dir_argument(parser: argparse.ArgumentParser, help_text: str, process: bool = False) -> None:
+    """``--run-dir DIR``: a tool joins with ``connection.json``, a run's process (``process``) with ``process.json``."""
+    parser.add_argument("--run-dir", action=_ProcessRunDir if process else _RunDir, dest="run_dir", metavar="DIR",
+                        default=None, help=help_text)
     parser.set_defaults(run_info=None)
 
 
@@ -95,8 +106,8 @@ def add_process_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"run name shared by every process of the run (default {DEFAULT_RUN!r})")
     add_clock_arguments(parser)
     parser.add_argument("-v", "--verbose", action="store_true", help="log every dropped message and step")
-    add_run_dir_argument(parser, "join the run started in folder DIR (its connection.json: run name, router, "
-                                 "credential) instead of giving --run and connection flags")
+    add_run_dir_argument(parser, "join the run started in folder DIR (its process.json: run name, router, "
+                                 "process credential) instead of giving --run and connection flags", process=True)
     add_connection_arguments(parser)
 
 
