@@ -182,6 +182,7 @@ class FaultDrill:
     _attacker: subprocess.Popen | None = None
     _payloads: Path | None = None
     _deliveries: list[int] = field(default_factory=list)  # per stored payload: the processes that decode it
+    _refused: list[bool] = field(default_factory=list)  # per stored payload: the router refuses it the attacker
 
     def __call__(self, launcher: Launcher, recorder: Recorder) -> None:
         if self._session is None:
@@ -231,7 +232,10 @@ class FaultDrill:
         sent = re.fullmatch(r"sent (\d+) payloads in .*", report[-1]) if report else None
         self.sent = int(sent.group(1)) if sent else 0
         self.expected_drops = sum(self._deliveries[:self.sent])
-        self.log.append(f"step {step}: hostile burst (an attacker process): {'; '.join(report)}")
+        refused = sum(self._refused[:self.sent])
+        self.log.append(f"step {step}: hostile burst (an attacker process): {'; '.join(report)}"
+                        + (f"; the router refused {refused} of them (the attacker holds the user credential)"
+                           if refused else ""))
 
     def prepare(self, launcher: Launcher) -> None:
         """Draw the bad payloads for ``launcher``'s run (before it starts: drawing them costs far more CPU
@@ -242,8 +246,8 @@ class FaultDrill:
         drawn = list(garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed))
         drawn += [(launcher.keys.regions, issue_attack())] * self.oversized
         who = subscribers(launcher.keys, launcher.scenario)
-        reach = {key: not launcher.secure or user_may_put(launcher.keys, key) for key, _ in drawn}
-        self._deliveries = [len(who[key]) if reach[key] else 0 for key, _ in drawn]
+        self._refused = [launcher.secure and not user_may_put(launcher.keys, key) for key, _ in drawn]
+        self._deliveries = [0 if refused else len(who[key]) for (key, _), refused in zip(drawn, self._refused)]
         launcher.out_dir.mkdir(parents=True, exist_ok=True)
         self._payloads = launcher.out_dir / "hostile-payloads.msgpack"  # the attacker removes it once read
         write_payloads(self._payloads, drawn)

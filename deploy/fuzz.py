@@ -329,7 +329,8 @@ def read_payloads(path: Path) -> list[tuple[str, bytes]]:
 
 
 def attack(run_dir: Path, payloads: Path) -> None:
-    """Join the run of ``run_dir`` with its credential, load the pairs stored at ``payloads`` (the file is
+    """Join the run of ``run_dir`` with its user credential (``connection.json``: in a secure run the router
+    refuses its puts on every key but ``env/cmd``), load the pairs stored at ``payloads`` (the file is
     removed), say ``ready`` on stdout, wait for a line on stdin, publish them all, and report
     ``sent N payloads in S s``.  An attacker is a process of its own: its CPU is not the launcher's, and its
     sending does not take the launcher's interpreter lock from the recorder."""

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.rundir import read_run_info
+from deploy.rundir import read_process_info, read_run_info
 from spec.geometry import Polytope
 from spec.keys import Keys
 from spec.scenario import default_scenario_path, load_scenario
@@ -101,10 +101,12 @@ class LiveRun:
     def command_of(self, pid: int) -> list[str]:
         return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")[:-1]
 
-    def session(self) -> ZenohTransport:
-        """A client session on the run's router (closed by :meth:`finish`)."""
+    def session(self, process: bool = False) -> ZenohTransport:
+        """A client session on the run's router (closed by :meth:`finish`): with the user credential of
+        ``connection.json`` (read-only but for injects), or with ``process`` the run's process credential."""
         if self._session is None:
-            self._session = ZenohTransport(self.info.zenoh_config() if self.info else build_config(
+            info = self.info and (read_process_info(self.info.folder) if process else self.info)
+            self._session = ZenohTransport(info.zenoh_config() if info else build_config(
                 connect=[self.endpoint], mode="client", multicast_scouting=False))
         return self._session
 

@@ -1,7 +1,9 @@
 """End to end with real OS processes over zenoh on loopback (``mtlplan run``), checked with the spec semantics.
 
 One lockstep run of the default scenario, started with no arguments at all, takes a live burst of bad
-payloads and bad liveliness tokens at every process (one run for both, for the suite's time): each process
+payloads and bad liveliness tokens at every process (one run for both, for the suite's time), sent with the
+run's process credential (a process of the run gone wrong: the user credential's would be refused at the
+router, see test_faults_security): each process
 must drop and count exactly what reached it (the counts land in the record, per process), and the run must
 end as a clean run does.
 """
@@ -27,7 +29,7 @@ def test_mtlplan_run_with_no_arguments_runs_the_default_scenario_through_a_live_
     expected: Counter[str] = Counter()
     who = subscribers(keys, DEFAULT)
     run.wait_for_line(r"^step +0/")  # every process is up and subscribed
-    session = run.session()
+    session = run.session(process=True)
     for token, receivers in bad_tokens.items():
         session.declare_token(token)
         expected.update(receivers)
