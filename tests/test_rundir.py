@@ -116,3 +116,59 @@ def test_send_inject_over_zenoh_with_a_transport_or_a_bare_session(tmp_path):
         with pytest.raises(MtlplanError, match="no environment of run 'other' answered"):
             send_inject(tool, Keys("other"), command, timeout_s=0.5)
     assert len(asked) == 2
+
+
+def test_the_router_gives_the_user_credential_read_and_inject_rights_only(tmp_path):
+    """Three real sessions on a secure run's router: the launcher's (the router itself), a process's
+    (process.json) and a tool's (connection.json).  The tool's forged puts, token and queryable never reach
+    the process nor the router's own subscribers; its put on env/cmd does, and it hears the run."""
+    from deploy.launcher import free_port
+    from deploy.rundir import read_process_info
+    from spec.transport import ZenohTransport
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    info, router_config = prepare_run(tmp_path, "zacl", endpoint, secure=True)
+    keys = Keys("zacl")
+    assert info.config["transport"]["auth"]["usrpwd"]["user"] == "mtlplan-user"
+    assert read_process_info(tmp_path).config["transport"]["auth"]["usrpwd"]["user"] == "mtlplan-process"
+    assert (tmp_path / "process.json").stat().st_mode & 0o777 == 0o600
+    heard: dict[str, list[tuple[str, bytes]]] = {"router": [], "process": [], "tool": []}
+    sentinel = threading.Event()
+    tokens: list[str] = []
+
+    def hear(who: str):  # type: ignore[no-untyped-def]
+        def on_sample(key: str, payload: bytes) -> None:
+            heard[who].append((key, payload))
+            if who == "process" and payload == b"last":
+                sentinel.set()
+        return on_sample
+
+    with ZenohTransport(router_config) as router, \
+            ZenohTransport(read_process_info(tmp_path).zenoh_config()) as process, \
+            ZenohTransport(info.zenoh_config()) as tool:
+        router.subscribe(keys.everything, hear("router"))
+        process.subscribe(keys.everything, hear("process"))
+        process.subscribe_liveliness(keys.all_alive(), lambda key, up: tokens.append(key), history=True)
+        process.queryable(keys.plan("1"), lambda _key: b"the real plan")
+        tool.subscribe(keys.all_states, hear("tool"))
+        assert tool.wait_matching(keys.env_cmd, 10.0)
+        tool.declare_token(keys.alive("agent", "9"))
+        tool.queryable(keys.hub_status, lambda _key: b"forged status")
+        tool.queryable(keys.plan("1"), lambda _key: b"forged plan")
+        forged = [keys.regions, keys.state("1"), keys.control("1"), keys.plan("1"), keys.hub_cmd("1"),
+                  keys.hub_status, keys.hub_event, keys.stats("env", "env")]
+        for key in forged:
+            tool.publish(key, b"forged")
+        tool.publish(keys.env_cmd, b"last")  # after the forged ones on the same link: they would be in by then
+        assert sentinel.wait(10.0)
+        process.publish(keys.state("1"), b"a state")
+        assert [payload for _key, payload in process.query(keys.plan("1"), 5.0)] == [b"the real plan"]
+        assert process.query(keys.hub_status, 0.5) == []
+        assert tool.query(keys.plan("1"), 5.0) == [(keys.plan("1"), b"the real plan")]  # reading is allowed
+        deadline = time.monotonic() + 10.0
+        while (keys.state("1"), b"a state") not in heard["tool"] and time.monotonic() < deadline:
+            time.sleep(0.01)
+    the_run = [(keys.env_cmd, b"last"), (keys.state("1"), b"a state")]  # the inject, then the process's own
+    assert heard["process"] == the_run and heard["router"] == the_run, heard
+    assert (keys.state("1"), b"a state") in heard["tool"]  # (it also hears its own forged state: local)
+    assert tokens == []  # the tool's forged member
