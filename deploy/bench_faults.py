@@ -50,8 +50,8 @@ import numpy as np
 from deploy.fuzz import garbage, subscribers, write_payloads
 from deploy.launcher import Child, Launcher, Recorder
 from deploy.lifeline import child_environment, survivors
-from deploy.rundir import user_may_put
 from deploy.record_check import check_run
+from deploy.rundir import user_may_put
 from hub.assignment import earliest_arrival, soonest_joint_arrival
 from spec.admission import admit_token
 from spec.caps import limits_for
