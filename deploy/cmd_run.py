@@ -40,7 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="give up after S seconds (default 900)")
     parser.add_argument("--open", action="store_true",
                         help="no per-run credential: every local process may join, read and steer the run "
-                             "(the default admits only holders of the run folder's connection.json)")
+                             "(the default admits only holders of the run folder's credentials: process.json "
+                             "for the run's processes, connection.json to read the run and inject)")
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     parser.add_argument("--sampled", action="store_true",
                         help="plan with constraints at the samples only (writes DIR/scenario.toml with sampled = true)")
