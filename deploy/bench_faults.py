@@ -8,8 +8,9 @@ half of the run: an agent (restarted by the drill, same id and flags, after a
 random outage, or left dead with ``--no-restart``) or, a share ``--hub-share``
 of the time, the hub (restarted by the launcher itself).  In realtime runs it
 also throws, from step 1 on and from an attacker process of its own (holding
-the run's credential: :func:`deploy.fuzz.attack`), ``--garbage`` bad payloads
-at every subscribed key and ``--oversized`` 4 MB ``RegionsUpdate`` messages
+the run's user credential, ``connection.json``: :func:`deploy.fuzz.attack`), ``--garbage`` bad payloads
+at every subscribed key (the router refuses that credential's puts on every key but
+``env/cmd``: only those reach a process, see :mod:`deploy.rundir`) and ``--oversized`` 4 MB ``RegionsUpdate`` messages
 (lists of 199,999 zeros), drawn before the run.
 
 Per fault it prints the time from the kill to: the loss being *noticed* (the
@@ -50,6 +51,7 @@ from deploy.fuzz import garbage, subscribers, write_payloads
 from deploy.launcher import Child, Launcher, Recorder
 from deploy.lifeline import child_environment, survivors
 from deploy.record_check import check_run
+from deploy.rundir import user_may_put
 from hub.assignment import earliest_arrival, soonest_joint_arrival
 from spec.admission import admit_token
 from spec.caps import limits_for
@@ -180,6 +182,7 @@ class FaultDrill:
     _attacker: subprocess.Popen | None = None
     _payloads: Path | None = None
     _deliveries: list[int] = field(default_factory=list)  # per stored payload: the processes that decode it
+    _refused: list[bool] = field(default_factory=list)  # per stored payload: the router refuses it the attacker
 
     def __call__(self, launcher: Launcher, recorder: Recorder) -> None:
         if self._session is None:
@@ -229,7 +232,10 @@ class FaultDrill:
         sent = re.fullmatch(r"sent (\d+) payloads in .*", report[-1]) if report else None
         self.sent = int(sent.group(1)) if sent else 0
         self.expected_drops = sum(self._deliveries[:self.sent])
-        self.log.append(f"step {step}: hostile burst (an attacker process): {'; '.join(report)}")
+        refused = sum(self._refused[:self.sent])
+        self.log.append(f"step {step}: hostile burst (an attacker process): {'; '.join(report)}"
+                        + (f"; the router refused {refused} of them (the attacker holds the user credential)"
+                           if refused else ""))
 
     def prepare(self, launcher: Launcher) -> None:
         """Draw the bad payloads for ``launcher``'s run (before it starts: drawing them costs far more CPU
@@ -240,7 +246,8 @@ class FaultDrill:
         drawn = list(garbage(launcher.keys, launcher.scenario, self.garbage_per_key, self.seed))
         drawn += [(launcher.keys.regions, issue_attack())] * self.oversized
         who = subscribers(launcher.keys, launcher.scenario)
-        self._deliveries = [len(who[key]) for key, _ in drawn]
+        self._refused = [launcher.secure and not user_may_put(launcher.keys, key) for key, _ in drawn]
+        self._deliveries = [0 if refused else len(who[key]) for (key, _), refused in zip(drawn, self._refused)]
         launcher.out_dir.mkdir(parents=True, exist_ok=True)
         self._payloads = launcher.out_dir / "hostile-payloads.msgpack"  # the attacker removes it once read
         write_payloads(self._payloads, drawn)
