@@ -44,7 +44,7 @@ import numpy as np
 
 from agent.core import AgentCore
 from agent.tracking import Tracker
-from spec.admission import admit_token, receive
+from spec.admission import admit_token, receive, speed_bound
 from spec.errors import MtlplanError, WireError
 from spec.geometry import same_regions
 from spec.health import log_drop
@@ -57,6 +57,10 @@ from spec.tube import design_tube
 from spec.wire import AgentState, Control, HubStatus, encode
 
 log = logging.getLogger("mtlplan.agent")
+
+#: the open-loop wheel view is clipped at this many times the model's speed bound (the env refuses a control with a
+#: wheel speed above spec.admission.ABSURD_FACTOR times it; the robot follows the flat input anyway)
+WHEEL_LIMIT_FACTOR = 2.0
 
 SUBSTEPS = 10
 
@@ -74,7 +78,7 @@ class AgentProcess:
         self.clock = clock
         d = scenario.dynamics
         self.tracker = Tracker(design_tube(d.A, d.B, d.C), scenario.dt, d.u_min, d.u_max,
-                               scenario.robot.axle, SUBSTEPS)
+                               scenario.robot.axle, SUBSTEPS, wheel_limit=WHEEL_LIMIT_FACTOR * speed_bound(scenario))
         self.inbox: queue.Queue[tuple[str, object]] = queue.Queue()
         self.malformed = 0
         self.plan: PlanReport | None = None  # the latest report (what the hub knows)

@@ -92,7 +92,8 @@ class Tracker:
     """
 
     def __init__(self, tube: Tube, dt: float, u_min: np.ndarray, u_max: np.ndarray,
-                 half_axle: float, substeps: int = 10) -> None:
+                 half_axle: float, substeps: int = 10, wheel_limit: float = math.inf) -> None:
+        self.wheel_limit = wheel_limit  # |wheel speed| of the open-loop view (near standstill w = a / v is unbounded)
         self.tube = tube
         self.dt = dt
         self.u_min = np.asarray(u_min, dtype=float)
@@ -121,6 +122,8 @@ class Tracker:
         for j in range(self.substeps):
             velocity = X[2:] + u * (j + 0.5) * h
             v, w = flat_to_unicycle(velocity, u, theta)
-            wheels.append(wheel_speeds(v, w, self.half_axle))
+            right, left = wheel_speeds(v, w, self.half_axle)
+            wheels.append((min(max(right, -self.wheel_limit), self.wheel_limit),
+                           min(max(left, -self.wheel_limit), self.wheel_limit)))
             theta = wrap_angle(theta + w * h)
         return StepCommand(accel=u, wheels=tuple(wheels), tube=psi)

@@ -146,3 +146,20 @@ def test_numpy_riccati_lyapunov_and_root_match_scipy() -> None:
         X = _solve_discrete_lyapunov(a, np.eye(4))
         np.testing.assert_allclose(X, scipy.linalg.solve_discrete_lyapunov(a, np.eye(4)), atol=1e-9)
         np.testing.assert_allclose(_symmetric_sqrt(X), scipy.linalg.sqrtm(X).real, atol=1e-9)
+
+
+def test_the_open_loop_wheel_view_stays_within_the_wheel_limit():
+    """The wheel speeds of the open-loop view are clipped at ``wheel_limit`` (the env refuses a control with an
+    absurd wheel speed as a whole, though the robot follows the flat input)."""
+    from agent.tracking import Tracker
+    from spec.tube import design_tube
+
+    d = DYN
+    x = np.array([0.0, 0.0, 1.0, 0.0])  # moving along x, heading along x, asked to turn hard
+    plan_states, plan_inputs = np.array([x, x]), np.array([[0.0, 2.0]])
+    free = Tracker(design_tube(d.A, d.B, d.C), 0.5, d.u_min, d.u_max, 0.05)
+    fastest = max(abs(w) for pair in free.command(0, x, 0.0, plan_states, plan_inputs).wheels for w in pair)
+    limited = Tracker(design_tube(d.A, d.B, d.C), 0.5, d.u_min, d.u_max, 0.05, wheel_limit=0.5 * fastest)
+    command = limited.command(0, x, 0.0, plan_states, plan_inputs)
+    assert max(abs(w) for pair in command.wheels for w in pair) == pytest.approx(0.5 * fastest)
+    assert np.allclose(command.accel, free.command(0, x, 0.0, plan_states, plan_inputs).accel)
