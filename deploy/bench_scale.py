@@ -6,7 +6,9 @@ start-up (launch until the states of step 0 are out: processes up, team seen,
 first plans settled), wall time, step latency (state received -> wheel command
 sent, hub rounds included) p50/p99/max over agents and steps, re-plan
 (planner) p99, the peak RSS of every role (each process's own ``VmHWM``),
-dropped messages, membership events, env restarts, and whether every spec held.
+dropped messages, membership events, env restarts, and whether every spec held; and the hub's own
+time per round (its core's work over the rounds it sent, the agents' planning excluded: the hub's
+``hub_work_ms`` / ``hub_cpu_ms`` / ``hub_rounds`` counters), wall and CPU.
 """
 from __future__ import annotations
 
@@ -61,6 +63,9 @@ def row_of(record: dict[str, Any], n_agents: int) -> dict[str, Any]:
         if process.get("max_rss_mb") is not None:
             peaks[process["role"]] = max(peaks.get(process["role"], 0.0), float(process["max_rss_mb"]))
     runtime = record["runtime"]
+    hub = next((p.get("counters") or {} for p in record["processes"] if p["role"] == "hub"), {})
+    rounds = hub.get("hub_rounds") or 0
+    per_round = lambda key: hub[key] / rounds if rounds and key in hub else None  # noqa: E731
     return {
         "agents": n_agents, "startup_s": runtime.get("startup_s"), "wall_s": runtime["wall_s"],
         "step_ms": tuple(float(np.percentile(step, q)) if len(step) else float("nan") for q in (50, 99, 100)),
@@ -70,6 +75,7 @@ def row_of(record: dict[str, Any], n_agents: int) -> dict[str, Any]:
         "membership": sum(e["kind"] in MEMBERSHIP_KINDS for e in record["events"]),
         "env_restarts": sum(c["role"] == "env" for c in runtime.get("crashed", [])),
         "satisfied": summarize_quietly(record), "failure": runtime.get("failure"),
+        "hub_rounds": rounds, "hub_round_ms": per_round("hub_work_ms"), "hub_round_cpu_ms": per_round("hub_cpu_ms"),
     }
 
 
@@ -91,6 +97,10 @@ def _mb(value: float | None) -> str:
     return "-" if value is None else f"{value:.0f}"
 
 
+def _ms(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}"
+
+
 def print_row(row: dict[str, Any]) -> None:
     p50, p99, top = row["step_ms"]
     rss = row["rss_mb"]
@@ -99,7 +109,8 @@ def print_row(row: dict[str, Any]) -> None:
           f"{p50:7.0f}/{p99:<6.0f}/{top:<7.0f} {row['replan_p99_ms']:9.0f} "
           f"{_mb(rss.get('agent')):>6s} {_mb(rss.get('hub')):>5s} {_mb(rss.get('env')):>5s} "
           f"{_mb(row['launcher_mb']):>6s} {row['dropped']:7d} {row['membership']:6d} {row['env_restarts']:5d} "
-          f"{'yes' if row['satisfied'] else 'NO':>4s}",
+          f"{'yes' if row['satisfied'] else 'NO':>4s} {row['hub_rounds']:6d} {_ms(row['hub_round_ms']):>8s} "
+          f"{_ms(row['hub_round_cpu_ms']):>7s}",
           flush=True)
     if row["failure"]:
         print(f"     failed: {row['failure']}", flush=True)
@@ -109,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"bench scale: generated scenarios (seed {args.seed}), {args.clock}")
     header = (f"{'N':>4s} {'start s':>8s} {'wall s':>7s} {'step p50/p99/max ms':>22s} {'replan99':>9s} "
               f"{'agent':>6s} {'hub':>5s} {'env':>5s} {'launch':>6s} {'dropped':>7s} {'member':>6s} {'envRS':>5s} "
-              f"{'ok':>4s}")
+              f"{'ok':>4s} {'rounds':>6s} {'hub ms/r':>8s} {'cpu ms':>7s}")
     print(header)
     print("-" * len(header))
     ok = True
@@ -122,5 +133,6 @@ def run(args: argparse.Namespace) -> int:
     print("start s: launch until the states of step 0 are out (processes up, team seen, first plans settled); "
           "step: state received -> wheel command sent, hub rounds included; replan99: the planners' p99 time per "
           "step (ms); agent/hub/env/launch: peak RSS in MB (the largest agent's); dropped: messages dropped as "
-          "malformed; member: membership events (agents, hub or env lost or back); envRS: env restarts.")
+          "malformed; member: membership events (agents, hub or env lost or back); envRS: env restarts; "
+          "rounds: hub rounds sent; hub ms/r, cpu ms: the hub's own work per round (wall, and its CPU time).")
     return 0 if ok else 1

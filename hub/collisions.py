@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hub.broadphase import close_pairs, least_distance, point_pairs
 from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
@@ -52,24 +53,15 @@ class Conflict:
     segment: bool = False  # over the motion from ``step`` to ``step + 1``
 
 
-def pairwise_distances(outputs: Mapping[str, np.ndarray], agents: Sequence[str]) -> np.ndarray:
-    """``D[l, j, k] = ||y^l_k - y^j_k||`` for the given agent order (``+inf`` on the diagonal)."""
-    stacked = np.stack([np.asarray(outputs[a], dtype=float) for a in agents])  # (L, N, ny)
-    gaps = np.linalg.norm(stacked[:, None, :, :] - stacked[None, :, :, :], axis=3)
-    idx = np.arange(len(agents))
-    gaps[idx, idx, :] = np.inf
-    return gaps
-
-
 def find_conflicts(outputs: Mapping[str, np.ndarray], agents: Sequence[str], radius: float,
                    first_step: int, last_step: int) -> list[Conflict]:
-    """Every (pair, step) closer than ``radius`` with ``first_step <= step <= last_step``, pair by pair."""
+    """Every (pair, step) closer than ``radius`` with ``first_step <= step <= last_step``, in agent order
+    (pairs from the broad phase, :func:`hub.broadphase.point_pairs`)."""
     if len(agents) < 2 or radius <= 0 or first_step > last_step:
         return []
-    gaps = pairwise_distances(outputs, agents)[:, :, first_step:last_step + 1]
-    upper = np.triu(np.ones((len(agents), len(agents)), dtype=bool), 1)[:, :, None]
-    close = np.argwhere((gaps < radius) & upper)
-    return [Conflict(agents[l], agents[j], first_step + int(k), float(gaps[l, j, k])) for l, j, k in close]
+    i, j, k, gaps = point_pairs(outputs, agents, radius, first_step, last_step)
+    found = sorted(zip(i.tolist(), j.tolist(), k.tolist(), gaps.tolist()))
+    return [Conflict(agents[a], agents[b], first_step + s, g) for a, b, s, g in found]
 
 
 def hull_nearest(points: np.ndarray) -> np.ndarray:
@@ -108,20 +100,19 @@ def segment_conflicts(hulls: Mapping[str, np.ndarray], agents: Sequence[str], ra
     """Every (pair, segment k) with ``first_step <= k <= last_step`` whose relative motion's hull comes
     nearer the origin than ``radius`` (so no line separates the two robots' motions by ``radius``);
     ``distance`` is the least centre distance over the segment's dense samples. ``hulls[a]`` are agent
-    a's control points ``(H, m, n)``."""
+    a's control points ``(H, m, n)``. Only the pairs whose control-point boxes come within ``radius``
+    (:func:`hub.broadphase.close_pairs`) are tested exactly."""
     last_step = min(last_step, len(next(iter(hulls.values()))) - 1) if hulls else last_step
     if len(agents) < 2 or radius <= 0 or first_step > last_step:
         return []
     stacked = np.stack([np.asarray(hulls[a], dtype=float)[first_step:last_step + 1] for a in agents])
-    upper = np.triu_indices(len(agents), 1)
-    rel = stacked[upper[0]] - stacked[upper[1]]  # (pairs, K, m, n)
-    clearance = np.linalg.norm(hull_nearest(rel), axis=-1)
-    out = []
-    for p, k in np.argwhere(clearance < radius):
-        dense = curve_samples(rel[p, k][None], 10)
-        out.append(Conflict(agents[upper[0][p]], agents[upper[1][p]], first_step + int(k),
-                            float(np.linalg.norm(dense, axis=1).min()), segment=True))
-    return sorted(out, key=lambda c: (agents.index(c.first), agents.index(c.second), c.step))
+    first, second, step = close_pairs(stacked.min(axis=2), stacked.max(axis=2), radius)
+    rel = stacked[first, step] - stacked[second, step]  # (candidates, m, n)
+    clearance = np.linalg.norm(hull_nearest(rel), axis=-1) if len(rel) else np.zeros(0)
+    close = sorted((int(first[p]), int(second[p]), int(step[p]), p) for p in np.flatnonzero(clearance < radius))
+    return [Conflict(agents[a], agents[b], first_step + k, float(np.linalg.norm(curve_samples(rel[p][None], 10),
+                                                                              axis=1).min()), segment=True)
+            for a, b, k, p in close]
 
 
 def straight_hull(path: np.ndarray, points: int) -> np.ndarray:
@@ -135,9 +126,7 @@ def straight_hull(path: np.ndarray, points: int) -> np.ndarray:
 
 def min_separation(outputs: Mapping[str, np.ndarray], agents: Sequence[str], first_step: int = 0) -> float:
     """The smallest pairwise distance over all steps from ``first_step`` (``inf`` for one agent)."""
-    if len(agents) < 2:
-        return math.inf
-    return float(pairwise_distances(outputs, agents)[:, :, first_step:].min())
+    return least_distance(outputs, agents, first_step)
 
 
 def yielder(conflict: Conflict, robustness: Mapping[str, float], order: Sequence[str]) -> tuple[str, str]:
@@ -244,6 +233,8 @@ class Batch:
         return self.leaf
 
 
+#: how often the agent that yields in a pair may change within one cycle (then it stays)
+YIELDER_CHANGES = 2
 #: collision escalation per pair: (who yields: 0 the lower priority, 1 the other, 2 both; how)
 LEVELS = ((0, "face"), (1, "face"), (2, "face"), (0, "squares"), (1, "squares"))
 
@@ -273,7 +264,11 @@ class Escalation:
     * each in turn avoids the square of half-width ``separation - rho`` (the planner bloats it by rho)
       around the other at every close step (face binaries).
 
-    ``escalate`` moves a pair up after a failure.
+    ``escalate`` moves a pair up after a failure. Who yields follows the robustness of the newest plans,
+    but a pair's yielder changes at most :data:`YIELDER_CHANGES` times per cycle: each re-plan changes the
+    robustness, and choosing afresh every round let two agents swap the rule back and forth for good (each
+    round one took the face and the other dropped its own and re-planned back into the first's way: 200
+    hub rounds at one step of ``generate --agents 12``).
     """
 
     def __init__(self, separation: float, rho: float, dt: float, workspace: Polytope | None) -> None:
@@ -282,9 +277,27 @@ class Escalation:
         self.dt = dt
         self.workspace = workspace
         self.levels: dict[tuple[str, str], int] = {}
+        #: per pair: who yielded last in this cycle (and who kept its plan), and how often that changed
+        self.yielders: dict[tuple[str, str], tuple[str, str]] = {}
+        self.changes: dict[tuple[str, str], int] = {}
 
     def reset(self) -> None:
         self.levels = {}
+        self.yielders = {}
+        self.changes = {}
+
+    def _yielder(self, pair: tuple[str, str], conflict: Conflict, priority: Mapping[str, float],
+                 order: Sequence[str]) -> tuple[str, str]:
+        """``(who yields, who keeps its plan)`` for ``pair`` this round (see the class docstring)."""
+        fresh = yielder(conflict, priority, order)
+        last = self.yielders.get(pair)
+        if last is not None and fresh != last:
+            if self.changes.get(pair, 0) >= YIELDER_CHANGES:
+                fresh = last
+            else:
+                self.changes[pair] = self.changes.get(pair, 0) + 1
+        self.yielders[pair] = fresh
+        return fresh
 
     def escalate(self, pair: tuple[str, str]) -> None:
         self.levels[pair] = self.levels.get(pair, 0) + 1
@@ -314,7 +327,7 @@ class Escalation:
                               f"{times} s: neither can yield"))
                 continue
             swap, how = LEVELS[level]
-            who, other = yielder(close[0], priority, order)
+            who, other = self._yielder(pair, close[0], priority, order)
             if swap == 1:
                 who, other = other, who
             if who in standing:  # a robot nobody drives cannot yield
@@ -510,6 +523,8 @@ class CollisionRound:
             self._undo(batch)
         self._last_failure = why
         self._escalation.levels.pop(pair, None)
+        self._escalation.yielders.pop(pair, None)
+        self._escalation.changes.pop(pair, None)
         return True
 
     def _held_reach(self) -> dict[str, dict[int, list[Polytope]]]:

@@ -27,8 +27,8 @@ from __future__ import annotations
 import logging
 import queue
 import time
-from collections.abc import Mapping
-from typing import cast
+from collections.abc import Callable, Mapping
+from typing import Any, cast
 
 import numpy as np
 
@@ -51,6 +51,27 @@ log = logging.getLogger("mtlplan.hub")
 REALTIME_PLAN_SHARE = 0.6
 #: a restarted hub that sees no states for this long takes over the open-loop planning (step 0)
 REJOIN_OPEN_LOOP_S = 2.0
+
+
+class HubWork:
+    """The hub's own time in its core (hub rounds; waiting for the agents excluded), for the record's counters."""
+
+    def __init__(self) -> None:
+        self.wall_s = self.cpu_s = self.longest_s = 0.0
+        self.calls = self.rounds = 0
+
+    def add(self, wall_s: float, cpu_s: float, sent: bool) -> None:
+        self.wall_s += wall_s
+        self.cpu_s += cpu_s
+        self.longest_s = max(self.longest_s, wall_s)
+        self.calls += 1
+        self.rounds += int(sent)
+
+    def counters(self) -> dict[str, int]:
+        """``hub_rounds`` sent, ``hub_calls`` of the core, ``hub_work_ms`` (wall) and ``hub_cpu_ms`` (this
+        thread's CPU) spent in them, ``hub_call_max_ms`` the longest call."""
+        return {"hub_rounds": self.rounds, "hub_calls": self.calls, "hub_work_ms": round(self.wall_s * 1000),
+                "hub_cpu_ms": round(self.cpu_s * 1000), "hub_call_max_ms": round(self.longest_s * 1000)}
 
 
 class HubProcess:
@@ -76,6 +97,7 @@ class HubProcess:
         self.malformed = 0
         self._status_sent: set[int] = set()
         self._last_status: bytes | None = None
+        self.work = HubWork()
 
     # -- callbacks: decode and enqueue only
 
@@ -110,14 +132,14 @@ class HubProcess:
         t.subscribe(self.keys.regions, self._enqueue("regions", RegionsUpdate))
         t.subscribe_liveliness(self.keys.all_alive("agent"), self._on_alive, history=True)
         t.queryable(self.keys.hub_status, lambda _key: self._last_status)
-        stats = StatsServer(t, self.keys, "hub", "hub", lambda: self.malformed)
+        stats = StatsServer(t, self.keys, "hub", "hub", lambda: self.malformed, self.work.counters)
         t.declare_token(self.keys.alive("hub", "hub"))
         recovered = self._recover_plans()
         if recovered:  # the run is going: this hub was restarted
             deferred, next_step = [], self._rejoin(recovered) + 1
         else:
             deferred, next_step = self._wait_for_agents(), 0
-            self._send(self.core.start())
+            self._core(self.core.start)
         self.started = True
         while next_step <= self.scenario.horizon:
             kind, item = deferred.pop(0) if deferred else self.inbox.get()
@@ -142,7 +164,7 @@ class HubProcess:
         if kind == "report":
             report = cast(PlanReport, item)
             self.last_reports[report.agent] = report
-            self._send(self.core.on_report(report))
+            self._core(self.core.on_report, report)
         elif kind == "state":
             state = cast(AgentState, item)
             self.states.setdefault(state.step, {})[state.agent] = state
@@ -194,7 +216,7 @@ class HubProcess:
         self.core.parked = self._parked(step)
         executed = {a: past for a, past in self._executed_until(step).items() if a in self.core.agents}
         unknown = [a for a in self.core.agents if a not in executed]  # a restarted hub missed some states
-        self._send(self.core.begin_step(step, self._regions_at(step), executed, own_past=unknown))
+        self._core(self.core.begin_step, step, self._regions_at(step), executed, own_past=unknown)
 
     def _change_team(self, step: int) -> None:
         """Coordinate the agents alive now: a core for the new team takes over at ``step`` from the old one's plans."""
@@ -205,8 +227,8 @@ class HubProcess:
         self.core = self.membership.core_for(team, self.step_options if step > 0 or self.clock == "realtime"
                                              else old.options)
         self.core.parked = self._parked(step)
-        self._send(self.core.resume(step, self._regions_at(step) or old.regions, self._executed_until(step),
-                                    self.last_reports, old.round))
+        self._core(self.core.resume, step, self._regions_at(step) or old.regions, self._executed_until(step),
+                   self.last_reports, old.round)
         self._announce(events)
 
     def _recover_plans(self) -> dict[str, PlanReport]:
@@ -247,9 +269,9 @@ class HubProcess:
                                              else HubOptions())
         self.core.parked = self._parked(step)
         # the whole team again: the agents keep the coordination of the hub before (see HubCore.resume)
-        self._send(self.core.resume(step, regions, self._executed_until(step), recovered,
-                                    max(r.round for r in recovered.values()),
-                                    keep_constraints=set(team.agents) == set(self.scenario.agent_ids)))
+        self._core(self.core.resume, step, regions, self._executed_until(step), recovered,
+                   max(r.round for r in recovered.values()),
+                   keep_constraints=set(team.agents) == set(self.scenario.agent_ids))
         self._announce([HubEvent(step, "resumed", team.agents, f"restarted hub took over at step {step} from "
                                  f"the {len(recovered)} plans the agents reported"), *events])
         return step
@@ -264,6 +286,16 @@ class HubProcess:
         self._status_sent.add(status.step)
         self._last_status = encode(status)
         self.transport.publish(self.keys.hub_status, self._last_status)
+
+    def _core(self, call: Callable[..., list[HubCommand]], *args: Any, **kwargs: Any) -> None:
+        """One call of the core, timed (:attr:`work`: the hub's own time per round), and its commands sent."""
+        wall, cpu = time.perf_counter(), time.thread_time()
+        seen = len(self.core.events)
+        commands = call(*args, **kwargs)
+        for event in self.core.events[seen:]:  # what the core decided (collision rules, backtracks): with -v
+            log.info("round %d: %s", self.core.round, event)
+        self.work.add(time.perf_counter() - wall, time.thread_time() - cpu, bool(commands))
+        self._send(commands)
 
     def _send(self, commands: list[HubCommand]) -> None:
         for command in commands:

@@ -9,12 +9,12 @@ step): the group spec at margin rho and the planned separation between every pai
 """
 from __future__ import annotations
 
-import itertools
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from hub.broadphase import point_pairs
 from spec.geometry import Polytope
 from spec.messages import PlanReport
 from spec.semantics import critical, robustness
@@ -71,13 +71,16 @@ def final_check(config: Any, regions: Mapping[str, Polytope], reports: Mapping[s
             return (f"the group plan fails the final check: the group spec holds with margin "
                     f"{crit.value + config.rho:.3g} < rho = {config.rho:g}{where}")
     radius = config.separation
-    for a, b in itertools.combinations([x for x in config.agents if x in motion], 2):
-        gaps = np.linalg.norm(motion[a][first:] - motion[b][first:], axis=1)
-        if len(gaps) and gaps.min() < radius - 1e-6:
-            j = int(np.argmin(gaps))
-            at = motion[a][first + j]
-            return (f"the group plan fails the final check: agents {a} and {b} come {gaps[j]:.3f} m apart "
-                    f"(planned separation {radius:.3g} m: safety radius plus two tube bounds) "
-                    f"at {(first + j) * config.dt / per_step:.2f} s "
-                    f"near ({at[0]:.2f}, {at[1]:.2f})")
+    agents = [x for x in config.agents if x in motion]
+    if len(agents) < 2 or len(next(iter(motion.values()))) <= first:
+        return None
+    i, j, k, gaps = point_pairs(motion, agents, radius - 1e-6, first)  # the broad phase: close pairs only
+    if len(gaps):
+        worst = min(range(len(gaps)), key=lambda p: (i[p], j[p], gaps[p]))  # the first pair, its closest sample
+        a, b, at_sample = agents[i[worst]], agents[j[worst]], first + int(k[worst])
+        at = motion[a][at_sample]
+        return (f"the group plan fails the final check: agents {a} and {b} come {gaps[worst]:.3f} m apart "
+                f"(planned separation {radius:.3g} m: safety radius plus two tube bounds) "
+                f"at {at_sample * config.dt / per_step:.2f} s "
+                f"near ({at[0]:.2f}, {at[1]:.2f})")
     return None

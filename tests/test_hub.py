@@ -1,9 +1,12 @@
 """Pure hub logic: joint propositions (Alg. 14), Type II rewrites and their cost matrices."""
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
+from hub.collisions import YIELDER_CHANGES
 from hub.core import HubConfig, HubCore
 from hub.groupprops import group_view
 from hub.typeii import cost_matrix, instances, ranked_assignments, rewrite
@@ -154,3 +157,33 @@ def test_partners_failing_on_one_group_leaf_block_it_and_the_hub_moves_on():
     assert hub.outcome is None, hub.outcome.explanation  # not given up: another step is tried
     assert {c.agent for c in later} == {"1", "2"}
     assert [e["kind"] for e in hub.events].count("group_backtrack") == 1
+
+
+def test_the_agent_that_yields_stops_changing_sides_when_the_robustness_keeps_swapping():
+    """Regression (generate --agents 12, 200 hub rounds at one step): the yielder was chosen afresh every round
+    by the robustness of the newest plans, so the rule swapped sides for good and both agents re-planned
+    back and forth; now the yielder of a pair changes at most YIELDER_CHANGES times per cycle."""
+    config = HubConfig("r", AGENTS, 5, 1.0, 0.05, 0.3, REGIONS, None, continuous=False,
+                       workspace=Polytope.box([-10.0, -10.0], [10.0, 10.0]))
+    hub = HubCore(config)
+    meet = {"1": np.array([[0.0, 0.0], [1, 0], [2, 0], [2, 0], [2, 0], [2, 0]]),
+            "2": np.array([[4.0, 0.0], [3, 0], [2.1, 0], [2.1, 0], [2.1, 0], [2.1, 0]]), "3": still(-5.0, 5.0)}
+
+    def report(agent, round_, value):
+        r = _report(agent, round_, meet[agent])
+        return PlanReport(r.run, r.agent, r.round, 0, "feasible", r.outputs, r.states, r.inputs, value, 0.0, ())
+
+    values = {"1": 0.2, "2": 0.5, "3": 1.0}
+    for command in hub.start():
+        asked = hub.on_report(report(command.agent, command.round, values[command.agent]))
+    yielders = []
+    for _ in range(8):  # the plans still meet; whoever re-plans comes back with the higher robustness
+        added = [c.agent for c in asked if any(type(a).__name__ == "AddConstraints" for a in c.actions)]
+        yielders.append(added)
+        values = {a: values[a] + (1.0 if a in added else 0.0) for a in values}
+        for command in asked:
+            later = hub.on_report(report(command.agent, command.round, values[command.agent]))
+        asked = later
+    assert yielders[0] == ["1"]  # the lower robustness yields first
+    changes = sum(a != b for a, b in itertools.pairwise(yielders))
+    assert changes == YIELDER_CHANGES and yielders[-1] == yielders[-2] == yielders[-3]
