@@ -25,6 +25,7 @@ whose past it has not seen re-plan from the past they executed themselves.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import time
 from collections.abc import Callable, Mapping
@@ -59,6 +60,11 @@ class HubWork:
     def __init__(self) -> None:
         self.wall_s = self.cpu_s = self.longest_s = 0.0
         self.calls = self.rounds = 0
+        self.marks: dict[str, int] = {}
+
+    def mark(self, name: str, value: int | None = None) -> None:
+        """Counter ``name``: ``value``, or (the start-up's milestones) ms since this process started."""
+        self.marks.setdefault(name, process_age_ms() if value is None else value)
 
     def add(self, wall_s: float, cpu_s: float, sent: bool) -> None:
         self.wall_s += wall_s
@@ -71,7 +77,19 @@ class HubWork:
         """``hub_rounds`` sent, ``hub_calls`` of the core, ``hub_work_ms`` (wall) and ``hub_cpu_ms`` (this
         thread's CPU) spent in them, ``hub_call_max_ms`` the longest call."""
         return {"hub_rounds": self.rounds, "hub_calls": self.calls, "hub_work_ms": round(self.wall_s * 1000),
-                "hub_cpu_ms": round(self.cpu_s * 1000), "hub_call_max_ms": round(self.longest_s * 1000)}
+                "hub_cpu_ms": round(self.cpu_s * 1000), "hub_call_max_ms": round(self.longest_s * 1000),
+                **self.marks}
+
+
+def process_age_ms() -> int:
+    """Milliseconds since this process started (``/proc/self/stat``'s start time; imports included), -1
+    where unknown."""
+    try:
+        with open("/proc/self/stat", encoding="ascii") as stat, open("/proc/uptime", encoding="ascii") as up:
+            started = int(stat.read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+            return round((float(up.read().split()[0]) - started) * 1000)
+    except (OSError, ValueError, IndexError):
+        return -1
 
 
 class HubProcess:
@@ -138,7 +156,9 @@ class HubProcess:
         if recovered:  # the run is going: this hub was restarted
             deferred, next_step = [], self._rejoin(recovered) + 1
         else:
+            self.work.mark("startup_hub_up_ms")  # imports, session and declarations done
             deferred, next_step = self._wait_for_agents(), 0
+            self.work.mark("startup_agents_alive_ms")  # every agent's token seen and its commands matched
             self._core(self.core.start)
         self.started = True
         while next_step <= self.scenario.horizon:
@@ -283,6 +303,9 @@ class HubProcess:
 
     def _publish_status(self) -> None:
         status: HubStatus = self.core.status()
+        if status.step == 0:  # the open-loop plan is settled
+            self.work.mark("startup_settled_ms")
+            self.work.mark("startup_rounds", self.core.total_rounds)
         self._status_sent.add(status.step)
         self._last_status = encode(status)
         self.transport.publish(self.keys.hub_status, self._last_status)
@@ -295,6 +318,8 @@ class HubProcess:
         for event in self.core.events[seen:]:  # what the core decided (collision rules, backtracks): with -v
             log.info("round %d: %s", self.core.round, event)
         self.work.add(time.perf_counter() - wall, time.thread_time() - cpu, bool(commands))
+        if self.core.total_rounds >= 2 or self.core.settled:  # every agent answered the first round
+            self.work.mark("startup_first_round_ms")
         self._send(commands)
 
     def _send(self, commands: list[HubCommand]) -> None:

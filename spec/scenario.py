@@ -187,6 +187,9 @@ class _Loader:
 
     def __init__(self, source: str) -> None:
         self.source = source
+        #: compiled formulas by (text, names, dt): a generated team repeats one spec text N times, and every
+        #: process of a run parses the whole scenario (0.6 s of its start-up at 100 agents without this)
+        self._compiled: dict[tuple[Any, ...], Formula] = {}
 
     def fail(self, key: str, problem: str) -> NoReturn:
         raise ScenarioError(self.source, key, problem)
@@ -330,8 +333,11 @@ class _Loader:
     def formula(self, text: str, where: str, regions: Sequence[str], agents: Sequence[str] | None,
                 dt: float) -> Formula:
         """Compile ``text``; syntax and name errors keep the caret and column, prefixed by the key."""
+        memo = (text, tuple(regions), None if agents is None else tuple(agents), dt)
+        if memo in self._compiled:
+            return self._compiled[memo]
         try:
-            formula = compile_spec(text, dt, regions, agents, source=where)
+            formula = self._compiled[memo] = compile_spec(text, dt, regions, agents, source=where)
         except MtlplanError as err:
             message = str(err)
             if message.startswith(where):
