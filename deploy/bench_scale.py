@@ -25,6 +25,9 @@ from deploy.launcher import Launcher
 from spec.errors import MtlplanError
 from spec.scenario import parse_scenario
 
+#: the hub's start-up milestones (its counters, ms since the hub process started), as printed
+STARTUP_MARKS = (("hub up", "startup_hub_up_ms"), ("agents alive", "startup_agents_alive_ms"),
+                 ("first round", "startup_first_round_ms"), ("settled", "startup_settled_ms"))
 MEMBERSHIP_KINDS = ("agent_joined", "agent_lost", "hub_back", "hub_lost", "env_back", "env_lost")
 
 
@@ -76,6 +79,8 @@ def row_of(record: dict[str, Any], n_agents: int) -> dict[str, Any]:
         "env_restarts": sum(c["role"] == "env" for c in runtime.get("crashed", [])),
         "satisfied": summarize_quietly(record), "failure": runtime.get("failure"),
         "hub_rounds": rounds, "hub_round_ms": per_round("hub_work_ms"), "hub_round_cpu_ms": per_round("hub_cpu_ms"),
+        "startup_marks": {name: hub[key] / 1000 for name, key in STARTUP_MARKS if hub.get(key, -1) >= 0},
+        "startup_rounds": hub.get("startup_rounds"),
     }
 
 
@@ -112,6 +117,9 @@ def print_row(row: dict[str, Any]) -> None:
           f"{'yes' if row['satisfied'] else 'NO':>4s} {row['hub_rounds']:6d} {_ms(row['hub_round_ms']):>8s} "
           f"{_ms(row['hub_round_cpu_ms']):>7s}",
           flush=True)
+    if row["startup_marks"]:
+        marks = ", ".join(f"{name} {seconds:.1f} s" for name, seconds in row["startup_marks"].items())
+        print(f"     hub start-up: {marks}; open-loop plan in {row['startup_rounds']} rounds", flush=True)
     if row["failure"]:
         print(f"     failed: {row['failure']}", flush=True)
 

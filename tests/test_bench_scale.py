@@ -15,7 +15,8 @@ def test_row_of_a_record():
         "processes": [{"role": "agent", "id": "1", "max_rss_mb": 61.0},
                       {"role": "agent", "id": "2", "max_rss_mb": 64.5},
                       {"role": "hub", "id": "hub", "max_rss_mb": 95.0,
-                       "counters": {"hub_rounds": 40, "hub_work_ms": 2000, "hub_cpu_ms": 1000, "hub_calls": 90}},
+                       "counters": {"hub_rounds": 40, "hub_work_ms": 2000, "hub_cpu_ms": 1000, "hub_calls": 90,
+                                    "startup_hub_up_ms": 1500, "startup_settled_ms": 9000, "startup_rounds": 7}},
                       {"role": "env", "id": "env", "max_rss_mb": None}],
         "runtime": {"clock": "lockstep", "complete": True, "startup_s": 4.5, "wall_s": 12.0,
                     "launcher_max_rss_mb": 90.0, "failure": None,
@@ -32,6 +33,7 @@ def test_row_of_a_record():
     assert (row["dropped"], row["membership"], row["env_restarts"], row["startup_s"]) == (3, 2, 1, 4.5)
     assert row["satisfied"] is False
     assert (row["hub_rounds"], row["hub_round_ms"], row["hub_round_cpu_ms"]) == (40, 50.0, 25.0)
+    assert row["startup_marks"] == {"hub up": 1.5, "settled": 9.0} and row["startup_rounds"] == 7
     record["processes"][2].pop("counters")  # a hub that never reported: no time per round
     assert row_of(record, 2)["hub_round_ms"] is None
 
