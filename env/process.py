@@ -14,7 +14,9 @@ space for the run).  Each state carries the robot's sub-step path and the
 contacts of the step that led to it.  In
 lockstep, while a control is missing, every state is sent again each
 ``RESEND_S`` (a put may be lost, a restarted hub needs a complete step;
-receivers ignore repeats, an agent answers with its control again).  After the
+receivers ignore repeats, an agent answers with its control again); it gives up
+on the missing controls (those robots coast) after ``step_timeout_s`` without
+a plan report going by (the step's hub rounds may go on for long).  After the
 state of step H the process ends.  Liveliness tokens of agents not in the
 scenario, and every malformed or foreign message, are dropped and counted.
 A region change asked on ``env/inject`` (a query carrying an
@@ -49,7 +51,7 @@ from spec.kinds import CLOCKS
 from spec.messages import InjectAnswer
 from spec.scenario import Scenario
 from spec.stats_server import StatsServer
-from spec.transport import Transport
+from spec.transport import Handle, Transport
 from spec.wire import AgentState, Control, HubStatus, InjectCommand, RegionsUpdate, encode
 
 log = logging.getLogger("mtlplan.env")
@@ -98,6 +100,7 @@ class EnvProcess:
         self.first_plan_settled = False
         self._plans_seen: set[str] = set()  # agents whose plan report went by during start-up
         self._plan_reports = 0  # how many went by
+        self._plan_watch: Handle | None = None  # the subscription counting them (lockstep: the whole run)
         self._last_regions: bytes = b""
 
     # -- callbacks: decode and enqueue only
@@ -166,6 +169,8 @@ class EnvProcess:
                             lambda: self.counters.malformed + self.counters.injects_rejected,
                             lambda: vars(self.counters))
         t.declare_token(self.keys.alive("env", "env"))
+        if self.clock == "lockstep":  # a step waits for its controls as long as the hub's rounds go on
+            self._plan_watch = self._watch_plans()
         first = self._resume()
         if first is None:
             self._wait_for_team()
@@ -244,14 +249,7 @@ class EnvProcess:
         """
         planned: set[str] = set()
         reports, last_progress = self._plan_reports, time.monotonic()
-
-        def on_plan(key: str, _payload: bytes) -> None:
-            try:
-                self.inbox.put(("plan_seen", self.keys.parse(key).ident))
-            except WireError as err:
-                self._drop(key, err)
-
-        watch = self.transport.subscribe(self.keys.all_plans, on_plan)
+        watch = self._watch_plans() if self._plan_watch is None else None
         next_ask = time.monotonic()
         try:
             while not self.first_plan_settled:
@@ -267,7 +265,19 @@ class EnvProcess:
                     reports, planned = self._plan_reports, set(self._plans_seen)
                     last_progress = time.monotonic()
         finally:
-            watch.undeclare()
+            if watch is not None:
+                watch.undeclare()
+
+    def _watch_plans(self) -> Handle:
+        """Count the agents' plan reports going by (their keys only: a sign that a hub round goes on)."""
+
+        def on_plan(key: str, _payload: bytes) -> None:
+            try:
+                self.inbox.put(("plan_seen", self.keys.parse(key).ident))
+            except WireError as err:
+                self._drop(key, err)
+
+        return self.transport.subscribe(self.keys.all_plans, on_plan)
 
     def _no_first_plan(self, planned: set[str]) -> str:
         """Why the open-loop plan did not settle: who has not planned, whether the hub is there."""
@@ -375,11 +385,14 @@ class EnvProcess:
         controls: dict[str, tuple[tuple[float, float], ...]] = {}
         if self.clock == "realtime":
             deadline = t0 + (k + 1) * self.scenario.dt
-        else:
+        else:  # lockstep: the time-out counts from the last plan report (the step's hub rounds go on)
             deadline = time.monotonic() + self.step_timeout_s
         resend = time.monotonic() + RESEND_S
+        reports = self._plan_reports
         while not (self.clock == "lockstep" and self.alive_agents <= set(controls)):
             now = time.monotonic()
+            if self.clock == "lockstep" and self._plan_reports > reports:
+                reports, deadline = self._plan_reports, now + self.step_timeout_s
             if now >= deadline:
                 break
             if self.clock == "lockstep" and now >= resend:  # a put may be lost, a restarted hub needs them all

@@ -88,3 +88,29 @@ def test_a_process_that_said_goodbye_late_was_not_lost_unless_it_came_back(monke
     recorder._stats(ProcessStats("agent", "2", 12, 0, {}, True))
     kinds = [(e["kind"], e.get("agent")) for e in recorder.events]
     assert kinds == [("agent_lost", "2"), ("agent_joined", "2")]
+
+
+def test_a_lockstep_step_waits_for_its_controls_while_hub_rounds_go_on():
+    """Regression (generate --agents 24): a step whose hub rounds took longer than the step time-out had every
+    robot coast for 120 s, three steps in a row; the time-out now counts from the last plan report."""
+    from spec.wire import AgentState, HubStatus, decode, encode
+
+    transport = CaptureTransport()
+    env = EnvProcess(transport, RUN, SCENARIO, start_timeout_s=30.0, step_timeout_s=0.5)
+    _thread, errors = run_in_thread(env.run)
+    transport.wait_for(lambda: KEYS.alive("env", "env") in transport.tokens)
+    for agent in SCENARIO.agent_ids:
+        transport.token(KEYS.alive("agent", agent), True)
+    transport.token(KEYS.alive("hub", "hub"), True)
+    transport.wait_for(lambda: transport.callbacks(KEYS.hub_status))
+    transport.deliver(KEYS.hub_status, encode(HubStatus(0, 0.1, {}, 1, True, "satisfied")))
+    state_keys = {KEYS.state(a) for a in SCENARIO.agent_ids}
+    published_steps = lambda: {decode(p, AgentState).step for key, p in list(transport.published)  # noqa: E731
+                               if key in state_keys}
+    transport.wait_for(lambda: 0 in published_steps())
+    for _ in range(15):  # 1.5 s of hub rounds, three time-outs long: the env still waits for step 0's controls
+        transport.deliver(KEYS.plan(SCENARIO.agent_ids[0]), b"a report (only its key is read)")
+        threading.Event().wait(0.1)
+        assert 1 not in published_steps() and not errors
+    transport.wait_for(lambda: 1 in published_steps())  # the rounds stopped: it gives up on them at last
+    assert env.counters.controls_missed == len(SCENARIO.agent_ids)  # (the daemon thread coasts on to the end)
