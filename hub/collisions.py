@@ -455,6 +455,9 @@ class CollisionRound:
     _last_failure: str | None
 
     if TYPE_CHECKING:  # HubCore's methods (defined there; no stubs here at run time to shadow them)
+        @property
+        def backtrack_budget(self) -> int: ...
+
         def _tag(self, prefix: str) -> str: ...
 
         def _add(self, batch: Batch) -> None: ...
@@ -512,7 +515,7 @@ class CollisionRound:
         window = set(steps) | {k + 1 for k in steps}
         leaves = [b for b in self._batches.values()
                   if b.is_group and b.group_leaf.step in window and any(a in b.constraints for a in pair)]
-        if not leaves or self._backtracks >= self.options.max_backtracks:
+        if not leaves or self._backtracks >= self.backtrack_budget:
             return False
         for batch in leaves + [b for b in self._batches.values() if b.pair == pair]:
             if batch.is_group:

@@ -60,7 +60,9 @@ class HubOptions:
 
     ``max_rounds``: hub rounds per cycle (the open-loop plan, or one reactive
     step); ``max_assignments``: Type II assignments to try; ``max_backtracks``:
-    group leaves an assignment may block before the next one is tried;
+    group leaves an assignment may block before the next one is tried, per
+    top-level conjunct of the group formula (independent sub-teams each get
+    their budget: 16 groups of 3 shared 6 and gave up at once);
     ``collision_lookahead``: steps after the current one checked for collisions
     (None: to the horizon); ``deadline_s``: planning time each re-plan may take;
     ``reassign_margin``: a reactive step switches to another Type II assignment
@@ -302,6 +304,8 @@ class HubCore(CollisionRound):
 
     # ------------------------------------------------------------------ rounds
     def _new_cycle(self, step: int) -> None:
+        if self.outcome is not None and self.outcome.status == "infeasible":  # the plans moved on: search afresh
+            self._blocked, self._backtracks = set(), 0
         self.step = step
         self.outcome = None
         self._cycle_rounds = 0
@@ -557,6 +561,12 @@ class HubCore(CollisionRound):
         failure = final_check(self.config, self.regions, self._usable, self.step) if complete else None
         return self._finish("infeasible", failure) if failure is not None else self._finish("satisfied")
 
+    @property
+    def backtrack_budget(self) -> int:
+        """Group leaves the current formula may block: ``max_backtracks`` per top-level conjunct."""
+        parts = len(self._view.formula.args) if self._view is not None and isinstance(self._view.formula, And) else 1
+        return self.options.max_backtracks * parts
+
     def _group_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None = None) -> bool:
         """Constrain group critical leaves (Alg. 13, 13 and 20-22) for exactly the agents they name.
 
@@ -565,7 +575,7 @@ class HubCore(CollisionRound):
         a failure that several new leaves could have caused). False when the
         current Type I formula cannot be met any more.
         """
-        if self._backtracks > self.options.max_backtracks:
+        if self._backtracks > self.backtrack_budget:
             return False
         view = self._group
         blocked = self._blocked | view.frozen_leaves(self.step)  # x_0..x_step are fixed: their leaves decided

@@ -187,3 +187,21 @@ def test_the_agent_that_yields_stops_changing_sides_when_the_robustness_keeps_sw
     assert yielders[0] == ["1"]  # the lower robustness yields first
     changes = sum(a != b for a, b in itertools.pairwise(yielders))
     assert changes == YIELDER_CHANGES and yielders[-1] == yielders[-2] == yielders[-3]
+
+
+def test_every_group_conjunct_has_its_own_backtrack_budget_and_a_failed_cycle_does_not_end_coordination():
+    """Regression (generate --agents 48): 16 independent groups shared 6 backtracks, the open-loop cycle gave
+    up after 5 rounds ('every choice of critical step is blocked'), and every later step gave up at once with
+    0 rounds, so the hub never coordinated again (35 contacts)."""
+    one = HubCore(HubConfig("r", AGENTS, 5, 1.0, 0.05, 0.3, REGIONS, spec("F[0,5] (wp1@1 & wp2@2)"),
+                            continuous=False))
+    two = HubCore(HubConfig("r", AGENTS, 5, 1.0, 0.05, 0.3, REGIONS,
+                            spec("F[0,5] (wp1@1 & wp2@2) & F[0,5] wp2@3"), continuous=False))
+    assert (one.backtrack_budget, two.backtrack_budget) == (6, 12)
+    far = {"1": still(-3.0, 5.0), "2": still(8.0, 5.0), "3": still(2.5, -5.0)}
+    for command in two.start():
+        two.on_report(_report(command.agent, command.round, far[command.agent]))
+    two._backtracks = two.backtrack_budget + 1  # used up: the cycle gives up
+    two._finish("infeasible", "used up")
+    commands = two.begin_step(1, executed={a: np.hstack([far[a][:2], np.zeros((2, 2))]) for a in AGENTS})
+    assert two._backtracks == 0 and commands, "the next step searches afresh"
