@@ -146,6 +146,7 @@ class HubCore(CollisionRound):
         self._usable: dict[str, PlanReport] = {}  # last feasible report per agent
         self.parked: dict[str, np.ndarray] = {}  # robots nobody drives: predicted outputs (H+1, ny), obstacles
         self._pending: dict[str, list] = defaultdict(list)
+        self._carried: dict[str, list] = {}
         self._cycle_rounds = 0
         self._waiting: set[str] = set()
         self._executed: dict[str, np.ndarray] = {}
@@ -310,7 +311,8 @@ class HubCore(CollisionRound):
         self.outcome = None
         self._cycle_rounds = 0
         self._waiting = set()
-        self._pending = defaultdict(list)
+        self._pending = defaultdict(list, self._carried)  # what a cycle that ended early had not sent yet
+        self._carried = {}
         self._executed = {}
         self._escalation.reset()
         self._one_leaf = False
@@ -333,6 +335,9 @@ class HubCore(CollisionRound):
         return commands
 
     def _finish(self, status: CycleStatus, explanation: str | None = None) -> list[HubCommand]:
+        # the constraint changes not sent yet are already in the batches: they go out with the next round
+        # (dropping them left agents holding constraints the hub had forgotten, and vice versa)
+        self._carried = {a: acts for a, acts in self._pending.items() if acts}
         self._pending = defaultdict(list)
         outputs = dense_plans(self.config, self.reports) or {a: r.outputs for a, r in self.reports.items()}
         self.outcome = GroupOutcome(

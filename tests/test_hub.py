@@ -205,3 +205,21 @@ def test_every_group_conjunct_has_its_own_backtrack_budget_and_a_failed_cycle_do
     two._finish("infeasible", "used up")
     commands = two.begin_step(1, executed={a: np.hstack([far[a][:2], np.zeros((2, 2))]) for a in AGENTS})
     assert two._backtracks == 0 and commands, "the next step searches afresh"
+
+
+def test_constraint_changes_a_cycle_ended_before_sending_go_out_with_the_next_round():
+    """Regression (generate --agents 48): a cycle that ended infeasible threw away the drops and adds it had
+    already booked in its batches, so agents held constraints the hub had forgotten (and then failed with
+    'cannot meet its own spec' on a collision constraint the hub did not know it had sent)."""
+    from spec.messages import DropConstraints
+
+    hub = HubCore(HubConfig("r", AGENTS, 5, 1.0, 0.05, 0.3, REGIONS, None, continuous=False))
+    far = {"1": still(-3.0, 5.0), "2": still(8.0, 5.0), "3": still(2.5, -5.0)}
+    for command in hub.start():
+        hub.on_report(_report(command.agent, command.round, far[command.agent]))
+    assert hub.settled
+    hub._pending["2"].append(DropConstraints("collision/7/"))  # booked in the batches, not sent yet
+    hub._finish("infeasible", "agents 1 and 2 cannot keep apart")
+    commands = hub.begin_step(1)
+    (to_2,) = [c for c in commands if c.agent == "2"]
+    assert DropConstraints("collision/7/") in to_2.actions
