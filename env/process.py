@@ -16,7 +16,8 @@ lockstep, while a control is missing, every state is sent again each
 ``RESEND_S`` (a put may be lost, a restarted hub needs a complete step;
 receivers ignore repeats, an agent answers with its control again); it gives up
 on the missing controls (those robots coast) after ``step_timeout_s`` without
-a plan report going by (the step's hub rounds may go on for long).  After the
+a plan report going by (the step's hub rounds may go on for long) unless the
+hub and every agent are alive (a slow re-plan is nobody missing).  After the
 state of step H the process ends.  Liveliness tokens of agents not in the
 scenario, and every malformed or foreign message, are dropped and counted.
 A region change asked on ``env/inject`` (a query carrying an
@@ -245,7 +246,8 @@ class EnvProcess:
         on a loaded machine, so the time-out counts from the last sign of
         progress (a plan report from any agent, only its key is read), not
         from the start; giving up names the agents that have not planned (an agent that never comes
-        up is named earlier, by :meth:`_wait_for_team`).
+        up is named earlier, by :meth:`_wait_for_team`). Once every agent has planned and all and the
+        hub are alive, nobody is missing: it waits on (one MILP took minutes at 100 agents).
         """
         planned: set[str] = set()
         reports, last_progress = self._plan_reports, time.monotonic()
@@ -255,7 +257,9 @@ class EnvProcess:
             while not self.first_plan_settled:
                 now = time.monotonic()
                 if now - last_progress >= self.start_timeout_s:
-                    raise MtlplanError(self._no_first_plan(planned))
+                    if not self._all_working(set(self._plans_seen)):
+                        raise MtlplanError(self._no_first_plan(planned))
+                    last_progress = now  # one slow plan (minutes of MILP at 100 agents) is nobody missing
                 if now >= next_ask:
                     for key, payload in self.transport.query(self.keys.hub_status, timeout_s=RESEND_S):
                         self._on_hub_status(key, payload)
@@ -267,6 +271,12 @@ class EnvProcess:
         finally:
             if watch is not None:
                 watch.undeclare()
+
+    def _all_working(self, planned: set[str]) -> bool:
+        """Lockstep goes on waiting: the hub and every agent are alive and every agent has planned (``planned``),
+        so a hub round is waiting for a slow re-plan, not for someone who is gone."""
+        everyone = set(self.scenario.agent_ids)
+        return self.clock == "lockstep" and self.hub_alive and everyone <= self.alive_agents and everyone <= planned
 
     def _watch_plans(self) -> Handle:
         """Count the agents' plan reports going by (their keys only: a sign that a hub round goes on)."""
@@ -391,7 +401,8 @@ class EnvProcess:
         reports = self._plan_reports
         while not (self.clock == "lockstep" and self.alive_agents <= set(controls)):
             now = time.monotonic()
-            if self.clock == "lockstep" and self._plan_reports > reports:
+            if self.clock == "lockstep" and (self._plan_reports > reports or (now >= deadline
+                                             and self._all_working(set(self.alive_agents)))):
                 reports, deadline = self._plan_reports, now + self.step_timeout_s
             if now >= deadline:
                 break

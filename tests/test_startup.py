@@ -92,17 +92,22 @@ def test_a_process_that_said_goodbye_late_was_not_lost_unless_it_came_back(monke
 
 def test_a_lockstep_step_waits_for_its_controls_while_hub_rounds_go_on():
     """Regression (generate --agents 24): a step whose hub rounds took longer than the step time-out had every
-    robot coast for 120 s, three steps in a row; the time-out now counts from the last plan report."""
+    robot coast for 120 s, three steps in a row; the time-out now counts from the last plan report, and
+    while the hub and every agent are alive (a slow re-plan, nobody gone) lockstep waits on."""
     from spec.wire import AgentState, HubStatus, decode, encode
 
     transport = CaptureTransport()
-    env = EnvProcess(transport, RUN, SCENARIO, start_timeout_s=30.0, step_timeout_s=0.5)
+    env = EnvProcess(transport, RUN, SCENARIO, start_timeout_s=0.5, step_timeout_s=0.5)
     _thread, errors = run_in_thread(env.run)
     transport.wait_for(lambda: KEYS.alive("env", "env") in transport.tokens)
     for agent in SCENARIO.agent_ids:
         transport.token(KEYS.alive("agent", agent), True)
     transport.token(KEYS.alive("hub", "hub"), True)
     transport.wait_for(lambda: transport.callbacks(KEYS.hub_status))
+    for agent in SCENARIO.agent_ids:  # every agent has planned; the open-loop plan then takes long (100 agents)
+        transport.deliver(KEYS.plan(agent), b"a report (only its key is read)")
+    threading.Event().wait(1.2)
+    assert not errors, errors  # nobody is missing: the env waits on instead of giving up (and being restarted)
     transport.deliver(KEYS.hub_status, encode(HubStatus(0, 0.1, {}, 1, True, "satisfied")))
     state_keys = {KEYS.state(a) for a in SCENARIO.agent_ids}
     published_steps = lambda: {decode(p, AgentState).step for key, p in list(transport.published)  # noqa: E731
@@ -112,5 +117,8 @@ def test_a_lockstep_step_waits_for_its_controls_while_hub_rounds_go_on():
         transport.deliver(KEYS.plan(SCENARIO.agent_ids[0]), b"a report (only its key is read)")
         threading.Event().wait(0.1)
         assert 1 not in published_steps() and not errors
-    transport.wait_for(lambda: 1 in published_steps())  # the rounds stopped: it gives up on them at last
+    threading.Event().wait(1.0)  # no report for two time-outs, but the hub and every agent are alive: it waits
+    assert 1 not in published_steps() and not errors
+    transport.token(KEYS.alive("hub", "hub"), False)  # the hub is gone: it gives up on the controls at last
+    transport.wait_for(lambda: 1 in published_steps())
     assert env.counters.controls_missed == len(SCENARIO.agent_ids)  # (the daemon thread coasts on to the end)
