@@ -60,7 +60,9 @@ class HubOptions:
 
     ``max_rounds``: hub rounds per cycle (the open-loop plan, or one reactive
     step); ``max_assignments``: Type II assignments to try; ``max_backtracks``:
-    group leaves an assignment may block before the next one is tried;
+    group leaves an assignment may block before the next one is tried, per
+    top-level conjunct of the group formula (independent sub-teams each get
+    their budget: 16 groups of 3 shared 6 and gave up at once);
     ``collision_lookahead``: steps after the current one checked for collisions
     (None: to the horizon); ``deadline_s``: planning time each re-plan may take;
     ``reassign_margin``: a reactive step switches to another Type II assignment
@@ -144,6 +146,7 @@ class HubCore(CollisionRound):
         self._usable: dict[str, PlanReport] = {}  # last feasible report per agent
         self.parked: dict[str, np.ndarray] = {}  # robots nobody drives: predicted outputs (H+1, ny), obstacles
         self._pending: dict[str, list] = defaultdict(list)
+        self._carried: dict[str, list] = {}
         self._cycle_rounds = 0
         self._waiting: set[str] = set()
         self._executed: dict[str, np.ndarray] = {}
@@ -302,11 +305,14 @@ class HubCore(CollisionRound):
 
     # ------------------------------------------------------------------ rounds
     def _new_cycle(self, step: int) -> None:
+        if self.outcome is not None and self.outcome.status == "infeasible":  # the plans moved on: search afresh
+            self._blocked, self._backtracks = set(), 0
         self.step = step
         self.outcome = None
         self._cycle_rounds = 0
         self._waiting = set()
-        self._pending = defaultdict(list)
+        self._pending = defaultdict(list, self._carried)  # what a cycle that ended early had not sent yet
+        self._carried = {}
         self._executed = {}
         self._escalation.reset()
         self._one_leaf = False
@@ -329,6 +335,9 @@ class HubCore(CollisionRound):
         return commands
 
     def _finish(self, status: CycleStatus, explanation: str | None = None) -> list[HubCommand]:
+        # the constraint changes not sent yet are already in the batches: they go out with the next round
+        # (dropping them left agents holding constraints the hub had forgotten, and vice versa)
+        self._carried = {a: acts for a, acts in self._pending.items() if acts}
         self._pending = defaultdict(list)
         outputs = dense_plans(self.config, self.reports) or {a: r.outputs for a, r in self.reports.items()}
         self.outcome = GroupOutcome(
@@ -558,6 +567,12 @@ class HubCore(CollisionRound):
         failure = final_check(self.config, self.regions, self._usable, self.step) if complete else None
         return self._finish("infeasible", failure) if failure is not None else self._finish("satisfied")
 
+    @property
+    def backtrack_budget(self) -> int:
+        """Group leaves the current formula may block: ``max_backtracks`` per top-level conjunct."""
+        parts = len(self._view.formula.args) if self._view is not None and isinstance(self._view.formula, And) else 1
+        return self.options.max_backtracks * parts
+
     def _group_step(self, outputs: Mapping[str, np.ndarray], hulls: Mapping[str, np.ndarray] | None = None) -> bool:
         """Constrain group critical leaves (Alg. 13, 13 and 20-22) for exactly the agents they name.
 
@@ -566,7 +581,7 @@ class HubCore(CollisionRound):
         a failure that several new leaves could have caused). False when the
         current Type I formula cannot be met any more.
         """
-        if self._backtracks > self.options.max_backtracks:
+        if self._backtracks > self.backtrack_budget:
             return False
         view = self._group
         blocked = self._blocked | view.frozen_leaves(self.step)  # x_0..x_step are fixed: their leaves decided
