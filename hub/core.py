@@ -462,9 +462,7 @@ class HubCore(CollisionRound):
         if self._assigner is None:
             return False
         self.events.append({"step": self.step, "kind": "assignment_failed", "assignment": self.assignment})
-        assert self._assigner.current is not None, "an assignment is in use when it fails"
-        self._assigner.failed.add(self._assigner.current)
-        self._assigner.current = None
+        self._assigner.fail()
         self._drop_all(group=True, collision=False)
         return self._next_assignment()
 
@@ -496,17 +494,10 @@ class HubCore(CollisionRound):
         return self._view
 
     def _next_assignment(self) -> bool:
-        assigner = self._typeii
-        if assigner.ranking is None:
-            assigner.ranking = self._ranking()
-        while assigner.tried < self.options.max_assignments:
-            best = next(assigner.ranking, None)
-            if best is None:
-                return False
-            if best[1] not in assigner.failed:
-                self._use(best[1])
-                return True
-        return False
+        chosen = self._typeii.take_next(self._ranking, self.options.max_assignments)
+        if chosen is not None:
+            self._use(chosen)
+        return chosen is not None
 
     def _ranking(self) -> Iterator[tuple[float, Assignment]]:
         """Assignments over the agents with a feasible plan (one that just joined may have none yet)."""
@@ -516,11 +507,8 @@ class HubCore(CollisionRound):
                                   plan_hulls(self.config, self._usable))
 
     def _use(self, assignment: Assignment) -> None:
-        assigner = self._typeii
-        assigner.current = assignment
-        assigner.tried += 1
-        assigner.total += 1
-        self._view = group_view(rewrite(assigner.template, assignment, self.agents))
+        """Coordinate the Type I formula of ``assignment`` (already the current one) from a fresh search."""
+        self._view = group_view(rewrite(self._typeii.template, assignment, self.agents))
         self._blocked = set()
         self._backtracks = 0
         self._last_failure = None
@@ -531,16 +519,15 @@ class HubCore(CollisionRound):
         assigner = self._assigner
         if assigner is None or assigner.current is None or len(self._usable) < len(self.agents):
             return
-        best = next(self._ranking(), None)
-        assigner.ranking, assigner.tried = None, 0  # a later failure re-ranks on the plans of that time
         steps = {a: r.constrained_steps for a, r in self._usable.items()}
         current = assignment_cost(assigner.template, assigner.current, self.agents, self._outputs(), steps,
                                   self.regions, plan_hulls(self.config, self._usable))
-        margin = self.options.reassign_margin * abs(current) + 1e-9
-        if best is None or best[1] == assigner.current or best[1] in assigner.failed or not best[0] < current - margin:
+        better = assigner.cheaper(next(self._ranking(), None), current, self.options.reassign_margin)
+        if better is None:
             return
         self._drop_all(group=True, collision=False)
-        self._use(best[1])
+        assigner.take(better)
+        self._use(better)
         self.events[-1]["kind"] = "reassigned"
 
     # ------------------------------------------------------------------ one hub step

@@ -26,7 +26,7 @@ is in ``p``, so all are kept out; sequencing ``F[I1] (p_1@h_1 & F[I2] (..))``
 """
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,6 +53,41 @@ class AssignmentState:
     tried: int = 0  # taken from the current ranking (bounded by HubOptions.max_assignments)
     total: int = 0  # taken over the whole run (reported)
     failed: set[Assignment] = field(default_factory=set)  # assignments that failed since the regions last changed
+
+    def take(self, assignment: Assignment) -> None:
+        """``assignment`` is the current one from now on."""
+        self.current = assignment
+        self.tried += 1
+        self.total += 1
+
+    def fail(self) -> None:
+        """The current assignment failed: it is not tried again until the regions change."""
+        assert self.current is not None, "an assignment is in use when it fails"
+        self.failed.add(self.current)
+        self.current = None
+
+    def take_next(self, rank: Callable[[], Iterator[tuple[float, Assignment]]], limit: int) -> Assignment | None:
+        """The best assignment that has not failed, from the current ranking (``rank()`` makes one when there is
+        none), taken as the current one; None when the ranking is exhausted or ``limit`` came from it."""
+        if self.ranking is None:
+            self.ranking = rank()
+        while self.tried < limit:
+            best = next(self.ranking, None)
+            if best is None:
+                return None
+            if best[1] not in self.failed:
+                self.take(best[1])
+                return best[1]
+        return None
+
+    def cheaper(self, best: tuple[float, Assignment] | None, cost: float, margin: float) -> Assignment | None:
+        """Alg. 15 steps 13-16: the head ``best`` of a fresh ranking if it has not failed and costs less than the
+        current assignment's ``cost`` by more than ``margin * |cost|``, else None.  The ranking restarts either
+        way: a later failure re-ranks on the plans of that time."""
+        self.ranking, self.tried = None, 0
+        if best is None or best[1] == self.current or best[1] in self.failed:
+            return None
+        return best[1] if best[0] < cost - (margin * abs(cost) + 1e-9) else None
 
 
 def instances(template: Template) -> list[Instance]:
