@@ -66,6 +66,12 @@ class Rows:
         )
 
 
+def _row_lists(rows: Rows, values: np.ndarray) -> list[list]:
+    """``values`` (``rows.index`` or ``rows.value``) cut into one Python list per row."""
+    flat, bounds = values.tolist(), rows.starts.tolist() + [len(values)]
+    return [flat[bounds[i]:bounds[i + 1]] for i in range(rows.count)]
+
+
 @dataclass(frozen=True)
 class Solution:
     """Outcome of one solve: ``status`` is "optimal", "infeasible" or "timeout"
@@ -101,7 +107,7 @@ class LinearModel(Protocol):
 
     def set_row_bounds(self, rows: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None: ...
 
-    def change_row(self, row: int, old_index: np.ndarray, new: Rows) -> None: ...
+    def change_rows(self, first: int, old: Rows, new: Rows) -> None: ...
 
     def truncate(self, num_cols: int, num_rows: int) -> None: ...
 
@@ -216,14 +222,19 @@ class HighsModel:
         # present at run time; this highspy's type stubs omit it (a later one may not: then the ignore is unused)
         self._h.changeRowsBounds(len(rows), rows, np.asarray(lower, float), np.asarray(upper, float))  # type: ignore[attr-defined, unused-ignore]
 
-    def change_row(self, row: int, old_index: np.ndarray, new: Rows) -> None:
-        """Replace row ``row`` (whose nonzeros sit in ``old_index``) by the one row of ``new``."""
+    def change_rows(self, first: int, old: Rows, new: Rows) -> None:
+        """Replace the rows from ``first`` on (whose nonzeros are those of ``old``) by the rows of ``new``."""
         h = self._h
-        for col in set(old_index.tolist()) - set(new.index.tolist()):
-            h.changeCoeff(row, col, 0.0)
-        for col, value in zip(new.index.tolist(), new.value.tolist()):
-            h.changeCoeff(row, col, value)
-        h.changeRowBounds(row, float(new.lower[0]), float(new.upper[0]))
+        old_cols, new_cols = _row_lists(old, old.index), _row_lists(new, new.index)
+        new_vals = _row_lists(new, new.value)
+        for i, cols in enumerate(new_cols):
+            row = first + i
+            for col in set(old_cols[i]).difference(cols):
+                h.changeCoeff(row, col, 0.0)
+            for col, value in zip(cols, new_vals[i]):
+                h.changeCoeff(row, col, value)
+        rows = np.arange(first, first + new.count, dtype=np.int32)
+        self._h.changeRowsBounds(new.count, rows, new.lower, new.upper)  # type: ignore[attr-defined, unused-ignore]
 
     def set_objective(self, cost: np.ndarray) -> None:
         n = self.num_cols
@@ -328,8 +339,12 @@ class PulpModel:
             _, _, index, value = self._rows[r]
             self._rows[r] = (lo, hi, index, value)
 
-    def change_row(self, row: int, old_index: np.ndarray, new: Rows) -> None:
-        self._rows[row] = (float(new.lower[0]), float(new.upper[0]), new.index.copy(), new.value.copy())
+    def change_rows(self, first: int, old: Rows, new: Rows) -> None:
+        ends = np.append(new.starts[1:], len(new.index))
+        for i in range(new.count):
+            part = slice(new.starts[i], ends[i])
+            self._rows[first + i] = (float(new.lower[i]), float(new.upper[i]),
+                                     new.index[part].copy(), new.value[part].copy())
 
     def set_objective(self, cost: np.ndarray) -> None:
         self._cost = np.asarray(cost, float).tolist()

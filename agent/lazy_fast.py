@@ -131,7 +131,8 @@ class FastStrategy:
         usable = set.intersection(*(set(possible_faces(state.program, r)) for r in run))
         best: tuple[int, Solution] | None = None
         # the face needing the smallest push goes last: when it wins, its rows stay in unsolved again
-        push = {f: sum(max(0.0, r.margins(states)[f]) for r in run) for f in usable}
+        margins = [r.margins(states) for r in run]
+        push = {f: sum(max(0.0, m[f]) for m in margins) for f in usable}
         for faces in (sorted(usable - deferring, key=lambda f: -push[f]),
                       sorted(usable & deferring, key=lambda f: -push[f])):
             for i, face in enumerate(faces):

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 import weakref
+from collections import OrderedDict
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,6 +58,17 @@ def reachable_boxes(dynamics: Dynamics, start: np.ndarray, steps: int,
     lo[0] = hi[0] = np.asarray(start, float)
     u_lo, u_hi = interval_map(dynamics.B, dynamics.u_min, dynamics.u_max)
     positive, negative = np.maximum(dynamics.A, 0.0), np.minimum(dynamics.A, 0.0)
+    if np.isfinite(lo[0]).all() and np.isfinite(u_lo).all() and np.isfinite(u_hi).all():
+        # every box stays finite: one step is z' = max(M z + c, floor) on z = [lo, -hi]
+        step = np.block([[positive, -negative], [-negative, positive]])
+        shift = np.concatenate([u_lo, -u_hi])
+        floor = np.concatenate([x_min, -np.asarray(x_max, float)])
+        z = np.concatenate([lo[0], -hi[0]])
+        boxes = np.empty((steps + 1, 2 * nx))
+        boxes[0] = z
+        for k in range(steps):
+            z = np.maximum(step @ z + shift, floor, out=boxes[k + 1])
+        return boxes[:, :nx], -boxes[:, nx:]
     for k in range(steps):
         if np.isfinite(lo[k]).all() and np.isfinite(hi[k]).all():
             x_lo, x_hi = positive @ lo[k] + negative @ hi[k], positive @ hi[k] + negative @ lo[k]
@@ -80,6 +93,83 @@ def check_start_and_weights(dynamics: Dynamics, start: np.ndarray,
     return start, weights
 
 
+@dataclass(frozen=True)
+class ProgramLayout:
+    """The part of a :class:`TrajectoryProgram` fixed by its inputs: column bounds and costs (states
+    ``x_0..x_H``, then the input parts ``p``, then ``n``, numbered from ``first_col``), the rows of the
+    dynamics and of the workspace, and the reachable boxes. Read-only: programs share it."""
+
+    limits: tuple[np.ndarray, np.ndarray]
+    col_lo: np.ndarray
+    col_hi: np.ndarray
+    cost: np.ndarray
+    dynamics_rows: Rows
+    workspace_rows: Rows | None
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+
+
+#: layouts of recent programs, by the bytes of everything they depend on (re-plans and branches of one
+#: problem, and every fresh planner on the same scene, build the same one)
+_LAYOUTS: OrderedDict[bytes, ProgramLayout] = OrderedDict()
+_LAYOUTS_KEPT = 32
+
+
+def program_layout(dynamics: Dynamics, start: np.ndarray, horizon: int, weights: np.ndarray,
+                   workspace: Polytope | None, first_col: int = 0) -> ProgramLayout:
+    """The layout of a program on a model whose columns start at ``first_col`` (cached by value)."""
+    parts = [dynamics.A, dynamics.B, dynamics.C, dynamics.u_min, dynamics.u_max, dynamics.x_min, dynamics.x_max,
+             start, weights] + ([] if workspace is None else [workspace.A, workspace.b])
+    key = repr((horizon, first_col, workspace is None, [np.shape(a) for a in parts])).encode() + b"".join(
+        np.ascontiguousarray(a, dtype=float).tobytes() for a in parts)
+    layout = _LAYOUTS.get(key)
+    if layout is None:
+        layout = _build_layout(dynamics, start, horizon, weights, workspace, first_col)
+        _LAYOUTS[key] = layout
+        if len(_LAYOUTS) > _LAYOUTS_KEPT:
+            _LAYOUTS.popitem(last=False)
+    else:
+        _LAYOUTS.move_to_end(key)
+    return layout
+
+
+def _build_layout(dynamics: Dynamics, start: np.ndarray, H: int, weights: np.ndarray, workspace: Polytope | None,
+                  first_col: int) -> ProgramLayout:
+    d, nx, nu = dynamics, dynamics.nx, dynamics.nu
+    limits = state_limits(dynamics, workspace)
+    as_bounds = workspace is not None and _is_box_on_states(workspace, dynamics.C)
+    x_lo = np.tile(limits[0] if as_bounds else dynamics.x_min, H + 1)
+    x_hi = np.tile(limits[1] if as_bounds else dynamics.x_max, H + 1)
+    x_lo[:nx] = x_hi[:nx] = start
+    pos_lo, pos_hi = np.maximum(dynamics.u_min, 0.0), np.maximum(dynamics.u_max, 0.0)
+    neg_lo, neg_hi = np.maximum(-dynamics.u_max, 0.0), np.maximum(-dynamics.u_min, 0.0)
+    input_cost = np.tile(weights, H)
+    cost = np.concatenate([np.zeros(len(x_lo)), input_cost, input_cost])
+    col_lo = np.concatenate([x_lo, np.tile(pos_lo, H), np.tile(neg_lo, H)])
+    col_hi = np.concatenate([x_hi, np.tile(pos_hi, H), np.tile(neg_hi, H)])
+    n_x, n_u = (H + 1) * nx, H * nu
+    x_cols = np.arange(first_col, first_col + n_x).reshape(H + 1, nx)
+    p_cols = np.arange(first_col + n_x, first_col + n_x + n_u).reshape(H, nu)
+    n_cols = p_cols + n_u
+    # x_{k+1} - A x_k - B p_k + B n_k = 0 for k = 0..H-1
+    pattern = np.hstack([np.eye(nx), -d.A, -d.B, d.B])
+    columns = np.repeat(np.hstack([x_cols[1:], x_cols[:-1], p_cols, n_cols]), nx, axis=0)
+    dynamics_rows = Rows.from_dense(np.tile(pattern, (H, 1)), columns, np.zeros(H * nx), np.zeros(H * nx))
+    workspace_rows = None
+    if workspace is not None and not as_bounds:
+        f = len(workspace.b)
+        normals = workspace.A @ dynamics.C
+        workspace_rows = Rows.stack([Rows.from_dense(normals, x_cols[k], np.full(f, -math.inf), workspace.b)
+                                     for k in range(1, H + 1)])
+    box_lo, box_hi = reachable_boxes(dynamics, start, H, limits)
+    arrays = [*limits, col_lo, col_hi, cost, box_lo, box_hi, *vars(dynamics_rows).values()]
+    if workspace_rows is not None:
+        arrays += list(vars(workspace_rows).values())
+    for array in arrays:
+        array.flags.writeable = False
+    return ProgramLayout(limits, col_lo, col_hi, cost, dynamics_rows, workspace_rows, box_lo, box_hi)
+
+
 class TrajectoryProgram:
     """min J(u) subject to the dynamics from ``x_0 = start`` (and the workspace), on a model.
 
@@ -96,41 +186,24 @@ class TrajectoryProgram:
         self.start = start
         self.weights = weights
         self.workspace = workspace
-        self.limits = state_limits(dynamics, workspace)
-        as_bounds = workspace is not None and _is_box_on_states(workspace, dynamics.C)
-        x_lo = np.tile(self.limits[0] if as_bounds else dynamics.x_min, H + 1)
-        x_hi = np.tile(self.limits[1] if as_bounds else dynamics.x_max, H + 1)
-        x_lo[:nx] = x_hi[:nx] = start
-        pos_lo, pos_hi = np.maximum(dynamics.u_min, 0.0), np.maximum(dynamics.u_max, 0.0)
-        neg_lo, neg_hi = np.maximum(-dynamics.u_max, 0.0), np.maximum(-dynamics.u_min, 0.0)
-        cost = np.tile(weights, H)
-        self.cost = np.concatenate([np.zeros(len(x_lo)), cost, cost])
-        cols = model.add_columns(np.concatenate([x_lo, np.tile(pos_lo, H), np.tile(neg_lo, H)]),
-                                 np.concatenate([x_hi, np.tile(pos_hi, H), np.tile(neg_hi, H)]), self.cost)
+        layout = program_layout(dynamics, start, H, weights, workspace, model.num_cols)
+        self.limits = layout.limits
+        cols = model.add_columns(layout.col_lo, layout.col_hi, layout.cost)
+        self.cost = layout.cost.copy()  # freeze() zeroes the costs of the past inputs
         n_x, n_u = (H + 1) * nx, H * nu
         self.x_cols = cols[:n_x].reshape(H + 1, nx)
+        self.x_col_lists: list[list[int]] = self.x_cols.tolist()
         self.p_cols = cols[n_x:n_x + n_u].reshape(H, nu)
         self.n_cols = cols[n_x + n_u:].reshape(H, nu)
-        self.dynamics_rows = model.add_rows(self._dynamics_rows())
+        self.dynamics_rows = model.add_rows(layout.dynamics_rows)
         self.workspace_rows = np.zeros((0, 0), dtype=np.int32)
-        if workspace is not None and not as_bounds:
-            f = len(workspace.b)
-            blocks = [self.rows_on(k, dynamics.C, workspace.A, np.full(f, -math.inf), workspace.b)
-                      for k in range(1, H + 1)]
-            self.workspace_rows = model.add_rows(Rows.stack(blocks)).reshape(H, f)
+        if layout.workspace_rows is not None:
+            assert workspace is not None, "workspace rows come from a workspace"
+            self.workspace_rows = model.add_rows(layout.workspace_rows).reshape(H, len(workspace.b))
         self.frozen_until = 0
-        self.box_lo, self.box_hi = reachable_boxes(dynamics, start, H, self.limits)
+        self.box_lo, self.box_hi = layout.box_lo, layout.box_hi
         #: per requirement, what only depends on it and this program (rows of a face, reachable ranges)
         self.cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-    def _dynamics_rows(self) -> Rows:
-        """``x_{k+1} - A x_k - B p_k + B n_k = 0`` for ``k = 0..H-1``."""
-        d, H = self.dynamics, self.horizon
-        pattern = np.hstack([np.eye(d.nx), -d.A, -d.B, d.B])
-        cols = np.hstack([self.x_cols[1:], self.x_cols[:-1], self.p_cols, self.n_cols])  # (H, width)
-        matrix = np.tile(pattern, (H, 1))
-        columns = np.repeat(cols, d.nx, axis=0)
-        return Rows.from_dense(matrix, columns, np.zeros(H * d.nx), np.zeros(H * d.nx))
 
     def freeze(self, step: int, executed: np.ndarray, inputs: np.ndarray) -> None:
         """Fix the executed past ``x_0..x_step`` and the inputs before it (Alg. 10).

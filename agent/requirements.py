@@ -22,9 +22,11 @@ Encodings, all on a :class:`~agent.program.TrajectoryProgram` (one row per point
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Hashable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -93,13 +95,38 @@ class Point:
     shift: np.ndarray | None = None
 
 
+#: per dynamics, the selector ``C (A + I) / 2`` of the flat unicycle's middle control point
+_MIDDLE: weakref.WeakKeyDictionary[Dynamics, np.ndarray] = weakref.WeakKeyDictionary()
+#: ``N S`` of recent (normals, selector) pairs, keyed by identity (the entry holds both, so ids stay unique)
+_PRODUCTS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_PRODUCTS_KEPT = 256
+
+
+def _product(normals: np.ndarray, selector: np.ndarray) -> np.ndarray:
+    """``normals @ selector``, computed once for the same two arrays (regions and selectors are reused
+    by every requirement on them; the result is never written to)."""
+    key = (id(normals), id(selector))
+    hit = _PRODUCTS.get(key)
+    if hit is not None and hit[0] is normals and hit[1] is selector:
+        return hit[2]
+    if len(_PRODUCTS) >= _PRODUCTS_KEPT:
+        _PRODUCTS.clear()
+    product = normals @ selector
+    product.flags.writeable = False
+    _PRODUCTS[key] = (normals, selector, product)
+    return product
+
+
 def segment_points(dynamics: Dynamics, step: int, quadratic: bool) -> tuple[Point, ...]:
     """The control points of the motion over step ``step`` (DESIGN.md §7): ``C x_k``, ``C (A + I)/2 x_k``
     (the flat unicycle's ``p_k + dt/2 v_k``), ``C x_{k+1}``; or the segment's two ends."""
     C = dynamics.C
     if not quadratic:
         return (Point(step, C), Point(step + 1, C))
-    middle = C @ (dynamics.A + np.eye(dynamics.nx)) / 2
+    middle = _MIDDLE.get(dynamics)
+    if middle is None:
+        middle = _MIDDLE[dynamics] = C @ (dynamics.A + np.eye(dynamics.nx)) / 2
+        middle.flags.writeable = False
     return (Point(step, C), Point(step, middle), Point(step + 1, C))
 
 
@@ -118,12 +145,19 @@ def is_quadratic(dynamics: Dynamics) -> bool:
     quadratic on each step with control points ``C x_k``, ``C (A + I)/2 x_k``, ``C x_{k+1}``.
     ``C G = 0`` reads ``C (3I - A) B = 0`` (``G = (3I - A) B / (2 dt)``).
     """
-    A, B, C = dynamics.A, dynamics.B, dynamics.C
-    eye = np.eye(dynamics.nx)
-    scale = max(1.0, float(np.abs(A).max()), float(np.abs(B).max()))
-    nilpotent = np.allclose((A - eye) @ (A - eye), 0.0, atol=1e-12 * scale)
-    bends = np.allclose(C @ (3 * eye - A) @ B, 0.0, atol=1e-12 * scale)
-    return bool(nilpotent and bends and not np.allclose(A, eye))
+    known = _QUADRATIC.get(dynamics)
+    if known is None:
+        A, B, C = dynamics.A, dynamics.B, dynamics.C
+        eye = np.eye(dynamics.nx)
+        scale = max(1.0, float(np.abs(A).max()), float(np.abs(B).max()))
+        nilpotent = np.allclose((A - eye) @ (A - eye), 0.0, atol=1e-12 * scale)
+        bends = np.allclose(C @ (3 * eye - A) @ B, 0.0, atol=1e-12 * scale)
+        known = _QUADRATIC[dynamics] = bool(nilpotent and bends and not np.allclose(A, eye))
+    return known
+
+
+#: :func:`is_quadratic` of the models asked about (a model's matrices do not change)
+_QUADRATIC: weakref.WeakKeyDictionary[Dynamics, bool] = weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,10 +178,9 @@ class Requirement:
     source: Source
     points: tuple[Point, ...] = ()
     placed: tuple[tuple[int, np.ndarray, np.ndarray], ...] = field(init=False, repr=False)
-    #: per point: its step (P,), ``N S_m`` (P, faces, nx), its offsets ``c + d_m`` (P, faces)
+    #: per point: its step (P,)
     point_steps: np.ndarray = field(init=False, repr=False)
-    point_rows: np.ndarray = field(init=False, repr=False)
-    point_offsets: np.ndarray = field(init=False, repr=False)
+    _steps: tuple[int, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         points = self.points or (Point(self.step, self.selector),)
@@ -155,9 +188,25 @@ class Requirement:
                         self.offsets if p.shift is None else self.offsets + np.asarray(p.shift, float))
                        for p in points)
         object.__setattr__(self, "placed", placed)
-        object.__setattr__(self, "point_steps", np.array([k for k, _, _ in placed], dtype=int))
-        object.__setattr__(self, "point_rows", np.stack([np.asarray(self.normals, float) @ S for _, S, _ in placed]))
-        object.__setattr__(self, "point_offsets", np.stack([c for _, _, c in placed]))
+        object.__setattr__(self, "_steps", tuple(k for k, _, _ in placed))
+        object.__setattr__(self, "point_steps", np.array(self._steps, dtype=int))
+
+    @cached_property
+    def point_rows(self) -> np.ndarray:
+        """``N S_m`` per point, (P, faces, nx)."""
+        normals = np.asarray(self.normals, float)
+        return np.stack([_product(normals, S) for _, S, _ in self.placed])
+
+    @cached_property
+    def point_offsets(self) -> np.ndarray:
+        """``c + d_m`` per point, (P, faces)."""
+        return np.stack([c for _, _, c in self.placed])
+
+    @cached_property
+    def _face_nonzeros(self) -> tuple[tuple[tuple[list[int], list[float]], ...], ...]:
+        """Per face, per point: the nonzero entries (state indices, values) of ``n_i S_m`` (the rows of one face)."""
+        return tuple(tuple(([j for j, v in enumerate(row) if v != 0.0], [v for v in row if v != 0.0]) for row in face)
+                     for face in self.point_rows.transpose(1, 0, 2).tolist())
 
     @property
     def faces(self) -> int:
@@ -176,8 +225,9 @@ class Requirement:
         """``c + d_m - N S_m x`` per point and face, (points, faces) (>= 0: inside that face's halfspace);
         with ``step``: the same requirement moved to start at ``step`` (cut at the last state)."""
         move = 0 if step is None else step - self.step
-        at = states[np.clip(self.point_steps + move, 0, len(states) - 1)]  # (P, nx)
-        return self.point_offsets - np.einsum("pfn,pn->pf", self.point_rows, at)
+        last = len(states) - 1
+        at = states[[min(max(k + move, 0), last) for k in self._steps]]  # (P, nx)
+        return self.point_offsets - np.matmul(self.point_rows, at[:, :, None])[:, :, 0]
 
     def margins(self, states: np.ndarray, step: int | None = None) -> np.ndarray:
         """Per face, the worst point's margin ``max_m (c + d_m - N S_m x)`` (``<= 0``: every point is
@@ -249,9 +299,12 @@ def big_m(program: TrajectoryProgram, req: Requirement) -> np.ndarray:
 
 def possible_faces(program: TrajectoryProgram, req: Requirement) -> list[int]:
     """Faces whose outer halfspace ``n_i S_m x >= c_i + d_mi`` meets the reachable box of every point."""
-    _, high = _ranges(program, req)
-    ok = np.all(high >= _offsets(req) - 1e-9, axis=0)
-    return [i for i in range(req.faces) if ok[i]]
+    def make() -> list[int]:
+        _, high = _ranges(program, req)
+        ok = np.all(high >= _offsets(req) - 1e-9, axis=0)
+        return [i for i in range(req.faces) if ok[i]]
+
+    return list(_cached(program, req, "possible faces", make))
 
 
 def add_reach(program: TrajectoryProgram, req: Requirement) -> None:
@@ -263,8 +316,16 @@ def add_reach(program: TrajectoryProgram, req: Requirement) -> None:
 def face_row(program: TrajectoryProgram, req: Requirement, face: int) -> Rows:
     """``n_i S_m x >= c_i + d_mi`` for every point m: outside through face i (one row per point)."""
     def make() -> Rows:
-        offsets = _offsets(req)[:, face:face + 1]
-        return _rows(program, req, offsets, np.full_like(offsets, math.inf), slice(face, face + 1))
+        columns = program.x_col_lists
+        starts: list[int] = []
+        index: list[int] = []
+        value: list[float] = []
+        for k, (states, values) in zip(req._steps, req._face_nonzeros[face]):
+            starts.append(len(index))
+            index.extend(columns[k][j] for j in states)
+            value.extend(values)
+        return Rows(req.point_offsets[:, face].copy(), np.full(req.size, math.inf), np.array(starts, np.int32),
+                    np.array(index, np.int32), np.array(value, float))
 
     return _cached(program, req, ("face", face), make)
 
@@ -275,15 +336,7 @@ def add_face(program: TrajectoryProgram, req: Requirement, face: int) -> None:
 
 def change_face(program: TrajectoryProgram, req: Requirement, row: int, old: int, new: int) -> None:
     """Turn the face rows of ``req`` from model row ``row`` on from face ``old`` to face ``new``, in place."""
-    before, after = face_row(program, req, old), face_row(program, req, new)
-    for m in range(req.size):
-        program.model.change_row(row + m, _row(before, m).index, _row(after, m))
-
-
-def _row(rows: Rows, i: int) -> Rows:
-    ends = np.append(rows.starts[1:], len(rows.index))
-    part = slice(rows.starts[i], ends[i])
-    return Rows(rows.lower[i:i + 1], rows.upper[i:i + 1], np.array([0], np.int32), rows.index[part], rows.value[part])
+    program.model.change_rows(row, face_row(program, req, old), face_row(program, req, new))
 
 
 def add_avoid_binaries(program: TrajectoryProgram, req: Requirement, indicator: int | None = None,
