@@ -107,6 +107,7 @@ class ProgramLayout:
     workspace_rows: Rows | None
     box_lo: np.ndarray
     box_hi: np.ndarray
+    boxes_finite: bool
 
 
 #: layouts of recent programs, by the bytes of everything they depend on (re-plans and branches of one
@@ -167,7 +168,8 @@ def _build_layout(dynamics: Dynamics, start: np.ndarray, H: int, weights: np.nda
         arrays += list(vars(workspace_rows).values())
     for array in arrays:
         array.flags.writeable = False
-    return ProgramLayout(limits, col_lo, col_hi, cost, dynamics_rows, workspace_rows, box_lo, box_hi)
+    finite = bool(np.isfinite(box_lo).all() and np.isfinite(box_hi).all())
+    return ProgramLayout(limits, col_lo, col_hi, cost, dynamics_rows, workspace_rows, box_lo, box_hi, finite)
 
 
 class TrajectoryProgram:
@@ -202,6 +204,7 @@ class TrajectoryProgram:
             self.workspace_rows = model.add_rows(layout.workspace_rows).reshape(H, len(workspace.b))
         self.frozen_until = 0
         self.box_lo, self.box_hi = layout.box_lo, layout.box_hi
+        self.boxes_finite = layout.boxes_finite
         #: per requirement, what only depends on it and this program (rows of a face, reachable ranges)
         self.cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -229,6 +232,7 @@ class TrajectoryProgram:
         lo, hi = reachable_boxes(d, executed[-1], self.horizon - step, self.limits)
         self.box_lo = np.vstack([executed[:-1], lo])
         self.box_hi = np.vstack([executed[:-1], hi])
+        self.boxes_finite = bool(np.isfinite(self.box_lo).all() and np.isfinite(self.box_hi).all())
         self.cache.clear()
 
     def rows_on(self, k: int, selector: np.ndarray, normals: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Rows:

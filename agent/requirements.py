@@ -97,24 +97,26 @@ class Point:
 
 #: per dynamics, the selector ``C (A + I) / 2`` of the flat unicycle's middle control point
 _MIDDLE: weakref.WeakKeyDictionary[Dynamics, np.ndarray] = weakref.WeakKeyDictionary()
-#: ``N S`` of recent (normals, selector) pairs, keyed by identity (the entry holds both, so ids stay unique)
-_PRODUCTS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+#: ``N S`` of recent (normals, selector) pairs, keyed by identity (the entry holds both, so ids stay unique),
+#: and per face the nonzero entries of its row
+_PRODUCTS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[list[int], list[float]]]]] = {}
 _PRODUCTS_KEPT = 256
 
 
-def _product(normals: np.ndarray, selector: np.ndarray) -> np.ndarray:
-    """``normals @ selector``, computed once for the same two arrays (regions and selectors are reused
-    by every requirement on them; the result is never written to)."""
+def _product(normals: np.ndarray, selector: np.ndarray) -> tuple[np.ndarray, list[tuple[list[int], list[float]]]]:
+    """``normals @ selector`` and, per row, its nonzero entries (indices, values); computed once for the
+    same two arrays (regions and selectors are shared by every requirement on them; never written to)."""
     key = (id(normals), id(selector))
     hit = _PRODUCTS.get(key)
     if hit is not None and hit[0] is normals and hit[1] is selector:
-        return hit[2]
+        return hit[2], hit[3]
     if len(_PRODUCTS) >= _PRODUCTS_KEPT:
         _PRODUCTS.clear()
     product = normals @ selector
     product.flags.writeable = False
-    _PRODUCTS[key] = (normals, selector, product)
-    return product
+    nonzeros = [([j for j, v in enumerate(row) if v != 0.0], [v for v in row if v != 0.0]) for row in product.tolist()]
+    _PRODUCTS[key] = (normals, selector, product, nonzeros)
+    return product, nonzeros
 
 
 def segment_points(dynamics: Dynamics, step: int, quadratic: bool) -> tuple[Point, ...]:
@@ -192,10 +194,14 @@ class Requirement:
         object.__setattr__(self, "point_steps", np.array(self._steps, dtype=int))
 
     @cached_property
+    def _products(self) -> list[tuple[np.ndarray, list[tuple[list[int], list[float]]]]]:
+        normals = np.asarray(self.normals, float)
+        return [_product(normals, S) for _, S, _ in self.placed]
+
+    @cached_property
     def point_rows(self) -> np.ndarray:
         """``N S_m`` per point, (P, faces, nx)."""
-        normals = np.asarray(self.normals, float)
-        return np.stack([_product(normals, S) for _, S, _ in self.placed])
+        return np.stack([rows for rows, _ in self._products])
 
     @cached_property
     def point_offsets(self) -> np.ndarray:
@@ -205,8 +211,8 @@ class Requirement:
     @cached_property
     def _face_nonzeros(self) -> tuple[tuple[tuple[list[int], list[float]], ...], ...]:
         """Per face, per point: the nonzero entries (state indices, values) of ``n_i S_m`` (the rows of one face)."""
-        return tuple(tuple(([j for j, v in enumerate(row) if v != 0.0], [v for v in row if v != 0.0]) for row in face)
-                     for face in self.point_rows.transpose(1, 0, 2).tolist())
+        per_point = [nonzeros for _, nonzeros in self._products]
+        return tuple(tuple(point[face] for point in per_point) for face in range(self.faces))
 
     @property
     def faces(self) -> int:
@@ -262,10 +268,11 @@ def _ranges(program: TrajectoryProgram, req: Requirement) -> tuple[np.ndarray, n
 def _compute_ranges(program: TrajectoryProgram, req: Requirement) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = program.box_lo[req.point_steps], program.box_hi[req.point_steps]  # (P, nx)
     rows = req.point_rows
-    if np.isfinite(lo).all() and np.isfinite(hi).all():
+    if program.boxes_finite:
         positive, negative = np.maximum(rows, 0.0), np.minimum(rows, 0.0)
-        return (np.einsum("pfn,pn->pf", positive, lo) + np.einsum("pfn,pn->pf", negative, hi),
-                np.einsum("pfn,pn->pf", positive, hi) + np.einsum("pfn,pn->pf", negative, lo))
+        lo, hi = lo[:, :, None], hi[:, :, None]
+        return ((np.matmul(positive, lo) + np.matmul(negative, hi))[:, :, 0],
+                (np.matmul(positive, hi) + np.matmul(negative, lo))[:, :, 0])
     got = [interval_map(m, a, b) for m, a, b in zip(rows, lo, hi)]
     return np.stack([g[0] for g in got]), np.stack([g[1] for g in got])
 

@@ -33,9 +33,11 @@ critical branch and the alternatives at each disjunction (fast mode's lookahead)
 """
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -47,9 +49,11 @@ LeafFunction = Callable[[Prop, bool], "np.ndarray | tuple[np.ndarray, np.ndarray
 INF = math.inf
 
 
-@dataclass(frozen=True)
-class Leaf:
-    """A proposition at a time step (``segment``: over the segment from ``step`` to ``step + 1``)."""
+class Leaf(NamedTuple):
+    """A proposition at a time step (``segment``: over the segment from ``step`` to ``step + 1``).
+
+    A named tuple: leaves key the search's constraints and NF, so they are hashed and compared often.
+    """
 
     step: int
     prop: str
@@ -181,7 +185,7 @@ class Semantics:
             return v, None
         if w is None:
             raise ValueError(f"continuous semantics need segment values for {prop.name!r}")
-        return v, np.append(np.asarray(w, dtype=float)[: self.n - 1], v[-1:])
+        return v, np.concatenate([np.asarray(w, dtype=float)[: self.n - 1], v[-1:]])
 
     def _compute(self, node: Formula) -> tuple[np.ndarray, np.ndarray | None]:
         n, cont = self.n, self.continuous
@@ -192,9 +196,9 @@ class Semantics:
             return self._leaf(node)
         if isinstance(node, (And, Or)):
             parts = [self(a) for a in node.args]
-            reduce = np.min if isinstance(node, And) else np.max
-            v = reduce(np.stack([p[0] for p in parts]), axis=0)
-            return v, (reduce(np.stack([_segments(p[1]) for p in parts]), axis=0) if cont else None)
+            pick = np.minimum if isinstance(node, And) else np.maximum
+            v = functools.reduce(pick, [p[0] for p in parts])
+            return v, (functools.reduce(pick, [_segments(p[1]) for p in parts]) if cont else None)
         if isinstance(node, Always):
             lo, hi = node.interval.lo, node.interval.hi
             av, aw = self(node.arg)
@@ -313,8 +317,13 @@ class _Walker:
 
     def _timed(self, node: Formula, samples: range, segments: range) -> list[Branch]:
         """Samples and segments of ``node`` in time order (a sample before its segment)."""
-        out = [(node, k, False) for k in samples] + [(node, k, True) for k in segments]
-        return sorted(out, key=lambda b: (b[1], b[2]))
+        out: list[Branch] = []
+        for k in range(min(samples.start, segments.start), max(samples.stop, segments.stop)):
+            if k in samples:
+                out.append((node, k, False))
+            if k in segments:
+                out.append((node, k, True))
+        return out
 
     def conjuncts(self, branch: Branch) -> list[Branch]:
         """What a conjunctive branch requires together (And, G, an Until branch); rhs first for Until."""
