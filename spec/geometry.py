@@ -77,8 +77,11 @@ def _box_bounds(A: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray] |
     upper = A[np.arange(len(A)), axis] > 0
     hi = np.full(A.shape[1], np.inf)
     lo = np.full(A.shape[1], -np.inf)
-    np.minimum.at(hi, axis[upper], b[upper])
-    np.maximum.at(lo, axis[~upper], -b[~upper])
+    for j, up, bound in zip(axis.tolist(), upper.tolist(), b.tolist()):  # a few rows: faster than ufunc.at
+        if up:
+            hi[j] = min(hi[j], bound)
+        else:
+            lo[j] = max(lo[j], -bound)
     return lo, hi
 
 
@@ -533,6 +536,15 @@ class Polytope:
         against round-off, so the sign always agrees with :meth:`contains`.
         """
         y, single = self._points(points)
+        box = self._box
+        if box is not None:  # the same numbers as below in fewer steps: a_i . y is exactly +-y_j here
+            gap = np.maximum(box[0] - y, y - box[1])  # per axis, how far outside its slab
+            depth = -gap.max(axis=1)
+            outside = depth < 0
+            if outside.any():
+                excess = np.maximum(gap, 0.0)
+                depth = np.where(outside, np.minimum(-np.sqrt(np.einsum("ik,ik->i", excess, excess)), depth), depth)
+            return float(depth[0]) if single else depth
         depth = self._depth(y)
         if (depth < 0).any():
             depth = np.where(depth < 0, np.minimum(-self._distance(y, depth), depth), depth)
