@@ -16,6 +16,7 @@ import inspect
 import math
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -39,6 +40,14 @@ class Rows:
     @property
     def count(self) -> int:
         return len(self.lower)
+
+    @cached_property
+    def per_row(self) -> tuple[list[list[int]], list[list[float]]]:
+        """Per row, its column indices and values as Python lists (to change rows one coefficient at a time)."""
+        bounds = self.starts.tolist() + [len(self.index)]
+        index, value = self.index.tolist(), self.value.tolist()
+        spans = [slice(bounds[i], bounds[i + 1]) for i in range(self.count)]
+        return [index[s] for s in spans], [value[s] for s in spans]
 
     @staticmethod
     def from_dense(matrix: np.ndarray, columns: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Rows:
@@ -64,12 +73,6 @@ class Rows:
             np.concatenate([b.index for b in blocks]).astype(np.int32),
             np.concatenate([b.value for b in blocks]),
         )
-
-
-def _row_lists(rows: Rows, values: np.ndarray) -> list[list]:
-    """``values`` (``rows.index`` or ``rows.value``) cut into one Python list per row."""
-    flat, bounds = values.tolist(), rows.starts.tolist() + [len(values)]
-    return [flat[bounds[i]:bounds[i + 1]] for i in range(rows.count)]
 
 
 @dataclass(frozen=True)
@@ -225,8 +228,8 @@ class HighsModel:
     def change_rows(self, first: int, old: Rows, new: Rows) -> None:
         """Replace the rows from ``first`` on (whose nonzeros are those of ``old``) by the rows of ``new``."""
         h = self._h
-        old_cols, new_cols = _row_lists(old, old.index), _row_lists(new, new.index)
-        new_vals = _row_lists(new, new.value)
+        old_cols = old.per_row[0]
+        new_cols, new_vals = new.per_row
         for i, cols in enumerate(new_cols):
             row = first + i
             for col in set(old_cols[i]).difference(cols):

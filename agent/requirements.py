@@ -214,6 +214,11 @@ class Requirement:
         per_point = [nonzeros for _, nonzeros in self._products]
         return tuple(tuple(point[face] for point in per_point) for face in range(self.faces))
 
+    @cached_property
+    def set_identity(self) -> tuple:
+        """Which set it keeps out of (or in), with how many points: equal for the same rows on the same set."""
+        return (self.kind, self.normals.tobytes(), self.offsets.tobytes(), self.selector.tobytes(), self.size)
+
     @property
     def faces(self) -> int:
         return len(self.offsets)

@@ -105,7 +105,7 @@ class Problem:
 
 def set_key(req: Requirement) -> tuple:
     """Which set a requirement keeps out of (or in): same rows, same set."""
-    return (req.kind, req.normals.tobytes(), req.offsets.tobytes(), req.selector.tobytes(), req.size)
+    return req.set_identity
 
 
 def same_set(a: Requirement, b: Requirement) -> bool:
