@@ -113,6 +113,10 @@ def is_reach_avoid(node: Until) -> bool:
     return bool(lhs) and all(negated and name in wanted for name, negated in lhs)
 
 
+#: windows up to this width are slid one shift at a time (fewer numpy calls than the block method)
+_LOOP_WIDTH = 8
+
+
 def _slide(values: np.ndarray, lo: float, hi: float, minimum: bool) -> np.ndarray:
     """``out[t] = min/max values[t+lo .. t+hi]`` cut at the end (the identity when empty)."""
     n = len(values)
@@ -126,8 +130,21 @@ def _slide(values: np.ndarray, lo: float, hi: float, minimum: bool) -> np.ndarra
         tail = pick.accumulate(values[::-1])[::-1]
         out[: n - lo] = tail[lo:]
         return out
-    for j in range(lo, int(hi) + 1):
-        out[: n - j] = pick(out[: n - j], values[j:])
+    width = int(hi) - lo + 1
+    if width <= _LOOP_WIDTH:
+        for j in range(lo, int(hi) + 1):
+            out[: n - j] = pick(out[: n - j], values[j:])
+        return out
+    # van Herk / Gil-Werman: blocks of the window's width, a running extremum forwards and backwards in each;
+    # window t is the backward one at t (rest of its block) with the forward one at t + width - 1 (next block)
+    shifted = values[lo:]
+    m = len(shifted)
+    padded = np.full(-(-(m + width - 1) // width) * width, identity)
+    padded[:m] = shifted
+    blocks = padded.reshape(-1, width)
+    forward = pick.accumulate(blocks, axis=1).reshape(-1)
+    backward = pick.accumulate(blocks[:, ::-1], axis=1)[:, ::-1].reshape(-1)
+    out[:m] = pick(backward[:m], forward[width - 1: width - 1 + m])
     return out
 
 
