@@ -115,7 +115,6 @@ def relaxed_full(state: SearchState, deadline: float | None, known: np.ndarray |
         if known is not None:
             add_cost_cut(program, known)
         sol = program.model.solve(None if deadline is None else max(deadline - time.monotonic(), 1e-3))
-        state.counters.solver_s += sol.seconds
         state.counters.milp_solves += 1
         out.milp_solves += 1
         if sol.status == "infeasible":

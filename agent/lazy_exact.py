@@ -161,7 +161,6 @@ def elastic(state: SearchState, forced: Sequence[Requirement], relaxed: Sequence
             add_avoid_binaries(program, r, elastic=int(e))
     limit = None if deadline is None else max(deadline - time.monotonic(), 1e-3)
     sol = model.solve(limit)
-    state.counters.solver_s += sol.seconds
     state.counters.milp_solves += 1
     slacks = [] if sol.x is None else sol.x[columns].tolist()
     return sol, slacks

@@ -265,7 +265,6 @@ class FastStrategy:
         cap = now + max(DECIDE_FLOOR_S, DECIDE_FACTOR * (now - self._started))
         _, sol = solve_full(state.problem, [e.req for e in state.entries if e.req.source == HUB],
                                   cap if deadline is None else min(cap, deadline))
-        state.counters.solver_s += sol.seconds
         state.counters.milp_solves += 1
         if sol.status == "infeasible":  # explained by the conflicts the search found, if any
             outcome = verdict(state, state.conflicts) if state.conflicts else Outcome(
@@ -297,7 +296,6 @@ class FastStrategy:
         hub = [e.req for e in state.entries if e.req.source == HUB]
         if full_binaries(state.problem, hub, IMPROVE_FULL_BINARIES) <= IMPROVE_FULL_BINARIES:
             _, sol = solve_full(state.problem, hub, cap, cheaper_than=outcome.x)
-            state.counters.solver_s += sol.seconds
             state.counters.milp_solves += 1
             status, x = {"optimal": "optimal", "infeasible": "no-better"}.get(sol.status, "timeout"), sol.x
         else:

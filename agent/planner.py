@@ -319,7 +319,7 @@ class AgentPlanner:
         program, sol = solve_full(self._problem, hub, deadline)
         model, labels = program.model, [req.label for req in hub]
         counters = Counters(iterations=1, milp_solves=1 if sol.integer else 0,
-                            lp_solves=0 if sol.integer else 1, solver_s=sol.seconds)
+                            lp_solves=0 if sol.integer else 1)
         if sol.status == "infeasible":
             outcome = Outcome("infeasible", None,
                               "infeasible: no trajectory satisfies the specification "

@@ -82,7 +82,6 @@ class Counters:
     iterations: int = 0
     lp_solves: int = 0
     milp_solves: int = 0
-    solver_s: float = 0.0
 
 
 @dataclass
@@ -312,7 +311,6 @@ class SearchState:
         limit = None if deadline is None else deadline - time.monotonic()
         sol = model.solve(limit)
         c = self.counters
-        c.solver_s += sol.seconds
         if sol.integer:
             c.milp_solves += 1
         else:
