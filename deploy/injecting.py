@@ -40,3 +40,14 @@ def send_inject(transport_or_session: Transport | zenoh.Session, keys: Keys, com
         return decode(replies[0][1], InjectAnswer)
     except WireError as err:
         raise MtlplanError(f"inject: the environment's answer is malformed: {err}") from None
+
+
+def live_changes(cause: str) -> list[tuple[str, str, str]]:
+    """The live (not scripted) changes named in a regions update's cause, ``"SOURCE KIND REGION"``
+    parts joined by ``"; "`` (e.g. ``"view move wp1; scripted add block"``): (source, kind, region)."""
+    out = []
+    for part in cause.split("; "):
+        words = part.split(" ", 2)
+        if len(words) == 3 and words[0] != "scripted":
+            out.append((words[0], words[1], words[2]))
+    return out

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import queue
 import signal
 import socket
 import subprocess
@@ -215,11 +214,7 @@ class Launcher:
         next_poll = time.monotonic() + STATS_POLL_S
         while True:
             self.interrupts.check()
-            try:
-                step = recorder.progress.get(timeout=0.1)
-                self.say(recorder.progress_line(step))
-            except queue.Empty:
-                pass
+            recorder.say_progress(self.say)
             reported = {c["pid"] for c in self.crashed}
             for child in list(self.children):
                 rc = child.poll()

@@ -34,6 +34,7 @@ import numpy as np
 
 from deploy.executed import aligned, dense_path, tracking_entry
 from deploy.guarantee import scenario_tube
+from deploy.injecting import live_changes
 from deploy.journal import Journal
 from deploy.verdict import judge
 from env.world import SUBSTEPS
@@ -183,17 +184,6 @@ class AgentLog:
     status_by_step: dict[int, str] = field(default_factory=dict)
     #: what drove the robot over step k when it was not its control in time (the env's word): plan, coast, brake
     not_by_control: dict[int, str] = field(default_factory=dict)
-
-
-def live_changes(cause: str) -> list[tuple[str, str, str]]:
-    """The live (not scripted) changes named in a regions update's cause, ``"SOURCE KIND REGION"``
-    parts joined by ``"; "`` (e.g. ``"view move wp1; scripted add block"``): (source, kind, region)."""
-    out = []
-    for part in cause.split("; "):
-        words = part.split(" ", 2)
-        if len(words) == 3 and words[0] != "scripted":
-            out.append((words[0], words[1], words[2]))
-    return out
 
 
 class Recorder:
@@ -426,6 +416,14 @@ class Recorder:
     def latest_step(self) -> int:
         with self.lock:
             return min((max(a.states) if a.states else -1) for a in self.agents.values())
+
+    def say_progress(self, say: Callable[[str], None], timeout_s: float = 0.1) -> None:
+        """Wait up to ``timeout_s`` for the next completed step and ``say`` its :meth:`progress_line`."""
+        try:
+            step = self.progress.get(timeout=timeout_s)
+        except queue.Empty:
+            return
+        say(self.progress_line(step))
 
     def progress_line(self, step: int) -> str:
         """``step k/H  t=..  robustness: own specs .. m  group .. m  replans ..  latency p50``.

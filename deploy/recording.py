@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import logging
-import queue
 import socket
 import threading
 import time
@@ -208,11 +207,7 @@ class JoinedRecorder:
         horizon = scenario.horizon
         while True:
             self.interrupts.check()
-            try:
-                step = recorder.progress.get(timeout=0.1)
-                self.say(recorder.progress_line(step))
-            except queue.Empty:
-                pass
+            recorder.say_progress(self.say)
             if time.monotonic() >= next_poll:
                 self._poll_stats(recorder)
                 next_poll = time.monotonic() + STATS_POLL_S

@@ -579,8 +579,7 @@ class Polytope:
 
 def _block_diagonal(blocks: Sequence[FloatArray]) -> FloatArray:
     """The block-diagonal matrix ``diag(B_1, ..., B_L)`` of these 2-D arrays."""
-    rows, cols = np.sum([block.shape for block in blocks], axis=0)
-    joint = np.zeros((rows, cols))
+    joint = np.zeros(np.sum([block.shape for block in blocks], axis=0))
     r = c = 0
     for block in blocks:
         joint[r:r + block.shape[0], c:c + block.shape[1]] = block
@@ -590,8 +589,7 @@ def _block_diagonal(blocks: Sequence[FloatArray]) -> FloatArray:
 
 def _margin(margin: float) -> float:
     """A margin must be a finite number ``>= 0``."""
-    m = float(margin)
-    if not (np.isfinite(m) and m >= 0):
+    if not (np.isfinite(m := float(margin)) and m >= 0):
         raise GeometryError(f"margin must be a finite number >= 0; got {margin!r}")
     return m
 
