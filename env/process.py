@@ -34,7 +34,6 @@ states (``env/state/*`` queries) and picks the world up from there
 from __future__ import annotations
 
 import logging
-import math
 import queue
 import time
 from collections.abc import Callable
@@ -48,6 +47,7 @@ from env.watchdog import brake_wheels
 from env.world import Command, FlatDrive, World, initial_world
 from spec.admission import admit_token, receive
 from spec.caps import MAX_LIVE_REGIONS
+from spec.dynamics import flat_state
 from spec.errors import MtlplanError, WireError
 from spec.health import log_drop
 from spec.keys import Keys
@@ -466,8 +466,7 @@ class EnvProcess:
             return None
         j = k - control.step - 1
         robot = self.world.robots[agent_id]
-        x, y, theta = robot.pose
-        flat = np.array([x, y, robot.speed * math.cos(theta), robot.speed * math.sin(theta)])
+        flat = flat_state(robot.pose, robot.speed)
         if len(control.ahead_states[j]) != len(flat):
             return None
         d = self.scenario.dynamics

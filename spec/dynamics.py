@@ -6,6 +6,7 @@ sampled exactly with a zero-order hold.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,6 +83,13 @@ def double_integrator(dt: float, dim: int = 2) -> tuple[np.ndarray, np.ndarray]:
     A = np.block([[eye, dt * eye], [zero, eye]])
     B = np.vstack([0.5 * dt * dt * eye, dt * eye])
     return A, B
+
+
+def flat_state(pose: tuple[float, float, float], speed: float) -> np.ndarray:
+    """The flat-unicycle state ``(x, y, v cos theta, v sin theta)`` of a unicycle at ``pose = (x, y, theta)``
+    moving at signed forward speed ``v``."""
+    x, y, theta = pose
+    return np.array([x, y, speed * math.cos(theta), speed * math.sin(theta)])
 
 
 def flat_unicycle(dt: float, a_max: float, v_max: float) -> Dynamics:

@@ -24,6 +24,7 @@ from typing import Any, Protocol, TypeVar, cast
 import msgpack
 import numpy as np
 
+from spec.dynamics import flat_state
 from spec.errors import WireError
 from spec.fields import (
     as_array,
@@ -147,8 +148,7 @@ class AgentState:
 
     @property
     def flat(self) -> np.ndarray:
-        x, y, th = self.pose
-        return np.array([x, y, self.speed * math.cos(th), self.speed * math.sin(th)])
+        return flat_state(self.pose, self.speed)
 
     def to_dict(self) -> dict[str, Any]:
         return {"agent": self.agent, "step": self.step, "time": self.time,
