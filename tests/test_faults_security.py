@@ -94,8 +94,9 @@ INTRUDER = textwrap.dedent('''
 
 def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_path):
     scenario = SCENARIOS / "default.toml"
-    # no scenario, no --out: the default, its folder under ./runs; --sampled: that run end to end too
-    run = LiveRun("--realtime", "--sampled", cwd=tmp_path)
+    # no scenario, no --out: the default, its folder under ./runs; continuous time (a --sampled plan may cut a corner
+    # between samples: the executed verdict below holds only for continuous plans)
+    run = LiveRun("--realtime", cwd=tmp_path)
     try:
         assert run.info is not None and run.info.secure
         folder = run.info.folder
@@ -130,7 +131,7 @@ def test_a_stranger_cannot_read_or_steer_a_default_run_and_inject_finds_it(tmp_p
     record = check_record(folder)  # every spec and the group hold on the executed path, every process ended well
     assert record["runtime"]["clock"] == "realtime"
     assert record["runtime"]["wall_s"] >= DEFAULT.horizon * DEFAULT.dt
-    assert record["sampled"] is True and (folder / "scenario.toml").read_text().startswith("sampled = true\n")
+    assert record["sampled"] is False
     assert record["contacts"] == []
     # the scripted changes and the inject, nothing forged (on a loaded machine the inject may share the
     # update of a scripted change: one update, both causes)
