@@ -171,7 +171,8 @@ def fake_env(scenario: Scenario, run: str, endpoint: str) -> None:
                 x0, y0 = float(agent.start[0]), float(agent.start[1])
                 path = np.column_stack([x0 + 0.4 * times, y0 + 0.3 * np.sin(times + i)])
                 heading = float(np.arctan2(path[min(k + 1, horizon), 1] - path[k, 1], 0.2))
-                t.publish(keys.state(agent.id), encode(AgentState(agent.id, k, k * dt, (*path[k], heading), 0.4)))
+                pose = (float(path[k, 0]), float(path[k, 1]), heading)
+                t.publish(keys.state(agent.id), encode(AgentState(agent.id, k, k * dt, pose, 0.4)))
                 if k < horizon:
                     t.publish(keys.control(agent.id), encode(Control(
                         agent.id, k, k, (0.0, 0.0), ((0.4, 0.4),), 0.0, 0.05, 0.06, False, "feasible", 0.1)))
