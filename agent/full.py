@@ -35,15 +35,15 @@ from agent.backend import Rows, Solution
 from agent.program import TrajectoryProgram
 from agent.requirements import AVOID, REACH, Requirement, add_avoid_binaries, add_reach, add_soft_reach, control_points
 from agent.search_state import Problem, guard_requirement, new_program, spec_requirement
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Temporal, Until, literal
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Literal, Or, Prop, Temporal, Until, Visitor
 from spec.semantics import Leaf, trajectory_leaves
 from spec.semantics.engine import is_reach_avoid
 
 Indicator = int | None  # None: the node must hold
 
 
-class FullEncoder:
-    """Adds the rows and binaries of a formula to a trajectory program."""
+class FullEncoder(Visitor[None]):
+    """Adds the rows and binaries of a PNF formula to a trajectory program: ``visit(node, k, g, seg)``."""
 
     def __init__(self, program: TrajectoryProgram, requirement, decided, continuous: bool = False,
                  avoid=add_avoid_binaries) -> None:
@@ -98,7 +98,7 @@ class FullEncoder:
             return [(arg, j, False) for j in samples]
         segments = self._segments(node, k, 0, 0 if seg else -1)
         parts = [(arg, j, True) for j in segments]
-        covered = (set(segments) | {j + 1 for j in segments}) if isinstance(arg, (Prop, Not)) else set()
+        covered = (set(segments) | {j + 1 for j in segments}) if isinstance(arg, Literal) else set()
         return parts + [(arg, j, False) for j in samples if j not in covered]
 
     def _until_options(self, node: Until, k: int, seg: bool) -> list[tuple[tuple[Formula, int, bool], list]]:
@@ -125,67 +125,71 @@ class FullEncoder:
 
     def encode(self, node: Formula, k: int, g: Indicator = None, seg: bool = False) -> None:
         """Make ``node`` hold at step k (over segment k if ``seg``) (``g`` None) or whenever ``g = 1``."""
-        if isinstance(node, Const):
-            if not node.value:
+        self.visit(node, k, g, seg)
+
+    def visit_Const(self, node: Const, k: int, g: Indicator, seg: bool) -> None:
+        if not node.value:
+            self._fail(g)
+
+    def visit_Literal(self, node: Literal, k: int, g: Indicator, seg: bool) -> None:
+        leaf = Leaf(k, node.prop.name, node.negated, node.prop.agent, seg and k < self.last)
+        known = self.decided(leaf)
+        if known is not None:
+            if not known:
                 self._fail(g)
             return
-        if isinstance(node, (Prop, Not)):
-            lit = literal(node)
-            leaf = Leaf(k, lit.prop.name, lit.negated, lit.prop.agent, seg and k < self.last)
-            known = self.decided(leaf)
-            if known is not None:
-                if not known:
-                    self._fail(g)
-                return
-            self._leaf(self.requirement(leaf), g)
+        self._leaf(self.requirement(leaf), g)
+
+    def visit_And(self, node: And, k: int, g: Indicator, seg: bool) -> None:
+        for a in node.args:
+            self.visit(a, k, g, seg)
+
+    def visit_Always(self, node: Always, k: int, g: Indicator, seg: bool) -> None:
+        for child, j, part_seg in self._always_parts(node, k, seg):
+            self.visit(child, j, g, part_seg)
+
+    def visit_Or(self, node: Or, k: int, g: Indicator, seg: bool) -> None:
+        self._choose([(a, k, seg) for a in node.args], g)
+
+    def visit_Eventually(self, node: Eventually, k: int, g: Indicator, seg: bool) -> None:
+        if seg and self.continuous:
+            branches = [(node.arg, j, False) for j in self._window(node, k, 1)]
+            branches += [(node.arg, j, True) for j in self._segments(node, k)]
+        else:
+            branches = [(node.arg, j, False) for j in self._window(node, k)]
+        self._choose(branches, g)
+
+    def _choose(self, branches: list[tuple[Formula, int, bool]], g: Indicator) -> None:
+        """At least one of ``branches`` holds (when ``g = 1``): a binary ``z`` per branch, each soft in it."""
+        if not branches:
+            self._fail(g)
             return
-        if isinstance(node, And):
-            for a in node.args:
-                self.encode(a, k, g, seg)
+        z = self._binaries(len(branches))
+        self._at_least(z, g)
+        for (child, j, part_seg), zj in zip(branches, z):
+            self.visit(child, j, int(zj), part_seg)
+
+    def visit_Until(self, node: Until, k: int, g: Indicator, seg: bool) -> None:
+        options = self._until_options(node, k, seg)
+        if not options:
+            self._fail(g)
             return
-        if isinstance(node, Always):
-            for child, j, part_seg in self._always_parts(node, k, seg):
-                self.encode(child, j, g, part_seg)
-            return
-        if isinstance(node, (Or, Eventually)):
-            if isinstance(node, Or):
-                branches = [(a, k, seg) for a in node.args]
-            elif seg and self.continuous:
-                branches = [(node.arg, j, False) for j in self._window(node, k, 1)]
-                branches += [(node.arg, j, True) for j in self._segments(node, k)]
-            else:
-                branches = [(node.arg, j, False) for j in self._window(node, k)]
-            if not branches:
-                self._fail(g)
-                return
-            z = self._binaries(len(branches))
-            self._at_least(z, g)
-            for (child, j, part_seg), zj in zip(branches, z):
-                self.encode(child, j, int(zj), part_seg)
-            return
-        if isinstance(node, Until):
-            options = self._until_options(node, k, seg)
-            if not options:
-                self._fail(g)
-                return
-            z = self._binaries(len(options))
-            self._at_least(z, g)
-            users: dict[tuple[int, bool], list[int]] = {}
-            for ((rhs, j, rhs_seg), lhs_parts), zj in zip(options, z):
-                self.encode(rhs, j, int(zj), rhs_seg)
-                for _, i, part_seg in lhs_parts:
-                    users.setdefault((i, part_seg), []).append(int(zj))
-            if users and not (isinstance(node.lhs, Const) and node.lhs.value):
-                parts = sorted(users)
-                h = self.model.add_columns(np.zeros(len(parts)), np.ones(len(parts)), np.zeros(len(parts)))
-                blocks = [Rows(np.array([0.0]), np.array([math.inf]), np.array([0], np.int32),
-                               np.array([hi, zj], np.int32), np.array([1.0, -1.0]))
-                          for part, hi in zip(parts, h) for zj in users[part]]
-                self.model.add_rows(Rows.stack(blocks))
-                for (i, part_seg), hi in zip(parts, h):  # h_i = max of the z that need the lhs there
-                    self.encode(node.lhs, i, int(hi), part_seg)
-            return
-        raise TypeError(f"not an MTL node: {node!r}")
+        z = self._binaries(len(options))
+        self._at_least(z, g)
+        users: dict[tuple[int, bool], list[int]] = {}
+        for ((rhs, j, rhs_seg), lhs_parts), zj in zip(options, z):
+            self.visit(rhs, j, int(zj), rhs_seg)
+            for _, i, part_seg in lhs_parts:
+                users.setdefault((i, part_seg), []).append(int(zj))
+        if users and not (isinstance(node.lhs, Const) and node.lhs.value):
+            parts = sorted(users)
+            h = self.model.add_columns(np.zeros(len(parts)), np.ones(len(parts)), np.zeros(len(parts)))
+            blocks = [Rows(np.array([0.0]), np.array([math.inf]), np.array([0], np.int32),
+                           np.array([hi, zj], np.int32), np.array([1.0, -1.0]))
+                      for part, hi in zip(parts, h) for zj in users[part]]
+            self.model.add_rows(Rows.stack(blocks))
+            for (i, part_seg), hi in zip(parts, h):  # h_i = max of the z that need the lhs there
+                self.visit(node.lhs, i, int(hi), part_seg)
 
 
 def decided_leaves(problem: Problem, first: int) -> Callable[[Leaf], bool | None]:

@@ -29,7 +29,7 @@ from agent.evaluation import Evaluation
 from agent.full import FullEncoder, add_cost_cut, decided_leaves
 from agent.requirements import AVOID, GUARD, REACH, add_avoid_binaries, add_reach
 from agent.search_state import ROBUSTNESS_TOL, Problem, SearchState, new_program, spec_requirement
-from spec.mtl.ast import Formula, Not, Prop
+from spec.mtl.ast import Formula, literals
 from spec.semantics import Leaf
 
 #: rounds of adding violated avoid leaves before giving up
@@ -50,19 +50,7 @@ class Relaxed:
 
 def _negated_props(formula: Formula) -> set[tuple[str, str | None]]:
     """The (region, agent) of every ``!p`` in a PNF formula."""
-    out: set[tuple[str, str | None]] = set()
-    stack = [formula]
-    while stack:
-        node = stack.pop()
-        if isinstance(node, Not) and isinstance(node.arg, Prop):
-            out.add((node.arg.name, node.arg.agent))
-            continue
-        for name in ("arg", "lhs", "rhs"):
-            child = getattr(node, name, None)
-            if child is not None:
-                stack.append(child)
-        stack.extend(getattr(node, "args", ()))
-    return out
+    return {(leaf.prop.name, leaf.prop.agent) for leaf in literals(formula) if leaf.negated}
 
 
 def _violated_avoid_leaves(ev: Evaluation, problem: Problem, avoid: set[tuple[str, str | None]],

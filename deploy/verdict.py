@@ -29,7 +29,7 @@ import numpy as np
 from spec.errors import MtlplanError
 from spec.geometry import Polytope
 from spec.mtl import parse
-from spec.mtl.ast import Formula, Not, Prop, children, props
+from spec.mtl.ast import Formula, Prop, literals, props
 from spec.semantics import Critical, evaluate, trajectory_leaves
 from spec.semantics.dense import dense_formula
 
@@ -189,15 +189,7 @@ def body_robustness(formula: Formula, traj: np.ndarray | Mapping[str, np.ndarray
 
 def reached_regions(formula: Formula) -> set[str]:
     """Names of the propositions that occur un-negated in a PNF formula (regions to be in)."""
-    out: set[str] = set()
-    stack = [formula]
-    while stack:
-        node = stack.pop()
-        if isinstance(node, Prop):
-            out.add(node.name)
-        elif not isinstance(node, Not):
-            stack.extend(children(node))
-    return out
+    return {leaf.prop.name for leaf in literals(formula) if not leaf.negated}
 
 
 def _separation(paths: Mapping[str, np.ndarray], safety_radius: float, h: float) -> tuple[float, str | None]:

@@ -28,7 +28,7 @@ from scipy.linalg import block_diag
 
 from spec.dynamics import Dynamics, state_limits, workspace_box
 from spec.geometry import Polytope
-from spec.mtl.ast import UNBOUNDED, Always, And, Const, Formula, Implies, Not, Or, Prop, Transformer, literal, props
+from spec.mtl.ast import UNBOUNDED, Always, And, Const, Formula, Literal, Or, PnfTransformer, Prop, props
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,27 +53,20 @@ def _rename(node: Formula, agent: str | None, agents: Sequence[str]) -> Formula:
     return _Rename(agent, agents).visit(node)
 
 
-class _Rename(Transformer):
+class _Rename(PnfTransformer):
     """``p`` of agent ``a`` becomes ``p@a``; a group's bare ``p`` becomes ``p@a1 | ... | p@aN`` (any agent),
     so its negation becomes ``!p@a1 & ... & !p@aN``."""
 
     def __init__(self, agent: str | None, agents: Sequence[str]) -> None:
         self.agent, self.agents = agent, agents
 
-    def visit_Prop(self, node: Prop) -> Formula:
-        owner = self.agent if self.agent is not None else node.agent
+    def visit_Literal(self, node: Literal) -> Formula:
+        name, negated = node.prop.name, node.negated
+        owner = self.agent if self.agent is not None else node.prop.agent
         if owner is not None:
-            return Prop(f"{node.name}@{owner}")
-        return Or(tuple(Prop(f"{node.name}@{b}") for b in self.agents))
-
-    def visit_Not(self, node: Not) -> Formula:
-        inner = self.visit_Prop(literal(node).prop)
-        if isinstance(inner, Or):
-            return And(tuple(Not(q) for q in inner.args))
-        return Not(inner)
-
-    def visit_Implies(self, node: Implies) -> Formula:
-        raise TypeError(f"not a PNF MTL node: {node!r}")
+            return Literal(Prop(f"{name}@{owner}"), negated)
+        each = tuple(Literal(Prop(f"{name}@{b}"), negated) for b in self.agents)
+        return And(each) if negated else Or(each)
 
 
 def _names(node: Formula) -> set[str]:
@@ -124,7 +117,7 @@ def centralised_problem(scenario: Any, collisions: bool = True) -> JointProblem:
     for index, (l, j) in enumerate(pairs):
         name = f"near@{agents[l]},{agents[j]}"
         regions[name] = embedded(count + index, Polytope.box(np.full(ny, -radius), np.full(ny, radius)))
-        parts.append(Always(Not(Prop(name)), UNBOUNDED))
+        parts.append(Always(Literal(Prop(name), negated=True), UNBOUNDED))
     formula = parts[0] if len(parts) == 1 else (And(tuple(parts)) if parts else Const(True))
     weights = np.concatenate([np.asarray(a.cost_weights, dtype=float) for a in scenario.agents])
     start = np.concatenate([np.asarray(a.start, dtype=float) for a in scenario.agents])

@@ -30,7 +30,7 @@ import numpy as np
 
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
-from spec.mtl.ast import And, Formula, Implies, Not, Prop, Transformer, Until, Visitor, children, literal, to_text
+from spec.mtl.ast import And, Formula, Literal, PnfTransformer, Prop, Until, literals
 from spec.semantics import Leaf
 from spec.semantics.engine import ReachAvoidUntil, is_reach_avoid
 
@@ -101,21 +101,9 @@ class GroupView:
         return f"{'!' if leaf.negated else ''}({leaf.prop}) {when}"
 
 
-class _LeafKinds(Visitor[set[tuple[str, bool]]]):
-    """The (region, negated) pairs of a PNF formula's leaves."""
-
-    def visit_Prop(self, node: Prop) -> set[tuple[str, bool]]:
-        return {(node.name, False)}
-
-    def visit_Not(self, node: Not) -> set[tuple[str, bool]]:
-        return {(literal(node).prop.name, True)}
-
-    def generic_visit(self, node: Formula) -> set[tuple[str, bool]]:
-        return set().union(*(self.visit(c) for c in children(node)))
-
-
 def _leaf_kinds(node: Formula) -> set[tuple[str, bool]]:
-    return _LeafKinds().visit(node)
+    """The (region, negated) pairs of a PNF formula's leaves."""
+    return {(leaf.prop.name, leaf.negated) for leaf in literals(node)}
 
 
 def group_view(formula: Formula) -> GroupView:
@@ -124,7 +112,7 @@ def group_view(formula: Formula) -> GroupView:
     return GroupView(view.visit(formula), view.joints)
 
 
-class _JointView(Transformer):
+class _JointView(PnfTransformer):
     """Each ``p@a`` becomes a joint proposition; the ``p@a`` conjuncts of one ``&`` over distinct agents
     merge into one joint proposition (their conjunction at one instant)."""
 
@@ -141,27 +129,22 @@ class _JointView(Transformer):
             raise ValueError(f"proposition {prop.name!r} names no agent; rewrite Type II templates first")
         return self.joint([(prop.agent, prop.name)])
 
-    def visit_Prop(self, node: Prop) -> Formula:
-        return self.single(node)
-
-    def visit_Not(self, node: Not) -> Formula:
-        return Not(self.single(literal(node).prop))
+    def visit_Literal(self, node: Literal) -> Formula:
+        return Literal(self.single(node.prop), node.negated)
 
     def visit_And(self, node: And) -> Formula:
         members: list[tuple[str, str]] = []
         rest: list[Formula] = []
         for arg in node.args:
-            if isinstance(arg, Prop) and arg.agent is not None and arg.agent not in {a for a, _ in members}:
-                members.append((arg.agent, arg.name))
+            if (isinstance(arg, Literal) and not arg.negated and arg.prop.agent is not None
+                    and arg.prop.agent not in {a for a, _ in members}):
+                members.append((arg.prop.agent, arg.prop.name))
             else:
                 rest.append(self.visit(arg))
-        merged = [self.joint(members)] if members else []
+        merged = [Literal(self.joint(members))] if members else []
         args = tuple(merged + rest)
         return args[0] if len(args) == 1 else And(args)
 
     def visit_Until(self, node: Until) -> Formula:  # joint names hide the reach-avoid pattern: keep it (§7)
         until = ReachAvoidUntil if is_reach_avoid(node) else Until
         return until(self.visit(node.lhs), self.visit(node.rhs), node.interval)
-
-    def visit_Implies(self, node: Implies) -> Formula:
-        raise TypeError(f"not a PNF MTL node: {to_text(node)}")

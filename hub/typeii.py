@@ -33,7 +33,7 @@ import numpy as np
 
 from hub.assignment import k_best_assignments, k_best_product
 from spec.geometry import Polytope
-from spec.mtl.ast import Always, And, Eventually, Formula, Interval, Not, Or, Prop, Until
+from spec.mtl.ast import Always, And, Eventually, Formula, Interval, Literal, Or, Prop, Until
 from spec.semantics import valuation
 from spec.templates import Combination, Reachability, ReachAvoid, Sequencing, Template
 
@@ -104,7 +104,7 @@ def _held(props: Sequence[Formula], hold: Interval) -> Formula:
 
 def _probe(instance: Instance, j: int) -> Formula:
     """The single-agent formula whose valuation prices assigning an agent to ``instance.props[j]``."""
-    prop = Prop(instance.props[j])
+    prop = Literal(Prop(instance.props[j]))
     if isinstance(instance, Sequencing):
         windows = instance.windows[: j + 1]
         window = Interval(sum(w.lo for w in windows), sum(w.hi for w in windows))
@@ -163,11 +163,11 @@ def rewrite(template: Template, assignment: Assignment, agents: Sequence[str]) -
             parts = tuple(visit(p) for p in node.parts)
             return (And if node.conjunctive else Or)(parts)
         who = next(chosen)
-        props = [Prop(p, a) for p, a in zip(node.props, who)]
+        props = [Literal(Prop(p, a)) for p, a in zip(node.props, who)]
         if isinstance(node, Reachability):
             return Eventually(_held(props, node.hold), node.reach)
         if isinstance(node, ReachAvoid):
-            outside = tuple(Not(Prop(p, a)) for p in node.props for a in agents)
+            outside = tuple(Literal(Prop(p, a), negated=True) for p in node.props for a in agents)
             lhs = outside[0] if len(outside) == 1 else And(outside)
             return Until(lhs, _held(props, node.hold), node.reach)
         tail: Formula | None = None

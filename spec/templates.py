@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from spec.errors import FormulaError
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Interval, Not, Or, Prop, Until, props, to_text
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Interval, Literal, Or, Until, props, to_text
 
 TEMPLATE_NAMES = (
     "reachability F[I1] G[I2] (p1 & ... & pM)",
@@ -75,12 +75,19 @@ class TypeI:
 GroupTask = TypeI | Template
 
 
+def _bare(node: Formula, negated: bool = False) -> str | None:
+    """The name of the bare proposition ``p`` (``!p`` when ``negated``) that ``node`` is, else None."""
+    if isinstance(node, Literal) and node.negated == negated and node.prop.agent is None:
+        return node.prop.name
+    return None
+
+
 def _all_bare(node: Formula) -> tuple[str, ...] | None:
     """``p1 & ... & pM`` of distinct bare propositions, else None."""
     parts = node.args if isinstance(node, And) else (node,)
-    bare = [p for p in parts if isinstance(p, Prop) and p.agent is None]
+    bare = [name for name in map(_bare, parts) if name is not None]
     if len(bare) == len(parts):
-        names = tuple(p.name for p in bare)
+        names = tuple(bare)
         return names if len(set(names)) == len(names) else None
     return None
 
@@ -98,16 +105,18 @@ def _sequence(node: Formula) -> Sequencing | None:
     if not isinstance(node, Eventually):
         return None
     inner = node.arg
-    if isinstance(inner, Prop) and inner.agent is None:
-        return Sequencing((inner.name,), (node.interval,))
+    name = _bare(inner)
+    if name is not None:
+        return Sequencing((name,), (node.interval,))
     if isinstance(inner, And) and len(inner.args) == 2:
         head, rest = inner.args
-        if isinstance(rest, Prop):
+        if isinstance(rest, Literal) and not rest.negated:
             head, rest = rest, head
-        if isinstance(head, Prop) and head.agent is None:
+        name = _bare(head)
+        if name is not None:
             tail = _sequence(rest)
-            if tail is not None and head.name not in tail.props:
-                return Sequencing((head.name, *tail.props), (node.interval, *tail.windows))
+            if tail is not None and name not in tail.props:
+                return Sequencing((name, *tail.props), (node.interval, *tail.windows))
     return None
 
 
@@ -121,8 +130,8 @@ def match_template(node: Formula) -> Template | None:
     if isinstance(node, Until):
         held = _held(node.rhs)
         avoid = node.lhs.args if isinstance(node.lhs, And) else (node.lhs,)
-        avoided = [a.arg for a in avoid if isinstance(a, Not) and isinstance(a.arg, Prop) and a.arg.agent is None]
-        if held is not None and len(avoided) == len(avoid) and sorted(p.name for p in avoided) == sorted(held[0]):
+        avoided = [name for name in (_bare(a, negated=True) for a in avoid) if name is not None]
+        if held is not None and len(avoided) == len(avoid) and sorted(avoided) == sorted(held[0]):
             return ReachAvoid(held[0], node.interval, held[1])
         return None
     if isinstance(node, (And, Or)):

@@ -11,6 +11,7 @@ from spec.mtl import (
     Const,
     Eventually,
     Interval,
+    Literal,
     Not,
     Or,
     Prop,
@@ -18,6 +19,7 @@ from spec.mtl import (
     compile_spec,
     discretize,
     horizon_steps,
+    literals,
     parse,
     pnf,
     to_text,
@@ -70,11 +72,18 @@ def test_syntax_error_on_second_line():
 
 
 def test_pnf_pushes_negation_to_propositions():
-    assert pnf(parse("!(a & G[0,1] b)")) == Or((Not(Prop("a")), Eventually(Not(Prop("b")), Interval(0, 1))))
-    assert pnf(parse("!!a")) == Prop("a")
-    assert pnf(parse("a -> b")) == Or((Not(Prop("a")), Prop("b")))
-    assert pnf(parse("!F (a | !b)")) == Always(And((Not(Prop("a")), Prop("b"))))
-    assert pnf(parse("a & true & (b & c)")) == And((Prop("a"), Prop("b"), Prop("c")))
+    a, b, c = (Literal(Prop(name)) for name in "abc")
+    not_a, not_b = Literal(Prop("a"), negated=True), Literal(Prop("b"), negated=True)
+    assert pnf(parse("!(a & G[0,1] b)")) == Or((not_a, Eventually(not_b, Interval(0, 1))))
+    assert pnf(parse("!!a")) == a
+    assert pnf(parse("a -> b")) == Or((not_a, b))
+    assert pnf(parse("!F (a | !b)")) == Always(And((not_a, b)))
+    assert pnf(parse("a & true & (b & c)")) == And((a, b, c))
+    assert pnf(pnf(parse("!F (a | !b)"))) == pnf(parse("!F (a | !b)"))  # a PNF formula is its own PNF
+    assert literals(pnf(parse("a U[0,2] !(b | F c)"))) == [a, not_b, Literal(Prop("c"), negated=True)]
+    for text in ("!(a & G[0,1] b)", "!F (a | !b@2)", "(!a & !b) U[0,3] G[1,2] (a & b)"):  # the text survives PNF
+        assert to_text(pnf(parse(text))) == to_text(pnf(parse(to_text(pnf(parse(text))))))
+    assert to_text(pnf(parse("!F (a | !b@2)"))) == "G (!a & b@2)"
     assert pnf(parse("a | true")) == Const(True)
     assert pnf(parse("G false")) == Const(False)
 

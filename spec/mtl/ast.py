@@ -6,6 +6,13 @@ rtamt's one-AST-many-visitors: a traversal is a :class:`Visitor` subclass with
 one ``visit_<Node>`` method per node kind, a rewrite a :class:`Transformer`
 that overrides only the nodes it changes.
 
+A parsed formula has ``Prop``, ``Not`` and ``Implies`` nodes. Its positive
+normal form (:func:`spec.mtl.pnf`, what the semantics and the planners
+consume) has none: every leaf is a :class:`Literal`, ``p`` or ``!p``, so the
+types say that a negation is over a proposition; a visitor that handles
+``Literal`` and not ``Prop``/``Not`` (or a :class:`PnfTransformer`) refuses a
+formula that is not in PNF.
+
 Intervals are closed, ``[lo, hi]``; in a parsed formula they are seconds, in a
 :func:`spec.mtl.normal.discretize`-d formula they are integer steps. ``hi`` may
 be ``math.inf`` (no bound: the rest of the horizon).
@@ -103,56 +110,26 @@ class Until:
     span: tuple[int, int] = field(default=(0, 0), compare=False, repr=False)
 
 
-Formula = Const | Prop | Not | And | Or | Implies | Always | Eventually | Until
+@dataclass(frozen=True)
+class Literal:
+    """A leaf of a positive-normal-form formula: proposition ``prop``, or its negation when ``negated``.
+
+    :func:`spec.mtl.pnf` puts a ``!`` only directly over a proposition and
+    writes every leaf as this node (``p`` or ``!p``), so a PNF formula has no
+    ``Prop``, ``Not`` or ``Implies`` nodes; the parser never makes one.
+    """
+
+    prop: Prop
+    negated: bool = False
+    span: tuple[int, int] = field(default=(0, 0), compare=False, repr=False)
+
+
+Formula = Const | Prop | Literal | Not | And | Or | Implies | Always | Eventually | Until
 #: the nodes with a time interval
 Temporal = Always | Eventually | Until
 
 
-@dataclass(frozen=True)
-class Literal:
-    """A leaf of a positive-normal-form formula: proposition ``prop``, negated or not.
-
-    PNF puts a ``!`` only directly over a proposition, so every leaf of a
-    PNF formula is ``p`` or ``!p``; :func:`literal` reads one as this type.
-    """
-
-    prop: Prop
-    negated: bool
-
-
-def literal(node: Formula) -> Literal:
-    """The PNF leaf ``node`` (``p`` or ``!p``); a ``ValueError`` for anything else (not in PNF)."""
-    if isinstance(node, Prop):
-        return Literal(node, False)
-    if isinstance(node, Not) and isinstance(node.arg, Prop):
-        return Literal(node.arg, True)
-    raise ValueError(f"'{to_text(node)}' is not a proposition or its negation: the formula is not in positive "
-                     "normal form; call spec.mtl.pnf first")
-
-
-def children(node: Formula) -> tuple[Formula, ...]:
-    """The direct sub-formulas of ``node``, left to right."""
-    if isinstance(node, (Const, Prop)):
-        return ()
-    if isinstance(node, (Not, Always, Eventually)):
-        return (node.arg,)
-    if isinstance(node, (And, Or)):
-        return node.args
-    if isinstance(node, (Implies, Until)):
-        return (node.lhs, node.rhs)
-    raise TypeError(f"not an MTL node: {node!r}")
-
-
-def props(node: Formula) -> list[Prop]:
-    """Every proposition occurrence, in left-to-right order."""
-    if isinstance(node, Prop):
-        return [node]
-    return [p for child in children(node) for p in props(child)]
-
-
 R = TypeVar("R")
-#: every node class, for the visitors' dispatch
-NODE_TYPES: tuple[type, ...] = (Const, Prop, Not, And, Or, Implies, Always, Eventually, Until)
 
 
 class Visitor(Generic[R]):
@@ -194,12 +171,19 @@ class Visitor(Generic[R]):
 
 class Transformer(Visitor[Formula]):
     """A rewrite of the AST: by default each node is rebuilt from its rewritten children, with the same
-    class, interval and span; a subclass overrides the node kinds it changes."""
+    class, span and :meth:`interval`; a subclass overrides the node kinds (or the intervals) it changes."""
+
+    def interval(self, node: Always | Eventually | Until) -> Interval:
+        """The interval of the rebuilt temporal node (default: ``node``'s own)."""
+        return node.interval
 
     def visit_Const(self, node: Const) -> Formula:
         return node
 
     def visit_Prop(self, node: Prop) -> Formula:
+        return node
+
+    def visit_Literal(self, node: Literal) -> Formula:
         return node
 
     def visit_Not(self, node: Not) -> Formula:
@@ -215,13 +199,76 @@ class Transformer(Visitor[Formula]):
         return Implies(self.visit(node.lhs), self.visit(node.rhs), node.span)
 
     def visit_Always(self, node: Always) -> Formula:
-        return type(node)(self.visit(node.arg), node.interval, node.span)
+        return type(node)(self.visit(node.arg), self.interval(node), node.span)
 
     def visit_Eventually(self, node: Eventually) -> Formula:
-        return type(node)(self.visit(node.arg), node.interval, node.span)
+        return type(node)(self.visit(node.arg), self.interval(node), node.span)
 
     def visit_Until(self, node: Until) -> Formula:
-        return type(node)(self.visit(node.lhs), self.visit(node.rhs), node.interval, node.span)
+        return type(node)(self.visit(node.lhs), self.visit(node.rhs), self.interval(node), node.span)
+
+
+class PnfTransformer(Transformer):
+    """A rewrite of PNF formulas only: a ``Prop``, ``Not`` or ``Implies`` node is a ``TypeError``."""
+
+    def visit_Prop(self, node: Prop) -> Formula:
+        return self.refuse(node)
+
+    def visit_Not(self, node: Not) -> Formula:
+        return self.refuse(node)
+
+    def visit_Implies(self, node: Implies) -> Formula:
+        return self.refuse(node)
+
+    def refuse(self, node: Formula) -> Formula:
+        raise TypeError(f"{type(self).__name__}: '{to_text(node)}' is not in positive normal form (a "
+                        f"{type(node).__name__} node); call spec.mtl.pnf first")
+
+
+class _Children(Visitor[tuple[Formula, ...]]):
+    def visit_Const(self, node: Const | Prop | Literal) -> tuple[Formula, ...]:
+        return ()
+
+    visit_Prop = visit_Literal = visit_Const
+
+    def visit_Not(self, node: Not | Always | Eventually) -> tuple[Formula, ...]:
+        return (node.arg,)
+
+    visit_Always = visit_Eventually = visit_Not
+
+    def visit_And(self, node: And | Or) -> tuple[Formula, ...]:
+        return node.args
+
+    visit_Or = visit_And
+
+    def visit_Implies(self, node: Implies | Until) -> tuple[Formula, ...]:
+        return (node.lhs, node.rhs)
+
+    visit_Until = visit_Implies
+
+
+_CHILDREN = _Children()
+
+
+def children(node: Formula) -> tuple[Formula, ...]:
+    """The direct sub-formulas of ``node``, left to right."""
+    return _CHILDREN.visit(node)
+
+
+def props(node: Formula) -> list[Prop]:
+    """Every proposition occurrence (negated or not, in a literal or not), in left-to-right order."""
+    if isinstance(node, Prop):
+        return [node]
+    if isinstance(node, Literal):
+        return [node.prop]
+    return [p for child in children(node) for p in props(child)]
+
+
+def literals(node: Formula) -> list[Literal]:
+    """Every leaf of a PNF formula, in left-to-right order (a parsed formula has none: see :func:`props`)."""
+    if isinstance(node, Literal):
+        return [node]
+    return [leaf for child in children(node) for leaf in literals(child)]
 
 
 class _Text(Visitor[str]):
@@ -229,7 +276,7 @@ class _Text(Visitor[str]):
 
     def wrap(self, child: Formula) -> str:
         text = self.visit(child)
-        return text if isinstance(child, (Const, Prop, Not, Always, Eventually)) else f"({text})"
+        return text if isinstance(child, (Const, Prop, Literal, Not, Always, Eventually)) else f"({text})"
 
     @staticmethod
     def interval(interval: Interval) -> str:
@@ -240,6 +287,9 @@ class _Text(Visitor[str]):
 
     def visit_Prop(self, node: Prop) -> str:
         return node.name if node.agent is None else f"{node.name}@{node.agent}"
+
+    def visit_Literal(self, node: Literal) -> str:
+        return f"!{self.visit_Prop(node.prop)}" if node.negated else self.visit_Prop(node.prop)
 
     def visit_Not(self, node: Not) -> str:
         return f"!{self.wrap(node.arg)}"

@@ -2,7 +2,8 @@
 
 PNF: negation only directly over propositions, via De Morgan and the dualities
 ``!G[I] a = F[I] !a`` and ``!F[I] a = G[I] !a``; ``a -> b`` becomes ``!a | b``.
-``!(a U b)`` has no form in this grammar and is an error.
+``!(a U b)`` has no form in this grammar and is an error. Every leaf of the
+result is a :class:`spec.mtl.ast.Literal` (``p`` or ``!p``).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from spec.mtl.ast import (
     Formula,
     Implies,
     Interval,
+    Literal,
     Not,
     Or,
     Prop,
@@ -42,7 +44,10 @@ class _Pnf(Visitor[Formula]):
         return Const(node.value != negate, node.span)
 
     def visit_Prop(self, node: Prop, negate: bool) -> Formula:
-        return Not(node, node.span) if negate else node
+        return Literal(node, negate, node.span)
+
+    def visit_Literal(self, node: Literal, negate: bool) -> Formula:
+        return Literal(node.prop, node.negated != negate, node.span)
 
     def visit_Not(self, node: Not, negate: bool) -> Formula:
         return self.visit(node.arg, not negate)
@@ -112,17 +117,8 @@ class _Discretize(Transformer):
     def __init__(self, dt: float) -> None:
         self.dt = dt
 
-    def steps(self, node: Always | Eventually | Until) -> Interval:
+    def interval(self, node: Always | Eventually | Until) -> Interval:
         return Interval(_to_steps(node.interval.lo, self.dt, node), _to_steps(node.interval.hi, self.dt, node))
-
-    def visit_Always(self, node: Always) -> Formula:
-        return Always(self.visit(node.arg), self.steps(node), node.span)
-
-    def visit_Eventually(self, node: Eventually) -> Formula:
-        return Eventually(self.visit(node.arg), self.steps(node), node.span)
-
-    def visit_Until(self, node: Until) -> Formula:
-        return Until(self.visit(node.lhs), self.visit(node.rhs), self.steps(node), node.span)
 
 
 def horizon_steps(node: Formula) -> int:

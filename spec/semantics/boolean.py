@@ -12,7 +12,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from spec.geometry import Polytope
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, Visitor
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Literal, Or, Prop, Until, Visitor
 from spec.semantics.robustness import Trajectory
 
 
@@ -44,17 +44,17 @@ class _Holds(Visitor[bool]):
     def visit_Const(self, node: Const, step: int) -> bool:
         return node.value
 
-    def visit_Prop(self, node: Prop, step: int) -> bool:
-        region = self.regions.get(node.name)
+    def visit_Literal(self, node: Literal, step: int) -> bool:
+        return self.inside(node.prop, step) != node.negated
+
+    def inside(self, prop: Prop, step: int) -> bool:
+        region = self.regions.get(prop.name)
         if region is None:
             return False
         if self.group is None:
             return bool(np.all(region.contains(self.single[step : step + 1])))
-        agents = [node.agent] if node.agent is not None else list(self.group)
+        agents = [prop.agent] if prop.agent is not None else list(self.group)
         return any(bool(np.all(region.contains(self.group[a][step]))) for a in agents)
-
-    def visit_Not(self, node: Not, step: int) -> bool:
-        return not self.visit(node.arg, step)
 
     def visit_And(self, node: And, step: int) -> bool:
         return all(self.visit(a, step) for a in node.args)

@@ -20,7 +20,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Interval, Not, Or, Prop, Until
+from spec.mtl.ast import Always, Eventually, Formula, Interval, PnfTransformer, Until
 from spec.mtl.normal import compile_spec
 
 #: samples per control step of every dense record (the issue's minimum)
@@ -85,26 +85,19 @@ def curve_samples(points: np.ndarray, per_step: int = DENSE_PER_STEP) -> np.ndar
 
 
 def scaled_formula(formula: Formula, factor: int) -> Formula:
-    """A formula with intervals in steps, re-expressed in steps ``factor`` times finer (for a dense
+    """A PNF formula with intervals in steps, re-expressed in steps ``factor`` times finer (for a dense
     trajectory with ``factor`` samples per step)."""
-    def visit(node: Formula) -> Formula:
-        if isinstance(node, (Const, Prop, Not)):
-            return node
-        if isinstance(node, And):
-            return And(tuple(visit(a) for a in node.args))
-        if isinstance(node, Or):
-            return Or(tuple(visit(a) for a in node.args))
-        assert isinstance(node, (Always, Eventually, Until)), f"not a PNF node: {node!r}"
-        interval = Interval(node.interval.lo * factor, node.interval.hi * factor)
-        if isinstance(node, Always):
-            return Always(visit(node.arg), interval)
-        if isinstance(node, Eventually):
-            return Eventually(visit(node.arg), interval)
-        if isinstance(node, Until):
-            return Until(visit(node.lhs), visit(node.rhs), interval)
-        raise TypeError(f"not a PNF MTL node: {node!r}")
+    return _Scaled(factor).visit(formula)
 
-    return visit(formula)
+
+class _Scaled(PnfTransformer):
+    """Every interval ``[lo, hi]`` becomes ``[factor lo, factor hi]``."""
+
+    def __init__(self, factor: int) -> None:
+        self.factor = factor
+
+    def interval(self, node: Always | Eventually | Until) -> Interval:
+        return Interval(node.interval.lo * self.factor, node.interval.hi * self.factor)
 
 
 def dense_formula(text: str, dt: float, per_step: int, regions: Iterable[str],

@@ -41,12 +41,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Not, Or, Prop, Until, literal
+from spec.mtl.ast import Always, And, Const, Eventually, Formula, Literal, Or, Prop, Until, Visitor, literals
 
 #: leaf values: V (n,) in sampled mode, or (V (n,), W (n-1,)) in continuous mode
 LeafFunction = Callable[[Prop, bool], "np.ndarray | tuple[np.ndarray, np.ndarray | None]"]
 
 INF = math.inf
+#: a node's values: V (n,) and, in continuous mode, W (n,) (else None)
+Values = tuple[np.ndarray, np.ndarray | None]
 
 
 class Leaf(NamedTuple):
@@ -78,20 +80,6 @@ class CriticalPath:
     alternatives: list[Alternative] = field(default_factory=list)
 
 
-def _leaf_names(node: Formula) -> list[tuple[str, bool]]:
-    if isinstance(node, Prop):
-        return [(node.name, False)]
-    if isinstance(node, Not):
-        return [(literal(node).prop.name, True)]
-    if isinstance(node, (And, Or)):
-        return [x for a in node.args for x in _leaf_names(a)]
-    if isinstance(node, (Always, Eventually)):
-        return _leaf_names(node.arg)
-    if isinstance(node, Until):
-        return _leaf_names(node.lhs) + _leaf_names(node.rhs)
-    return []
-
-
 @dataclass(frozen=True)
 class ReachAvoidUntil(Until):
     """An ``Until`` known to be the reach-avoid pattern though its names do not show it.
@@ -108,9 +96,9 @@ def is_reach_avoid(node: Until) -> bool:
         return True
     if int(node.interval.lo) != 0:
         return False
-    lhs = _leaf_names(node.lhs)
-    wanted = {name for name, negated in _leaf_names(node.rhs) if not negated}
-    return bool(lhs) and all(negated and name in wanted for name, negated in lhs)
+    lhs = literals(node.lhs)
+    wanted = {leaf.prop.name for leaf in literals(node.rhs) if not leaf.negated}
+    return bool(lhs) and all(leaf.negated and leaf.prop.name in wanted for leaf in lhs)
 
 
 #: windows up to this width are slid one shift at a time (fewer numpy calls than the block method)
@@ -162,21 +150,21 @@ def _shift(values: np.ndarray, j: int, fill: float) -> np.ndarray:
     return out
 
 
-class Semantics:
-    """Values ``(V, W)`` of every node, computed once (``W`` is None in sampled mode)."""
+class Semantics(Visitor[Values]):
+    """Values ``(V, W)`` of every node of a PNF formula, computed once (``W`` is None in sampled mode)."""
 
     def __init__(self, n: int, leaves: LeafFunction, continuous: bool = False, grid: int = 1) -> None:
         self.n = n
         self.leaves = leaves
         self.continuous = continuous
         self.grid = max(int(grid), 1)
-        self.memo: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self.memo: dict[int, Values] = {}
         self.pattern: dict[int, bool] = {}
 
-    def __call__(self, node: Formula) -> tuple[np.ndarray, np.ndarray | None]:
+    def __call__(self, node: Formula) -> Values:
         key = id(node)
         if key not in self.memo:
-            self.memo[key] = self._compute(node)
+            self.memo[key] = self.visit(node)
         return self.memo[key]
 
     def value(self, node: Formula, t: int, segment: bool = False) -> float:
@@ -192,9 +180,12 @@ class Semantics:
             self.pattern[key] = is_reach_avoid(node)
         return self.pattern[key]
 
-    def _leaf(self, node: Formula) -> tuple[np.ndarray, np.ndarray | None]:
-        leaf = literal(node)
-        prop, negated = leaf.prop, leaf.negated
+    def visit_Const(self, node: Const) -> Values:
+        v = np.full(self.n, INF if node.value else -INF)
+        return v, (v.copy() if self.continuous else None)
+
+    def visit_Literal(self, node: Literal) -> Values:
+        prop, negated = node.prop, node.negated
         got = self.leaves(prop, negated)
         v, w = (got, None) if isinstance(got, np.ndarray) else got
         v = np.asarray(v, dtype=float)
@@ -204,40 +195,34 @@ class Semantics:
             raise ValueError(f"continuous semantics need segment values for {prop.name!r}")
         return v, np.concatenate([np.asarray(w, dtype=float)[: self.n - 1], v[-1:]])
 
-    def _compute(self, node: Formula) -> tuple[np.ndarray, np.ndarray | None]:
-        n, cont = self.n, self.continuous
-        if isinstance(node, Const):
-            v = np.full(n, INF if node.value else -INF)
-            return v, (v.copy() if cont else None)
-        if isinstance(node, (Prop, Not)):
-            return self._leaf(node)
-        if isinstance(node, (And, Or)):
-            parts = [self(a) for a in node.args]
-            pick = np.minimum if isinstance(node, And) else np.maximum
-            v = functools.reduce(pick, [p[0] for p in parts])
-            return v, (functools.reduce(pick, [_segments(p[1]) for p in parts]) if cont else None)
-        if isinstance(node, Always):
-            lo, hi = node.interval.lo, node.interval.hi
-            av, aw = self(node.arg)
-            if not cont:
-                return _slide(av, lo, hi, True), None
-            aw = _segments(aw)
-            v = np.minimum(_slide(av, lo, hi, True), _slide(aw, lo, hi - 1, True))
-            w = np.minimum(_slide(av, lo, hi + 1, True), _slide(aw, lo, hi, True))
-            return v, w
-        if isinstance(node, Eventually):
-            lo, hi = node.interval.lo, node.interval.hi
-            av, aw = self(node.arg)
-            v = _slide(av, lo, hi, False)
-            if not cont:
-                return v, None
-            aw = _segments(aw)
-            return v, np.maximum(_slide(av, lo + 1, hi, False), _slide(aw, lo, hi, False))
-        if isinstance(node, Until):
-            return self._until(node)
-        raise TypeError(f"not an MTL node: {node!r}")
+    def visit_And(self, node: And | Or) -> Values:
+        parts = [self(a) for a in node.args]
+        pick = np.minimum if isinstance(node, And) else np.maximum
+        v = functools.reduce(pick, [p[0] for p in parts])
+        return v, (functools.reduce(pick, [_segments(p[1]) for p in parts]) if self.continuous else None)
 
-    def _until(self, node: Until) -> tuple[np.ndarray, np.ndarray | None]:
+    visit_Or = visit_And
+
+    def visit_Always(self, node: Always) -> Values:
+        lo, hi = node.interval.lo, node.interval.hi
+        av, aw = self(node.arg)
+        if not self.continuous:
+            return _slide(av, lo, hi, True), None
+        aw = _segments(aw)
+        v = np.minimum(_slide(av, lo, hi, True), _slide(aw, lo, hi - 1, True))
+        w = np.minimum(_slide(av, lo, hi + 1, True), _slide(aw, lo, hi, True))
+        return v, w
+
+    def visit_Eventually(self, node: Eventually) -> Values:
+        lo, hi = node.interval.lo, node.interval.hi
+        av, aw = self(node.arg)
+        v = _slide(av, lo, hi, False)
+        if not self.continuous:
+            return v, None
+        aw = _segments(aw)
+        return v, np.maximum(_slide(av, lo + 1, hi, False), _slide(aw, lo, hi, False))
+
+    def visit_Until(self, node: Until) -> Values:
         n, cont = self.n, self.continuous
         lv, lhs_w = self(node.lhs)
         rv, rhs_w = self(node.rhs)
@@ -295,12 +280,18 @@ class Semantics:
 Branch = tuple
 
 
-def _leaf_of(node: Formula, step: int, segment: bool, n: int) -> Leaf:
-    leaf = literal(node)
-    return Leaf(step, leaf.prop.name, leaf.negated, leaf.prop.agent, segment and step < n - 1)
+@dataclass(frozen=True)
+class _Split:
+    """The branches of a node at a step: all required (``&``, ``G``: ``conjunctive``) or one of them
+    (``|``, ``F``, ``U``, in tie order)."""
+
+    conjunctive: bool
+    branches: list[Branch]
 
 
-class _Walker:
+class _Walker(Visitor[Leaf | _Split | None]):
+    """``visit(node, t, seg)``: a node's branches at step t (its segment if ``seg``), over the values of ``sem``."""
+
     def __init__(self, sem: Semantics) -> None:
         self.s = sem
         self.n = sem.n
@@ -315,7 +306,7 @@ class _Walker:
         return self._until_value(*branch)
 
     def _until_value(self, node: Until, t: int, seg: bool, k: int, rhs_seg: bool) -> float:
-        """The value of an Until branch: the minimum over :meth:`conjuncts`, by slices."""
+        """The value of an Until branch: the minimum over :meth:`until_parts`, by slices."""
         s = self.s
         lv, lhs_w = s(node.lhs)
         rv, rhs_w = s(node.rhs)
@@ -342,53 +333,62 @@ class _Walker:
                 out.append((node, k, True))
         return out
 
-    def conjuncts(self, branch: Branch) -> list[Branch]:
-        """What a conjunctive branch requires together (And, G, an Until branch); rhs first for Until."""
+    def until_parts(self, branch: Branch) -> list[Branch]:
+        """What an Until branch ``(node, t, seg, k, rhs_seg)`` requires together; the rhs first."""
         s = self.s
-        if len(branch) == 5:
-            node, t, seg, k, rhs_seg = branch
-            rhs = (node.rhs, k, rhs_seg)
-            if not s.continuous:
-                if s.reach_avoid(node) and s.grid > 1 and k > t:
-                    end = max(t, ((k - 1) // s.grid) * s.grid)
-                    return [rhs] + [(node.lhs, j, False) for j in range(t, end + 1)]
-                return [rhs] + [(node.lhs, j, False) for j in range(t, k)]
-            if rhs_seg:
-                return [rhs] + [(node.lhs, j, True) for j in range(t, k + 1)]
-            if s.reach_avoid(node) and not seg:
-                return [rhs] + self._timed(node.lhs, range(t, k), range(t, k - 1))
-            return [rhs] + [(node.lhs, j, True) for j in range(t, k)]
-        node, t, seg = branch
-        if isinstance(node, And):
-            return [(a, t, seg) for a in node.args]
-        lo, hi = node.interval.lo, node.interval.hi  # Always
+        node, t, seg, k, rhs_seg = branch
+        rhs = (node.rhs, k, rhs_seg)
         if not s.continuous:
-            return [(node.arg, k, False) for k in self._cut(t, lo, hi)]
-        if seg:
-            return self._timed(node.arg, self._cut(t, lo, hi + 1), self._cut(t, lo, hi))
-        return self._timed(node.arg, self._cut(t, lo, hi), self._cut(t, lo, hi - 1))
+            if s.reach_avoid(node) and s.grid > 1 and k > t:
+                end = max(t, ((k - 1) // s.grid) * s.grid)
+                return [rhs] + [(node.lhs, j, False) for j in range(t, end + 1)]
+            return [rhs] + [(node.lhs, j, False) for j in range(t, k)]
+        if rhs_seg:
+            return [rhs] + [(node.lhs, j, True) for j in range(t, k + 1)]
+        if s.reach_avoid(node) and not seg:
+            return [rhs] + self._timed(node.lhs, range(t, k), range(t, k - 1))
+        return [rhs] + [(node.lhs, j, True) for j in range(t, k)]
 
-    def options(self, node: Formula, t: int, seg: bool) -> list[Branch]:
-        """The branches of a disjunctive node (Or, F, U) at step t, in tie order."""
-        if isinstance(node, Or):
-            return [(a, t, seg) for a in node.args]
-        assert isinstance(node, (Eventually, Until)), f"not a disjunctive node: {node!r}"
+    # visit(node, t, seg): the leaf of a literal, None for a constant, else the node's branches at step t
+
+    def visit_Literal(self, node: Literal, t: int, seg: bool) -> Leaf:
+        return Leaf(t, node.prop.name, node.negated, node.prop.agent, seg and t < self.n - 1)
+
+    def visit_Const(self, node: Const, t: int, seg: bool) -> None:
+        return None
+
+    def visit_And(self, node: And | Or, t: int, seg: bool) -> _Split:
+        return _Split(isinstance(node, And), [(a, t, seg) for a in node.args])
+
+    visit_Or = visit_And
+
+    def visit_Always(self, node: Always, t: int, seg: bool) -> _Split:
         lo, hi = node.interval.lo, node.interval.hi
-        if isinstance(node, Eventually):
-            if not seg:
-                return [(node.arg, k, False) for k in self._cut(t, lo, hi)]
-            return self._timed(node.arg, self._cut(t, lo + 1, hi), self._cut(t, lo, hi))
+        if not self.s.continuous:
+            return _Split(True, [(node.arg, k, False) for k in self._cut(t, lo, hi)])
+        if seg:
+            return _Split(True, self._timed(node.arg, self._cut(t, lo, hi + 1), self._cut(t, lo, hi)))
+        return _Split(True, self._timed(node.arg, self._cut(t, lo, hi), self._cut(t, lo, hi - 1)))
+
+    def visit_Eventually(self, node: Eventually, t: int, seg: bool) -> _Split:
+        lo, hi = node.interval.lo, node.interval.hi
         if not seg:
-            return [(node, t, False, k, False) for k in self._cut(t, lo, hi)]
+            return _Split(False, [(node.arg, k, False) for k in self._cut(t, lo, hi)])
+        return _Split(False, self._timed(node.arg, self._cut(t, lo + 1, hi), self._cut(t, lo, hi)))
+
+    def visit_Until(self, node: Until, t: int, seg: bool) -> _Split:
+        lo, hi = node.interval.lo, node.interval.hi
+        if not seg:
+            return _Split(False, [(node, t, False, k, False) for k in self._cut(t, lo, hi)])
         out = [(node, t, True, k, False) for k in self._cut(t, lo + 1, hi)]
         out += [(node, t, True, k, True) for k in self._cut(t, lo, hi)]
-        return sorted(out, key=lambda b: (b[3], b[4]))
+        return _Split(False, sorted(out, key=lambda b: (b[3], b[4])))
 
     def descend(self, branch: Branch, decisions: list[tuple[list[Branch], int]]) -> Leaf | None:
         """Follow the min/max chain from ``branch`` to its leaf, noting each disjunction passed."""
         while True:
             if len(branch) == 5:
-                parts = self.conjuncts(branch)
+                parts = self.until_parts(branch)
                 lhs = [self.value(b) for b in parts[1:]]
                 # the rhs is the witness unless the lhs cover is strictly smaller
                 if lhs and min(lhs) < self.value(parts[0]):
@@ -396,26 +396,18 @@ class _Walker:
                 else:
                     branch = parts[0]
                 continue
-            if len(branch) == 3 and isinstance(branch[0], (Prop, Not)):
-                node, t, seg = branch
-                return _leaf_of(node, t, seg, self.n)
-            node, t, seg = branch
-            if isinstance(node, (Prop, Not)):
-                return _leaf_of(node, t, seg, self.n)
-            if isinstance(node, Const):
+            split = self.visit(*branch)
+            if not isinstance(split, _Split):
+                return split
+            if not split.branches:
                 return None
-            if isinstance(node, (And, Always)):
-                parts = self.conjuncts(branch)
-                if not parts:
-                    return None
-                branch = parts[int(np.argmin([self.value(b) for b in parts]))]
+            values = [self.value(b) for b in split.branches]
+            if split.conjunctive:
+                branch = split.branches[int(np.argmin(values))]
                 continue
-            opts = self.options(node, t, seg)
-            if not opts:
-                return None
-            chosen = int(np.argmax([self.value(b) for b in opts]))
-            decisions.append((opts, chosen))
-            branch = opts[chosen]
+            chosen = int(np.argmax(values))
+            decisions.append((split.branches, chosen))
+            branch = split.branches[chosen]
 
     def obligations(self, branch: Branch, like: Leaf) -> list[Leaf]:
         """Every leaf on ``like``'s proposition (and sign) that ``branch`` requires through ``&``,
@@ -424,16 +416,15 @@ class _Walker:
         stack = [branch]
         while stack:
             current = stack.pop()
-            if len(current) == 3:
-                node, t, seg = current
-                if isinstance(node, (Prop, Not)):
-                    leaf = _leaf_of(node, t, seg, self.n)
-                    if (leaf.prop, leaf.negated, leaf.agent) == (like.prop, like.negated, like.agent):
-                        out.append(leaf)
-                    continue
-                if not isinstance(node, (And, Always)):
-                    continue
-            stack.extend(self.conjuncts(current))
+            if len(current) == 5:
+                stack.extend(self.until_parts(current))
+                continue
+            split = self.visit(*current)
+            if isinstance(split, Leaf):
+                if (split.prop, split.negated, split.agent) == (like.prop, like.negated, like.agent):
+                    out.append(split)
+            elif split is not None and split.conjunctive:
+                stack.extend(split.branches)
         return out
 
 
