@@ -2,6 +2,7 @@
 import math
 import re
 
+import numpy as np
 import pytest
 
 from spec.errors import FormulaError, FormulaSyntaxError, UnknownNameError
@@ -22,6 +23,7 @@ from spec.mtl import (
     literals,
     parse,
     pnf,
+    props,
     to_text,
 )
 
@@ -134,3 +136,22 @@ def test_the_visitor_base_dispatches_by_node_class_and_refuses_what_it_does_not_
     until = ReachAvoidUntil(Not(Prop("a")), Prop("b"))
     rebuilt = Transformer().visit(until)  # a subclass of Until is visited as an Until and keeps its class
     assert type(rebuilt) is ReachAvoidUntil and rebuilt == until
+
+
+def test_pnf_consumers_refuse_a_formula_not_in_pnf_and_read_its_literals():
+    from spec.mtl.ast import PnfTransformer
+    from spec.semantics.engine import root_value
+
+    tree = parse("G (a -> F[0,2] !b@1)")
+    with pytest.raises(TypeError, match=r"PnfTransformer: 'a -> F\[0,2\] !b@1' is not in positive normal form"):
+        PnfTransformer().visit(tree)
+    with pytest.raises(TypeError, match="Semantics does not handle Implies nodes"):
+        root_value(tree, 3, lambda prop, negated: np.zeros(3))
+    assert literals(tree) == [] and [p.name for p in props(tree)] == ["a", "b"]
+    normal = pnf(tree)
+    assert PnfTransformer().visit(normal) == normal
+    assert literals(normal) == [Literal(Prop("a"), True), Literal(Prop("b", "1"), True)]
+    assert props(normal) == [Prop("a"), Prop("b", "1")]
+    values = {("a", True): np.array([1.0, -2.0, 3.0]), ("b", True): np.array([-5.0, -4.0, -6.0])}
+    # G (!a | F[0,2] !b@1): min over t of max(!a(t), max !b@1(t..2)) = min(1, -2, 3) = -2
+    assert root_value(normal, 3, lambda prop, negated: values[prop.name, negated]) == -2.0

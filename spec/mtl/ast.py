@@ -255,20 +255,38 @@ def children(node: Formula) -> tuple[Formula, ...]:
     return _CHILDREN.visit(node)
 
 
+class _Leaves(Visitor[list[Prop]]):
+    """The propositions under a node (bare or in a literal), left to right."""
+
+    def visit_Prop(self, node: Prop) -> list[Prop]:
+        return [node]
+
+    def visit_Literal(self, node: Literal) -> list[Prop]:
+        return [node.prop]
+
+    def generic_visit(self, node: Formula) -> list[Prop]:
+        return [p for child in children(node) for p in self.visit(child)]
+
+
+class _Literals(Visitor[list[Literal]]):
+    def visit_Literal(self, node: Literal) -> list[Literal]:
+        return [node]
+
+    def generic_visit(self, node: Formula) -> list[Literal]:
+        return [leaf for child in children(node) for leaf in self.visit(child)]
+
+
+_PROPS, _LITERALS = _Leaves(), _Literals()
+
+
 def props(node: Formula) -> list[Prop]:
     """Every proposition occurrence (negated or not, in a literal or not), in left-to-right order."""
-    if isinstance(node, Prop):
-        return [node]
-    if isinstance(node, Literal):
-        return [node.prop]
-    return [p for child in children(node) for p in props(child)]
+    return _PROPS.visit(node)
 
 
 def literals(node: Formula) -> list[Literal]:
     """Every leaf of a PNF formula, in left-to-right order (a parsed formula has none: see :func:`props`)."""
-    if isinstance(node, Literal):
-        return [node]
-    return [leaf for child in children(node) for leaf in literals(child)]
+    return _LITERALS.visit(node)
 
 
 class _Text(Visitor[str]):

@@ -27,6 +27,7 @@ from spec.mtl.ast import (
     Until,
     Visitor,
     children,
+    props,
     to_text,
 )
 from spec.mtl.parser import parse
@@ -123,11 +124,20 @@ class _Discretize(Transformer):
 
 def horizon_steps(node: Formula) -> int:
     """Steps the formula looks ahead: the largest sum of nested (finite) interval bounds."""
-    inner = max((horizon_steps(c) for c in children(node)), default=0)
-    if isinstance(node, (Always, Eventually, Until)):
+    return _Horizon().visit(node)
+
+
+class _Horizon(Visitor[int]):
+    """A temporal node looks ahead its interval's end (its start when unbounded) beyond its operands."""
+
+    def generic_visit(self, node: Formula) -> int:
+        return max((self.visit(c) for c in children(node)), default=0)
+
+    def visit_Always(self, node: Always | Eventually | Until) -> int:
         bound = node.interval.hi if node.interval.bounded else node.interval.lo
-        return int(bound) + inner
-    return inner
+        return int(bound) + self.generic_visit(node)
+
+    visit_Eventually = visit_Until = visit_Always
 
 
 def check_names(
@@ -151,12 +161,7 @@ def check_names(
         column = prop.span[0] - (text.rfind("\n", 0, prop.span[0]) + 1) + 1
         return f"{source}:{line}:{column}"
 
-    stack = [node]
-    while stack:
-        current = stack.pop()
-        stack.extend(children(current))
-        if not isinstance(current, Prop):
-            continue
+    for current in reversed(props(node)):  # the last offending name first, as the messages always did
         if current.name not in region_set:
             raise UnknownNameError("region", current.name, region_set, where(current))
         if current.agent is not None:
