@@ -2,6 +2,7 @@
 import math
 import re
 
+import numpy as np
 import pytest
 
 from spec.errors import FormulaError, FormulaSyntaxError, UnknownNameError
@@ -11,6 +12,7 @@ from spec.mtl import (
     Const,
     Eventually,
     Interval,
+    Literal,
     Not,
     Or,
     Prop,
@@ -18,8 +20,10 @@ from spec.mtl import (
     compile_spec,
     discretize,
     horizon_steps,
+    literals,
     parse,
     pnf,
+    props,
     to_text,
 )
 
@@ -70,11 +74,18 @@ def test_syntax_error_on_second_line():
 
 
 def test_pnf_pushes_negation_to_propositions():
-    assert pnf(parse("!(a & G[0,1] b)")) == Or((Not(Prop("a")), Eventually(Not(Prop("b")), Interval(0, 1))))
-    assert pnf(parse("!!a")) == Prop("a")
-    assert pnf(parse("a -> b")) == Or((Not(Prop("a")), Prop("b")))
-    assert pnf(parse("!F (a | !b)")) == Always(And((Not(Prop("a")), Prop("b"))))
-    assert pnf(parse("a & true & (b & c)")) == And((Prop("a"), Prop("b"), Prop("c")))
+    a, b, c = (Literal(Prop(name)) for name in "abc")
+    not_a, not_b = Literal(Prop("a"), negated=True), Literal(Prop("b"), negated=True)
+    assert pnf(parse("!(a & G[0,1] b)")) == Or((not_a, Eventually(not_b, Interval(0, 1))))
+    assert pnf(parse("!!a")) == a
+    assert pnf(parse("a -> b")) == Or((not_a, b))
+    assert pnf(parse("!F (a | !b)")) == Always(And((not_a, b)))
+    assert pnf(parse("a & true & (b & c)")) == And((a, b, c))
+    assert pnf(pnf(parse("!F (a | !b)"))) == pnf(parse("!F (a | !b)"))  # a PNF formula is its own PNF
+    assert literals(pnf(parse("a U[0,2] !(b | F c)"))) == [a, not_b, Literal(Prop("c"), negated=True)]
+    for text in ("!(a & G[0,1] b)", "!F (a | !b@2)", "(!a & !b) U[0,3] G[1,2] (a & b)"):  # the text survives PNF
+        assert to_text(pnf(parse(text))) == to_text(pnf(parse(to_text(pnf(parse(text))))))
+    assert to_text(pnf(parse("!F (a | !b@2)"))) == "G (!a & b@2)"
     assert pnf(parse("a | true")) == Const(True)
     assert pnf(parse("G false")) == Const(False)
 
@@ -125,3 +136,22 @@ def test_the_visitor_base_dispatches_by_node_class_and_refuses_what_it_does_not_
     until = ReachAvoidUntil(Not(Prop("a")), Prop("b"))
     rebuilt = Transformer().visit(until)  # a subclass of Until is visited as an Until and keeps its class
     assert type(rebuilt) is ReachAvoidUntil and rebuilt == until
+
+
+def test_pnf_consumers_refuse_a_formula_not_in_pnf_and_read_its_literals():
+    from spec.mtl.ast import PnfTransformer
+    from spec.semantics.engine import root_value
+
+    tree = parse("G (a -> F[0,2] !b@1)")
+    with pytest.raises(TypeError, match=r"PnfTransformer: 'a -> F\[0,2\] !b@1' is not in positive normal form"):
+        PnfTransformer().visit(tree)
+    with pytest.raises(TypeError, match="Semantics does not handle Implies nodes"):
+        root_value(tree, 3, lambda prop, negated: np.zeros(3))
+    assert literals(tree) == [] and [p.name for p in props(tree)] == ["a", "b"]
+    normal = pnf(tree)
+    assert PnfTransformer().visit(normal) == normal
+    assert literals(normal) == [Literal(Prop("a"), True), Literal(Prop("b", "1"), True)]
+    assert props(normal) == [Prop("a"), Prop("b", "1")]
+    values = {("a", True): np.array([1.0, -2.0, 3.0]), ("b", True): np.array([-5.0, -4.0, -6.0])}
+    # G (!a | F[0,2] !b@1): min over t of max(!a(t), max !b@1(t..2)) = min(1, -2, 3) = -2
+    assert root_value(normal, 3, lambda prop, negated: values[prop.name, negated]) == -2.0

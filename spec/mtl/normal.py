@@ -2,7 +2,8 @@
 
 PNF: negation only directly over propositions, via De Morgan and the dualities
 ``!G[I] a = F[I] !a`` and ``!F[I] a = G[I] !a``; ``a -> b`` becomes ``!a | b``.
-``!(a U b)`` has no form in this grammar and is an error.
+``!(a U b)`` has no form in this grammar and is an error. Every leaf of the
+result is a :class:`spec.mtl.ast.Literal` (``p`` or ``!p``).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from spec.mtl.ast import (
     Formula,
     Implies,
     Interval,
+    Literal,
     Not,
     Or,
     Prop,
@@ -25,6 +27,7 @@ from spec.mtl.ast import (
     Until,
     Visitor,
     children,
+    props,
     to_text,
 )
 from spec.mtl.parser import parse
@@ -42,7 +45,10 @@ class _Pnf(Visitor[Formula]):
         return Const(node.value != negate, node.span)
 
     def visit_Prop(self, node: Prop, negate: bool) -> Formula:
-        return Not(node, node.span) if negate else node
+        return Literal(node, negate, node.span)
+
+    def visit_Literal(self, node: Literal, negate: bool) -> Formula:
+        return Literal(node.prop, node.negated != negate, node.span)
 
     def visit_Not(self, node: Not, negate: bool) -> Formula:
         return self.visit(node.arg, not negate)
@@ -112,26 +118,26 @@ class _Discretize(Transformer):
     def __init__(self, dt: float) -> None:
         self.dt = dt
 
-    def steps(self, node: Always | Eventually | Until) -> Interval:
+    def interval(self, node: Always | Eventually | Until) -> Interval:
         return Interval(_to_steps(node.interval.lo, self.dt, node), _to_steps(node.interval.hi, self.dt, node))
-
-    def visit_Always(self, node: Always) -> Formula:
-        return Always(self.visit(node.arg), self.steps(node), node.span)
-
-    def visit_Eventually(self, node: Eventually) -> Formula:
-        return Eventually(self.visit(node.arg), self.steps(node), node.span)
-
-    def visit_Until(self, node: Until) -> Formula:
-        return Until(self.visit(node.lhs), self.visit(node.rhs), self.steps(node), node.span)
 
 
 def horizon_steps(node: Formula) -> int:
     """Steps the formula looks ahead: the largest sum of nested (finite) interval bounds."""
-    inner = max((horizon_steps(c) for c in children(node)), default=0)
-    if isinstance(node, (Always, Eventually, Until)):
+    return _Horizon().visit(node)
+
+
+class _Horizon(Visitor[int]):
+    """A temporal node looks ahead its interval's end (its start when unbounded) beyond its operands."""
+
+    def generic_visit(self, node: Formula) -> int:
+        return max((self.visit(c) for c in children(node)), default=0)
+
+    def visit_Always(self, node: Always | Eventually | Until) -> int:
         bound = node.interval.hi if node.interval.bounded else node.interval.lo
-        return int(bound) + inner
-    return inner
+        return int(bound) + self.generic_visit(node)
+
+    visit_Eventually = visit_Until = visit_Always
 
 
 def check_names(
@@ -155,12 +161,7 @@ def check_names(
         column = prop.span[0] - (text.rfind("\n", 0, prop.span[0]) + 1) + 1
         return f"{source}:{line}:{column}"
 
-    stack = [node]
-    while stack:
-        current = stack.pop()
-        stack.extend(children(current))
-        if not isinstance(current, Prop):
-            continue
+    for current in reversed(props(node)):  # the last offending name first, as the messages always did
         if current.name not in region_set:
             raise UnknownNameError("region", current.name, region_set, where(current))
         if current.agent is not None:
