@@ -276,7 +276,8 @@ class _CountingModel:
 
 
 class _BinaryCounter(FullEncoder):
-    """The full encoding's walk without a model: counts its binaries (one per face of an avoided set)."""
+    """The full encoding's walk without a model: counts its binaries (one per face of an avoided set),
+    and among them the hard avoid faces (of avoid leaves that must hold, not switched by a choice)."""
 
     def __init__(self, problem: Problem, limit: float) -> None:
         self.problem = problem
@@ -286,25 +287,41 @@ class _BinaryCounter(FullEncoder):
         self.requirement = lambda leaf: leaf
         self.decided = decided_leaves(problem, _first_free(problem))
         self.last = problem.horizon
+        self.hard = 0
 
     def _leaf(self, req, g: Indicator) -> None:
         leaf: Leaf = req
         region = self.problem.regions.get(leaf.prop)
         if leaf.negated:
-            self.counter.count(1 if region is None else len(region.b))
+            faces = 1 if region is None else len(region.b)
+            self.counter.count(faces)
+            if g is None:
+                self.hard += faces
+
+
+def full_binary_mix(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> tuple[int, int]:
+    """(binaries, choice binaries) of the full encoding of :func:`solve_full`, without building it.
+
+    Choice binaries are the ``|``/``F``/``U`` indicators and the faces of
+    avoid leaves switched by them; the rest are the faces of avoid leaves
+    that must hold (the spec's hard ones, the hub's, the guard's). The walk
+    stops once the count passes ``limit``: then both are counts so far.
+    """
+    hard = sum(r.faces for r in others if r.kind == AVOID)
+    if problem.guard is not None:
+        hard += 2 * problem.dynamics.ny * (problem.horizon - max(_first_free(problem), 1) + 1)
+    if problem.formula is None or hard > limit:
+        return hard, 0
+    counter = _BinaryCounter(problem, limit - hard)
+    try:
+        counter.encode(problem.formula, 0)
+    except _Enough:
+        pass
+    total = hard + counter.counter.num_integer
+    return total, total - hard - counter.hard
 
 
 def full_binaries(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> int:
     """How many binaries the full encoding of :func:`solve_full` has, without building it (the walk
     stops once the count passes ``limit``: then some count above it)."""
-    count = sum(r.faces for r in others if r.kind == AVOID)
-    if problem.guard is not None:
-        count += 2 * problem.dynamics.ny * (problem.horizon - max(_first_free(problem), 1) + 1)
-    if problem.formula is None or count > limit:
-        return count
-    counter = _BinaryCounter(problem, limit - count)
-    try:
-        counter.encode(problem.formula, 0)
-    except _Enough:
-        pass
-    return count + counter.counter.num_integer
+    return full_binary_mix(problem, others, limit)[0]

@@ -18,14 +18,16 @@
   of constraints infeasible on every face goes to the exact IIS/NF machinery
   (:mod:`agent.lazy_exact`).
 
-The portfolio around it: a problem whose full encoding is small
-(:func:`agent.search.small_for_full`) is not searched but planned with the
-full encoding; a conflict learnt on the search's own path, or a stall (NF
+The portfolio around it: a problem whose full encoding is small or
+choice-heavy (:func:`agent.search.full_first`) is not searched but planned
+with the full encoding; a conflict learnt on the search's own path, or a stall (NF
 growing in the branches), hands the problem to the full encoding under a
 time cap that grows with the time spent (:meth:`FastStrategy.decide`), so
 "infeasible" costs about what the full encoding costs; ``--improve``
 (:meth:`FastStrategy.polish`) follows a feasible plan with the relaxed full
-encoding of :mod:`agent.improve`, which proves it optimal or finds the optimum.
+encoding of :mod:`agent.improve`, which proves it optimal or finds the optimum;
+without it the same MILP (full encoding, up to IMPROVE_FULL_BINARIES) follows a
+plan whose weighed disjunction was cut with branches open.
 
 Guarantees: every plan it returns meets the spec with margin rho (as the
 exact strategy's); "infeasible" only with a proof (the full encoding, or the
@@ -283,18 +285,25 @@ class FastStrategy:
         encoding from the avoid leaves the search holds (``relaxed_full``, a relaxation); either way its
         answer is a proof -- for at most ``POLISH_FACTOR`` times the search's time (and half of what is
         left of a budget). "optimal": its plan (checked against the spec) is the optimum; "no-better":
-        the search's plan is; else (out of time) the search's plan stays, unproven."""
+        the search's plan is; else (out of time) the search's plan stays, unproven.
+
+        Without ``--improve`` the same, with the full encoding only (up to IMPROVE_FULL_BINARIES), when
+        the search cut a weighed disjunction with branches open (``state.open_choice``): the choice it
+        made there is a guess of the valuation, the rest of its plan is not."""
         if outcome.method:  # decided by the full encoding already
             return outcome
         outcome.method = self.name
-        if not self.polish_choices or outcome.status != "feasible" or outcome.x is None:
+        if not (self.polish_choices or state.open_choice) or outcome.status != "feasible" or outcome.x is None:
+            return outcome
+        hub = [e.req for e in state.entries if e.req.source == HUB]
+        small = full_binaries(state.problem, hub, IMPROVE_FULL_BINARIES) <= IMPROVE_FULL_BINARIES
+        if not (small or self.polish_choices):
             return outcome
         now = time.monotonic()
         cap = now + max(POLISH_FLOOR_S, POLISH_FACTOR * spent_s)
         if deadline is not None:  # a budget (the runtime's re-plans): at most half of what is left
             cap = min(cap, now + (deadline - now) / 2)
-        hub = [e.req for e in state.entries if e.req.source == HUB]
-        if full_binaries(state.problem, hub, IMPROVE_FULL_BINARIES) <= IMPROVE_FULL_BINARIES:
+        if small:
             _, sol = solve_full(state.problem, hub, cap, cheaper_than=outcome.x)
             state.counters.milp_solves += 1
             status, x = {"optimal": "optimal", "infeasible": "no-better"}.get(sol.status, "timeout"), sol.x

@@ -12,8 +12,8 @@ Strategies: :class:`agent.lazy_exact.ExactStrategy` (the dissertation as
 written; complete, optimal for ``&``/``G`` specs) and
 :class:`agent.lazy_fast.FastStrategy` (LP-first, committed faces; sound,
 locally optimal, with the full encoding as its portfolio partner: small
-problems go to it, conflicts on the search's path ask it, see
-:func:`small_for_full`). The state they act on is :class:`agent.search_state.SearchState`.
+and choice-heavy problems go to it, conflicts on the search's path ask it, see
+:func:`full_first`). The state they act on is :class:`agent.search_state.SearchState`.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from collections.abc import Generator
 import numpy as np
 
 from agent.backend import Solution
-from agent.full import full_binaries
+from agent.full import full_binaries, full_binary_mix
 from agent.lazy_exact import ExactStrategy, backtrack, iis, learn_conflict
 from agent.lazy_fast import FastStrategy
 from agent.requirements import Requirement
@@ -40,8 +40,8 @@ from agent.search_state import (
     spec_requirement,
 )
 
-__all__ = ["BRANCH_DEPTH", "ROBUSTNESS_TOL", "Counters", "LazySearch", "Outcome", "Problem", "guard_requirement",
-           "hub_requirement", "make_strategy", "small_for_full", "spec_requirement"]
+__all__ = ["BRANCH_DEPTH", "ROBUSTNESS_TOL", "Counters", "LazySearch", "Outcome", "Problem", "choice_heavy",
+           "full_first", "guard_requirement", "hub_requirement", "make_strategy", "small_for_full", "spec_requirement"]
 
 #: how many nested critical disjunctions are weighed by complete sub-plans
 BRANCH_DEPTH = 1
@@ -49,6 +49,14 @@ BRANCH_DEPTH = 1
 #: then about as fast as the lazy search's overhead, and optimal); chosen on the test scenes (phi1 at
 #: H = 20 has 80 and stays lazy; the small infeasible scenes, 40-50, went 5-20x faster)
 SMALL_FULL_BINARIES = 64
+#: fast mode: a problem whose full encoding has at least this share of choice binaries (``|``/``F``/``U``
+#: indicators and the avoid faces they switch) is planned with it too: the search's valuation picks
+#: choices greedily there (+20-130 % on the hold/pairs/stones families) and the full encoding is about as
+#: fast or faster; chosen on the shares, not on times: the families have 0.73-1.0, phi1/phi2 0-0.06,
+#: hard1 0.20, the random scenes 0-0.45 (and 1.0 for the small U ones)
+CHOICE_HEAVY = 0.5
+#: the walk that counts the binaries stops past this many (a problem that large is searched)
+COUNT_LIMIT = 5000
 
 STRATEGIES: dict[str, type] = {"fast": FastStrategy, "exact": ExactStrategy}
 
@@ -59,9 +67,21 @@ def make_strategy(mode: str, improve: bool = False) -> Strategy:
 
 
 def small_for_full(problem: Problem) -> bool:
-    """Whether the full encoding of the problem is small (:data:`SMALL_FULL_BINARIES`): fast mode's
-    portfolio plans it with the full encoding directly."""
+    """Whether the full encoding of the problem is small (:data:`SMALL_FULL_BINARIES`)."""
     return full_binaries(problem, limit=SMALL_FULL_BINARIES) <= SMALL_FULL_BINARIES
+
+
+def choice_heavy(problem: Problem) -> bool:
+    """Whether at least :data:`CHOICE_HEAVY` of the full encoding's binaries are choices (and it has at
+    most :data:`COUNT_LIMIT`)."""
+    total, choices = full_binary_mix(problem, limit=COUNT_LIMIT)
+    return 0 < total <= COUNT_LIMIT and choices >= CHOICE_HEAVY * total
+
+
+def full_first(problem: Problem) -> bool:
+    """Fast mode's portfolio: plan with the full encoding directly, not search -- a small problem
+    (:func:`small_for_full`) or a choice-heavy one (:func:`choice_heavy`)."""
+    return small_for_full(problem) or choice_heavy(problem)
 
 
 class LazySearch:
@@ -81,6 +101,7 @@ class LazySearch:
         """Algorithm 5 from the current constraint set until feasible, infeasible or the deadline."""
         t0 = time.monotonic()
         self.strategy.begin(t0)
+        self.state.open_choice = False
         steps = self.steps(deadline)
         while True:
             try:
@@ -204,6 +225,7 @@ class LazySearch:
             live.sort(key=lambda c: guide[id(c[0])])
             child, steps = live[0]
             if best is not None and guide[id(child)] >= best[0] - 1e-9:
+                self.state.open_choice = True  # set on the winner's state below
                 break  # no open branch looks cheaper than the best plan (a heuristic cut, see above)
             try:
                 guide[id(child)] = next(steps)
@@ -213,6 +235,9 @@ class LazySearch:
                 self.state.nf.extend(g for g in child.state.nf if g not in self.state.nf)
                 if outcome.status == "infeasible":  # the child's search is complete: so is the verdict
                     return outcome
+                if outcome.method == "full":  # the full encoding of the whole problem answered: the optimum
+                    self.state.adopt(child.state)
+                    return outcome
                 if outcome.status == "feasible":
                     assert child.state.solution is not None, "a feasible branch holds its solution"
                     cost = child.state.solution.objective
@@ -221,5 +246,7 @@ class LazySearch:
         if best is None:
             return None
         _, winner, outcome = best
+        cut = self.state.open_choice
         self.state.adopt(winner.state)
+        self.state.open_choice = cut or winner.state.open_choice
         return outcome

@@ -210,6 +210,8 @@ class SearchState:
         self.solution: Solution | None = None
         #: the faces are at a local optimum since the last change (fast)
         self.settled = False
+        #: a weighed disjunction was cut with branches still open: the plan's choice there is heuristic
+        self.open_choice = False
         #: the leaf of the last valuation (named if nothing else explains an infeasible verdict)
         self.dead_end: Leaf | None = None
         self._margin_sets: tuple[Mapping[str, Polytope], dict[str, Polytope], dict[str, Polytope]] | None = None

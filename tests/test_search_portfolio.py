@@ -1,4 +1,4 @@
-"""Fast mode's portfolio: small problems and conflicts go to the full encoding, the relaxed full
+"""Fast mode's portfolio: small and choice-heavy problems and conflicts go to the full encoding, the relaxed full
 encoding (agent.improve, --improve) bounds and improves, and every plan says which method produced it."""
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ from unittest.mock import patch
 import pytest
 
 from agent import AgentPlanner, PlannerOptions
-from agent.full import full_binaries
+from agent.full import full_binaries, full_binary_mix, solve_full
 from agent.improve import relaxed_full
-from agent.search import small_for_full
-from deploy.bench_families import random_scene, tight
+from agent.search import CHOICE_HEAVY, choice_heavy, full_first, small_for_full
+from deploy.bench_families import hold, random_scene, tight
 from spec.mtl import compile_spec
 from spec.scenario import Scenario, default_scenario_path, load_scenario, parse_scenario
 from spec.semantics import robustness
@@ -93,7 +93,7 @@ def test_random_scenes_are_reproducible() -> None:
 def test_the_improvement_milp_proves_the_optimum_on_random_scenes(seed: int) -> None:
     scene = random_scene(seed)
     # search it (do not hand it to the full encoding); the MILP's cap off: a loaded machine must not time it out
-    with patch("agent.search.SMALL_FULL_BINARIES", -1), patch("agent.lazy_fast.POLISH_FACTOR", 1e6):
+    with patch("agent.planner.full_first", lambda problem: False), patch("agent.lazy_fast.POLISH_FACTOR", 1e6):
         r = planner(scene, improve=True, time_limit_s=60.0).plan()
         plain = planner(scene, time_limit_s=60.0).plan()
     full = planner(scene, encoding="full").plan()
@@ -101,3 +101,45 @@ def test_the_improvement_milp_proves_the_optimum_on_random_scenes(seed: int) -> 
     assert r.optimal and r.method in ("improvement-milp", "fast", "full")
     assert r.cost == pytest.approx(full.cost, rel=1e-4) and r.cost <= plain.cost + 1e-9
     assert robustness(scene.agents[0].formula, r.outputs, scene.regions) >= scene.rho - 1e-6
+
+
+def test_a_choice_heavy_problem_goes_to_the_full_encoding_and_gets_its_optimum() -> None:
+    scene = hold(1, 16)  # the search's valuation held the wrong target: +20.6 % above the optimum
+    p = planner(scene, time_limit_s=60.0)
+    total, choices = full_binary_mix(p._problem)
+    assert choice_heavy(p._problem) and choices >= CHOICE_HEAVY * total > 64
+    r = p.plan()
+    full = planner(scene, encoding="full", time_limit_s=60.0).plan()
+    assert r.status == full.status == "feasible" and r.method == "full" and r.optimal
+    assert r.cost == pytest.approx(full.cost, rel=1e-4)
+    assert not choice_heavy(planner(PHI1)._problem)  # avoid faces only: searched
+
+
+def test_a_weighed_branch_the_full_encoding_settles_ends_the_search() -> None:
+    # hold s0 H=14, searched: a stall in the first branch hands it to the full encoding, whose plan is the
+    # optimum of the whole problem; the other branch must not be searched (and decided) again
+    scene = hold(0, 14)
+    with patch("agent.planner.full_first", lambda problem: False), \
+            patch("agent.lazy_fast.solve_full", side_effect=solve_full) as solves:
+        r = planner(scene, time_limit_s=60.0).plan()
+    full = planner(scene, encoding="full", time_limit_s=60.0).plan()
+    assert r.status == "feasible" and r.method == "full" and r.optimal
+    assert r.cost == pytest.approx(full.cost, rel=1e-4)
+    assert solves.call_count == 1
+
+
+def test_a_disjunction_cut_with_branches_open_is_settled_by_the_full_encoding() -> None:
+    # G !obs & G !obs2 & (F goal | F alt): the weighed branches were cut with 'alt' open; the search's plan
+    # went to 'goal', 22 % above the optimum; the improvement MILP (default here) finds it
+    scene = random_scene(230)
+    p = planner(scene, time_limit_s=60.0)
+    assert not full_first(p._problem)
+    with patch("agent.lazy_fast.POLISH_FACTOR", 1e6):  # a loaded machine must not time the MILP out
+        r = p.plan()
+    full = planner(scene, encoding="full").plan()
+    assert p._search.state.open_choice
+    assert r.status == full.status == "feasible" and r.optimal and r.method in ("improvement-milp", "fast")
+    assert r.cost == pytest.approx(full.cost, rel=1e-4)
+    assert robustness(scene.agents[0].formula, r.outputs, scene.regions) >= scene.rho - 1e-6
+    phi1 = planner(PHI1)
+    assert phi1.plan().method == "fast" and not phi1._search.state.open_choice  # no disjunction: no MILP
