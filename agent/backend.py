@@ -120,6 +120,8 @@ class LinearModel(Protocol):
 
     def conflict_rows(self) -> list[int] | None: ...
 
+    def start_from(self, values: np.ndarray, time_limit_s: float | None = None) -> bool: ...
+
 
 @dataclass(frozen=True)
 class SolverSettings:
@@ -280,6 +282,25 @@ class HighsModel:
         return Solution(kind, x, objective, seconds, bool(self._integer), duals)
 
 
+    def start_from(self, values: np.ndarray, time_limit_s: float | None = None) -> bool:
+        """A MIP start for the next solve from the values of the first ``len(values)`` columns (a plan):
+        the other columns are completed by a solve with those fixed. False when it has no completion."""
+        h = self._h
+        lp = h.getLp()
+        n = len(values)
+        cols = np.arange(n, dtype=np.int32)
+        lower, upper = np.array(lp.col_lower_[:n]), np.array(lp.col_upper_[:n])
+        fixed = np.clip(values, lower, upper)
+        self.set_col_bounds(cols, fixed, fixed)
+        try:
+            completed = self.solve(time_limit_s)
+        finally:
+            self.set_col_bounds(cols, lower, upper)
+        if completed.status != "optimal" or completed.x is None:
+            return False
+        all_cols = np.arange(self.num_cols, dtype=np.int32)
+        return bool(h.setSolution(len(all_cols), all_cols, completed.x).name == "kOk")
+
     def conflict_rows(self) -> list[int] | None:
         """After an infeasible LP: the rows of an irreducible infeasible subsystem (HiGHS's elastic IIS)."""
         if self._integer or self._h.getModelStatus().name != "kInfeasible":
@@ -360,6 +381,10 @@ class PulpModel:
     def conflict_rows(self) -> list[int] | None:
         """PuLP solvers report no IIS through PuLP."""
         return None
+
+    def start_from(self, values: np.ndarray, time_limit_s: float | None = None) -> bool:
+        """No MIP starts through PuLP here: the next solve starts cold."""
+        return False
 
     def solve(self, time_limit_s: float | None = None) -> Solution:
         import pulp

@@ -225,9 +225,11 @@ def add_cost_cut(program: TrajectoryProgram, known: np.ndarray) -> None:
 
 
 def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float | None,
-               cheaper_than: np.ndarray | None = None) -> tuple[TrajectoryProgram, Solution]:
+               cheaper_than: np.ndarray | None = None,
+               start: np.ndarray | None = None) -> tuple[TrajectoryProgram, Solution]:
     """The full encoding of the spec, the constraints ``others`` (the hub's) and the guard at every free
-    step, solved within the deadline (``cheaper_than``: with :func:`add_cost_cut` below that plan)."""
+    step, solved within the deadline (``cheaper_than``: with :func:`add_cost_cut` below that plan;
+    ``start``: a plan of the same trajectory, the MIP start)."""
     p = problem
     program = new_program(p)
     first = _first_free(p)
@@ -241,6 +243,8 @@ def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float 
             add_avoid_binaries(program, guard_requirement(p, k))
     if cheaper_than is not None:
         add_cost_cut(program, cheaper_than)
+    if start is not None:
+        program.model.start_from(start[: len(program.cost)], None if deadline is None else deadline - time.monotonic())
     return program, program.model.solve(None if deadline is None else deadline - time.monotonic())
 
 

@@ -65,7 +65,8 @@ class ExactStrategy:
     def begin(self, started: float) -> None:
         pass
 
-    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False) -> Outcome | None:
+    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False,
+               stall: bool = False) -> Outcome | None:
         return None  # NF and backtracking run to the end, as in the dissertation
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:

@@ -18,9 +18,10 @@
   of constraints infeasible on every face goes to the exact IIS/NF machinery
   (:mod:`agent.lazy_exact`).
 
-The portfolio around it: a problem whose full encoding is small or
-choice-heavy (:func:`agent.search.full_first`) is not searched but planned
-with the full encoding; a conflict learnt on the search's own path, or a stall (NF
+The portfolio around it (:func:`agent.search.route`): a problem whose full
+encoding is small, or choice-heavy and at most middle-sized, is not searched
+but planned with the full encoding; a larger choice-heavy one is searched and
+the search's plan is the full encoding's MIP start; a conflict learnt on the search's own path, or a stall (NF
 growing in the branches), hands the problem to the full encoding under a
 time cap that grows with the time spent (:meth:`FastStrategy.decide`), so
 "infeasible" costs about what the full encoding costs; ``--improve``
@@ -73,8 +74,9 @@ class FastStrategy:
     name = "fast"
     restarts_on_change = True  # the committed faces may only have suited what changed
 
-    def __init__(self, polish_choices: bool = False) -> None:
+    def __init__(self, polish_choices: bool = False, warm_full: bool = False) -> None:
         self.polish_choices = polish_choices  # feasible plans: the improvement MILP
+        self.warm_full = warm_full  # feasible plans: the full encoding with the plan as its MIP start
         self.begin(time.monotonic())
 
     # ------------------------------------------------------------------ what to enforce
@@ -252,21 +254,29 @@ class FastStrategy:
     def begin(self, started: float) -> None:
         self._started, self._decide_at = started, DECIDE_AFTER
 
-    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False) -> Outcome | None:
+    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False,
+               stall: bool = False) -> Outcome | None:
         """A conflict on the search's own path, or DECIDE_AFTER more sets in NF (in any branch): the
         search is about to explore alternatives that may all fail. The full encoding settles it --
         infeasible, or the optimal plan -- if it can within DECIDE_FACTOR times the time spent so far
         (at least DECIDE_FLOOR_S, within the deadline); else the search goes on, and asks again at the
         next stall with a cap grown by the time spent meanwhile: the caps grow geometrically, so a
         stalled search ends within about ``(1 + 1 / DECIDE_FACTOR)`` times the full encoding's time
-        plus its own."""
-        if not (conflict or len(state.nf) >= self._decide_at):
+        plus its own. With ``warm_full`` (a choice-heavy problem: the full encoding is the answer, the
+        search looked for its MIP start) the first conflict on the search's own path asks it, before its IIS
+        is looked for, without a cap of its own; conflicts in weighed branches are left to the search."""
+        if self.warm_full:  # with a budget, half of what is left (the search may still find a plan)
+            if not (stall or conflict):
+                return None
+            cap = None if deadline is None else time.monotonic() + (deadline - time.monotonic()) / 2
+        elif stall or not (conflict or len(state.nf) >= self._decide_at):
             return None
-        self._decide_at = len(state.nf) + DECIDE_AFTER
-        now = time.monotonic()
-        cap = now + max(DECIDE_FLOOR_S, DECIDE_FACTOR * (now - self._started))
-        _, sol = solve_full(state.problem, [e.req for e in state.entries if e.req.source == HUB],
-                                  cap if deadline is None else min(cap, deadline))
+        else:
+            self._decide_at = len(state.nf) + DECIDE_AFTER
+            now = time.monotonic()
+            cap = now + max(DECIDE_FLOOR_S, DECIDE_FACTOR * (now - self._started))
+            cap = cap if deadline is None else min(cap, deadline)
+        _, sol = solve_full(state.problem, [e.req for e in state.entries if e.req.source == HUB], cap)
         state.counters.milp_solves += 1
         if sol.status == "infeasible":  # explained by the conflicts the search found, if any
             outcome = verdict(state, state.conflicts) if state.conflicts else Outcome(
@@ -293,6 +303,8 @@ class FastStrategy:
         if outcome.method:  # decided by the full encoding already
             return outcome
         outcome.method = self.name
+        if self.warm_full and outcome.status == "feasible" and outcome.x is not None:
+            return self._warm_full(state, outcome, deadline)
         if not (self.polish_choices or state.open_choice) or outcome.status != "feasible" or outcome.x is None:
             return outcome
         hub = [e.req for e in state.entries if e.req.source == HUB]
@@ -316,6 +328,20 @@ class FastStrategy:
                 return _adopt(state, x, "improvement-milp", optimal=True)
             return outcome
         outcome.optimal = status == "no-better"
+        return outcome
+
+    def _warm_full(self, state: SearchState, outcome: Outcome, deadline: float | None) -> Outcome:
+        """A choice-heavy problem (:func:`agent.search.route`): the full encoding with the search's plan as
+        its MIP start -- the optimum (``method: "full"``) within the deadline (a budget: half of what is
+        left), else the search's plan, unproven."""
+        assert outcome.x is not None, "a feasible plan has a solution"
+        cap = None if deadline is None else time.monotonic() + (deadline - time.monotonic()) / 2
+        hub = [e.req for e in state.entries if e.req.source == HUB]
+        _, sol = solve_full(state.problem, hub, cap, start=outcome.x)
+        state.counters.milp_solves += 1
+        if sol.status == "optimal":
+            assert sol.x is not None, "an optimal solve has a solution"
+            return _adopt(state, sol.x, "full", optimal=True)
         return outcome
 
     # ------------------------------------------------------------------ repairing a conflict

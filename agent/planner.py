@@ -37,9 +37,9 @@ from agent.search import (
     LazySearch,
     Outcome,
     Problem,
-    full_first,
     hub_requirement,
     make_strategy,
+    route,
     spec_requirement,
 )
 from spec.dynamics import Dynamics
@@ -175,7 +175,7 @@ class AgentPlanner:
         self._hub: list[tuple[HubConstraint, int]] = []
         self._hub_count = 0
         self._search: LazySearch | None = None
-        self._first_full: bool | None = None  # the full encoding is small or choice-heavy (fast mode plans with it)
+        self._first_route: str | None = None  # fast mode's portfolio for the first plan (agent.search.route)
         self._last_inputs = np.zeros((int(horizon), dynamics.nu))
 
     # ------------------------------------------------------------------ hub and runtime hooks
@@ -235,7 +235,7 @@ class AgentPlanner:
         if same_regions(self._problem.regions, regions):
             return
         self._problem.regions = dict(regions)
-        self._first_full = None
+        self._first_route = None
         if self._search is None:
             return
         if self._search.strategy.restarts_on_change:
@@ -294,10 +294,11 @@ class AgentPlanner:
         t0 = time.monotonic()
         budgets = [b for b in (deadline_s, self.options.time_limit_s) if b is not None]
         deadline = t0 + min(budgets) if budgets else None
-        if self.options.encoding == "full" or self._full_first():
+        if self.options.encoding == "full" or (self._search is None and self._route() == "full"):
             return self._plan_full(t0, deadline)
         if self._search is None:
-            self._search = LazySearch(self._problem, make_strategy(self.options.mode, self.options.improve))
+            strategy = make_strategy(self.options.mode, self.options.improve, warm_full=self._route() == "warm")
+            self._search = LazySearch(self._problem, strategy)
             self._search.state.pending = self._hub_requirements()
         search = self._search
         state = search.state
@@ -306,13 +307,13 @@ class AgentPlanner:
         return self._result(outcome, state.program, state.counters, state.binaries,
                             [e.req.label for e in state.entries], t0, search.best)
 
-    def _full_first(self) -> bool:
-        """Fast mode's portfolio: a small or choice-heavy problem goes to the full encoding (search.full_first)."""
-        if self._search is not None or self.options.mode != "fast" or self._hub:
-            return False
-        if self._first_full is None:
-            self._first_full = full_first(self._problem)
-        return self._first_full
+    def _route(self) -> str:
+        """Fast mode's portfolio for a problem without hub constraints (agent.search.route), else "search"."""
+        if self.options.mode != "fast" or self._hub:
+            return "search"
+        if self._first_route is None:
+            self._first_route = route(self._problem)
+        return self._first_route
 
     def _plan_full(self, t0: float, deadline: float | None) -> PlanResult:
         hub = self._hub_requirements()

@@ -13,7 +13,7 @@ written; complete, optimal for ``&``/``G`` specs) and
 :class:`agent.lazy_fast.FastStrategy` (LP-first, committed faces; sound,
 locally optimal, with the full encoding as its portfolio partner: small
 and choice-heavy problems go to it, conflicts on the search's path ask it, see
-:func:`full_first`). The state they act on is :class:`agent.search_state.SearchState`.
+:func:`route`). The state they act on is :class:`agent.search_state.SearchState`.
 """
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ from agent.search_state import (
 )
 
 __all__ = ["BRANCH_DEPTH", "ROBUSTNESS_TOL", "Counters", "LazySearch", "Outcome", "Problem", "choice_heavy",
-           "full_first", "guard_requirement", "hub_requirement", "make_strategy", "small_for_full", "spec_requirement"]
+           "guard_requirement", "hub_requirement", "make_strategy", "route", "small_for_full", "spec_requirement"]
 
 #: how many nested critical disjunctions are weighed by complete sub-plans
 BRANCH_DEPTH = 1
@@ -50,20 +50,24 @@ BRANCH_DEPTH = 1
 #: H = 20 has 80 and stays lazy; the small infeasible scenes, 40-50, went 5-20x faster)
 SMALL_FULL_BINARIES = 64
 #: fast mode: a problem whose full encoding has at least this share of choice binaries (``|``/``F``/``U``
-#: indicators and the avoid faces they switch) is planned with it too: the search's valuation picks
-#: choices greedily there (+20-130 % on the hold/pairs/stones families) and the full encoding is about as
-#: fast or faster; chosen on the shares, not on times: the families have 0.73-1.0, phi1/phi2 0-0.06,
-#: hard1 0.20, the random scenes 0-0.45 (and 1.0 for the small U ones)
+#: indicators and the avoid faces they switch) is "choice-heavy": the search's valuation picks choices
+#: greedily there (+20-130 % on the hold/pairs/stones families); chosen on the shares, not on times: the
+#: families have 0.73-1.0, phi1/phi2 0-0.06, hard1 0.20, the random scenes 0-0.45 (1.0: the small U ones)
 CHOICE_HEAVY = 0.5
+#: a choice-heavy problem with at most this many binaries is planned with the full encoding directly (about
+#: as fast as the search before it); a larger one is searched first and its plan is the full encoding's MIP
+#: start (4x faster on stones H = 16; chosen between the families' sizes, hold/pairs 221-300, keys/stones 303-512)
+WARM_START_BINARIES = 300
 #: the walk that counts the binaries stops past this many (a problem that large is searched)
 COUNT_LIMIT = 5000
 
 STRATEGIES: dict[str, type] = {"fast": FastStrategy, "exact": ExactStrategy}
 
 
-def make_strategy(mode: str, improve: bool = False) -> Strategy:
-    """The strategy of a planner mode ("fast" or "exact"); ``improve``: fast mode's improvement MILP."""
-    return FastStrategy(improve) if mode == "fast" else STRATEGIES[mode]()
+def make_strategy(mode: str, improve: bool = False, warm_full: bool = False) -> Strategy:
+    """The strategy of a planner mode ("fast" or "exact"); ``improve``: fast mode's improvement MILP;
+    ``warm_full``: fast mode follows its plan by the full encoding started from it (:func:`route`)."""
+    return FastStrategy(improve, warm_full) if mode == "fast" else STRATEGIES[mode]()
 
 
 def small_for_full(problem: Problem) -> bool:
@@ -78,10 +82,15 @@ def choice_heavy(problem: Problem) -> bool:
     return 0 < total <= COUNT_LIMIT and choices >= CHOICE_HEAVY * total
 
 
-def full_first(problem: Problem) -> bool:
-    """Fast mode's portfolio: plan with the full encoding directly, not search -- a small problem
-    (:func:`small_for_full`) or a choice-heavy one (:func:`choice_heavy`)."""
-    return small_for_full(problem) or choice_heavy(problem)
+def route(problem: Problem) -> str:
+    """Fast mode's portfolio for a fresh problem: "full" (plan with the full encoding directly: small,
+    :func:`small_for_full`, or choice-heavy with at most :data:`WARM_START_BINARIES`), "warm" (choice-heavy
+    and larger: search, then the full encoding from the search's plan) or "search"."""
+    if small_for_full(problem):
+        return "full"
+    if not choice_heavy(problem):
+        return "search"
+    return "full" if full_binaries(problem, limit=WARM_START_BINARIES) <= WARM_START_BINARIES else "warm"
 
 
 class LazySearch:
@@ -184,11 +193,14 @@ class LazySearch:
         if deadline is not None and time.monotonic() >= deadline:
             assert state.solution is not None, "the search solved before its repair"
             return self._timeout(state.solution)
+        own_path = self.branch_depth == BRANCH_DEPTH  # not a weighed branch's
+        verdict = self.strategy.decide(state, deadline, stall=True) if own_path else None
+        if verdict is not None:
+            return verdict
         conflict = iis(state, deadline, among)
         if conflict is None:
             assert state.solution is not None, "the search solved before its repair"
             return self._timeout(state.solution)
-        own_path = self.branch_depth == BRANCH_DEPTH  # not a weighed branch's
         verdict = learn_conflict(state, conflict) or self.strategy.decide(state, deadline, conflict=own_path)
         if verdict is not None:
             return verdict

@@ -427,9 +427,11 @@ class Strategy(Protocol):
     def begin(self, started: float) -> None:
         """A planning call starts (``time.monotonic()`` then): what the strategy decides is per call."""
 
-    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False) -> Outcome | None:
-        """NF grew (``conflict``: by a conflict learnt on the search's own path, not a weighed branch's):
-        settle the answer another way if the search looks stalled; None: the search goes on."""
+    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False,
+               stall: bool = False) -> Outcome | None:
+        """NF grew (``conflict``: by a conflict learnt on the search's own path, not a weighed branch's), or
+        (``stall``) the model is infeasible on every face, before its IIS is looked for: settle the answer
+        another way if the search looks stalled; None: the search goes on."""
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
         """The search's final outcome (``spent_s`` seconds in): a better plan or a proof, if there is time."""

@@ -7,9 +7,10 @@ from unittest.mock import patch
 import pytest
 
 from agent import AgentPlanner, PlannerOptions
-from agent.full import full_binaries, full_binary_mix, solve_full
+from agent.full import FullEncoder, full_binaries, full_binary_mix, solve_full
 from agent.improve import relaxed_full
-from agent.search import CHOICE_HEAVY, choice_heavy, full_first, small_for_full
+from agent.search import CHOICE_HEAVY, choice_heavy, route, small_for_full
+from agent.search_state import new_program, spec_requirement
 from deploy.bench_families import hold, random_scene, tight
 from spec.mtl import compile_spec
 from spec.scenario import Scenario, default_scenario_path, load_scenario, parse_scenario
@@ -93,7 +94,7 @@ def test_random_scenes_are_reproducible() -> None:
 def test_the_improvement_milp_proves_the_optimum_on_random_scenes(seed: int) -> None:
     scene = random_scene(seed)
     # search it (do not hand it to the full encoding); the MILP's cap off: a loaded machine must not time it out
-    with patch("agent.planner.full_first", lambda problem: False), patch("agent.lazy_fast.POLISH_FACTOR", 1e6):
+    with patch("agent.planner.route", lambda problem: "search"), patch("agent.lazy_fast.POLISH_FACTOR", 1e6):
         r = planner(scene, improve=True, time_limit_s=60.0).plan()
         plain = planner(scene, time_limit_s=60.0).plan()
     full = planner(scene, encoding="full").plan()
@@ -107,7 +108,7 @@ def test_a_choice_heavy_problem_goes_to_the_full_encoding_and_gets_its_optimum()
     scene = hold(1, 16)  # the search's valuation held the wrong target: +20.6 % above the optimum
     p = planner(scene, time_limit_s=60.0)
     total, choices = full_binary_mix(p._problem)
-    assert choice_heavy(p._problem) and choices >= CHOICE_HEAVY * total > 64
+    assert choice_heavy(p._problem) and choices >= CHOICE_HEAVY * total > 64 and route(p._problem) == "full"
     r = p.plan()
     full = planner(scene, encoding="full", time_limit_s=60.0).plan()
     assert r.status == full.status == "feasible" and r.method == "full" and r.optimal
@@ -119,7 +120,7 @@ def test_a_weighed_branch_the_full_encoding_settles_ends_the_search() -> None:
     # hold s0 H=14, searched: a stall in the first branch hands it to the full encoding, whose plan is the
     # optimum of the whole problem; the other branch must not be searched (and decided) again
     scene = hold(0, 14)
-    with patch("agent.planner.full_first", lambda problem: False), \
+    with patch("agent.planner.route", lambda problem: "search"), \
             patch("agent.lazy_fast.solve_full", side_effect=solve_full) as solves:
         r = planner(scene, time_limit_s=60.0).plan()
     full = planner(scene, encoding="full", time_limit_s=60.0).plan()
@@ -133,7 +134,7 @@ def test_a_disjunction_cut_with_branches_open_is_settled_by_the_full_encoding() 
     # went to 'goal', 22 % above the optimum; the improvement MILP (default here) finds it
     scene = random_scene(230)
     p = planner(scene, time_limit_s=60.0)
-    assert not full_first(p._problem)
+    assert route(p._problem) == "search"
     with patch("agent.lazy_fast.POLISH_FACTOR", 1e6):  # a loaded machine must not time the MILP out
         r = p.plan()
     full = planner(scene, encoding="full").plan()
@@ -143,3 +144,37 @@ def test_a_disjunction_cut_with_branches_open_is_settled_by_the_full_encoding() 
     assert robustness(scene.agents[0].formula, r.outputs, scene.regions) >= scene.rho - 1e-6
     phi1 = planner(PHI1)
     assert phi1.plan().method == "fast" and not phi1._search.state.open_choice  # no disjunction: no MILP
+
+
+def test_a_larger_choice_heavy_problem_is_searched_then_solved_from_the_search_plan() -> None:
+    scene = hold(1, 16)  # 268 binaries: "warm" once the full-first size is below it
+    with patch("agent.search.WARM_START_BINARIES", 100):
+        p = planner(scene, time_limit_s=60.0)
+        assert route(p._problem) == "warm"
+        with patch("agent.lazy_fast.solve_full", side_effect=solve_full) as solves:
+            r = p.plan()
+    full = planner(scene, encoding="full", time_limit_s=60.0).plan()
+    assert r.status == full.status == "feasible" and r.method == "full" and r.optimal
+    assert r.cost == pytest.approx(full.cost, rel=1e-4)
+    assert solves.call_count == 1 and solves.call_args.kwargs["start"] is not None  # from the search's plan
+
+
+def test_the_full_encoding_takes_the_search_plan_as_its_mip_start() -> None:
+    # stop at the first improving solution: with the start it is no worse than the start, without it
+    # HiGHS's first solution here is far worse (9.3 against the search's 6.6)
+    scene = hold(1, 16)
+    p = planner(scene, time_limit_s=60.0)
+    with patch("agent.planner.route", lambda problem: "search"), patch("agent.lazy_fast.IMPROVE_FULL_BINARIES", 0):
+        lazy = p.plan()
+    problem, x = p._problem, p._search.state.solution.x
+    first = {}
+    for started in (True, False):
+        program = new_program(problem)
+        FullEncoder(program, lambda leaf: spec_requirement(problem, leaf), lambda leaf: None,
+                    problem.continuous).encode(problem.formula, 0)
+        model = program.model
+        assert not started or model.start_from(x[: len(program.cost)])
+        model._h.setOptionValue("mip_max_improving_sols", 1)
+        sol = model.solve(60.0)
+        first[started] = program.input_cost(sol.x)
+    assert first[True] <= lazy.cost + 1e-6 < first[False]
