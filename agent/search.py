@@ -24,7 +24,7 @@ from collections.abc import Generator
 import numpy as np
 
 from agent.backend import Solution
-from agent.full import full_binaries, full_binary_mix
+from agent.full import full_binary_mix
 from agent.lazy_exact import ExactStrategy, backtrack, iis, learn_conflict
 from agent.lazy_fast import FastStrategy
 from agent.requirements import Requirement
@@ -41,7 +41,7 @@ from agent.search_state import (
 )
 
 __all__ = ["BRANCH_DEPTH", "ROBUSTNESS_TOL", "Counters", "LazySearch", "Outcome", "Problem", "choice_heavy",
-           "guard_requirement", "hub_requirement", "make_strategy", "route", "small_for_full", "spec_requirement"]
+           "guard_requirement", "hub_requirement", "make_strategy", "route", "spec_requirement"]
 
 #: how many nested critical disjunctions are weighed by complete sub-plans
 BRANCH_DEPTH = 1
@@ -70,11 +70,6 @@ def make_strategy(mode: str, improve: bool = False, warm_full: bool = False) -> 
     return FastStrategy(improve, warm_full) if mode == "fast" else STRATEGIES[mode]()
 
 
-def small_for_full(problem: Problem) -> bool:
-    """Whether the full encoding of the problem is small (:data:`SMALL_FULL_BINARIES`)."""
-    return full_binaries(problem, limit=SMALL_FULL_BINARIES) <= SMALL_FULL_BINARIES
-
-
 def choice_heavy(problem: Problem) -> bool:
     """Whether at least :data:`CHOICE_HEAVY` of the full encoding's binaries are choices (and it has at
     most :data:`COUNT_LIMIT`)."""
@@ -84,13 +79,14 @@ def choice_heavy(problem: Problem) -> bool:
 
 def route(problem: Problem) -> str:
     """Fast mode's portfolio for a fresh problem: "full" (plan with the full encoding directly: small,
-    :func:`small_for_full`, or choice-heavy with at most :data:`WARM_START_BINARIES`), "warm" (choice-heavy
-    and larger: search, then the full encoding from the search's plan) or "search"."""
-    if small_for_full(problem):
+    :data:`SMALL_FULL_BINARIES`, or choice-heavy with at most :data:`WARM_START_BINARIES`), "warm" (choice-heavy
+    and larger: search, then the full encoding from the search's plan) or "search". One count of the binaries."""
+    total, choices = full_binary_mix(problem, limit=COUNT_LIMIT)
+    if total <= SMALL_FULL_BINARIES:
         return "full"
-    if not choice_heavy(problem):
+    if total > COUNT_LIMIT or choices < CHOICE_HEAVY * total:
         return "search"
-    return "full" if full_binaries(problem, limit=WARM_START_BINARIES) <= WARM_START_BINARIES else "warm"
+    return "full" if total <= WARM_START_BINARIES else "warm"
 
 
 class LazySearch:

@@ -9,7 +9,7 @@ import pytest
 from agent import AgentPlanner, PlannerOptions
 from agent.full import FullEncoder, full_binaries, full_binary_mix, solve_full
 from agent.improve import relaxed_full
-from agent.search import CHOICE_HEAVY, choice_heavy, route, small_for_full
+from agent.search import CHOICE_HEAVY, choice_heavy, route
 from agent.search_state import new_program, spec_requirement
 from deploy.bench_families import hold, random_scene, tight
 from spec.mtl import compile_spec
@@ -63,7 +63,7 @@ def test_the_improvement_milp_takes_the_cheaper_disjunct() -> None:
 def test_a_small_problem_goes_to_the_full_encoding_and_says_so() -> None:
     scene = tight(0, 5)  # the goal is out of reach in 5 s; the full encoding has 26 binaries
     p = planner(scene, time_limit_s=60.0)
-    assert small_for_full(p._problem) and full_binaries(p._problem) == 26
+    assert route(p._problem) == "full" and full_binaries(p._problem) == 26
     r = p.plan()
     assert r.status == "infeasible" and r.method == "full" and r.binaries == 26
     assert planner(scene, mode="exact").plan().method == "exact"  # the portfolio is fast mode's
@@ -75,7 +75,7 @@ def test_a_conflict_on_the_search_path_is_decided_by_the_full_encoding() -> None
                                                          "[regions.goal]\nbox = { x = [-2.5, 0.5], y = [-1.5, 1.5] }")
     scene = parse_scenario(text, "goal in unsafe")
     p = planner(scene, time_limit_s=60.0)
-    assert not small_for_full(p._problem)
+    assert route(p._problem) == "search"
     r = p.plan()
     assert r.status == "infeasible" and r.method == "full"
     assert "'be in goal" in r.explanation and "unsafe" in r.explanation
