@@ -78,15 +78,16 @@ def choice_heavy(problem: Problem) -> bool:
 
 
 def route(problem: Problem) -> str:
-    """Fast mode's portfolio for a fresh problem: "full" (plan with the full encoding directly: small,
-    :data:`SMALL_FULL_BINARIES`, or choice-heavy with at most :data:`WARM_START_BINARIES`), "warm" (choice-heavy
-    and larger: search, then the full encoding from the search's plan) or "search". One count of the binaries."""
+    """Fast mode's portfolio for a fresh problem: "full" (small, :data:`SMALL_FULL_BINARIES`: plan with the
+    full encoding directly), "choices" (choice-heavy with at most :data:`WARM_START_BINARIES`: the same, or,
+    under a re-planning budget, as "warm" so that there is a plan to fall back on), "warm" (choice-heavy and
+    larger: search, then the full encoding from the search's plan) or "search". One count of the binaries."""
     total, choices = full_binary_mix(problem, limit=COUNT_LIMIT)
     if total <= SMALL_FULL_BINARIES:
         return "full"
     if total > COUNT_LIMIT or choices < CHOICE_HEAVY * total:
         return "search"
-    return "full" if total <= WARM_START_BINARIES else "warm"
+    return "choices" if total <= WARM_START_BINARIES else "warm"
 
 
 class LazySearch:

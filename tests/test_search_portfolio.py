@@ -108,12 +108,16 @@ def test_a_choice_heavy_problem_goes_to_the_full_encoding_and_gets_its_optimum()
     scene = hold(1, 16)  # the search's valuation held the wrong target: +20.6 % above the optimum
     p = planner(scene, time_limit_s=60.0)
     total, choices = full_binary_mix(p._problem)
-    assert choice_heavy(p._problem) and choices >= CHOICE_HEAVY * total > 64 and route(p._problem) == "full"
+    assert choice_heavy(p._problem) and choices >= CHOICE_HEAVY * total > 64 and route(p._problem) == "choices"
     r = p.plan()
     full = planner(scene, encoding="full", time_limit_s=60.0).plan()
     assert r.status == full.status == "feasible" and r.method == "full" and r.optimal
     assert r.cost == pytest.approx(full.cost, rel=1e-4)
     assert not choice_heavy(planner(PHI1)._problem)  # avoid faces only: searched
+    with patch("agent.lazy_fast.solve_full", side_effect=solve_full) as solves:  # a re-planning budget
+        budgeted = planner(scene, time_limit_s=60.0).plan(deadline_s=60.0)
+    assert budgeted.method == "full" and budgeted.cost == pytest.approx(full.cost, rel=1e-4)
+    assert solves.call_args.kwargs["start"] is not None  # searched first: a plan to fall back on
 
 
 def test_a_weighed_branch_the_full_encoding_settles_ends_the_search() -> None:
