@@ -264,9 +264,9 @@ class FastStrategy:
         stalled search ends within about ``(1 + 1 / DECIDE_FACTOR)`` times the full encoding's time
         plus its own. With ``warm_full`` (a choice-heavy problem: the full encoding is the answer, the
         search looked for its MIP start) the first conflict on the search's own path asks it, before its IIS
-        is looked for, without a cap of its own; conflicts in weighed branches are left to the search."""
+        is looked for, or DECIDE_AFTER sets in NF, without a cap of its own."""
         if self.warm_full:  # with a budget, half of what is left (the search may still find a plan)
-            if not (stall or conflict):
+            if not (stall or conflict or len(state.nf) >= self._decide_at):
                 return None
             cap = None if deadline is None else time.monotonic() + (deadline - time.monotonic()) / 2
         elif stall or not (conflict or len(state.nf) >= self._decide_at):

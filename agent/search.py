@@ -56,8 +56,9 @@ SMALL_FULL_BINARIES = 64
 CHOICE_HEAVY = 0.5
 #: a choice-heavy problem with at most this many binaries is planned with the full encoding directly (about
 #: as fast as the search before it); a larger one is searched first and its plan is the full encoding's MIP
-#: start (4x faster on stones H = 16; chosen between the families' sizes, hold/pairs 221-300, keys/stones 303-512)
-WARM_START_BINARIES = 300
+#: start. Chosen on the families (so it is fitted to them): from the search's plan the full encoding was
+#: 2-4x faster on stones H = 16 (512 binaries) and a wash, search included, on stones H = 12 (388)
+WARM_START_BINARIES = 400
 #: the walk that counts the binaries stops past this many (a problem that large is searched)
 COUNT_LIMIT = 5000
 

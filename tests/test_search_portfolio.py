@@ -151,7 +151,7 @@ def test_a_disjunction_cut_with_branches_open_is_settled_by_the_full_encoding() 
 
 
 def test_a_larger_choice_heavy_problem_is_searched_then_solved_from_the_search_plan() -> None:
-    scene = hold(1, 16)  # 268 binaries: "warm" once the full-first size is below it
+    scene = hold(1, 16)  # 268 binaries: "warm" once the size for the full encoding directly is below it
     with patch("agent.search.WARM_START_BINARIES", 100):
         p = planner(scene, time_limit_s=60.0)
         assert route(p._problem) == "warm"
