@@ -138,11 +138,12 @@ class PlanResult:
     lp_solves: int = 0
     milp_solves: int = 0
     #: which method produced the plan: "fast" or "exact" (the lazy search), "improvement-milp" (fast
-    #: mode with --improve: its final MILP found it cheaper, see agent.improve), "full" (the full
-    #: encoding: asked for, or fast mode's portfolio on a small problem, a conflict or a stall)
+    #: mode's final MILP found it cheaper: with --improve, or after a disjunction cut with branches open,
+    #: see agent.improve), "full" (the full encoding: asked for, or fast mode's portfolio on a small or
+    #: choice-heavy problem, from the search's plan, or after a conflict or a stall; agent.search.route)
     method: str = ""
     #: the cost is proven optimal (within the MIP gap): "full" and "improvement-milp" plans, and fast
-    #: plans that --improve proved optimal
+    #: plans that the improvement MILP proved optimal
     optimal: bool = False
 
 

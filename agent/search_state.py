@@ -69,9 +69,9 @@ class Outcome:
     status: str
     x: np.ndarray | None
     explanation: str | None = None
-    #: which method produced it: "fast" or "exact" (the lazy search), "improvement-milp" (fast with
-    #: --improve: its polish, see agent.improve), "full" (the full encoding: a small problem, or fast
-    #: mode's decision after a conflict or a stall)
+    #: which method produced it: "fast" or "exact" (the lazy search), "improvement-milp" (fast mode's
+    #: polish, see agent.improve), "full" (the full encoding: a small or choice-heavy problem, from the
+    #: search's plan, or fast mode's decision after a conflict or a stall)
     method: str = ""
     #: the cost is proven optimal (within the MIP gap), not just locally
     optimal: bool = False
