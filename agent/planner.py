@@ -39,7 +39,7 @@ from agent.search import (
     Problem,
     hub_requirement,
     make_strategy,
-    small_for_full,
+    route,
     spec_requirement,
 )
 from spec.dynamics import Dynamics
@@ -138,11 +138,12 @@ class PlanResult:
     lp_solves: int = 0
     milp_solves: int = 0
     #: which method produced the plan: "fast" or "exact" (the lazy search), "improvement-milp" (fast
-    #: mode with --improve: its final MILP found it cheaper, see agent.improve), "full" (the full
-    #: encoding: asked for, or fast mode's portfolio on a small problem, a conflict or a stall)
+    #: mode's final MILP found it cheaper: with --improve, or after a disjunction cut with branches open,
+    #: see agent.improve), "full" (the full encoding: asked for, or fast mode's portfolio on a small or
+    #: choice-heavy problem, from the search's plan, or after a conflict or a stall; agent.search.route)
     method: str = ""
     #: the cost is proven optimal (within the MIP gap): "full" and "improvement-milp" plans, and fast
-    #: plans that --improve proved optimal
+    #: plans that the improvement MILP proved optimal
     optimal: bool = False
 
 
@@ -175,7 +176,7 @@ class AgentPlanner:
         self._hub: list[tuple[HubConstraint, int]] = []
         self._hub_count = 0
         self._search: LazySearch | None = None
-        self._small: bool | None = None  # the full encoding is small (fast mode plans with it)
+        self._first_route: str | None = None  # fast mode's portfolio for the first plan (agent.search.route)
         self._last_inputs = np.zeros((int(horizon), dynamics.nu))
 
     # ------------------------------------------------------------------ hub and runtime hooks
@@ -235,7 +236,7 @@ class AgentPlanner:
         if same_regions(self._problem.regions, regions):
             return
         self._problem.regions = dict(regions)
-        self._small = None
+        self._first_route = None
         if self._search is None:
             return
         if self._search.strategy.restarts_on_change:
@@ -294,10 +295,14 @@ class AgentPlanner:
         t0 = time.monotonic()
         budgets = [b for b in (deadline_s, self.options.time_limit_s) if b is not None]
         deadline = t0 + min(budgets) if budgets else None
-        if self.options.encoding == "full" or self._small_for_full():
+        way = self._route()
+        if way == "choices":  # under a re-planning budget a plan to fall back on first (agent.search.route)
+            way = "full" if deadline_s is None else "warm"
+        if self.options.encoding == "full" or (self._search is None and way == "full"):
             return self._plan_full(t0, deadline)
         if self._search is None:
-            self._search = LazySearch(self._problem, make_strategy(self.options.mode, self.options.improve))
+            strategy = make_strategy(self.options.mode, self.options.improve, warm_full=way == "warm")
+            self._search = LazySearch(self._problem, strategy)
             self._search.state.pending = self._hub_requirements()
         search = self._search
         state = search.state
@@ -306,13 +311,13 @@ class AgentPlanner:
         return self._result(outcome, state.program, state.counters, state.binaries,
                             [e.req.label for e in state.entries], t0, search.best)
 
-    def _small_for_full(self) -> bool:
-        """Fast mode's portfolio: a problem whose full encoding is small goes to it (agent.search.small_for_full)."""
-        if self._search is not None or self.options.mode != "fast" or self._hub:
-            return False
-        if self._small is None:
-            self._small = small_for_full(self._problem)
-        return self._small
+    def _route(self) -> str:
+        """Fast mode's portfolio for a problem without hub constraints (agent.search.route), else "search"."""
+        if self.options.mode != "fast" or self._hub:
+            return "search"
+        if self._first_route is None:
+            self._first_route = route(self._problem)
+        return self._first_route
 
     def _plan_full(self, t0: float, deadline: float | None) -> PlanResult:
         hub = self._hub_requirements()

@@ -69,9 +69,9 @@ class Outcome:
     status: str
     x: np.ndarray | None
     explanation: str | None = None
-    #: which method produced it: "fast" or "exact" (the lazy search), "improvement-milp" (fast with
-    #: --improve: its polish, see agent.improve), "full" (the full encoding: a small problem, or fast
-    #: mode's decision after a conflict or a stall)
+    #: which method produced it: "fast" or "exact" (the lazy search), "improvement-milp" (fast mode's
+    #: polish, see agent.improve), "full" (the full encoding: a small or choice-heavy problem, from the
+    #: search's plan, or fast mode's decision after a conflict or a stall)
     method: str = ""
     #: the cost is proven optimal (within the MIP gap), not just locally
     optimal: bool = False
@@ -210,6 +210,8 @@ class SearchState:
         self.solution: Solution | None = None
         #: the faces are at a local optimum since the last change (fast)
         self.settled = False
+        #: a weighed disjunction was cut with branches still open: the plan's choice there is heuristic
+        self.open_choice = False
         #: the leaf of the last valuation (named if nothing else explains an infeasible verdict)
         self.dead_end: Leaf | None = None
         self._margin_sets: tuple[Mapping[str, Polytope], dict[str, Polytope], dict[str, Polytope]] | None = None
@@ -425,9 +427,11 @@ class Strategy(Protocol):
     def begin(self, started: float) -> None:
         """A planning call starts (``time.monotonic()`` then): what the strategy decides is per call."""
 
-    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False) -> Outcome | None:
-        """NF grew (``conflict``: by a conflict learnt on the search's own path, not a weighed branch's):
-        settle the answer another way if the search looks stalled; None: the search goes on."""
+    def decide(self, state: SearchState, deadline: float | None, conflict: bool = False,
+               stall: bool = False) -> Outcome | None:
+        """NF grew (``conflict``: by a conflict learnt on the search's own path, not a weighed branch's), or
+        (``stall``) the model is infeasible on every face, before its IIS is looked for: settle the answer
+        another way if the search looks stalled; None: the search goes on."""
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
         """The search's final outcome (``spent_s`` seconds in): a better plan or a proof, if there is time."""
