@@ -1,12 +1,16 @@
 """Synthetic N-agent scenarios for scaling runs (``mtlplan generate``).
 
 Layout (metres; dt 0.5 s, horizon 20 s, |a| <= 2, |v| <= 3 per axis):
-- the agents stand in one column at x = -9, ``AGENT_SPACING`` apart; the
-  workspace x in [-10, 10] is ``max(10, N + 2)`` high;
-- every group of 3 consecutive agents has its own 2 x 2 waypoint ``wpG``
-  beside it (x centre in [-6, -3], y centre within 0.5 of the group's mean),
-  and the group spec, Type I as in team12, asks each group to be in its
-  waypoint together within 10 s: ``F[0,10] (wpG@a & wpG@b & wpG@c) & ...``;
+- the agents stand in one column at x = -9, ``AGENT_SPACING`` = 1.5 apart
+  (about twice the 0.72 m centre distance the plans keep, safety radius plus
+  two tube bounds, so neighbours start clear of each other with room to
+  spare); the workspace x in [-10, 10] is ``max(10, 1.5 N + 2)`` high;
+- every group of 3 consecutive agents has its own 2.5 x 2.5 waypoint ``wpG``
+  beside it (x centre in [-6, -3], y centre within 0.5 of the group's mean):
+  shrunk by rho it is 1.88 m wide, room for the 3 robots 0.72 m apart even
+  in a column (1.43 m), which a 2 x 2 one (1.38 m) was not; the group
+  spec, Type I as in team12, asks each group to be in its waypoint together
+  within 10 s: ``F[0,10] (wpG@a & wpG@b & wpG@c) & ...``;
 - a column of 2 x 2.5 obstacles ``obsK`` near x = 0, one per 6 m of height,
   leaves gaps of at least 2.5 m; every agent's own spec avoids them all and
   ends in the goal strip x in [6, 9] that spans the height:
@@ -21,7 +25,9 @@ import random
 
 from spec.errors import UsageError
 
-AGENT_SPACING = 1.0
+AGENT_SPACING = 1.5
+#: half the side of a group's square waypoint
+WAYPOINT_HALF = 1.25
 GROUP_SIZE = 3
 OBSTACLE_PITCH = 6.0
 
@@ -57,8 +63,9 @@ def generate_scenario(n_agents: int, seed: int = 0) -> str:
     for g, members in enumerate(groups, 1):
         cx = rng.uniform(-6.0, -3.0)
         cy = sum(ys[i] for i in members) / len(members) + rng.uniform(-0.5, 0.5)
-        cy = min(max(cy, -half + 1.0), half - 1.0)
-        out += [f"[regions.wp{g}]", _box((cx - 1.0, cx + 1.0), (cy - 1.0, cy + 1.0)), ""]
+        cy = min(max(cy, -half + WAYPOINT_HALF), half - WAYPOINT_HALF)
+        w = WAYPOINT_HALF
+        out += [f"[regions.wp{g}]", _box((cx - w, cx + w), (cy - w, cy + w)), ""]
     for k in range(n_obstacles):
         cx = rng.uniform(-1.0, 1.0)
         cy = -half + pitch * (k + 0.5) + rng.uniform(-0.5, 0.5)

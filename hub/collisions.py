@@ -11,10 +11,10 @@ the origin than ``separation`` (:func:`segment_conflicts`; outside that, a line
 separates the two motions by ``separation``).
 
 :class:`Escalation` turns each conflicting pair's close steps into constraints,
-cheapest first: separation faces ``n . (q_i - q_j) >= separation`` on every
-control point (:func:`keep_face`: linear rows, no binaries) for one agent, the
-other, then both about their midline; then the squares (:func:`avoidance`,
-face binaries). :class:`CollisionRound` is the hub core's side of it: a pair's
+cheapest first: separation faces ``n_k . (q_i - q_j) >= separation`` on every
+control point, a direction per step (:mod:`hub.faces`: linear rows, no
+binaries) for one agent, the other, then both about their midline; then the
+squares (:func:`hub.faces.avoidance`, face binaries). :class:`CollisionRound` is the hub core's side of it: a pair's
 new rule replaces its old one at the same steps, and a pair that cannot be kept
 apart at a shared group waypoint makes the hub move that group leaf to another
 step (a time shift). The loop repeats until no pair conflicts.
@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hub.broadphase import close_pairs, least_distance, point_pairs
+from hub.faces import avoidance, candidate_directions, face_directions, keep_face, room
 from spec.errors import GeometryError
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
@@ -138,75 +139,6 @@ def yielder(conflict: Conflict, robustness: Mapping[str, float], order: Sequence
     return b, a
 
 
-def _moving(poly: Polytope, rows: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Offset shifts (points, faces) of the rows ``rows`` of ``poly`` that follow ``points - points[0]``."""
-    shifts = np.zeros((len(points), len(poly.b)))
-    shifts[:, rows] = (points - points[0]) @ poly.A[rows].T
-    return shifts
-
-
-def _when(step: int, dt: float, segment: bool) -> str:
-    return f"from {step * dt:.1f} s to {(step + 1) * dt:.1f} s" if segment else f"at {step * dt:.1f} s"
-
-
-def avoidance(agent: str, other: str, step: int, other_position: np.ndarray, radius: float, dt: float,
-              tag: str, keep: float | None = None) -> HubConstraint:
-    """``agent`` stays out of the ``2 radius`` square around ``other``'s predicted position at ``step``
-    (the planner bloats it by its rho: ``keep``, the distance the label names, is ``radius + rho``);
-    ``other_position`` (m, n): ``other``'s control points over the step (a segment constraint)."""
-    at = np.asarray(other_position, dtype=float)
-    segment = at.ndim == 2
-    centre = at[0] if segment else at
-    square = Polytope.box(centre - radius, centre + radius)
-    return HubConstraint(
-        kind="avoid",
-        step=step,
-        polytope=square,
-        tag=tag,
-        label=f"keep {radius if keep is None else keep:.3g} m from agent {other} {_when(step, dt, segment)} "
-              "(collision)",
-        segment=segment,
-        shifts=_moving(square, np.arange(len(square.b)), at) if segment else None,
-    )
-
-
-def keep_face(agent: str, other: str, step: int, other_position: np.ndarray, normal: np.ndarray,
-              separation: float, rho: float, workspace: Polytope, dt: float, tag: str,
-              midline: bool = False) -> HubConstraint:
-    """``agent`` keeps ``n . (y - c) >= separation`` from ``other``'s position ``c`` at ``step``: a separation
-    face (DESIGN.md §7), linear rows, no binaries; ``other_position`` (m, n): ``other``'s control points over
-    the step (a segment constraint: the row follows them, so it holds on the difference of the curves).
-    ``midline``: ``c`` are the midpoints between the two robots' points (both keep their half).
-
-    A ``reach`` constraint for ``workspace ∩ {n . y >= n . c + separation - rho}``: the planner shrinks a
-    reach set by its rho, so the face holds at ``separation`` and the robot stays rho inside the workspace
-    (its body clear of the walls). Raises GeometryError when that side leaves no room in the workspace.
-    """
-    n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
-    at = np.asarray(other_position, dtype=float)
-    segment = at.ndim == 2
-    centre = at[0] if segment else at
-    side = Polytope(np.vstack([workspace.A, -n]), np.append(workspace.b, -n @ centre - separation + rho))
-    angle = math.degrees(math.atan2(n[1], n[0])) if len(n) == 2 else None
-    towards = f" on its {angle:.0f} degree side" if angle is not None else ""
-    return HubConstraint(
-        kind="reach",
-        step=step,
-        polytope=side,
-        tag=tag,
-        label=(f"keep {separation:.3g} m from the midline to agent {other} {_when(step, dt, segment)}{towards} "
-               "(collision)" if midline else
-               f"keep {separation:.3g} m from agent {other} {_when(step, dt, segment)}{towards} (collision)"),
-        segment=segment,
-        shifts=_moving(side, np.array([len(side.b) - 1]), at) if segment else None,
-    )
-
-
-def _support(poly: Polytope, normal: np.ndarray) -> float:
-    """``max n . y`` over ``poly`` (2-D: over its vertices)."""
-    return float((poly.vertices() @ normal).max())
-
-
 COLLISION_TAG = "collision/"
 #: how far (m) a pair may come inside the planned separation and still count as apart (the final check's too)
 SEPARATION_TOLERANCE = 1e-6
@@ -254,11 +186,11 @@ class Escalation:
     The plans keep ``separation`` (``safety_radius + 2 delta``, :func:`spec.tube.planned_separation`)
     between centres. Per pair, level by level (:data:`LEVELS`), over each run of close steps:
 
-    * a separation face (DESIGN.md §7): the yielder (lower local robustness) keeps
-      ``n . (q - c) >= separation`` from the other's control points ``c`` (held fixed), for the direction
-      ``n`` nearest to holding on the current plans (:meth:`_directions`) among those where every reach set
-      the yielder holds at a step of the run (a shared waypoint) and the workspace leave room on that side;
-      then the other agent yields the same way;
+    * a separation face per close step (DESIGN.md §7): the yielder (lower local robustness) keeps
+      ``n_k . (q - c) >= separation`` from the other's control points ``c`` (held fixed); the directions
+      ``n_k`` follow the relative motion over the run (:func:`hub.faces.face_directions`: least movement,
+      turns charged) among those where every reach set the yielder holds at the step (a shared waypoint)
+      and the workspace leave room on that side; then the other agent yields the same way;
     * both yield: each keeps ``separation / 2`` on its side of the line through the midpoints of their
       control points (both re-plan; the faces add up to ``n . (q_i - q_j) >= separation``);
     * each in turn avoids the square of half-width ``separation - rho`` (the planner bloats it by rho)
@@ -269,6 +201,11 @@ class Escalation:
     robustness, and choosing afresh every round let two agents swap the rule back and forth for good (each
     round one took the face and the other dropped its own and re-planned back into the first's way: 200
     hub rounds at one step of ``generate --agents 12``).
+
+    In one round an agent either moves (yields in some pair) or is held fixed (kept by a rule); a pair
+    whose rule would hold fixed a plan that moves this round, or move one held fixed, waits for the next
+    round (a face against a plan that is being re-planned meets a plan that no longer exists: at 24
+    agents, agent 10 was told to keep right of agent 4's end point while 4 moved for agent 5).
     """
 
     def __init__(self, separation: float, rho: float, dt: float, workspace: Polytope | None) -> None:
@@ -287,17 +224,21 @@ class Escalation:
         self.changes = {}
 
     def _yielder(self, pair: tuple[str, str], conflict: Conflict, priority: Mapping[str, float],
-                 order: Sequence[str]) -> tuple[str, str]:
-        """``(who yields, who keeps its plan)`` for ``pair`` this round (see the class docstring)."""
+                 order: Sequence[str]) -> tuple[tuple[str, str], bool]:
+        """``(who yields, who keeps its plan)`` for ``pair`` this round (see the class docstring), and whether
+        that changes who yielded last (:meth:`_record` it once the rule is made)."""
         fresh = yielder(conflict, priority, order)
         last = self.yielders.get(pair)
-        if last is not None and fresh != last:
-            if self.changes.get(pair, 0) >= YIELDER_CHANGES:
-                fresh = last
-            else:
-                self.changes[pair] = self.changes.get(pair, 0) + 1
-        self.yielders[pair] = fresh
-        return fresh
+        if last is None or fresh == last:
+            return fresh, False
+        if self.changes.get(pair, 0) >= YIELDER_CHANGES:
+            return last, False
+        return fresh, True
+
+    def _record(self, pair: tuple[str, str], choice: tuple[str, str], changed: bool) -> None:
+        self.yielders[pair] = choice
+        if changed:
+            self.changes[pair] = self.changes.get(pair, 0) + 1
 
     def escalate(self, pair: tuple[str, str]) -> None:
         self.levels[pair] = self.levels.get(pair, 0) + 1
@@ -315,6 +256,8 @@ class Escalation:
         for conflict in conflicts:
             by_pair.setdefault((conflict.first, conflict.second), []).append(conflict)
         out, stuck = [], []
+        movers: set[str] = set()
+        keepers: set[str] = set()
         for pair, close in by_pair.items():
             level = self.levels.get(pair, 0)
             fixed = any(a in standing for a in pair)
@@ -327,11 +270,18 @@ class Escalation:
                               f"{times} s: neither can yield"))
                 continue
             swap, how = LEVELS[level]
-            who, other = self._yielder(pair, close[0], priority, order)
+            choice, changed = self._yielder(pair, close[0], priority, order)
+            who, other = choice
             if swap == 1:
                 who, other = other, who
             if who in standing:  # a robot nobody drives cannot yield
                 who, other = other, who
+            moving, kept = ({who, other}, set()) if swap == 2 else ({who}, {other})
+            if moving & keepers or kept & movers:  # a plan this rule holds fixed moves this round: next round
+                continue
+            movers |= moving
+            keepers |= kept
+            self._record(pair, choice, changed)
             tag = new_tag()
             if how == "squares" or self.workspace is None:
                 constraints = {who: self._squares(who, other, close, outputs, hulls, tag)}
@@ -354,73 +304,45 @@ class Escalation:
         return tuple(avoidance(who, other, c.step, self._where(other, c, outputs, hulls), half, self.dt, tag,
                                keep=half + self.rho) for c in close)
 
-    def _directions(self, who: str, other: str, run: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
-                    hulls: Mapping[str, np.ndarray] | None) -> list[np.ndarray]:
-        """Unit directions from ``other`` to ``who``, best first: the least ``n . (q_who - q_other)`` over the
-        run's relative control points (samples when sampled) is largest first, so the face nearest to holding
-        on the current plans comes first (a head-on pass gets the side it passes on; a start-bound step the
-        side it already has). 16 directions and the nearest point of the relative hull (2-D; else the axes)."""
-        steps = [c.step for c in run]
-        if hulls is not None:
-            relative = (hulls[who][steps] - hulls[other][steps]).reshape(-1, hulls[who].shape[-1])
-        else:
-            relative = outputs[who][steps] - outputs[other][steps]
-        dim = relative.shape[1]
-        if dim == 2:
-            angles = np.arange(16) * (2 * math.pi / 16)
-            candidates = [np.array([math.cos(a), math.sin(a)]) for a in angles]
-        else:
-            candidates = [s * e for e in np.eye(dim) for s in (1.0, -1.0)]
-        nearest = relative[np.linalg.norm(relative, axis=1).argmin()]
-        if np.linalg.norm(nearest) > 1e-6:
-            candidates.insert(0, nearest / np.linalg.norm(nearest))
-        return sorted(candidates, key=lambda n: -float((relative @ n).min()))
-
-    def _room(self, agent: str, normal: np.ndarray, run: Sequence[Conflict], line: Mapping[int, np.ndarray],
-              gap: float, held: Mapping[str, Mapping[int, Sequence[Polytope]]]) -> bool:
-        """Whether every reach set ``agent`` holds at a step of the run has a point ``gap`` beyond the line
-        ``line[k]`` (points on it, per step) along ``normal``."""
-        for c in run:
-            for poly in held.get(agent, {}).get(c.step, ()):
-                if poly.dim != 2:
-                    continue
-                try:
-                    reach = _support(poly.shrink(self.rho), normal)
-                except GeometryError:
-                    return False
-                if reach < float((np.atleast_2d(line[c.step]) @ normal).max()) + gap:
-                    return False
-        return True
-
     def _faces(self, who: str, other: str, close: Sequence[Conflict], outputs: Mapping[str, np.ndarray],
                hulls: Mapping[str, np.ndarray] | None, held: Mapping[str, Mapping[int, Sequence[Polytope]]],
                tag: str, both: bool) -> dict[str, tuple[HubConstraint, ...]]:
-        """One separation face per run of close steps (see the class docstring), for ``who`` alone or, with
-        ``both``, a face each about the midline; the squares where no direction leaves room in the workspace."""
-        assert self.workspace is not None, "separation faces are bounded by the workspace (squares without one)"
+        """A separation face per close step, its direction chosen over each run of close steps by
+        :func:`hub.faces.face_directions`, for ``who`` alone or, with ``both``, a face each about the midline;
+        the squares at the steps where no direction leaves room (held reach sets and the workspace)."""
+        workspace = self.workspace
+        assert workspace is not None, "separation faces are bounded by the workspace (squares without one)"
         constraints: dict[str, list[HubConstraint]] = {who: []} if not both else {who: [], other: []}
         gap = self.separation / 2 if both else self.separation
         for run in runs(close):
-            line = {c.step: self._where(other, c, outputs, hulls) for c in run}
+            mine = [self._where(who, c, outputs, hulls) for c in run]
+            line = [self._where(other, c, outputs, hulls) for c in run]
             if both:
-                line = {c.step: 0.5 * (line[c.step] + self._where(who, c, outputs, hulls)) for c in run}
-            candidates = self._directions(who, other, run, outputs, hulls)
-            roomy = [n for n in candidates if self._room(who, n, run, line, gap, held)
-                     and (not both or self._room(other, -n, run, line, gap, held))]
-            for normal in roomy + candidates:
+                line = [0.5 * (a + b) for a, b in zip(mine, line)]
+            directions = candidate_directions(np.atleast_2d(line[0]).shape[-1])
+            walls = [workspace] if workspace.dim == 2 else []
+            allowed = room([[*held.get(who, {}).get(c.step, ()), *walls] for c in run], line, gap, self.rho,
+                           directions)
+            if both:
+                allowed &= room([[*held.get(other, {}).get(c.step, ()), *walls] for c in run], line, gap,
+                                self.rho, -directions)
+            relative = [np.atleast_2d(a - b) for a, b in zip(mine, (self._where(other, c, outputs, hulls)
+                                                                  for c in run))]
+            chosen = face_directions(relative, allowed, self.separation, directions)
+            for c, at, d in zip(run, line, chosen):
                 try:
-                    faces = {who: [keep_face(who, other, c.step, line[c.step], normal, gap, self.rho,
-                                             self.workspace, self.dt, tag, both) for c in run]}
+                    if d is None:
+                        raise GeometryError("no direction leaves room")
+                    faces = {who: keep_face(who, other, c.step, at, directions[d], gap, self.rho, workspace,
+                                            self.dt, tag, both)}
                     if both:
-                        faces[other] = [keep_face(other, who, c.step, line[c.step], -normal, gap, self.rho,
-                                                  self.workspace, self.dt, tag, both) for c in run]
-                except GeometryError:  # no room on that side within the workspace: next direction
+                        faces[other] = keep_face(other, who, c.step, at, -directions[d], gap, self.rho,
+                                                 workspace, self.dt, tag, both)
+                except GeometryError:  # no room on any side within the workspace: the square at this step
+                    constraints[who].extend(self._squares(who, other, [c], outputs, hulls, tag))
                     continue
-                for agent, rows in faces.items():
-                    constraints[agent].extend(rows)
-                break
-            else:
-                constraints[who].extend(self._squares(who, other, run, outputs, hulls, tag))
+                for agent, face in faces.items():
+                    constraints[agent].append(face)
         return {a: tuple(c) for a, c in constraints.items() if c}
 
 
