@@ -1,0 +1,84 @@
+"""The hub's separation rules at team scale: faces that follow a pass, rounds that hold still what they rely on,
+and a generated team whose first collision round is separation-feasible."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from deploy.generate import generate_scenario
+from deploy.group import GroupRun
+from hub.collisions import COLLISION_TAG, Conflict, Escalation
+from hub.faces import candidate_directions, face_directions
+from spec.geometry import Polytope
+from spec.messages import AddConstraints, HubCommand
+from spec.scenario import parse_scenario
+
+SEPARATION = 0.716
+
+
+def test_faces_follow_a_pass_instead_of_one_side_for_the_whole_run():
+    # the other robot passes agent l on its right: the relative position turns from 90 to -90 degrees
+    angles = np.radians(np.linspace(90.0, -90.0, 9))
+    relative = [0.5 * np.array([[math.cos(a), math.sin(a)]]) for a in angles]
+    directions = candidate_directions(2)
+    allowed = np.ones((len(relative), len(directions)), dtype=bool)
+    chosen = face_directions(relative, allowed, SEPARATION, directions)
+    picked = np.degrees(np.arctan2(directions[chosen, 1], directions[chosen, 0]))
+    assert all(abs(p - math.degrees(a)) <= 45.0 for p, a in zip(picked, angles))  # each near where it is
+    turns = np.abs((np.diff(picked) + 180.0) % 360.0 - 180.0)
+    assert turns.max() <= 30.0 + 1e-9  # never flips sides from one step to the next
+
+
+def test_a_step_without_room_gets_no_face_and_splits_the_run():
+    relative = [np.array([[0.3, 0.0]])] * 3
+    directions = candidate_directions(2)
+    allowed = np.ones((3, len(directions)), dtype=bool)
+    allowed[1] = False
+    chosen = face_directions(relative, allowed, SEPARATION, directions)
+    assert chosen[1] is None and chosen[0] == chosen[2] == 0  # 0 degrees: where the relative position is
+
+
+def test_a_round_never_moves_a_plan_that_another_rule_holds_fixed():
+    # agents 1, 2, 3 in a row 0.5 m apart: 2 yields to 1, and 3 would yield to 2 (whose plan is about to change)
+    outputs = {a: np.tile([float(i) * 0.5, 0.0], (5, 1)) for i, a in enumerate(("1", "2", "3"))}
+    conflicts = [Conflict("1", "2", 2, 0.5), Conflict("2", "3", 2, 0.5)]
+    escalation = Escalation(SEPARATION, 0.05, 0.5, Polytope.box([-10.0, -10.0], [10.0, 10.0]))
+    tags = iter(range(100))
+    rules, stuck = escalation.rules(conflicts, outputs, None, {"1": 3.0, "2": 2.0, "3": 1.0}, ("1", "2", "3"),
+                                    (), {}, lambda: f"{COLLISION_TAG}{next(tags)}/")
+    assert not stuck
+    moving = {a for r in rules for a in r.constraints}
+    kept = {a for r in rules for a in r.pair} - moving
+    assert moving == {"2"} and kept == {"1"}  # the pair (2, 3) waits for 2's new plan
+    # the next round, on 2's new plan, the pair (2, 3) gets its rule: 3 yields, 2 is held fixed
+    rules, _ = escalation.rules(conflicts[1:], outputs, None, {"1": 3.0, "2": 2.0, "3": 1.0}, ("1", "2", "3"),
+                                (), {}, lambda: f"{COLLISION_TAG}{next(tags)}/")
+    assert [set(r.constraints) for r in rules] == [{"3"}]
+
+
+def _collision_agents(commands: list[HubCommand]) -> set[str]:
+    return {c.agent for c in commands for action in c.actions if isinstance(action, AddConstraints)
+            and any(x.tag.startswith(COLLISION_TAG) for x in action.constraints)}
+
+
+def test_a_generated_team_of_24_meets_its_first_separation_rules_and_settles_satisfied():
+    """Regression (generate --agents 48, live): separation faces were infeasible from the first round for
+    robots starting in one column (one face for a whole run of close steps; 3 robots that could not stand
+    0.716 m apart in a 2 x 2 waypoint; faces against a neighbour that re-planned in the same round)."""
+    scenario = parse_scenario(generate_scenario(24, seed=0), "<generated 24>")
+    first_rules: set[str] | None = None
+    failed_first: list[str] = []
+    with GroupRun(scenario) as run:
+        commands = run.hub.start()
+        while commands:
+            reports = [r for r in map(run._deliver, commands) if r is not None]
+            if first_rules is None and _collision_agents(commands):
+                first_rules = _collision_agents(commands)
+                failed_first = [r.agent for r in reports if r.agent in first_rules and not r.feasible]
+            commands = [c for r in reports for c in run.hub.on_report(r)]
+        result = run.result(0.0, scenario.regions)
+    assert first_rules, "the generated team has robots that come too close and get separation rules"
+    assert not failed_first, f"agents {failed_first} could not meet their first separation rules"
+    assert result.status == "satisfied" and result.satisfied
+    assert result.min_separation >= run.hub.config.separation - 1e-5
