@@ -24,7 +24,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections import defaultdict
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -169,6 +169,8 @@ class Batch:
 YIELDER_CHANGES = 2
 #: collision escalation per pair: (who yields: 0 the lower priority, 1 the other, 2 both; how)
 LEVELS = ((0, "face"), (1, "face"), (2, "face"), (0, "squares"), (1, "squares"))
+#: the level at which both agents of a pair keep their side of a line
+BOTH = 2
 
 
 @dataclass(frozen=True)
@@ -206,6 +208,11 @@ class Escalation:
     whose rule would hold fixed a plan that moves this round, or move one held fixed, waits for the next
     round (a face against a plan that is being re-planned meets a plan that no longer exists: at 24
     agents, agent 10 was told to keep right of agent 4's end point while 4 moved for agent 5).
+
+    A pair that conflicts again in a later cycle while it holds a rule from an earlier one starts at
+    :data:`BOTH`: every agent re-plans at every executed step, so a face against the other's plan of an
+    earlier step breaks whenever that plan moves (an L1 cost has many optima), while two faces about one
+    fixed line hold however both re-plan (at 48 agents one pair took 4 rounds at every step, swapping).
     """
 
     def __init__(self, separation: float, rho: float, dt: float, workspace: Polytope | None) -> None:
@@ -217,11 +224,15 @@ class Escalation:
         #: per pair: who yielded last in this cycle (and who kept its plan), and how often that changed
         self.yielders: dict[tuple[str, str], tuple[str, str]] = {}
         self.changes: dict[tuple[str, str], int] = {}
+        #: pairs holding a rule from an earlier cycle: if they conflict again, both yield (see the class docstring)
+        self.recurring: set[tuple[str, str]] = set()
 
-    def reset(self) -> None:
+    def reset(self, holding: Iterable[tuple[str, str]] = ()) -> None:
+        """A new cycle (executed step); ``holding``: the pairs that hold a rule from an earlier one."""
         self.levels = {}
         self.yielders = {}
         self.changes = {}
+        self.recurring = set(holding)
 
     def _yielder(self, pair: tuple[str, str], conflict: Conflict, priority: Mapping[str, float],
                  order: Sequence[str]) -> tuple[tuple[str, str], bool]:
@@ -263,6 +274,8 @@ class Escalation:
             fixed = any(a in standing for a in pair)
             if fixed and level < len(LEVELS) and LEVELS[level][0] == 2:  # a parked robot cannot move half way
                 level = self.levels[pair] = level + 1
+            elif pair in self.recurring and not fixed and level < BOTH:
+                level = self.levels[pair] = BOTH
             if level >= len(LEVELS):
                 times = ", ".join(f"{c.step * self.dt:.1f}" for c in close)
                 stuck.append((pair, [c.step for c in close],

@@ -314,7 +314,7 @@ class HubCore(CollisionRound):
         self._pending = defaultdict(list, self._carried)  # what a cycle that ended early had not sent yet
         self._carried = {}
         self._executed = {}
-        self._escalation.reset()
+        self._escalation.reset(b.pair for b in self._batches.values() if b.pair is not None)
         self._one_leaf = False
 
     def _send(self) -> list[HubCommand]:

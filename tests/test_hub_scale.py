@@ -9,9 +9,10 @@ import numpy as np
 from deploy.generate import generate_scenario
 from deploy.group import GroupRun
 from hub.collisions import COLLISION_TAG, Conflict, Escalation
+from hub.core import HubConfig, HubCore
 from hub.faces import candidate_directions, face_directions
 from spec.geometry import Polytope
-from spec.messages import AddConstraints, HubCommand
+from spec.messages import AddConstraints, HubCommand, PlanReport
 from spec.scenario import parse_scenario
 
 SEPARATION = 0.716
@@ -55,6 +56,43 @@ def test_a_round_never_moves_a_plan_that_another_rule_holds_fixed():
     rules, _ = escalation.rules(conflicts[1:], outputs, None, {"1": 3.0, "2": 2.0, "3": 1.0}, ("1", "2", "3"),
                                 (), {}, lambda: f"{COLLISION_TAG}{next(tags)}/")
     assert [set(r.constraints) for r in rules] == [{"3"}]
+
+
+def _report(agent: str, round_: int, outputs: np.ndarray, robustness: float, from_step: int = 0) -> PlanReport:
+    n = len(outputs)
+    return PlanReport("r", agent, round_, from_step, "feasible", outputs, np.hstack([outputs, np.zeros((n, 2))]),
+                      np.zeros((n - 1, 2)), robustness, 0.0, ())
+
+
+def _answer(hub: HubCore, commands: list[HubCommand], plans: dict[str, np.ndarray]) -> list[HubCommand]:
+    later: list[HubCommand] = []
+    for command in commands:
+        later = hub.on_report(_report(command.agent, command.round, plans[command.agent],
+                                      {"1": 0.2, "2": 0.5}[command.agent], hub.step))
+    return later
+
+
+def test_a_pair_that_meets_again_at_a_later_step_keeps_one_line_both_sides():
+    """Regression (generate --agents 48, every agent re-planning every step): the keeper of a pair re-planned
+    into the yielder's way at the next step, the yielder got a face against that plan, and the pair took
+    4 rounds at every step swapping sides; a pair that meets again while it holds a rule now gets faces
+    for both agents about one line, which hold however both re-plan."""
+    config = HubConfig("r", ("1", "2"), 5, 1.0, 0.05, 0.3, {}, None, continuous=False,
+                       workspace=Polytope.box([-10.0, -10.0], [10.0, 10.0]))
+    hub = HubCore(config)
+    line = lambda *xs: np.array([[x, 0.0] for x in xs])  # noqa: E731
+    meet = {"1": line(0, 1, 2, 2, 2, 2), "2": line(4, 3, 2.1, 2.1, 2.1, 2.1)}
+    asked = _answer(hub, hub.start(), meet)
+    assert _collision_agents(asked) == {"1"}  # the lower robustness yields alone, the other's plan held fixed
+    apart = {"1": line(0, 1, 1.2, 1.2, 1.2, 1.2), "2": meet["2"]}
+    assert not _answer(hub, asked, apart) and hub.outcome is not None and hub.outcome.status == "satisfied"
+    again = {"1": apart["1"], "2": line(4, 3, 1.3, 1.3, 1.3, 1.3)}  # at step 1 agent 2's new plan meets 1's
+    asked = _answer(hub, hub.begin_step(1, executed={a: np.hstack([p[:2], np.zeros((2, 2))])
+                                                     for a, p in apart.items()}), again)
+    assert _collision_agents(asked) == {"1", "2"}
+    labels = [x.label for c in asked for a in c.actions if isinstance(a, AddConstraints) for x in a.constraints
+              if x.tag.startswith(COLLISION_TAG)]
+    assert labels and all("midline" in label for label in labels)
 
 
 def _collision_agents(commands: list[HubCommand]) -> set[str]:
