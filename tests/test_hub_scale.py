@@ -120,3 +120,17 @@ def test_a_generated_team_of_24_meets_its_first_separation_rules_and_settles_sat
     assert not failed_first, f"agents {failed_first} could not meet their first separation rules"
     assert result.status == "satisfied" and result.satisfied
     assert result.min_separation >= run.hub.config.separation - 1e-5
+
+
+def test_generated_teams_are_well_posed_for_the_planned_separation():
+    """Generated robots start well over the planned separation apart, and every group's waypoint, shrunk by
+    rho, holds its 3 robots that far apart even in a column (a 2 x 2 one, 1.38 m after shrinking, did not)."""
+    for n_agents in (12, 48, 100):
+        scenario = parse_scenario(generate_scenario(n_agents, seed=1), f"<generated {n_agents}>")
+        separation = HubConfig.from_scenario(scenario).separation
+        ys = sorted(a.start[1] for a in scenario.agents)
+        assert min(np.diff(ys)) >= 2 * separation - 0.01
+        for name, region in scenario.regions.items():
+            if name.startswith("wp"):
+                corners = region.shrink(scenario.rho).vertices()
+                assert min(np.ptp(corners, axis=0)) >= 2 * separation, name
