@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -38,7 +38,8 @@ import numpy as np
 
 from hub.collisions import COLLISION_TAG, Batch, CollisionRound, Escalation, min_separation
 from hub.groupprops import GroupView, group_view
-from hub.typeii import Assignment, AssignmentState, assignment_cost, assignment_map, ranked_assignments, rewrite
+from hub.reach import out_of_reach, reach_limits
+from hub.typeii import AssignmentRound, AssignmentState, assignment_map
 from hub.verdict import dense_plans, final_check, plan_hulls
 from spec.geometry import Polytope, same_regions
 from spec.messages import AddConstraints, DropConstraints, HubCommand, PlanReport, Replan, UpdateRegions
@@ -99,6 +100,8 @@ class HubConfig:
     model: str = "flat_unicycle"
     #: the centre distance the plans keep (None: the safety radius), see :attr:`separation`
     planned_separation: float | None = None
+    #: per-axis speed and acceleration bounds of a double integrator: group leaves out of reach (hub.reach)
+    reach_limits: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def separation(self) -> float:
@@ -113,7 +116,8 @@ class HubConfig:
                    group_formula=scenario.group_formula, group_spec=scenario.group_spec,
                    workspace=scenario.workspace, continuous=not getattr(scenario, "sampled", False),
                    model=motion_model(scenario.dynamics),
-                   planned_separation=planned_separation(scenario.safety_radius, dynamics_tube(scenario.dynamics)))
+                   planned_separation=planned_separation(scenario.safety_radius, dynamics_tube(scenario.dynamics)),
+                   reach_limits=reach_limits(scenario.dynamics))
 
 
 @dataclass(frozen=True)
@@ -129,7 +133,7 @@ class GroupOutcome:
     rounds: int
 
 
-class HubCore(CollisionRound):
+class HubCore(CollisionRound, AssignmentRound):
     """Pure hub state machine; see the module docstring for the protocol."""
 
     def __init__(self, config: HubConfig, options: HubOptions = HubOptions()) -> None:
@@ -152,6 +156,7 @@ class HubCore(CollisionRound):
         self._executed: dict[str, np.ndarray] = {}
         self._sent: dict[str, list[str]] = {}
         self._batches: dict[str, Batch] = {}
+        self._sent_in: dict[str, int] = {}  # group batch tag -> the round that sends it
         self._blocked: set[Leaf] = set()
         self._backtracks = 0
         self._one_leaf = False
@@ -403,7 +408,10 @@ class HubCore(CollisionRound):
         """Undo what made agents infeasible (pending for the next round); False if the cycle ended."""
         # what each failed agent got and held before any undo: partners failing on one shared group leaf
         # must each see it (the first undo would leave the next with nothing new, as if its own spec failed)
-        sent = {a: [self._batches[t] for t in self._sent.get(a, []) if t in self._batches] for a in failed}
+        # (and a group batch no feasible plan of the agent has held yet: see _behind)
+        sent = {a: [self._batches[t] for t in self._sent.get(a, []) if t in self._batches]
+                + [b for b in self._batches.values() if b.is_group and b.tag not in self._sent.get(a, ())
+                   and a in self._behind(b)] for a in failed}
         holding = {a: [b for b in self._batches.values() if a in b.constraints] for a in failed}
         handled: set[str] = set()
         for agent in failed:
@@ -457,15 +465,6 @@ class HubCore(CollisionRound):
                     self._undo(batch)
         return True
 
-    def _assignment_failed(self) -> bool:
-        """The current Type I formula cannot be met: move to the next assignment; False if none is left."""
-        if self._assigner is None:
-            return False
-        self.events.append({"step": self.step, "kind": "assignment_failed", "assignment": self.assignment})
-        self._assigner.fail()
-        self._drop_all(group=True, collision=False)
-        return self._next_assignment()
-
     def _give_up(self) -> list[HubCommand]:
         """End the cycle as infeasible, naming the group requirement and the last failure."""
         reason = self._last_failure or "every choice of critical step is blocked"
@@ -480,55 +479,12 @@ class HubCore(CollisionRound):
             f"({self._assigner.total} tried); last failure: {reason}",
         )
 
-    # ------------------------------------------------------------------ assignment
-    @property
-    def _typeii(self) -> AssignmentState:
-        """The Type II state (only a Type II group task gets here)."""
-        assert self._assigner is not None, "not a Type II group task"
-        return self._assigner
-
+    # ------------------------------------------------------------------ the group formula
     @property
     def _group(self) -> GroupView:
         """The joint propositions of the Type I formula coordinated now (set whenever there is one)."""
         assert self._view is not None, "no Type I group formula to coordinate"
         return self._view
-
-    def _next_assignment(self) -> bool:
-        chosen = self._typeii.take_next(self._ranking, self.options.max_assignments)
-        if chosen is not None:
-            self._use(chosen)
-        return chosen is not None
-
-    def _ranking(self) -> Iterator[tuple[float, Assignment]]:
-        """Assignments over the agents with a feasible plan (one that just joined may have none yet)."""
-        steps = {a: r.constrained_steps for a, r in self._usable.items()}
-        planned = tuple(a for a in self.agents if a in self._usable)
-        return ranked_assignments(self._typeii.template, planned, self._outputs(), steps, self.regions,
-                                  plan_hulls(self.config, self._usable))
-
-    def _use(self, assignment: Assignment) -> None:
-        """Coordinate the Type I formula of ``assignment`` (already the current one) from a fresh search."""
-        self._view = group_view(rewrite(self._typeii.template, assignment, self.agents))
-        self._blocked = set()
-        self._backtracks = 0
-        self._last_failure = None
-        self.events.append({"step": self.step, "kind": "assigned", "assignment": self.assignment})
-
-    def _reassign(self) -> None:
-        """Alg. 15 steps 13-16: re-rank the assignments on the current plans; switch to a clearly cheaper one."""
-        assigner = self._assigner
-        if assigner is None or assigner.current is None or len(self._usable) < len(self.agents):
-            return
-        steps = {a: r.constrained_steps for a, r in self._usable.items()}
-        current = assignment_cost(assigner.template, assigner.current, self.agents, self._outputs(), steps,
-                                  self.regions, plan_hulls(self.config, self._usable))
-        better = assigner.cheaper(next(self._ranking(), None), current, self.options.reassign_margin)
-        if better is None:
-            return
-        self._drop_all(group=True, collision=False)
-        assigner.take(better)
-        self._use(better)
-        self.events[-1]["kind"] = "reassigned"
 
     # ------------------------------------------------------------------ one hub step
     def _coordinate(self) -> list[HubCommand]:
@@ -571,7 +527,11 @@ class HubCore(CollisionRound):
         if self._backtracks > self.backtrack_budget:
             return False
         view = self._group
-        blocked = self._blocked | view.frozen_leaves(self.step)  # x_0..x_step are fixed: their leaves decided
+        now = {a: self._executed[a][-1] if a in self._executed else r.states[self.step]
+               for a, r in self._usable.items()}  # where the agents are: leaves they cannot reach in time go too
+        blocked = (self._blocked | view.frozen_leaves(self.step)  # x_0..x_step are fixed: their leaves decided
+                   | out_of_reach(view, now, self.regions, self.step, self.config.horizon, self.config.dt,
+                                  self.config.reach_limits))
         steps = sorted(set().union(*(r.constrained_steps for r in self._usable.values())))
         regions = view.regions(self.regions)
         trajectories = view.trajectories(outputs)
@@ -588,13 +548,24 @@ class HubCore(CollisionRound):
                 leaves.append(crit.leaf)
         if not leaves:  # the rewritten formula holds though the original does not: nothing left to constrain
             return False
-        active = {b.leaf for b in self._batches.values() if b.is_group}
+        active = {b.leaf: b for b in self._batches.values() if b.is_group}
         for leaf in leaves:
-            if leaf in active:  # a plan that breaks its own hub constraint: never constrain it twice
-                self._blocked.add(leaf)
-                self._backtracks += 1
+            if leaf in active:  # a plan that breaks its own hub constraint: never constrain it twice; but plans
+                behind = self._behind(active[leaf])  # made before it (a cycle cut short) say nothing: re-plan
+                for agent in behind:
+                    self._pending.setdefault(agent, [])
+                if not behind:
+                    self._blocked.add(leaf)
+                    self._backtracks += 1
                 continue
             tag = self._tag(GROUP_TAG)
+            self._sent_in[tag] = self.round + 1  # the next round sends it (what _finish left over goes with it)
             constraints = view.constraints(leaf, self.regions, self.config.dt, tag)
             self._add(Batch(tag, {a: (c,) for a, c in constraints.items()}, leaf=leaf))
         return True
+
+    def _behind(self, batch: Batch) -> list[str]:
+        """The members of group ``batch`` whose last feasible plan does not hold it: made before the round that
+        sent it (in realtime a cycle cut short at the step's end leaves the answers to that round unread)."""
+        sent = self._sent_in.get(batch.tag, 0)
+        return [a for a in batch.constraints if a not in self._usable or self._usable[a].round < sent]

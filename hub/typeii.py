@@ -23,18 +23,24 @@ Rewrites (with assignment ``h``): reachability ``F[I1] G[I2] (p_1@h_1 & ..)``
 — eq. 6.13 keeps only the assigned agents out, but a bare ``!p`` says no agent
 is in ``p``, so all are kept out; sequencing ``F[I1] (p_1@h_1 & F[I2] (..))``
 (eq. 6.18).
+
+:class:`AssignmentRound` is the hub core's part that takes, re-ranks and gives up assignments.
 """
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hub.assignment import k_best_assignments, k_best_product
+from hub.groupprops import GroupView, group_view
+from hub.verdict import plan_hulls
 from spec.geometry import Polytope
+from spec.messages import PlanReport
 from spec.mtl.ast import Always, And, Eventually, Formula, Interval, Not, Or, Prop, Until
-from spec.semantics import valuation
+from spec.semantics import Leaf, valuation
 from spec.templates import Combination, Reachability, ReachAvoid, Sequencing, Template
 
 _POINT = Interval(0, 0)
@@ -186,3 +192,83 @@ def assignment_map(template: Template, assignment: Assignment) -> dict[str, str]
         for prop, agent in zip(instance.props, chosen):
             out[prop if prop not in out else f"{prop}#{i + 1}"] = agent
     return out
+
+
+class AssignmentRound:
+    """The Type II part of a hub round, mixed into :class:`hub.core.HubCore` (its state: ``config``,
+    ``options``, ``agents``, ``step``, ``regions``, ``events``, the feasible plans, the Type II state and
+    the group search it restarts)."""
+
+    # the hub core's state this part reads and changes (declared for the type checker; HubCore sets it)
+    config: Any
+    options: Any
+    agents: tuple[str, ...]
+    step: int
+    regions: dict[str, Polytope]
+    events: list[dict[str, Any]]
+    _usable: dict[str, PlanReport]
+    _assigner: AssignmentState | None
+    _view: GroupView | None
+    _blocked: set[Leaf]
+    _backtracks: int
+    _last_failure: str | None
+
+    if TYPE_CHECKING:  # HubCore's (defined there; no stubs here at run time to shadow them)
+        @property
+        def assignment(self) -> dict[str, str]: ...
+
+        def _outputs(self) -> dict[str, np.ndarray]: ...
+
+        def _drop_all(self, group: bool, collision: bool) -> None: ...
+
+    def _assignment_failed(self) -> bool:
+        """The current Type I formula cannot be met: move to the next assignment; False if none is left."""
+        if self._assigner is None:
+            return False
+        self.events.append({"step": self.step, "kind": "assignment_failed", "assignment": self.assignment})
+        self._assigner.fail()
+        self._drop_all(group=True, collision=False)
+        return self._next_assignment()
+
+    @property
+    def _typeii(self) -> AssignmentState:
+        """The Type II state (only a Type II group task gets here)."""
+        assert self._assigner is not None, "not a Type II group task"
+        return self._assigner
+
+    def _next_assignment(self) -> bool:
+        chosen = self._typeii.take_next(self._ranking, self.options.max_assignments)
+        if chosen is not None:
+            self._use(chosen)
+        return chosen is not None
+
+    def _ranking(self) -> Iterator[tuple[float, Assignment]]:
+        """Assignments over the agents with a feasible plan (one that just joined may have none yet)."""
+        steps = {a: r.constrained_steps for a, r in self._usable.items()}
+        planned = tuple(a for a in self.agents if a in self._usable)
+        return ranked_assignments(self._typeii.template, planned, self._outputs(), steps, self.regions,
+                                  plan_hulls(self.config, self._usable))
+
+    def _use(self, assignment: Assignment) -> None:
+        """Coordinate the Type I formula of ``assignment`` (already the current one) from a fresh search."""
+        self._view = group_view(rewrite(self._typeii.template, assignment, self.agents))
+        self._blocked = set()
+        self._backtracks = 0
+        self._last_failure = None
+        self.events.append({"step": self.step, "kind": "assigned", "assignment": self.assignment})
+
+    def _reassign(self) -> None:
+        """Alg. 15 steps 13-16: re-rank the assignments on the current plans; switch to a clearly cheaper one."""
+        assigner = self._assigner
+        if assigner is None or assigner.current is None or len(self._usable) < len(self.agents):
+            return
+        steps = {a: r.constrained_steps for a, r in self._usable.items()}
+        current = assignment_cost(assigner.template, assigner.current, self.agents, self._outputs(), steps,
+                                  self.regions, plan_hulls(self.config, self._usable))
+        better = assigner.cheaper(next(self._ranking(), None), current, self.options.reassign_margin)
+        if better is None:
+            return
+        self._drop_all(group=True, collision=False)
+        assigner.take(better)
+        self._use(better)
+        self.events[-1]["kind"] = "reassigned"
