@@ -11,7 +11,8 @@ also throws, from step 1 on and from an attacker process of its own (holding
 the run's user credential, ``connection.json``: :func:`deploy.fuzz.attack`), ``--garbage`` bad payloads
 at every subscribed key (the router refuses that credential's puts on every key but
 ``env/cmd``: only those reach a process, see :mod:`deploy.rundir`) and ``--oversized`` 4 MB ``RegionsUpdate`` messages
-(lists of 199,999 zeros), drawn before the run.
+(lists of 199,999 zeros), drawn before the run.  Run ``i`` of a clock draws its faults from seed
+``1000 seed + i``; ``--first I`` starts at run ``I``, so a long sweep can go in slices with the same trials.
 
 Per fault it prints the time from the kill to: the loss being *noticed* (the
 victim's liveliness token gone), the *reassignment* (the hub's
@@ -286,6 +287,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=2, metavar="N", help="runs per clock (default 2)")
     parser.add_argument("--faults", type=int, default=2, metavar="K", help="kills per run (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the fault schedule (default 0)")
+    parser.add_argument("--first", type=int, default=0, metavar="I",
+                        help="index of the first run (default 0): runs I .. I+N-1 of a longer sweep, same seeds")
     parser.add_argument("--hub-share", type=float, default=0.3, metavar="P",
                         help="share of the kills that hit the hub (default 0.3; 0 for agent kills only)")
     parser.add_argument("--no-restart", action="store_true", help="leave killed agents dead")
@@ -399,6 +402,9 @@ def _print_row(title: str, row: dict[str, Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.runs < 1 or args.first < 0:
+        raise MtlplanError(f"bench faults: --runs must be at least 1 and --first at least 0, got --runs "
+                           f"{args.runs} --first {args.first}")
     scenario = load_scenario(args.scenario)
     out = args.out or Path("runs") / f"bench-faults-{time.strftime('%Y%m%d-%H%M%S')}"
     clocks = ("lockstep", "realtime") if args.clock == "both" else (args.clock,)
@@ -409,7 +415,7 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     pairs: list[tuple[dict[str, Any], dict[str, Any]]] = []  # (realtime run, its baseline)
     for clock in clocks:
-        for i in range(args.runs):
+        for i in range(args.first, args.first + args.runs):
             seed = args.seed * 1000 + i
             hostile = clock == "realtime"
             faults = plan_faults(random.Random(seed), scenario, args.faults, args.hub_share, not args.no_restart)
