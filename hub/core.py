@@ -38,7 +38,7 @@ import numpy as np
 
 from hub.collisions import COLLISION_TAG, Batch, CollisionRound, Escalation, min_separation
 from hub.groupprops import GroupView, group_view
-from hub.reach import out_of_reach, reach_limits
+from hub.reach import out_of_reach, out_of_reach_text, reach_limits
 from hub.typeii import AssignmentRound, AssignmentState, assignment_map
 from hub.verdict import dense_plans, final_check, plan_hulls
 from spec.geometry import Polytope, same_regions
@@ -529,9 +529,9 @@ class HubCore(CollisionRound, AssignmentRound):
         view = self._group
         now = {a: self._executed[a][-1] if a in self._executed else r.states[self.step]
                for a, r in self._usable.items()}  # where the agents are: leaves they cannot reach in time go too
-        blocked = (self._blocked | view.frozen_leaves(self.step)  # x_0..x_step are fixed: their leaves decided
-                   | out_of_reach(view, now, self.regions, self.step, self.config.horizon, self.config.dt,
-                                  self.config.reach_limits))
+        reach = out_of_reach(view, now, self.regions, self.step, self.config.horizon, self.config.dt,
+                             self.config.reach_limits)
+        blocked = self._blocked | view.frozen_leaves(self.step) | reach  # x_0..x_step are fixed: leaves decided
         steps = sorted(set().union(*(r.constrained_steps for r in self._usable.values())))
         regions = view.regions(self.regions)
         trajectories = view.trajectories(outputs)
@@ -543,6 +543,8 @@ class HubCore(CollisionRound, AssignmentRound):
             if crit.value >= 0:
                 continue
             if crit.leaf is None or crit.value == -math.inf:
+                if reach:
+                    self._last_failure = f"every step left is blocked, {out_of_reach_text(view, reach, self.agents)}"
                 return False
             if crit.leaf not in leaves:
                 leaves.append(crit.leaf)

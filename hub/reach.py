@@ -70,3 +70,12 @@ def out_of_reach(view: GroupView, states: Mapping[str, np.ndarray], regions: Map
         for k in range(step + 1, min(first, horizon + 1)):
             found.update((Leaf(k, name, False, name), Leaf(k, name, False, name, True)))
     return found
+
+
+def out_of_reach_text(view: GroupView, leaves: set[Leaf], agents: tuple[str, ...]) -> str:
+    """``"steps 13 to 22 out of reach of agents 1, 6, 2 together (...)"`` for the record and console."""
+    steps = sorted({leaf.step for leaf in leaves})
+    who = sorted({a for leaf in leaves for a in view.joints[leaf.prop].agents}, key=agents.index)
+    span = f"step {steps[0]}" if len(steps) == 1 else f"steps {steps[0]} to {steps[-1]}"
+    return (f"{span} out of reach of " + (f"agents {', '.join(who)} together" if len(who) > 1 else f"agent {who[0]}")
+            + " (from where they are, at full speed and acceleration)")

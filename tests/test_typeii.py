@@ -167,3 +167,17 @@ def test_a_lost_role_is_taken_over_in_time_when_each_step_reads_one_round():
     assert "3" not in team and core.outcome is not None and core.outcome.status == "satisfied", core.outcome
     outputs = {a: np.array(executed[a])[:, :2] for a in team}
     assert robustness(scenario.group_formula, outputs, scenario.regions) >= 0
+
+
+def test_a_group_task_out_of_reach_is_given_up_at_once_saying_so():
+    """Agent 1 is 20 m from wp1 (7.4 s at 3 m/s and 2 m/s^2), the task gives 3 s: the hub asks nobody and
+    says why in the outcome (the record's hub notes and the console)."""
+    formula = compile_spec("F[0,3] (wp1@1 & wp2@2)", 1.0, BOXES, AGENTS)
+    limits = reach_limits(flat_unicycle(1.0, a_max=2.0, v_max=3.0))
+    hub = HubCore(HubConfig("r", AGENTS, 5, 1.0, 0.05, 0.3, BOXES, formula, continuous=False, reach_limits=limits))
+    where = {"1": np.tile([-20.0, 0.5], (6, 1)), "2": np.tile([4.5, 0.5], (6, 1)), "3": np.tile([2.5, -5.0], (6, 1))}
+    for command in hub.start():
+        later = hub.on_report(_plan(command.agent, command.round, where[command.agent]))
+    assert later == [] and hub.outcome is not None and hub.outcome.status == "infeasible"
+    assert ("every step left is blocked, steps 1 to 5 out of reach of agents 1, 2 together (from where they are, "
+            "at full speed and acceleration)") in hub.outcome.explanation
