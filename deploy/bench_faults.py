@@ -24,7 +24,9 @@ whether it ended satisfied (complete, the specs of every agent still driven at
 the end, the group spec), the deadlines missed, messages dropped, membership
 events, orphan processes, and whether its record passes the independent check
 of :mod:`deploy.record_check` (alignment, dynamics, separation, specs).  Exit
-status 1 if any run is unsatisfied, fails that check or leaves orphans.
+status 1 if any run is unsatisfied, fails that check or leaves orphans; a run whose group task no team
+left after a kill could still meet in time (:func:`reach_verdict`) is not satisfied, but says so and is
+not the runtime's failure.
 """
 from __future__ import annotations
 
@@ -306,12 +308,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="keep the runs' records here (default runs/bench-faults-<time>)")
 
 
-def _satisfied(record: dict[str, Any] | None, failure: str | None, dead: set[str]) -> bool:
-    """Complete, every agent still driven at the end meets its spec, and the group spec holds."""
+def _verdict(record: dict[str, Any] | None, failure: str | None, dead: set[str], killed: list[Fault]) -> str:
+    """``satisfied``: complete, every agent still driven at the end meets its spec, and the group spec holds;
+    ``out of reach``: the same but the group spec, which no team left after a kill could still meet
+    (:func:`reach_verdict`): not the runtime's failure, but not satisfied either; else ``unsatisfied``."""
     if record is None or failure is not None or not record["runtime"]["complete"]:
-        return False
-    agents_ok = all(a["satisfied"] is not False for name, a in record["agents"].items() if name not in dead)
-    return agents_ok and (record["group"] is None or bool(record["group"]["satisfied"]))
+        return "unsatisfied"
+    if not all(a["satisfied"] is not False for name, a in record["agents"].items() if name not in dead):
+        return "unsatisfied"
+    if record["group"] is None or record["group"]["satisfied"]:
+        return "satisfied"
+    lost = any(f.verdict is not None and f.verdict.startswith("impossible") for f in killed)
+    return "out of reach" if lost else "unsatisfied"
 
 
 def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock: str) -> dict[str, Any]:
@@ -340,7 +348,8 @@ def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock:
     dead = {f.target for f in killed if f.target != "hub" and not f.restarted}
     events = {} if record is None else {k: sum(e["kind"] == k for e in record["events"]) for k in MEMBERSHIP_EVENTS}
     missed = None if record is None else sum(e["kind"] == "deadline_missed" for e in record["events"])
-    return {"faults": drill.injected, "satisfied": _satisfied(record, failure, dead), "failure": failure,
+    verdict = _verdict(record, failure, dead, killed)
+    return {"faults": drill.injected, "satisfied": verdict == "satisfied", "verdict": verdict, "failure": failure,
             "check": check_run(out) if record is not None else ["no record"],
             "dropped": None if record is None else record["runtime"]["dropped_messages"]["total"],
             "expected": drill.expected_drops, "sent": drill.sent, "orphans": len(orphans), "events": events,
@@ -385,7 +394,9 @@ def _seconds(value: float | None) -> str:
 
 def _print_row(title: str, row: dict[str, Any]) -> None:
     events = ", ".join(f"{k} {v}" for k, v in row["events"].items() if v)
-    print(f"{title}: faults {row['faults']}, {'satisfied' if row['satisfied'] else 'NOT satisfied'}, "
+    judged = {"satisfied": "satisfied", "unsatisfied": "NOT satisfied",
+              "out of reach": "NOT satisfied: the group task was out of reach after the loss (not a runtime failure)"}
+    print(f"{title}: faults {row['faults']}, {judged[row['verdict']]}, "
           f"deadlines missed {row['missed']}, dropped {row['dropped']} (expected {row['expected']} from "
           f"{row['sent']} sent), orphans {row['orphans']}, record check "
           + ("passed" if not row["check"] else "FAILED: " + "; ".join(row["check"][:3]))
@@ -429,8 +440,11 @@ def run(args: argparse.Namespace) -> int:
                 _print_row(f"realtime baseline {i} (no faults, no hostile payloads)", rows[-1])
     total = {k: sum(r[k] or 0 for r in rows) for k in ("faults", "dropped", "expected", "sent", "orphans")}
     kills = [f for r in rows for f in r["killed"]]
+    beyond = sum(r["verdict"] == "out of reach" for r in rows)
     print(f"\nruns {len(rows)}  faults injected {total['faults']}  runs satisfied "
-          f"{sum(r['satisfied'] for r in rows)}/{len(rows)}  messages dropped {total['dropped']} "
+          f"{sum(r['satisfied'] for r in rows)}/{len(rows)}"
+          + (f" (and {beyond} whose group task no team left could meet in time)" if beyond else "")
+          + f"  messages dropped {total['dropped']} "
           f"(of {total['expected']} deliveries of {total['sent']} bad payloads)  orphan processes {total['orphans']}  "
           f"records passing the independent check {sum(not r['check'] for r in rows)}/{len(rows)}")
     for name in ("noticed", "reassigned", "on_time"):
@@ -442,5 +456,5 @@ def run(args: argparse.Namespace) -> int:
         hostile, calm = ([r["missed"] or 0 for r in side] for side in zip(*pairs))
         print(f"  deadlines missed under the hostile burst {sum(hostile)} ({', '.join(map(str, hostile))}), "
               f"in the paired baselines {sum(calm)} ({', '.join(map(str, calm))})")
-    ok = total["orphans"] == 0 and all(r["satisfied"] and not r["check"] for r in rows)
+    ok = total["orphans"] == 0 and all(r["verdict"] != "unsatisfied" and not r["check"] for r in rows)
     return 0 if ok else 1

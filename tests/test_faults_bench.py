@@ -33,3 +33,19 @@ def test_a_kill_too_late_for_the_robots_left_is_called_impossible():
 def test_no_verdict_for_a_hub_kill():
     where = {"1": (-4.0, 3.5)}
     assert reach_verdict(_record(3, where), FAULTS6, Fault("hub", 3, None, killed_at=0.0, killed_step=3)) is None
+
+
+def test_a_run_whose_group_task_was_out_of_reach_after_a_kill_is_not_satisfied_nor_a_runtime_failure():
+    from deploy.bench_faults import _verdict
+
+    def record(group_met: bool, agent_met: bool = True) -> dict:
+        return {"runtime": {"complete": True}, "group": {"satisfied": group_met},
+                "agents": {"1": {"satisfied": agent_met}, "3": {"satisfied": False}}}
+
+    late = Fault("3", 26, None, killed_at=0.0, killed_step=26, verdict="impossible after the kill at 13 s: ...")
+    early = Fault("3", 4, None, killed_at=0.0, killed_step=4, verdict="not ruled out by the kill at 2 s: ...")
+    assert _verdict(record(True), None, {"3"}, [early]) == "satisfied"  # the dead agent's own spec is not judged
+    assert _verdict(record(False), None, {"3"}, [late]) == "out of reach"
+    assert _verdict(record(False), None, {"3"}, [early]) == "unsatisfied"
+    assert _verdict(record(False, agent_met=False), None, {"3"}, [late]) == "unsatisfied"  # a survivor failed
+    assert _verdict(record(True), "the run timed out", {"3"}, [early]) == "unsatisfied"
