@@ -48,6 +48,7 @@ from spec.admission import admit_token, receive, speed_bound
 from spec.errors import MtlplanError, WireError
 from spec.geometry import same_regions
 from spec.health import log_drop
+from spec.interrupts import Interrupts, at_safe_points
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport, Replan, UpdateRegions
 from spec.scenario import Scenario
@@ -93,6 +94,7 @@ class AgentProcess:
         self.applied: dict[int, np.ndarray] = {}
         self.hub_alive = False
         self._last_control: bytes | None = None
+        self.interrupts = Interrupts()  # SIGINT / SIGTERM raised between messages, never inside a call
 
     # -- callbacks: decode and enqueue only
 
@@ -128,6 +130,7 @@ class AgentProcess:
 
     # -- main loop
 
+    @at_safe_points
     def run(self) -> None:
         t = self.transport
         t.subscribe(self.keys.hub_cmd(self.agent_id), self._on("command", HubCommand))
@@ -142,7 +145,7 @@ class AgentProcess:
             self._on("status", HubStatus)(key, payload)
         deferred: list[HubCommand] = []
         while True:
-            kind, item = self.inbox.get()
+            kind, item = self.interrupts.get(self.inbox)
             if kind == "command":
                 command: HubCommand = item  # type: ignore[assignment]
                 if self._ahead_of_state(command):

@@ -6,7 +6,8 @@ the parent pid; once the launcher is gone -- even killed with SIGKILL, which
 no cleanup code survives -- the child is re-parented, notices within
 :data:`POLL_S` and sends itself SIGTERM, taking its normal way out (zenoh
 session closed).  :func:`survivors` lists live processes of given sessions:
-after a run it must be empty.
+after a run it must be empty.  :class:`spec.interrupts.Interrupts` (signals raised at safe points) is
+re-exported here for the launcher and the recorder.
 """
 from __future__ import annotations
 
@@ -16,7 +17,10 @@ import threading
 import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+
+from spec.interrupts import Interrupts
+
+__all__ = ["Interrupts", "child_environment", "exit_on_sigterm", "signal_name", "survivors", "watch_parent"]
 
 PARENT_ENV = "MTLPLAN_PARENT_PID"
 POLL_S = 0.5
@@ -80,39 +84,3 @@ def signal_name(stop: BaseException) -> str:
     if isinstance(stop, SystemExit) and isinstance(stop.code, int) and stop.code > 128:
         return signal.Signals(stop.code - 128).name
     return "SIGINT"
-
-
-class Interrupts:
-    """Ctrl-C and SIGTERM as a note that the run loop acts on at safe points (:meth:`check`).
-
-    An exception raised from a signal handler can land anywhere, e.g. inside ``queue.get`` between a lock's
-    acquire and release, and turn into "release unlocked lock"; so while a run is in progress the handlers
-    only note the first signal, and :meth:`check` raises it as ``KeyboardInterrupt`` (SIGINT) or
-    ``SystemExit(128 + n)`` (the CLI exits 130 / 143).  Signals after the first are ignored: the clean-up
-    that keeps the record is not cut short.  Outside the main thread nothing is installed.
-    """
-
-    def __init__(self) -> None:
-        self.received: int | None = None
-        self._saved: dict[int, Any] = {}
-
-    def __enter__(self) -> Interrupts:
-        if threading.current_thread() is threading.main_thread():
-            self._saved = {sig: signal.signal(sig, self._note) for sig in (signal.SIGINT, signal.SIGTERM)}
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, handler in self._saved.items():
-            signal.signal(sig, handler)
-
-    def _note(self, signum: int, _frame: object) -> None:
-        if self.received is None:
-            self.received = signum
-
-    def check(self) -> None:
-        """Raise the noted signal, once."""
-        received, self.received = self.received, None
-        if received == signal.SIGINT:
-            raise KeyboardInterrupt
-        if received is not None:
-            raise SystemExit(128 + received)

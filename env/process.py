@@ -50,6 +50,7 @@ from spec.caps import MAX_LIVE_REGIONS
 from spec.dynamics import flat_state
 from spec.errors import MtlplanError, WireError
 from spec.health import log_drop
+from spec.interrupts import Interrupts, at_safe_points
 from spec.keys import Keys
 from spec.kinds import CLOCKS
 from spec.messages import InjectAnswer
@@ -115,6 +116,7 @@ class EnvProcess:
         #: the answer on ``env/scenario`` (None: started without the scenario's text, nothing to answer)
         self._scenario_reply = (None if scenario_text is None
                                 else encode(ScenarioText(scenario.source, scenario_text, clock)))
+        self.interrupts = Interrupts()  # SIGINT / SIGTERM raised between messages, never inside a call
 
     # -- callbacks: decode and enqueue only
 
@@ -170,6 +172,7 @@ class EnvProcess:
 
     # -- main loop
 
+    @at_safe_points
     def run(self) -> EnvCounters:
         t = self.transport
         t.subscribe(self.keys.all_controls, self._on_control)
@@ -313,7 +316,7 @@ class EnvProcess:
     def _handle(self, timeout: float) -> Control | None:
         """Take one inbox item; liveliness and injects are booked here, a control is returned."""
         try:
-            kind, item = self.inbox.get(timeout=timeout)
+            kind, item = self.interrupts.get(self.inbox, timeout)
         except queue.Empty:
             return None
         if kind == "alive":

@@ -39,6 +39,7 @@ from spec.admission import admit_token, receive
 from spec.errors import MtlplanError, WireError
 from spec.geometry import Polytope
 from spec.health import HubEvent, log_drop
+from spec.interrupts import Interrupts, at_safe_points
 from spec.keys import Keys
 from spec.messages import HubCommand, PlanReport
 from spec.scenario import Scenario
@@ -116,6 +117,7 @@ class HubProcess:
         self._status_sent: set[int] = set()
         self._last_status: bytes | None = None
         self.work = HubWork()
+        self.interrupts = Interrupts()  # SIGINT / SIGTERM raised between messages, never inside a call
 
     # -- callbacks: decode and enqueue only
 
@@ -143,6 +145,7 @@ class HubProcess:
 
     # -- main loop
 
+    @at_safe_points
     def run(self) -> None:
         t = self.transport
         t.subscribe(self.keys.all_plans, self._enqueue("report", PlanReport))
@@ -162,7 +165,7 @@ class HubProcess:
             self._core(self.core.start)
         self.started = True
         while next_step <= self.scenario.horizon:
-            kind, item = deferred.pop(0) if deferred else self.inbox.get()
+            kind, item = deferred.pop(0) if deferred else self.interrupts.get(self.inbox)
             self._handle(kind, item)
             while True:
                 if self.core.settled and self.core.step not in self._status_sent:
@@ -277,7 +280,7 @@ class HubProcess:
                 raise MtlplanError(f"hub: restarted, but no complete step of states within "
                                    f"{self.start_timeout_s:.0f} s")
             try:
-                self._handle(*self.inbox.get(timeout=0.2))
+                self._handle(*self.interrupts.get(self.inbox, 0.2))
             except queue.Empty:
                 continue
         self.last_reports.update(recovered)
@@ -341,7 +344,7 @@ class HubProcess:
                 raise MtlplanError(f"hub: gave up waiting for agents {', '.join(missing)}: none came up "
                                    f"for {self.start_timeout_s:.0f} s")
             try:
-                kind, item = self.inbox.get(timeout=min(remaining, 0.2))
+                kind, item = self.interrupts.get(self.inbox, min(remaining, 0.2))
             except queue.Empty:
                 continue
             if kind == "alive":

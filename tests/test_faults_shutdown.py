@@ -8,6 +8,7 @@ import time
 
 import pytest
 from faults_live import LiveRun, alive, events, record_of
+from test_faults_fuzz import CaptureTransport
 
 from deploy.lifeline import survivors
 
@@ -96,3 +97,56 @@ def test_a_signal_during_a_run_is_raised_at_a_safe_point_not_inside_a_lock(sig, 
     if raised is SystemExit:
         assert stop.value.code == 128 + sig
     assert signal.getsignal(sig) is before
+
+
+class SignalInCall(CaptureTransport):
+    """Sends ``sig`` to this process from inside ``declare_token``, as if it landed inside a zenoh call, and
+    notes whether that call went on to its end."""
+
+    def __init__(self, sig: int) -> None:
+        super().__init__()
+        self.sig = sig
+        self.returned = False
+
+    def declare_token(self, key):
+        os.kill(os.getpid(), self.sig)
+        handle = super().declare_token(key)
+        self.returned = True
+        return handle
+
+
+def _process(role: str, transport: SignalInCall):
+    from agent.core import AgentCore
+    from agent.process import AgentProcess
+    from env.process import EnvProcess
+    from hub.process import HubProcess
+    from spec.scenario import default_scenario_path, load_scenario
+
+    scenario = load_scenario(default_scenario_path())
+    if role == "agent":
+        agent = scenario.agent_ids[0]
+        return AgentProcess(transport, "sig", scenario, agent, AgentCore.from_scenario("sig", scenario, agent))
+    return (HubProcess if role == "hub" else EnvProcess)(transport, "sig", scenario, start_timeout_s=30.0)
+
+
+@pytest.mark.parametrize("role", ["agent", "hub", "env"])
+@pytest.mark.parametrize("sig, raised", [(signal.SIGTERM, SystemExit), (signal.SIGINT, KeyboardInterrupt)])
+def test_a_signal_landing_inside_a_process_call_is_raised_by_its_main_loop(role, sig, raised):
+    """agent, hub and env note SIGTERM / SIGINT while they run: the call it lands in ends normally, the main
+    loop raises it (``mtlplan`` then exits 143 / 130 with its one line); their handlers are back afterwards."""
+    from deploy.lifeline import exit_on_sigterm
+
+    transport = SignalInCall(sig)
+    process = _process(role, transport)
+    saved = signal.getsignal(signal.SIGTERM)
+    exit_on_sigterm()  # as `mtlplan agent|hub|env` start: SIGTERM raises SystemExit(143) from the handler
+    raising = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(raised) as stop:
+            process.run()
+        assert signal.getsignal(signal.SIGTERM) is raising
+    finally:
+        signal.signal(signal.SIGTERM, saved)
+    assert transport.returned, "the signal was raised inside the call it landed in"
+    if raised is SystemExit:
+        assert stop.value.code == 128 + sig
