@@ -15,6 +15,16 @@ from deploy.lifeline import survivors
 pytestmark = pytest.mark.slow
 
 
+def started(run: LiveRun, count: int = 5, timeout_s: float = 60.0) -> list[int]:
+    """The launcher's children once all ``count`` are up (waited for: a whole lockstep run of the default
+    scenario takes about 4 s now, so after a fixed 3 s it could be over)."""
+    deadline = time.monotonic() + timeout_s
+    while len(run.children()) < count:
+        assert time.monotonic() < deadline and run.proc.poll() is None, run.lines + run.errors
+        time.sleep(0.02)
+    return list(run.children())
+
+
 def stopped_within(pids: list[int], seconds: float) -> float:
     """Seconds until none of ``pids`` runs any more (fails after ``seconds``)."""
     started = time.monotonic()
@@ -30,9 +40,7 @@ def test_a_signal_stops_every_child_and_keeps_a_partial_record(tmp_path, sig, co
     run = LiveRun(clock, "--out", str(out), cwd=tmp_path)
     if clock == "--realtime":
         run.wait_for_step(3)
-    else:
-        time.sleep(3.0)  # the children are starting, planning the open loop
-    pids = list(run.children())
+    pids = started(run)  # lockstep: the children are starting, planning the open loop
     assert len(pids) == 5
     run.stop(sig)
     assert stopped_within(pids, 5.0) < 5.0
@@ -69,8 +77,7 @@ def test_a_killed_env_is_reported_and_restarted_and_the_record_stays_complete(tm
 
 def test_a_killed_launcher_leaves_no_orphans(tmp_path):
     run = LiveRun("--out", str(tmp_path / "out"), cwd=tmp_path)
-    time.sleep(3.0)  # the children are up, planning the open loop
-    pids = list(run.children())
+    pids = started(run)  # the children are up, planning the open loop
     assert len(pids) == 5
     run.stop(signal.SIGKILL)
     run.finish(timeout_s=10)
