@@ -11,7 +11,8 @@ also throws, from step 1 on and from an attacker process of its own (holding
 the run's user credential, ``connection.json``: :func:`deploy.fuzz.attack`), ``--garbage`` bad payloads
 at every subscribed key (the router refuses that credential's puts on every key but
 ``env/cmd``: only those reach a process, see :mod:`deploy.rundir`) and ``--oversized`` 4 MB ``RegionsUpdate`` messages
-(lists of 199,999 zeros), drawn before the run.
+(lists of 199,999 zeros), drawn before the run.  Run ``i`` of a clock draws its faults from seed
+``1000 seed + i``; ``--first I`` starts at run ``I``, so a long sweep can go in slices with the same trials.
 
 Per fault it prints the time from the kill to: the loss being *noticed* (the
 victim's liveliness token gone), the *reassignment* (the hub's
@@ -23,7 +24,9 @@ whether it ended satisfied (complete, the specs of every agent still driven at
 the end, the group spec), the deadlines missed, messages dropped, membership
 events, orphan processes, and whether its record passes the independent check
 of :mod:`deploy.record_check` (alignment, dynamics, separation, specs).  Exit
-status 1 if any run is unsatisfied, fails that check or leaves orphans.
+status 1 if any run is unsatisfied, fails that check or leaves orphans; a run whose group task no team
+left after a kill could still meet in time (:func:`reach_verdict`) is not satisfied, but says so and is
+not the runtime's failure.
 """
 from __future__ import annotations
 
@@ -286,6 +289,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=2, metavar="N", help="runs per clock (default 2)")
     parser.add_argument("--faults", type=int, default=2, metavar="K", help="kills per run (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the fault schedule (default 0)")
+    parser.add_argument("--first", type=int, default=0, metavar="I",
+                        help="index of the first run (default 0): runs I .. I+N-1 of a longer sweep, same seeds")
     parser.add_argument("--hub-share", type=float, default=0.3, metavar="P",
                         help="share of the kills that hit the hub (default 0.3; 0 for agent kills only)")
     parser.add_argument("--no-restart", action="store_true", help="leave killed agents dead")
@@ -303,12 +308,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="keep the runs' records here (default runs/bench-faults-<time>)")
 
 
-def _satisfied(record: dict[str, Any] | None, failure: str | None, dead: set[str]) -> bool:
-    """Complete, every agent still driven at the end meets its spec, and the group spec holds."""
+def _verdict(record: dict[str, Any] | None, failure: str | None, dead: set[str], killed: list[Fault]) -> str:
+    """``satisfied``: complete, every agent still driven at the end meets its spec, and the group spec holds;
+    ``out of reach``: the same but the group spec, which no team left after a kill could still meet
+    (:func:`reach_verdict`): not the runtime's failure, but not satisfied either; else ``unsatisfied``."""
     if record is None or failure is not None or not record["runtime"]["complete"]:
-        return False
-    agents_ok = all(a["satisfied"] is not False for name, a in record["agents"].items() if name not in dead)
-    return agents_ok and (record["group"] is None or bool(record["group"]["satisfied"]))
+        return "unsatisfied"
+    if not all(a["satisfied"] is not False for name, a in record["agents"].items() if name not in dead):
+        return "unsatisfied"
+    if record["group"] is None or record["group"]["satisfied"]:
+        return "satisfied"
+    lost = any(f.verdict is not None and f.verdict.startswith("impossible") for f in killed)
+    return "out of reach" if lost else "unsatisfied"
 
 
 def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock: str) -> dict[str, Any]:
@@ -337,7 +348,8 @@ def one_run(scenario: Scenario, path: Path, out: Path, drill: FaultDrill, clock:
     dead = {f.target for f in killed if f.target != "hub" and not f.restarted}
     events = {} if record is None else {k: sum(e["kind"] == k for e in record["events"]) for k in MEMBERSHIP_EVENTS}
     missed = None if record is None else sum(e["kind"] == "deadline_missed" for e in record["events"])
-    return {"faults": drill.injected, "satisfied": _satisfied(record, failure, dead), "failure": failure,
+    verdict = _verdict(record, failure, dead, killed)
+    return {"faults": drill.injected, "satisfied": verdict == "satisfied", "verdict": verdict, "failure": failure,
             "check": check_run(out) if record is not None else ["no record"],
             "dropped": None if record is None else record["runtime"]["dropped_messages"]["total"],
             "expected": drill.expected_drops, "sent": drill.sent, "orphans": len(orphans), "events": events,
@@ -382,7 +394,9 @@ def _seconds(value: float | None) -> str:
 
 def _print_row(title: str, row: dict[str, Any]) -> None:
     events = ", ".join(f"{k} {v}" for k, v in row["events"].items() if v)
-    print(f"{title}: faults {row['faults']}, {'satisfied' if row['satisfied'] else 'NOT satisfied'}, "
+    judged = {"satisfied": "satisfied", "unsatisfied": "NOT satisfied",
+              "out of reach": "NOT satisfied: the group task was out of reach after the loss (not a runtime failure)"}
+    print(f"{title}: faults {row['faults']}, {judged[row['verdict']]}, "
           f"deadlines missed {row['missed']}, dropped {row['dropped']} (expected {row['expected']} from "
           f"{row['sent']} sent), orphans {row['orphans']}, record check "
           + ("passed" if not row["check"] else "FAILED: " + "; ".join(row["check"][:3]))
@@ -399,6 +413,9 @@ def _print_row(title: str, row: dict[str, Any]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.runs < 1 or args.first < 0:
+        raise MtlplanError(f"bench faults: --runs must be at least 1 and --first at least 0, got --runs "
+                           f"{args.runs} --first {args.first}")
     scenario = load_scenario(args.scenario)
     out = args.out or Path("runs") / f"bench-faults-{time.strftime('%Y%m%d-%H%M%S')}"
     clocks = ("lockstep", "realtime") if args.clock == "both" else (args.clock,)
@@ -409,7 +426,7 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     pairs: list[tuple[dict[str, Any], dict[str, Any]]] = []  # (realtime run, its baseline)
     for clock in clocks:
-        for i in range(args.runs):
+        for i in range(args.first, args.first + args.runs):
             seed = args.seed * 1000 + i
             hostile = clock == "realtime"
             faults = plan_faults(random.Random(seed), scenario, args.faults, args.hub_share, not args.no_restart)
@@ -423,8 +440,11 @@ def run(args: argparse.Namespace) -> int:
                 _print_row(f"realtime baseline {i} (no faults, no hostile payloads)", rows[-1])
     total = {k: sum(r[k] or 0 for r in rows) for k in ("faults", "dropped", "expected", "sent", "orphans")}
     kills = [f for r in rows for f in r["killed"]]
+    beyond = sum(r["verdict"] == "out of reach" for r in rows)
     print(f"\nruns {len(rows)}  faults injected {total['faults']}  runs satisfied "
-          f"{sum(r['satisfied'] for r in rows)}/{len(rows)}  messages dropped {total['dropped']} "
+          f"{sum(r['satisfied'] for r in rows)}/{len(rows)}"
+          + (f" (and {beyond} whose group task no team left could meet in time)" if beyond else "")
+          + f"  messages dropped {total['dropped']} "
           f"(of {total['expected']} deliveries of {total['sent']} bad payloads)  orphan processes {total['orphans']}  "
           f"records passing the independent check {sum(not r['check'] for r in rows)}/{len(rows)}")
     for name in ("noticed", "reassigned", "on_time"):
@@ -436,5 +456,5 @@ def run(args: argparse.Namespace) -> int:
         hostile, calm = ([r["missed"] or 0 for r in side] for side in zip(*pairs))
         print(f"  deadlines missed under the hostile burst {sum(hostile)} ({', '.join(map(str, hostile))}), "
               f"in the paired baselines {sum(calm)} ({', '.join(map(str, calm))})")
-    ok = total["orphans"] == 0 and all(r["satisfied"] and not r["check"] for r in rows)
+    ok = total["orphans"] == 0 and all(r["verdict"] != "unsatisfied" and not r["check"] for r in rows)
     return 0 if ok else 1

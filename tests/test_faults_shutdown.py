@@ -8,10 +8,21 @@ import time
 
 import pytest
 from faults_live import LiveRun, alive, events, record_of
+from test_faults_fuzz import CaptureTransport
 
 from deploy.lifeline import survivors
 
 pytestmark = pytest.mark.slow
+
+
+def started(run: LiveRun, count: int = 5, timeout_s: float = 60.0) -> list[int]:
+    """The launcher's children once all ``count`` are up (waited for: a whole lockstep run of the default
+    scenario takes about 4 s now, so after a fixed 3 s it could be over)."""
+    deadline = time.monotonic() + timeout_s
+    while len(run.children()) < count:
+        assert time.monotonic() < deadline and run.proc.poll() is None, run.lines + run.errors
+        time.sleep(0.02)
+    return list(run.children())
 
 
 def stopped_within(pids: list[int], seconds: float) -> float:
@@ -29,9 +40,7 @@ def test_a_signal_stops_every_child_and_keeps_a_partial_record(tmp_path, sig, co
     run = LiveRun(clock, "--out", str(out), cwd=tmp_path)
     if clock == "--realtime":
         run.wait_for_step(3)
-    else:
-        time.sleep(3.0)  # the children are starting, planning the open loop
-    pids = list(run.children())
+    pids = started(run)  # lockstep: the children are starting, planning the open loop
     assert len(pids) == 5
     run.stop(sig)
     assert stopped_within(pids, 5.0) < 5.0
@@ -68,8 +77,7 @@ def test_a_killed_env_is_reported_and_restarted_and_the_record_stays_complete(tm
 
 def test_a_killed_launcher_leaves_no_orphans(tmp_path):
     run = LiveRun("--out", str(tmp_path / "out"), cwd=tmp_path)
-    time.sleep(3.0)  # the children are up, planning the open loop
-    pids = list(run.children())
+    pids = started(run)  # the children are up, planning the open loop
     assert len(pids) == 5
     run.stop(signal.SIGKILL)
     run.finish(timeout_s=10)
@@ -96,3 +104,56 @@ def test_a_signal_during_a_run_is_raised_at_a_safe_point_not_inside_a_lock(sig, 
     if raised is SystemExit:
         assert stop.value.code == 128 + sig
     assert signal.getsignal(sig) is before
+
+
+class SignalInCall(CaptureTransport):
+    """Sends ``sig`` to this process from inside ``declare_token``, as if it landed inside a zenoh call, and
+    notes whether that call went on to its end."""
+
+    def __init__(self, sig: int) -> None:
+        super().__init__()
+        self.sig = sig
+        self.returned = False
+
+    def declare_token(self, key):
+        os.kill(os.getpid(), self.sig)
+        handle = super().declare_token(key)
+        self.returned = True
+        return handle
+
+
+def _process(role: str, transport: SignalInCall):
+    from agent.core import AgentCore
+    from agent.process import AgentProcess
+    from env.process import EnvProcess
+    from hub.process import HubProcess
+    from spec.scenario import default_scenario_path, load_scenario
+
+    scenario = load_scenario(default_scenario_path())
+    if role == "agent":
+        agent = scenario.agent_ids[0]
+        return AgentProcess(transport, "sig", scenario, agent, AgentCore.from_scenario("sig", scenario, agent))
+    return (HubProcess if role == "hub" else EnvProcess)(transport, "sig", scenario, start_timeout_s=30.0)
+
+
+@pytest.mark.parametrize("role", ["agent", "hub", "env"])
+@pytest.mark.parametrize("sig, raised", [(signal.SIGTERM, SystemExit), (signal.SIGINT, KeyboardInterrupt)])
+def test_a_signal_landing_inside_a_process_call_is_raised_by_its_main_loop(role, sig, raised):
+    """agent, hub and env note SIGTERM / SIGINT while they run: the call it lands in ends normally, the main
+    loop raises it (``mtlplan`` then exits 143 / 130 with its one line); their handlers are back afterwards."""
+    from deploy.lifeline import exit_on_sigterm
+
+    transport = SignalInCall(sig)
+    process = _process(role, transport)
+    saved = signal.getsignal(signal.SIGTERM)
+    exit_on_sigterm()  # as `mtlplan agent|hub|env` start: SIGTERM raises SystemExit(143) from the handler
+    raising = signal.getsignal(signal.SIGTERM)
+    try:
+        with pytest.raises(raised) as stop:
+            process.run()
+        assert signal.getsignal(signal.SIGTERM) is raising
+    finally:
+        signal.signal(signal.SIGTERM, saved)
+    assert transport.returned, "the signal was raised inside the call it landed in"
+    if raised is SystemExit:
+        assert stop.value.code == 128 + sig
