@@ -304,8 +304,10 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
             marks.insert(0, Line2D([], [], color="grey", lw=1.1, label=f"{len(paths)} agents, one colour each"))
         if record.get("contacts"):
             marks.append(Line2D([], [], color="red", marker="x", ls="", ms=8, mew=2, label="contact"))
+        # below the map (no region hidden behind it), a fixed 6 font sizes under it (clear of the x axis's
+        # ticks and label) whatever the map's height, so a tall arena does not push it off the page
         ax.legend(handles=(handles if detailed else []) + marks, fontsize=6.5, loc="upper center",
-                  bbox_to_anchor=(0.5, -0.12), ncol=4, framealpha=0.8)  # below the map: no region hidden behind it
+                  bbox_to_anchor=(0.5, 0.0), borderaxespad=6.0, ncol=4, framealpha=0.8)
 
     ax_t = fig.add_subplot(grid[0, 1])
     names = sorted({n for _, regs in history for n in regs}, key=_natural)
@@ -341,6 +343,6 @@ def plot_record(record: Mapping[str, Any], out: Path) -> Path:
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, bbox_inches="tight", pad_inches=0.15)  # nothing drawn is cut at the edge
     plt.close(fig)
     return out

@@ -50,6 +50,10 @@ def test_the_legend_and_title_stay_clear_of_the_arena(n_agents, tmp_path, monkey
     assert not arena_box.overlaps(legend_box), (arena_box, legend_box)
     assert legend_box.y1 <= arena_box.y0  # below the map
     figure_box = fig.bbox
+    assert figure_box.y0 <= legend_box.y0 and figure_box.x0 <= legend_box.x0 and legend_box.x1 <= figure_box.x1, \
+        (figure_box, legend_box)  # on the page, not cut at its edge
+    x_label = arena.xaxis.label.get_window_extent(renderer)
+    assert legend_box.y1 <= x_label.y0, (legend_box, x_label)  # under the axis label, not over it
     for ax in fig.axes:  # no title cut off at the figure's edge
         title = ax.title.get_window_extent(renderer)
         assert figure_box.x0 <= title.x0 and title.x1 <= figure_box.x1 and title.y1 <= figure_box.y1, ax.get_title()
