@@ -9,10 +9,16 @@ sent, hub rounds included) p50/p99/max over agents and steps, re-plan
 dropped messages, membership events, env restarts, and whether every spec held; and the hub's own
 time per round (its core's work over the rounds it sent, the agents' planning excluded: the hub's
 ``hub_work_ms`` / ``hub_cpu_ms`` / ``hub_rounds`` counters), wall and CPU.
+
+``--hosts 2`` (or ``--hosts 1,2`` for both, side by side) runs every second agent on a second "machine": a
+network namespace joined by a veth pair, the router listening on this side's end (:mod:`deploy.hosts`;
+root and ``ip`` needed), so that half of the team's traffic goes through a real link and the router.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -21,6 +27,7 @@ import numpy as np
 
 from deploy.bench_runtime import summarize_quietly
 from deploy.generate import generate_scenario
+from deploy.hosts import SecondHost
 from deploy.launcher import Launcher
 from spec.errors import MtlplanError
 from spec.scenario import parse_scenario
@@ -29,6 +36,17 @@ from spec.scenario import parse_scenario
 STARTUP_MARKS = (("hub up", "startup_hub_up_ms"), ("agents alive", "startup_agents_alive_ms"),
                  ("first round", "startup_first_round_ms"), ("settled", "startup_settled_ms"))
 MEMBERSHIP_KINDS = ("agent_joined", "agent_lost", "hub_back", "hub_lost", "env_back", "env_lost")
+
+
+def _host_counts(text: str) -> list[int]:
+    try:
+        counts = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--hosts takes 1, 2 or 1,2, got {text!r}") from None
+    if not counts or not set(counts) <= {1, 2}:
+        raise argparse.ArgumentTypeError(f"--hosts takes 1, 2 or 1,2 (one machine, or a second one in a network "
+                                         f"namespace), got {text!r}")
+    return counts
 
 
 def _team_sizes(text: str) -> list[int]:
@@ -50,13 +68,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     clock.add_argument("--realtime", dest="clock", action="store_const", const="realtime",
                        help="advance every dt of wall time")
     parser.add_argument("--clock", dest="clock", choices=("lockstep", "realtime"), help=argparse.SUPPRESS)
+    parser.add_argument("--hosts", type=_host_counts, default=[1], metavar="H[,H]",
+                        help="1: every process on this machine (default); 2: every second agent in a network "
+                             "namespace over a veth pair (needs root); 1,2: both, one after the other")
     parser.add_argument("--seed", type=int, default=0, help="seed of the generated scenarios (default 0)")
     parser.add_argument("--timeout", type=float, default=900.0, metavar="S", help="give up a run after S seconds")
     parser.add_argument("--keep", type=Path, default=None, metavar="DIR",
                         help="keep every run's folder (record.json, paths.png, logs) under DIR")
 
 
-def row_of(record: dict[str, Any], n_agents: int) -> dict[str, Any]:
+def row_of(record: dict[str, Any], n_agents: int, hosts: int = 1) -> dict[str, Any]:
     """The table's row for one run's record."""
     ms = lambda values: np.asarray(values, dtype=float) * 1000.0  # noqa: E731
     step = ms([v for vs in record["step_latencies"].values() for v in vs if v is not None])
@@ -70,7 +91,7 @@ def row_of(record: dict[str, Any], n_agents: int) -> dict[str, Any]:
     rounds = hub.get("hub_rounds") or 0
     per_round = lambda key: hub[key] / rounds if rounds and key in hub else None  # noqa: E731
     return {
-        "agents": n_agents, "startup_s": runtime.get("startup_s"), "wall_s": runtime["wall_s"],
+        "agents": n_agents, "hosts": hosts, "startup_s": runtime.get("startup_s"), "wall_s": runtime["wall_s"],
         "step_ms": tuple(float(np.percentile(step, q)) if len(step) else float("nan") for q in (50, 99, 100)),
         "replan_p99_ms": float(np.percentile(plan, 99)) if len(plan) else float("nan"),
         "rss_mb": peaks, "launcher_mb": runtime.get("launcher_max_rss_mb"),
@@ -84,18 +105,22 @@ def row_of(record: dict[str, Any], n_agents: int) -> dict[str, Any]:
     }
 
 
-def measure(n_agents: int, clock: str, seed: int, timeout_s: float, out: Path) -> dict[str, Any]:
+def measure(n_agents: int, clock: str, seed: int, timeout_s: float, out: Path, hosts: int = 1) -> dict[str, Any]:
+    """One run of the generated team; with ``hosts`` 2 every second agent runs in a :class:`SecondHost`."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "scenario.toml"
     path.write_text(generate_scenario(n_agents, seed), encoding="utf-8")
     scenario = parse_scenario(path.read_text(encoding="utf-8"), str(path))
-    try:
-        record = Launcher(scenario, path, out, clock=clock, quiet=True, timeout_s=timeout_s).run()
-    except MtlplanError:  # the run failed, but its record was written: report what it shows
-        import json
-
-        record = json.loads((out / "record.json").read_text(encoding="utf-8"))
-    return row_of(record, n_agents)
+    with SecondHost() if hosts == 2 else contextlib.nullcontext() as second:
+        launcher = Launcher(scenario, path, out, clock=clock, quiet=True, timeout_s=timeout_s,
+                            second_host=second, remote_agents=scenario.agent_ids[1::2])
+        try:
+            record = launcher.run()
+        except MtlplanError:  # the run failed, but its record was written: report what it shows
+            if not (out / "record.json").exists():
+                raise
+            record = json.loads((out / "record.json").read_text(encoding="utf-8"))
+    return row_of(record, n_agents, hosts)
 
 
 def _mb(value: float | None) -> str:
@@ -110,7 +135,8 @@ def print_row(row: dict[str, Any]) -> None:
     p50, p99, top = row["step_ms"]
     rss = row["rss_mb"]
     startup = row["startup_s"]
-    print(f"{row['agents']:4d} {'-' if startup is None else f'{startup:.1f}':>8s} {row['wall_s']:7.1f} "
+    started = "-" if startup is None else f"{startup:.1f}"
+    print(f"{row['agents']:4d} {row['hosts']:2d} {started:>8s} {row['wall_s']:7.1f} "
           f"{p50:7.0f}/{p99:<6.0f}/{top:<7.0f} {row['replan_p99_ms']:9.0f} "
           f"{_mb(rss.get('agent')):>6s} {_mb(rss.get('hub')):>5s} {_mb(rss.get('env')):>5s} "
           f"{_mb(row['launcher_mb']):>6s} {row['dropped']:7d} {row['membership']:6d} {row['env_restarts']:5d} "
@@ -126,7 +152,7 @@ def print_row(row: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     print(f"bench scale: generated scenarios (seed {args.seed}), {args.clock}")
-    header = (f"{'N':>4s} {'start s':>8s} {'wall s':>7s} {'step p50/p99/max ms':>22s} {'replan99':>9s} "
+    header = (f"{'N':>4s} {'H':>2s} {'start s':>8s} {'wall s':>7s} {'step p50/p99/max ms':>22s} {'replan99':>9s} "
               f"{'agent':>6s} {'hub':>5s} {'env':>5s} {'launch':>6s} {'dropped':>7s} {'member':>6s} {'envRS':>5s} "
               f"{'ok':>4s} {'rounds':>6s} {'hub ms/r':>8s} {'cpu ms':>7s}")
     print(header)
@@ -135,10 +161,13 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="mtlplan-scale-") as tmp:
         base = args.keep or Path(tmp)
         for n in args.agents:
-            row = measure(n, args.clock, args.seed, args.timeout, base / f"agents{n}")
-            ok = ok and row["satisfied"]
-            print_row(row)
-    print("start s: launch until the states of step 0 are out (processes up, team seen, first plans settled); "
+            for hosts in args.hosts:
+                folder = base / (f"agents{n}" if hosts == 1 else f"agents{n}-hosts{hosts}")
+                row = measure(n, args.clock, args.seed, args.timeout, folder, hosts)
+                ok = ok and row["satisfied"]
+                print_row(row)
+    print("H: hosts (2: every second agent in a network namespace over a veth pair); "
+          "start s: launch until the states of step 0 are out (processes up, team seen, first plans settled); "
           "step: state received -> wheel command sent, hub rounds included; replan99: the planners' p99 time per "
           "step (ms); agent/hub/env/launch: peak RSS in MB (the largest agent's); dropped: messages dropped as "
           "malformed; member: membership events (agents, hub or env lost or back); envRS: env restarts; "

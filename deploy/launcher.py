@@ -19,13 +19,14 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 import zenoh
 
+from deploy.hosts import SecondHost
 from deploy.journal import JOURNAL_FILE
 from deploy.lifeline import Interrupts, child_environment, signal_name
 from deploy.record import Recorder
@@ -46,10 +47,10 @@ ENV_RESTARTS = 2
 HUB_RESTARTS = 2
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+def free_port(address: str = "127.0.0.1") -> int:
+    """A TCP port on ``address`` that nothing listens on right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
+        sock.bind((address, 0))
         return int(sock.getsockname()[1])
 
 
@@ -94,12 +95,17 @@ class Child:
 
 
 class Launcher:
-    """Runs one scenario end to end on this machine and writes the record."""
+    """Runs one scenario end to end on this machine and writes the record.
+
+    With ``second_host`` the agents named in ``remote_agents`` run in its network namespace (another
+    "machine", :mod:`deploy.hosts`) and the router listens on the veth pair's end on this side.
+    """
 
     def __init__(self, scenario: Scenario, scenario_path: Path, out_dir: Path, clock: str = "lockstep",
                  run_name: str | None = None, timeout_s: float = 900.0, quiet: bool = False,
                  extra_agent_args: Sequence[str] = (),
-                 on_tick: Callable[[Launcher, Recorder], None] | None = None, secure: bool = True) -> None:
+                 on_tick: Callable[[Launcher, Recorder], None] | None = None, secure: bool = True,
+                 second_host: SecondHost | None = None, remote_agents: Collection[str] = ()) -> None:
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.out_dir = out_dir
@@ -115,6 +121,8 @@ class Launcher:
         self.secure = secure
         self.info: RunInfo | None = None  # connection.json: written before the first child starts
         self.interrupts = Interrupts()
+        self.second_host = second_host
+        self.remote_agents = frozenset(remote_agents) if second_host is not None else frozenset()
 
     def say(self, text: str) -> None:
         if not self.quiet:
@@ -134,6 +142,8 @@ class Launcher:
         log_file = open(log_path, "w", encoding="utf-8")  # noqa: SIM115 - the child writes it for its lifetime; closed by _stop_all()
         cmd = [sys.executable, "-m", "deploy.cli", role, str(self.scenario_path), "--run", self.keys.run,
                f"--{self.clock}", *argv, "--run-dir", str(self.out_dir.resolve())]
+        if self.second_host is not None and role == "agent" and ident in self.remote_agents:
+            cmd = self.second_host.command(cmd)
         proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 start_new_session=True, env=child_environment())
         child = Child(role, ident, proc, log_path, log_file, list(argv))
@@ -147,8 +157,8 @@ class Launcher:
     def run(self) -> dict[str, Any]:
         """Start everything, print progress, wait for the end; returns the record (also written)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        port = free_port()
-        endpoint = self.endpoint = f"tcp/127.0.0.1:{port}"
+        address = "127.0.0.1" if self.second_host is None else self.second_host.address
+        endpoint = self.endpoint = f"tcp/{address}:{free_port(address)}"
         self.info, config = prepare_run(self.out_dir, self.keys.run, endpoint, self.secure,
                                         lease_for_team(len(self.scenario.agents)))
         recorder = Recorder(self.keys, self.scenario, self.out_dir / JOURNAL_FILE)
@@ -161,6 +171,9 @@ class Launcher:
             recorder.attach(transport)
             self.say(f"run {self.keys.run}: {len(self.scenario.agents)} agents, H={self.scenario.horizon}, "
                      f"dt={self.scenario.dt:g}s, {self.clock}, zenoh router on {self.endpoint}")
+            if self.second_host is not None and self.remote_agents:
+                self.say(f"  {len(self.remote_agents)} agents run in network namespace {self.second_host.namespace} "
+                         f"({self.second_host.remote_address}, over a veth pair)")
             if self.secure:
                 self.say(f"  join it with the credential in {self.out_dir / 'connection.json'}")
             else:

@@ -5,7 +5,7 @@ import argparse
 
 import pytest
 
-from deploy.bench_scale import _team_sizes, row_of
+from deploy.bench_scale import _host_counts, _team_sizes, row_of
 
 
 def test_row_of_a_record():
@@ -27,6 +27,7 @@ def test_row_of_a_record():
         "agents": {}, "group": None,
     }
     row = row_of(record, 2)
+    assert row["hosts"] == 1 and row_of(record, 2, hosts=2)["hosts"] == 2
     assert row["step_ms"][2] == pytest.approx(100.0) and row["step_ms"][0] == pytest.approx(3.0)
     assert row["replan_p99_ms"] == pytest.approx(29.8)
     assert row["rss_mb"] == {"agent": 64.5, "hub": 95.0}
@@ -44,3 +45,10 @@ def test_team_sizes():
         _team_sizes("12,many")
     with pytest.raises(argparse.ArgumentTypeError, match=">= 1"):
         _team_sizes("0")
+
+
+def test_host_counts():
+    assert _host_counts("2") == [2] and _host_counts("1,2") == [1, 2]
+    for bad in ("3", "two", ""):
+        with pytest.raises(argparse.ArgumentTypeError, match="--hosts takes 1, 2 or 1,2"):
+            _host_counts(bad)

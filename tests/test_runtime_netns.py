@@ -96,3 +96,33 @@ def test_agents_in_another_namespace_over_a_veth_pair_and_a_record_from_there(na
                     proc.wait(timeout=5)
                 except subprocess.TimeoutExpired:
                     proc.kill()
+
+
+def test_the_launcher_runs_every_second_agent_on_a_second_host(tmp_path):
+    """``bench scale --hosts 2``'s launcher: the named agents run in another network namespace (their
+    ``/proc/PID/ns/net`` differs from the launcher's, the others' does not), reach the router over the veth
+    pair, and the run ends satisfied with the namespace gone afterwards."""
+    from deploy.hosts import SecondHost
+    from deploy.launcher import Launcher
+
+    if shutil.which("ip") is None or os.geteuid() != 0:
+        pytest.skip("second-host test skipped: needs root and the `ip` tool")
+    remote = SCENARIO.agent_ids[1::2]
+    namespaces_seen: dict[str, str] = {}
+
+    def look(launcher: Launcher, _recorder: object) -> None:
+        for child in launcher.children:
+            if child.role == "agent" and child.proc.poll() is None and child.ident not in namespaces_seen:
+                namespaces_seen[child.ident] = os.readlink(f"/proc/{child.proc.pid}/ns/net")
+
+    with SecondHost() as host:
+        launcher = Launcher(SCENARIO, default_scenario_path(), tmp_path, quiet=True, timeout_s=240,
+                            on_tick=look, second_host=host, remote_agents=remote)
+        record = launcher.run()
+        assert launcher.endpoint.startswith(f"tcp/{host.address}:")
+        namespace = host.namespace
+    here = os.readlink("/proc/self/ns/net")
+    assert set(namespaces_seen) == set(SCENARIO.agent_ids)
+    assert {a for a, ns in namespaces_seen.items() if ns != here} == set(remote)
+    assert record["verdict"]["satisfied"] and record["runtime"]["complete"] and not record["runtime"]["crashed"]
+    assert namespace not in _ip("netns", "list").stdout
