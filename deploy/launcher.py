@@ -26,6 +26,7 @@ from typing import Any, TextIO
 
 import zenoh
 
+from deploy.forkserver import ForkedProcess, ForkServer
 from deploy.hosts import SecondHost
 from deploy.journal import JOURNAL_FILE
 from deploy.lifeline import Interrupts, child_environment, signal_name
@@ -45,6 +46,8 @@ STATS_POLL_S = 1.0
 ENV_RESTARTS = 2
 #: a crashed hub is restarted this many times (it recovers the agents' plans); then the agents go on alone
 HUB_RESTARTS = 2
+#: a team larger than this has its agents forked from one pre-imported process (:mod:`deploy.forkserver`)
+FORK_SERVER_MIN_AGENTS = 9
 
 
 def free_port(address: str = "127.0.0.1") -> int:
@@ -60,7 +63,7 @@ class Child:
 
     role: str
     ident: str
-    proc: subprocess.Popen
+    proc: subprocess.Popen | ForkedProcess
     log_path: Path
     log_file: TextIO
     argv: list[str] = field(default_factory=list)
@@ -120,6 +123,7 @@ class Launcher:
         self.endpoint = ""
         self.secure = secure
         self.info: RunInfo | None = None  # connection.json: written before the first child starts
+        self.fork_server: ForkServer | None = None  # forks the first agents of a large team
         self.interrupts = Interrupts()
         self.second_host = second_host
         self.remote_agents = frozenset(remote_agents) if second_host is not None else frozenset()
@@ -134,21 +138,41 @@ class Launcher:
             raise MtlplanError("the run has not started: no router to join yet")
         return self.info.zenoh_config()
 
-    def _spawn(self, role: str, ident: str, argv: list[str]) -> Child:
+    def _spawn(self, role: str, ident: str, argv: list[str], fork: bool = False) -> Child:
+        """Start ``mtlplan ROLE`` for ``ident``; with ``fork`` (an agent here) from the fork server if there is one."""
         log_dir = self.out_dir / "logs"
         log_dir.mkdir(parents=True, exist_ok=True)
         earlier = sum(1 for c in self.children if (c.role, c.ident) == (role, ident))
         log_path = log_dir / (f"{role}-{ident}.log" if not earlier else f"{role}-{ident}.{earlier}.log")
         log_file = open(log_path, "w", encoding="utf-8")  # noqa: SIM115 - the child writes it for its lifetime; closed by _stop_all()
-        cmd = [sys.executable, "-m", "deploy.cli", role, str(self.scenario_path), "--run", self.keys.run,
-               f"--{self.clock}", *argv, "--run-dir", str(self.out_dir.resolve())]
-        if self.second_host is not None and role == "agent" and ident in self.remote_agents:
-            cmd = self.second_host.command(cmd)
-        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, env=child_environment())
+        args = [role, str(self.scenario_path), "--run", self.keys.run, f"--{self.clock}", *argv,
+                "--run-dir", str(self.out_dir.resolve())]
+        cmd = [sys.executable, "-m", "deploy.cli", *args]
+        remote = self.second_host is not None and role == "agent" and ident in self.remote_agents
+        proc: subprocess.Popen | ForkedProcess
+        forked = self._forked(args, log_path) if fork and not remote else None
+        if forked is not None:
+            proc = forked
+        else:
+            if remote and self.second_host is not None:
+                cmd = self.second_host.command(cmd)
+            proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True, env=child_environment())
         child = Child(role, ident, proc, log_path, log_file, list(argv))
         self.children.append(child)
         return child
+
+    def _forked(self, args: list[str], log_path: Path) -> ForkedProcess | None:
+        """``mtlplan ARGS`` forked by the fork server, or None without one (a server that fails is dropped)."""
+        if self.fork_server is None:
+            return None
+        try:
+            return self.fork_server.spawn(args, log_path)
+        except MtlplanError as err:
+            print(f"mtlplan run: {err}; starting the other agents one by one", file=sys.stderr, flush=True)
+            self.fork_server.close()
+            self.fork_server = None
+            return None
 
     def respawn(self, child: Child) -> Child:
         """Start ``child``'s command again (same role, id and flags; a restart after a crash or a kill)."""
@@ -182,9 +206,11 @@ class Launcher:
             interrupted: BaseException | None = None
             try:
                 self._spawn("hub", "hub", [])
+                if len(self.scenario.agents) >= FORK_SERVER_MIN_AGENTS:
+                    self.fork_server = self._start_fork_server()
                 for agent in self.scenario.agents:
                     self.interrupts.check()
-                    self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args])
+                    self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args], fork=True)
                 env = self._spawn("env", "env", [])
                 failure = self._watch(recorder, env, started, transport)
                 self._finish(grace_s=10.0 if failure is None else 0.0)  # after a failure nobody will finish
@@ -214,6 +240,13 @@ class Launcher:
         if failure:
             raise MtlplanError(failure)
         return record
+
+    def _start_fork_server(self) -> ForkServer | None:
+        try:
+            return ForkServer(self.out_dir / "logs" / "forkserver.log")
+        except MtlplanError as err:
+            print(f"mtlplan run: {err}; starting the agents one by one", file=sys.stderr, flush=True)
+            return None
 
     def _watch(self, recorder: Recorder, env: Child, started: float, transport: Transport) -> str | None:
         """Print progress until the env ends; an env that keeps crashing or the timeout ends the run early.
@@ -289,3 +322,6 @@ class Launcher:
                 child.proc.kill()
                 child.wait(30.0)
             child.log_file.close()
+        if self.fork_server is not None:
+            self.fork_server.close()
+            self.fork_server = None

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 import pytest
 from test_faults_fuzz import CaptureTransport
@@ -122,3 +123,45 @@ def test_a_lockstep_step_waits_for_its_controls_while_hub_rounds_go_on():
     transport.token(KEYS.alive("hub", "hub"), False)  # the hub is gone: it gives up on the controls at last
     transport.wait_for(lambda: 1 in published_steps())
     assert env.counters.controls_missed == len(SCENARIO.agent_ids)  # (the daemon thread coasts on to the end)
+
+
+def _stat(pid: int) -> list[str]:
+    text = Path(f"/proc/{pid}/stat").read_text(encoding="ascii")
+    return text[text.rindex(")") + 2:].split()  # state ppid pgrp session ...
+
+
+def test_agents_forked_by_the_fork_server_are_the_launchers_children(tmp_path):
+    """A forked agent is this process's child (its exit code and a SIGKILL are seen by waiting for it, as for
+    an exec'd one), leads its own session, is named after its agent, writes to its log, and runs ``mtlplan``
+    with its arguments (here: a client that finds no router and keeps trying, then a scenario that does
+    not exist, which exits 2)."""
+    import os
+    import signal
+    import time
+
+    from deploy.forkserver import ForkServer
+
+    server = ForkServer(tmp_path / "server.log")
+    try:
+        waiting_log, failing_log = tmp_path / "waiting.log", tmp_path / "failing.log"
+        waiting = server.spawn(["agent", str(default_scenario_path()), "--id", "2", "--run", RUN, "--mode",
+                                "client", "--connect", "tcp/127.0.0.1:9", "--no-multicast-scouting"], waiting_log)
+        failing = server.spawn(["agent", str(tmp_path / "none.toml"), "--id", "1"], failing_log)
+        deadline = time.monotonic() + 60
+        while failing.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert failing.returncode == 2
+        assert "none.toml" in failing_log.read_text()
+        _state, ppid, _group, session = _stat(waiting.pid)[:4]
+        assert int(ppid) == os.getpid() and int(session) == waiting.pid
+        assert Path(f"/proc/{waiting.pid}/comm").read_text().strip() == "agent-2"
+        while "no zenoh router answers" not in waiting_log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)  # it runs the agent command: its client is trying to reach the router
+        assert waiting.poll() is None
+        os.kill(waiting.pid, signal.SIGKILL)
+        while waiting.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert waiting.returncode == -signal.SIGKILL
+    finally:
+        server.close()
+    assert server.proc.returncode == 0  # it ends when its stdin does
