@@ -174,8 +174,9 @@ def client_config(endpoint: str, password: str | None, lease_ms: int = LEASE_MS,
     """A zenoh client config for a session on the run's router (``user``/``password`` auth unless ``password``
     is None).
 
-    Zenoh's shared memory is off: the messages are small, and its 16 MiB segment, touched in every
-    process, was a fifth of an agent's resident memory.
+    Zenoh's shared memory is off: a stalled receiver may read a reused chunk, another message's bytes
+    (:data:`spec.transport.SHARED_MEMORY_OFF`); and its 16 MiB segment, touched in every process, was a
+    fifth of an agent's resident memory.
     """
     config: dict[str, Any] = {
         "mode": "client",

@@ -38,6 +38,11 @@ Responder = Callable[[str, bytes, Callable[[bytes], None]], None]
 
 DEFAULT_LEASE_MS = 1000
 DEFAULT_CONNECT_TIMEOUT_S = 30.0
+#: zenoh's shared-memory transport (on by default, for payloads above 3 KB between processes of one host) hands
+#: a receiver a reference into its publisher's pool; a receiver stalled for a few seconds (an overloaded machine,
+#: SIGSTOP) may then read a chunk the publisher has reused meanwhile: another message's bytes under its key
+#: (tests/stall_repro.py).  It stays off.
+SHARED_MEMORY_OFF = ("transport/shared_memory/enabled", "false")
 
 
 class Handle(Protocol):
@@ -85,7 +90,8 @@ def add_connection_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("-m", "--mode", choices=("peer", "client", "router"), default=None,
                        help="zenoh session mode (default: peer, or the config file's)")
     group.add_argument("-c", "--config", type=Path, default=None, metavar="FILE",
-                       help="zenoh JSON5 configuration file (flags given here override it)")
+                       help="zenoh JSON5 configuration file (flags given here override it; zenoh's shared "
+                            "memory stays off)")
     group.add_argument("--no-multicast-scouting", action="store_true",
                        help="do not discover peers by UDP multicast")
 
@@ -104,7 +110,8 @@ def build_config(
     ``lease_ms`` (default 1 s) bounds how long a killed process' liveliness
     tokens outlive it; it is applied only when no config file is given.
     Endpoints given with ``connect`` are retried for ``connect_timeout_s``
-    (a robot may boot before its router).
+    (a robot may boot before its router).  Zenoh's shared memory is off in
+    every config, a file's included (see :data:`SHARED_MEMORY_OFF`).
     """
     try:
         if config_file is not None:
@@ -113,9 +120,9 @@ def build_config(
             config = zenoh.Config.from_file(str(config_file))
         else:
             config = zenoh.Config()
-            config.insert_json5("transport/shared_memory/enabled", "false")  # small messages; saves 16 MiB RSS
             if lease_ms is not None:
                 config.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+        config.insert_json5(*SHARED_MEMORY_OFF)
         if mode is not None:
             config.insert_json5("mode", json.dumps(mode))
         if connect:

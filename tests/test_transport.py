@@ -142,3 +142,28 @@ def test_bad_endpoint_and_missing_config_file_are_clear_errors(tmp_path):
     bad.write_text("{ mode: 'peer', nonsense: 3 }")
     with pytest.raises(MtlplanError, match="zenoh config"):
         build_config(config_file=bad)
+
+
+def test_every_config_mtlplan_builds_keeps_zenohs_shared_memory_off(tmp_path):
+    """With zenoh's shared memory on (its default) a receiver stalled for seconds may read another message's
+    bytes (tests/stall_repro.py --shared-memory --drop), one cause of issue #13's wrong-key messages.  Every
+    config mtlplan builds turns it off: the flags', a user's config file's (even one that turns it on), the
+    run folder's for its processes and tools, and the launcher's router's."""
+    import json
+
+    import zenoh
+
+    from deploy.rundir import client_config, router_config
+
+    def shared_memory(config: zenoh.Config) -> bool:
+        return bool(json.loads(config.get_json("transport/shared_memory/enabled")))
+
+    assert shared_memory(zenoh.Config())  # zenoh's default: the test can tell
+    plain, enabling = tmp_path / "plain.json5", tmp_path / "enabling.json5"
+    plain.write_text('{ mode: "client" }')
+    enabling.write_text('{ transport: { shared_memory: { enabled: true } } }')
+    configs = [build_config(), build_config(config_file=plain), build_config(config_file=enabling),
+               zenoh.Config.from_json5(json.dumps(client_config("tcp/127.0.0.1:7447", "secret"))),
+               zenoh.Config.from_json5(json.dumps(router_config("tcp/127.0.0.1:7447", None)))]
+    assert [shared_memory(c) for c in configs] == [False] * len(configs)
+
