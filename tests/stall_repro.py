@@ -10,7 +10,7 @@ control (DROP) instead, ``--shared-memory`` turns zenoh's shared memory back on.
 1.10.2, 2 shared cores): BLOCK, shared memory off (mtlplan's transport): wrong payloads in 3 of 6 runs (6,
 28, 2 in one receiver: ``hub/status``'s bytes on ``env/state/2``, ``hub/cmd/2``'s on ``hub/status``,
 ``hub/cmd/1``'s on ``env/state/1``; never on a receiver that was not stopped); DROP, shared memory off: none
-in 7 runs; DROP, shared memory on: wrong payloads in 4 of 12 runs (some of them freed memory).
+in 9 runs; DROP, shared memory on: wrong payloads in 7 of 27 runs (stops of 1-5 s; some bytes of freed memory).
 """
 from __future__ import annotations
 
