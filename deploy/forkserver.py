@@ -99,10 +99,11 @@ class ForkedProcess:
 class ForkServer:
     """The launcher's end: starts the server, has it fork agents, hands out :class:`ForkedProcess` handles."""
 
-    def __init__(self, log_path: Path, timeout_s: float = 120.0) -> None:
+    def __init__(self, log_path: Path, prefix: Sequence[str] = ()) -> None:
+        """``prefix``: what runs the server elsewhere (``ip netns exec NS``: its agents are forked there)."""
         self._was_subreaper = set_subreaper(True)
         self._log = open(log_path, "w", encoding="utf-8")  # noqa: SIM115 - the server writes it until close()
-        self.proc = subprocess.Popen([sys.executable, "-m", "deploy.forkserver"], stdin=subprocess.PIPE,
+        self.proc = subprocess.Popen([*prefix, sys.executable, "-m", "deploy.forkserver"], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self._log, text=True, start_new_session=True,
                                      env=child_environment())
         assert self.proc.stdout is not None

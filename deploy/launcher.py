@@ -123,7 +123,7 @@ class Launcher:
         self.endpoint = ""
         self.secure = secure
         self.info: RunInfo | None = None  # connection.json: written before the first child starts
-        self.fork_server: ForkServer | None = None  # forks the first agents of a large team
+        self.fork_servers: dict[bool, ForkServer] = {}  # fork a large team's first agents: here / on the second host
         self.interrupts = Interrupts()
         self.second_host = second_host
         self.remote_agents = frozenset(remote_agents) if second_host is not None else frozenset()
@@ -150,7 +150,7 @@ class Launcher:
         cmd = [sys.executable, "-m", "deploy.cli", *args]
         remote = self.second_host is not None and role == "agent" and ident in self.remote_agents
         proc: subprocess.Popen | ForkedProcess
-        forked = self._forked(args, log_path) if fork and not remote else None
+        forked = self._forked(remote, args, log_path) if fork else None
         if forked is not None:
             proc = forked
         else:
@@ -162,16 +162,17 @@ class Launcher:
         self.children.append(child)
         return child
 
-    def _forked(self, args: list[str], log_path: Path) -> ForkedProcess | None:
-        """``mtlplan ARGS`` forked by the fork server, or None without one (a server that fails is dropped)."""
-        if self.fork_server is None:
+    def _forked(self, remote: bool, args: list[str], log_path: Path) -> ForkedProcess | None:
+        """``mtlplan ARGS`` forked by the fork server of its host, or None without one (one that fails is dropped)."""
+        server = self.fork_servers.get(remote)
+        if server is None:
             return None
         try:
-            return self.fork_server.spawn(args, log_path)
+            return server.spawn(args, log_path)
         except MtlplanError as err:
             print(f"mtlplan run: {err}; starting the other agents one by one", file=sys.stderr, flush=True)
-            self.fork_server.close()
-            self.fork_server = None
+            server.close()
+            del self.fork_servers[remote]
             return None
 
     def respawn(self, child: Child) -> Child:
@@ -207,7 +208,7 @@ class Launcher:
             try:
                 self._spawn("hub", "hub", [])
                 if len(self.scenario.agents) >= FORK_SERVER_MIN_AGENTS:
-                    self.fork_server = self._start_fork_server()
+                    self._start_fork_servers()
                 for agent in self.scenario.agents:
                     self.interrupts.check()
                     self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args], fork=True)
@@ -241,12 +242,16 @@ class Launcher:
             raise MtlplanError(failure)
         return record
 
-    def _start_fork_server(self) -> ForkServer | None:
-        try:
-            return ForkServer(self.out_dir / "logs" / "forkserver.log")
-        except MtlplanError as err:
-            print(f"mtlplan run: {err}; starting the agents one by one", file=sys.stderr, flush=True)
-            return None
+    def _start_fork_servers(self) -> None:
+        """One fork server on this host, and one in the second host's namespace if agents run there."""
+        hosts = [False] + ([True] if self.second_host is not None and self.remote_agents else [])
+        for remote in hosts:
+            prefix = self.second_host.command([]) if remote and self.second_host is not None else []
+            try:
+                self.fork_servers[remote] = ForkServer(
+                    self.out_dir / "logs" / ("forkserver-remote.log" if remote else "forkserver.log"), prefix)
+            except MtlplanError as err:
+                print(f"mtlplan run: {err}; starting the agents one by one", file=sys.stderr, flush=True)
 
     def _watch(self, recorder: Recorder, env: Child, started: float, transport: Transport) -> str | None:
         """Print progress until the env ends; an env that keeps crashing or the timeout ends the run early.
@@ -322,6 +327,6 @@ class Launcher:
                 child.proc.kill()
                 child.wait(30.0)
             child.log_file.close()
-        if self.fork_server is not None:
-            self.fork_server.close()
-            self.fork_server = None
+        for server in self.fork_servers.values():
+            server.close()
+        self.fork_servers.clear()

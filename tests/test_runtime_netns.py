@@ -98,12 +98,18 @@ def test_agents_in_another_namespace_over_a_veth_pair_and_a_record_from_there(na
                     proc.kill()
 
 
-def test_the_launcher_runs_every_second_agent_on_a_second_host(tmp_path):
+@pytest.mark.parametrize("forked", [False, True])
+def test_the_launcher_runs_every_second_agent_on_a_second_host(tmp_path, monkeypatch, forked):
     """``bench scale --hosts 2``'s launcher: the named agents run in another network namespace (their
     ``/proc/PID/ns/net`` differs from the launcher's, the others' does not), reach the router over the veth
-    pair, and the run ends satisfied with the namespace gone afterwards."""
+    pair, and the run ends satisfied with the namespace gone afterwards; so too when the agents are forked
+    (a large team's start: one fork server per host)."""
+    import deploy.launcher
+    from deploy.forkserver import ForkedProcess
     from deploy.hosts import SecondHost
     from deploy.launcher import Launcher
+
+    monkeypatch.setattr(deploy.launcher, "FORK_SERVER_MIN_AGENTS", len(SCENARIO.agents) if forked else 1000)
 
     if shutil.which("ip") is None or os.geteuid() != 0:
         pytest.skip("second-host test skipped: needs root and the `ip` tool")
@@ -114,6 +120,7 @@ def test_the_launcher_runs_every_second_agent_on_a_second_host(tmp_path):
         for child in launcher.children:
             if child.role == "agent" and child.proc.poll() is None and child.ident not in namespaces_seen:
                 namespaces_seen[child.ident] = os.readlink(f"/proc/{child.proc.pid}/ns/net")
+                assert isinstance(child.proc, ForkedProcess) == forked
 
     with SecondHost() as host:
         launcher = Launcher(SCENARIO, default_scenario_path(), tmp_path, quiet=True, timeout_s=240,
