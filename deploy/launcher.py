@@ -46,7 +46,8 @@ STATS_POLL_S = 1.0
 ENV_RESTARTS = 2
 #: a crashed hub is restarted this many times (it recovers the agents' plans); then the agents go on alone
 HUB_RESTARTS = 2
-#: a team larger than this has its agents forked from one pre-imported process (:mod:`deploy.forkserver`)
+#: a team of at least this many agents has them forked from one pre-imported process (:mod:`deploy.forkserver`;
+#: smaller teams, restarts and the faults tests start each agent with its own interpreter, as before)
 FORK_SERVER_MIN_AGENTS = 9
 
 
