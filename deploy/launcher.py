@@ -47,7 +47,7 @@ ENV_RESTARTS = 2
 #: a crashed hub is restarted this many times (it recovers the agents' plans); then the agents go on alone
 HUB_RESTARTS = 2
 #: a team of at least this many agents has them forked from one pre-imported process (:mod:`deploy.forkserver`;
-#: smaller teams, restarts and the faults tests start each agent with its own interpreter, as before)
+#: smaller teams and restarts start each agent with an interpreter of its own)
 FORK_SERVER_MIN_AGENTS = 9
 
 
