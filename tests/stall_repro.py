@@ -1,16 +1,19 @@
 """Reproduction of issue #13's wrong-key messages (not a test: it shows a zenoh fault that is not fixed).
 
 ``python tests/stall_repro.py [--shared-memory] [--drop] [--runs N]`` makes this process a zenoh router
-(mtlplan's config), starts 8 receivers with an agent's three subscriptions (``hub/cmd/I``,
-``env/state/I``, ``hub/status``) and a publisher that puts 8 kB payloads naming their own key on
-``hub/cmd/0..7`` and ``hub/status`` every 5 ms (mtlplan's publishers: congestion control BLOCK), stops 4
-receivers (SIGSTOP, as an overloaded machine starves a process) for 3 s, four times, and prints per run how
-many payloads arrived on a key not their own.  ``--drop`` publishes with zenoh's default congestion
-control (DROP) instead, ``--shared-memory`` turns zenoh's shared memory back on.  Measured (eclipse-zenoh
-1.10.2, 2 shared cores): BLOCK, shared memory off (mtlplan's transport): wrong payloads in 3 of 6 runs (6,
-28, 2 in one receiver: ``hub/status``'s bytes on ``env/state/2``, ``hub/cmd/2``'s on ``hub/status``,
-``hub/cmd/1``'s on ``env/state/1``; never on a receiver that was not stopped); DROP, shared memory off: none
-in 9 runs; DROP, shared memory on: wrong payloads in 7 of 27 runs (stops of 1-5 s; some bytes of freed memory).
+(mtlplan's config; lease 1 s, or ``STALL_ROUTER_LEASE_MS``), starts 8 receivers with an agent's three
+subscriptions (``hub/cmd/I``, ``env/state/I``, ``hub/status``; lease 20 s) and a publisher that puts 8 kB
+payloads naming their own key on ``hub/cmd/0..7`` and ``hub/status`` every 5 ms (mtlplan's publishers:
+congestion control BLOCK), stops 4 receivers (SIGSTOP, as an overloaded machine starves a process) for 3 s,
+four times, and prints per run how many payloads arrived on a key not their own.  ``--drop`` publishes
+with zenoh's default congestion control (DROP), ``--shared-memory`` turns zenoh's shared memory back on.
+
+Measured (eclipse-zenoh 1.10.2, 2 shared cores), shared memory off (mtlplan's config): BLOCK, the router
+closing the stalled receivers' links (its 1 s lease) and the receivers reconnecting: wrong payloads in
+4 of 7 runs (6, 28, 2, 1 in one receiver: ``hub/status``'s bytes on ``env/state/2``, ``hub/cmd/2``'s on
+``hub/status``, ``hub/cmd/1``'s on ``env/state/1``; only ever in a stopped receiver); BLOCK without the
+reconnection (router lease 20 s): none in 5 runs; DROP: none in 12 runs.  Shared memory on, DROP: wrong
+payloads in 7 of 27 runs (stops of 1-5 s, with or without reconnection; some bytes of freed memory).
 """
 from __future__ import annotations
 
@@ -33,9 +36,12 @@ def _config(endpoint: str, mode: str, shared_memory: bool) -> zenoh.Config:
     from spec.transport import build_config
 
     config = build_config(**({"listen": [endpoint]} if mode == "router" else {"connect": [endpoint]}),
-                          mode=mode, multicast_scouting=False, lease_ms=20000)
+                          mode=mode, multicast_scouting=False,
+                          lease_ms=int(os.environ.get("STALL_ROUTER_LEASE_MS", "1000")) if mode == "router" else 20000)
     if shared_memory:
         config.insert_json5("transport/shared_memory/enabled", "true")
+    if os.environ.get("STALL_NO_BATCHING"):
+        config.insert_json5("transport/link/tx/queue/batching/enabled", "false")
     return config
 
 
