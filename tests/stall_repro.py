@@ -40,8 +40,6 @@ def _config(endpoint: str, mode: str, shared_memory: bool) -> zenoh.Config:
                           lease_ms=int(os.environ.get("STALL_ROUTER_LEASE_MS", "1000")) if mode == "router" else 20000)
     if shared_memory:
         config.insert_json5("transport/shared_memory/enabled", "true")
-    if os.environ.get("STALL_NO_BATCHING"):
-        config.insert_json5("transport/link/tx/queue/batching/enabled", "false")
     return config
 
 
