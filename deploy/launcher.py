@@ -19,13 +19,15 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 import zenoh
 
+from deploy.forkserver import ForkedProcess, ForkServer
+from deploy.hosts import SecondHost
 from deploy.journal import JOURNAL_FILE
 from deploy.lifeline import Interrupts, child_environment, signal_name
 from deploy.record import Recorder
@@ -44,12 +46,15 @@ STATS_POLL_S = 1.0
 ENV_RESTARTS = 2
 #: a crashed hub is restarted this many times (it recovers the agents' plans); then the agents go on alone
 HUB_RESTARTS = 2
+#: a team of at least this many agents has them forked from one pre-imported process (:mod:`deploy.forkserver`;
+#: smaller teams and restarts start each agent with an interpreter of its own)
+FORK_SERVER_MIN_AGENTS = 9
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+def free_port(address: str = "127.0.0.1") -> int:
+    """A TCP port on ``address`` that nothing listens on right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
+        sock.bind((address, 0))
         return int(sock.getsockname()[1])
 
 
@@ -59,7 +64,7 @@ class Child:
 
     role: str
     ident: str
-    proc: subprocess.Popen
+    proc: subprocess.Popen | ForkedProcess
     log_path: Path
     log_file: TextIO
     argv: list[str] = field(default_factory=list)
@@ -94,12 +99,17 @@ class Child:
 
 
 class Launcher:
-    """Runs one scenario end to end on this machine and writes the record."""
+    """Runs one scenario end to end on this machine and writes the record.
+
+    With ``second_host`` the agents named in ``remote_agents`` run in its network namespace (another
+    "machine", :mod:`deploy.hosts`) and the router listens on the veth pair's end on this side.
+    """
 
     def __init__(self, scenario: Scenario, scenario_path: Path, out_dir: Path, clock: str = "lockstep",
                  run_name: str | None = None, timeout_s: float = 900.0, quiet: bool = False,
                  extra_agent_args: Sequence[str] = (),
-                 on_tick: Callable[[Launcher, Recorder], None] | None = None, secure: bool = True) -> None:
+                 on_tick: Callable[[Launcher, Recorder], None] | None = None, secure: bool = True,
+                 second_host: SecondHost | None = None, remote_agents: Collection[str] = ()) -> None:
         self.scenario = scenario
         self.scenario_path = scenario_path
         self.out_dir = out_dir
@@ -114,7 +124,10 @@ class Launcher:
         self.endpoint = ""
         self.secure = secure
         self.info: RunInfo | None = None  # connection.json: written before the first child starts
+        self.fork_servers: dict[bool, ForkServer] = {}  # fork a large team's first agents: here / on the second host
         self.interrupts = Interrupts()
+        self.second_host = second_host
+        self.remote_agents = frozenset(remote_agents) if second_host is not None else frozenset()
 
     def say(self, text: str) -> None:
         if not self.quiet:
@@ -126,19 +139,42 @@ class Launcher:
             raise MtlplanError("the run has not started: no router to join yet")
         return self.info.zenoh_config()
 
-    def _spawn(self, role: str, ident: str, argv: list[str]) -> Child:
+    def _spawn(self, role: str, ident: str, argv: list[str], fork: bool = False) -> Child:
+        """Start ``mtlplan ROLE`` for ``ident``; with ``fork`` (an agent here) from the fork server if there is one."""
         log_dir = self.out_dir / "logs"
         log_dir.mkdir(parents=True, exist_ok=True)
         earlier = sum(1 for c in self.children if (c.role, c.ident) == (role, ident))
         log_path = log_dir / (f"{role}-{ident}.log" if not earlier else f"{role}-{ident}.{earlier}.log")
         log_file = open(log_path, "w", encoding="utf-8")  # noqa: SIM115 - the child writes it for its lifetime; closed by _stop_all()
-        cmd = [sys.executable, "-m", "deploy.cli", role, str(self.scenario_path), "--run", self.keys.run,
-               f"--{self.clock}", *argv, "--run-dir", str(self.out_dir.resolve())]
-        proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, env=child_environment())
+        args = [role, str(self.scenario_path), "--run", self.keys.run, f"--{self.clock}", *argv,
+                "--run-dir", str(self.out_dir.resolve())]
+        cmd = [sys.executable, "-m", "deploy.cli", *args]
+        remote = self.second_host is not None and role == "agent" and ident in self.remote_agents
+        proc: subprocess.Popen | ForkedProcess
+        forked = self._forked(remote, args, log_path) if fork else None
+        if forked is not None:
+            proc = forked
+        else:
+            if remote and self.second_host is not None:
+                cmd = self.second_host.command(cmd)
+            proc = subprocess.Popen(cmd, stdout=log_file, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True, env=child_environment())
         child = Child(role, ident, proc, log_path, log_file, list(argv))
         self.children.append(child)
         return child
+
+    def _forked(self, remote: bool, args: list[str], log_path: Path) -> ForkedProcess | None:
+        """``mtlplan ARGS`` forked by the fork server of its host, or None without one (one that fails is dropped)."""
+        server = self.fork_servers.get(remote)
+        if server is None:
+            return None
+        try:
+            return server.spawn(args, log_path)
+        except MtlplanError as err:
+            print(f"mtlplan run: {err}; starting the other agents one by one", file=sys.stderr, flush=True)
+            server.close()
+            del self.fork_servers[remote]
+            return None
 
     def respawn(self, child: Child) -> Child:
         """Start ``child``'s command again (same role, id and flags; a restart after a crash or a kill)."""
@@ -147,8 +183,8 @@ class Launcher:
     def run(self) -> dict[str, Any]:
         """Start everything, print progress, wait for the end; returns the record (also written)."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        port = free_port()
-        endpoint = self.endpoint = f"tcp/127.0.0.1:{port}"
+        address = "127.0.0.1" if self.second_host is None else self.second_host.address
+        endpoint = self.endpoint = f"tcp/{address}:{free_port(address)}"
         self.info, config = prepare_run(self.out_dir, self.keys.run, endpoint, self.secure,
                                         lease_for_team(len(self.scenario.agents)))
         recorder = Recorder(self.keys, self.scenario, self.out_dir / JOURNAL_FILE)
@@ -161,6 +197,9 @@ class Launcher:
             recorder.attach(transport)
             self.say(f"run {self.keys.run}: {len(self.scenario.agents)} agents, H={self.scenario.horizon}, "
                      f"dt={self.scenario.dt:g}s, {self.clock}, zenoh router on {self.endpoint}")
+            if self.second_host is not None and self.remote_agents:
+                self.say(f"  {len(self.remote_agents)} agents run in network namespace {self.second_host.namespace} "
+                         f"({self.second_host.remote_address}, over a veth pair)")
             if self.secure:
                 self.say(f"  join it with the credential in {self.out_dir / 'connection.json'}")
             else:
@@ -169,9 +208,11 @@ class Launcher:
             interrupted: BaseException | None = None
             try:
                 self._spawn("hub", "hub", [])
+                if len(self.scenario.agents) >= FORK_SERVER_MIN_AGENTS:
+                    self._start_fork_servers()
                 for agent in self.scenario.agents:
                     self.interrupts.check()
-                    self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args])
+                    self._spawn("agent", agent.id, ["--id", agent.id, *self.extra_agent_args], fork=True)
                 env = self._spawn("env", "env", [])
                 failure = self._watch(recorder, env, started, transport)
                 self._finish(grace_s=10.0 if failure is None else 0.0)  # after a failure nobody will finish
@@ -201,6 +242,17 @@ class Launcher:
         if failure:
             raise MtlplanError(failure)
         return record
+
+    def _start_fork_servers(self) -> None:
+        """One fork server on this host, and one in the second host's namespace if agents run there."""
+        hosts = [False] + ([True] if self.second_host is not None and self.remote_agents else [])
+        for remote in hosts:
+            prefix = self.second_host.command([]) if remote and self.second_host is not None else []
+            try:
+                self.fork_servers[remote] = ForkServer(
+                    self.out_dir / "logs" / ("forkserver-remote.log" if remote else "forkserver.log"), prefix)
+            except MtlplanError as err:
+                print(f"mtlplan run: {err}; starting the agents one by one", file=sys.stderr, flush=True)
 
     def _watch(self, recorder: Recorder, env: Child, started: float, transport: Transport) -> str | None:
         """Print progress until the env ends; an env that keeps crashing or the timeout ends the run early.
@@ -276,3 +328,6 @@ class Launcher:
                 child.proc.kill()
                 child.wait(30.0)
             child.log_file.close()
+        for server in self.fork_servers.values():
+            server.close()
+        self.fork_servers.clear()
