@@ -154,7 +154,7 @@ def test_the_router_gives_the_user_credential_read_and_inject_rights_only(tmp_pa
         assert tool.wait_matching(keys.env_cmd, 10.0)
         tool.declare_token(keys.alive("agent", "9"))
         tool.queryable(keys.hub_status, lambda _key: b"forged status")
-        tool.queryable(keys.plan("1"), lambda _key: b"forged plan")
+        forged_plan = tool.queryable(keys.plan("1"), lambda _key: b"forged plan")
         forged = [keys.regions, keys.state("1"), keys.control("1"), keys.plan("1"), keys.hub_cmd("1"),
                   keys.hub_status, keys.hub_event, keys.stats("env", "env")]
         for key in forged:
@@ -164,6 +164,9 @@ def test_the_router_gives_the_user_credential_read_and_inject_rights_only(tmp_pa
         process.publish(keys.state("1"), b"a state")
         assert [payload for _key, payload in process.query(keys.plan("1"), 5.0)] == [b"the real plan"]
         assert process.query(keys.hub_status, 0.5) == []
+        # the tool's own session answers its queries locally too, and zenoh keeps one reply per key (the
+        # later): under load the local forged one could win, so it goes before the tool reads the real one
+        forged_plan.undeclare()
         assert tool.query(keys.plan("1"), 5.0) == [(keys.plan("1"), b"the real plan")]  # reading is allowed
         deadline = time.monotonic() + 10.0
         while (keys.state("1"), b"a state") not in heard["tool"] and time.monotonic() < deadline:
