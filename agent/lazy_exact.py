@@ -69,7 +69,8 @@ class ExactStrategy:
                stall: bool = False) -> Outcome | None:
         return None  # NF and backtracking run to the end, as in the dissertation
 
-    def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
+    def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float,
+               spent_lps: int) -> Outcome:
         outcome.method = self.name
         return outcome
 

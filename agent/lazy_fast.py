@@ -40,12 +40,14 @@ of the full encoding and of ``--improve`` are optimal (``optimal`` is set).
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
 from agent.backend import Solution
 from agent.evaluation import Evaluation
+from agent.face_bound import bound_faces, conjunctive
 from agent.full import full_binaries, solve_full
 from agent.improve import relaxed_full
 from agent.lazy_exact import elastic, verdict
@@ -63,6 +65,10 @@ DECIDE_FLOOR_S = 0.5
 #: up to this many binaries the improvement MILP is the full encoding with the cost cut (one MILP, faster
 #: than the relaxation's rounds on the choice-heavy families and random scenes), above it the relaxation
 IMPROVE_FULL_BINARIES = 400
+#: conjunctive specs: the branch and bound over the faces may solve this many times the search's own LPs
+#: (at H = 20 an LP is ~0.1-0.2 ms here, so the default's time at most doubles; fitted to no case: the phi
+#: speed targets leave about the search's own time, and 1 is the round factor under it)
+PROOF_FACTOR = 0.5
 #: the improvement MILP may take this many times the search's own time (and at least POLISH_FLOOR_S)
 POLISH_FACTOR = 20.0
 POLISH_FLOOR_S = 0.05
@@ -289,8 +295,13 @@ class FastStrategy:
             return _adopt(state, sol.x, "full", optimal=True)
         return None
 
-    def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
-        """A feasible plan of the search: look for a cheaper one with the improvement MILP under the cut
+    def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float,
+               spent_lps: int) -> Outcome:
+        """A feasible plan of a conjunctive spec (only ``&``, ``G``): the branch and bound over its faces
+        (:mod:`agent.face_bound`), at most ``PROOF_FACTOR`` times the search's own LPs: the optimum, proven
+        when the tree closes (``optimal``), else the best plan it found.
+
+        A feasible plan of the search: look for a cheaper one with the improvement MILP under the cut
         ``J < J(plan)`` -- the full encoding (up to IMPROVE_FULL_BINARIES binaries), else the relaxed full
         encoding from the avoid leaves the search holds (``relaxed_full``, a relaxation); either way its
         answer is a proof -- for at most ``POLISH_FACTOR`` times the search's time (and half of what is
@@ -305,6 +316,12 @@ class FastStrategy:
         outcome.method = self.name
         if self.warm_full and outcome.status == "feasible" and outcome.x is not None:
             return self._warm_full(state, outcome, deadline)
+        if (outcome.status == "feasible" and conjunctive(state.problem.formula) and not state.open_choice
+                and state.program.model.num_integer == 0):
+            bound = bound_faces(state, max(1, math.ceil(PROOF_FACTOR * spent_lps)), deadline)
+            outcome.x, outcome.optimal = bound.x, bound.proven
+            if bound.proven:
+                return outcome
         if not (self.polish_choices or state.open_choice) or outcome.status != "feasible" or outcome.x is None:
             return outcome
         hub = [e.req for e in state.entries if e.req.source == HUB]

@@ -106,7 +106,7 @@ class LazySearch:
     # ------------------------------------------------------------------ the loop
     def run(self, deadline: float | None) -> Outcome:
         """Algorithm 5 from the current constraint set until feasible, infeasible or the deadline."""
-        t0 = time.monotonic()
+        t0, lps = time.monotonic(), self.state.counters.lp_solves
         self.strategy.begin(t0)
         self.state.open_choice = False
         steps = self.steps(deadline)
@@ -114,7 +114,8 @@ class LazySearch:
             try:
                 next(steps)
             except StopIteration as done:
-                return self.strategy.polish(self.state, done.value, deadline, time.monotonic() - t0)
+                return self.strategy.polish(self.state, done.value, deadline, time.monotonic() - t0,
+                                            self.state.counters.lp_solves - lps)
 
     def steps(self, deadline: float | None) -> Generator[float, None, Outcome]:
         """:meth:`run` one iteration at a time: yields the LP optimum before each new constraint."""

@@ -433,5 +433,7 @@ class Strategy(Protocol):
         (``stall``) the model is infeasible on every face, before its IIS is looked for: settle the answer
         another way if the search looks stalled; None: the search goes on."""
 
-    def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float) -> Outcome:
-        """The search's final outcome (``spent_s`` seconds in): a better plan or a proof, if there is time."""
+    def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float,
+               spent_lps: int) -> Outcome:
+        """The search's final outcome (``spent_s`` seconds and ``spent_lps`` LPs in): a better plan or a
+        proof, if there is time."""

@@ -5,12 +5,14 @@ against the dynamics, not with the planner's own bookkeeping.
 """
 from __future__ import annotations
 
+import math
 import re
 
 import numpy as np
 import pytest
 
 from agent import AgentPlanner, PlannerOptions, PlanResult, plan_agent
+from agent.lazy_fast import PROOF_FACTOR
 from spec.errors import UnknownNameError, UsageError
 from spec.geometry import Polytope
 from spec.messages import HubConstraint
@@ -255,8 +257,9 @@ def test_bad_start_and_weights_are_reported() -> None:
 
 def test_fast_mode_stays_with_lps_on_phi1() -> None:
     r = planner(PHI1).plan()
-    # continuous: the face search also rescans every chain after an improvement (one more LP or two)
-    assert r.milp_solves == 0 and r.lp_solves <= 12
+    # continuous: the face search also rescans every chain after an improvement (one more LP or two); phi1 is
+    # conjunctive, so the branch and bound over the faces follows with at most PROOF_FACTOR times its LPs
+    assert r.milp_solves == 0 and r.lp_solves <= 12 + math.ceil(PROOF_FACTOR * 12)
 
 
 def test_fast_mode_takes_the_cheap_side_of_the_disjunction_in_hard1() -> None:
