@@ -37,6 +37,9 @@ complete IIS/NF machinery), so it is never wrong; complete, given the time
 committed faces and the disjunction chosen by the valuation make each
 plan locally optimal (no face move and no weighed branch is cheaper); plans
 of the full encoding and of ``--improve`` are optimal (``optimal`` is set).
+On a conjunctive spec (only ``&``, ``G``) the branch and bound over the faces
+(:mod:`agent.face_bound`) follows, with at most ``PROOF_FACTOR`` times the
+search's LPs: optimal (and ``optimal`` set) when its tree closes.
 """
 from __future__ import annotations
 

@@ -11,7 +11,8 @@ and keeps the cheapest complete plan.
 Strategies: :class:`agent.lazy_exact.ExactStrategy` (the dissertation as
 written; complete, optimal for ``&``/``G`` specs) and
 :class:`agent.lazy_fast.FastStrategy` (LP-first, committed faces; sound,
-locally optimal, with the full encoding as its portfolio partner: small
+locally optimal -- on ``&``/``G`` specs optimal when its branch and bound over
+the faces, :mod:`agent.face_bound`, closes -- with the full encoding as its portfolio partner: small
 and choice-heavy problems go to it, conflicts on the search's path ask it, see
 :func:`route`). The state they act on is :class:`agent.search_state.SearchState`.
 """

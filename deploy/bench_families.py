@@ -189,6 +189,7 @@ class Run:
     cost: float
     cpu_s: float
     method: str
+    optimal: bool
 
 
 def plan_once(scenario: Scenario, encoding: Encoding, seed: int, limit: float, defaults: bool = False,
@@ -203,7 +204,7 @@ def plan_once(scenario: Scenario, encoding: Encoding, seed: int, limit: float, d
         planner._problem.settings = replace(planner._problem.settings, highs_mip_options=())
     t0 = time.process_time()
     result = planner.plan()
-    return Run(result.status, result.cost, time.process_time() - t0, result.method)
+    return Run(result.status, result.cost, time.process_time() - t0, result.method, result.optimal)
 
 
 def _gap(lazy: Run, full: Run) -> float | None:
@@ -273,6 +274,7 @@ def run_random(count: int, limit: float) -> int:
     """``mtlplan bench single --random N``: each lazy variant's gap to the full optimum over N seeded scenes."""
     gaps: dict[str, list[float]] = {m: [] for m in LAZY_VARIANTS}
     fragment: dict[str, list[float]] = {m: [] for m in LAZY_VARIANTS}
+    proven = dict.fromkeys(LAZY_VARIANTS, 0)  # fragment plans that say optimal: true
     by_method: dict[str, dict[str, list[float]]] = {m: {} for m in LAZY_VARIANTS}
     agree = dict.fromkeys(LAZY_VARIANTS, 0)
     times: dict[str, float] = dict.fromkeys((*LAZY_VARIANTS, "full"), 0.0)
@@ -293,6 +295,7 @@ def run_random(count: int, limit: float) -> int:
             by_method[name].setdefault(lazy.method, []).append(gap)
             if only_and_always(spec_text):
                 fragment[name].append(gap)
+                proven[name] += lazy.optimal
     print(f"random scenes: {count}; CPU s in all: " + ", ".join(f"{m} {t:.1f}" for m, t in times.items()))
     for name in LAZY_VARIANTS:
         g = gaps[name]
@@ -305,5 +308,5 @@ def run_random(count: int, limit: float) -> int:
         if fragment[name]:
             f = fragment[name]
             print(f"  '&'/'G'-only specs: {len(f)}, max gap {max(f):+.2f} %, "
-                  f"equal within 0.01 %: {sum(abs(x) <= 1e-2 for x in f)}")
+                  f"equal within 0.01 %: {sum(abs(x) <= 1e-2 for x in f)}, proven optimal: {proven[name]}")
     return 0
