@@ -61,7 +61,6 @@ class FaceBound:
     cost: float
     proven: bool
     lps: int
-    improved: bool
 
 
 class _OutOfBudget(Exception):
@@ -76,8 +75,8 @@ class _Tree:
         assert sol is not None and sol.x is not None, "the faces are bounded from a solved LP"
         self.state, self.budget, self.deadline = state, budget, deadline
         self.lps = 0
+        self.start = sol
         self.best_x, self.best_cost = sol.x, sol.objective
-        self.start_cost = sol.objective
         self.best_faces = {id(e): e.face for e in state.entries if e.face is not None}
         self.dropped: dict[int, Entry] = {}  # by id: entries compare by value
 
@@ -157,7 +156,7 @@ class _Tree:
 
 def bound_faces(state: SearchState, budget: int, deadline: float | None) -> FaceBound:
     """Branch and bound over the faces of every committed avoid entry from the search's plan (see the
-    module docstring); the state ends holding the best plan's faces, solved."""
+    module docstring); the state ends holding the best plan's faces and the best plan as its solution."""
     tree = _Tree(state, budget, deadline)
     for e in [e for e in state.entries if e.face is not None and e.req.kind == AVOID]:
         tree.drop(e)
@@ -178,15 +177,7 @@ def bound_faces(state: SearchState, budget: int, deadline: float | None) -> Face
             change_face(state.program, e.req, e.rows, e.face, face)
             e.face = face
     state.settled = False
-    sol = state.solve(deadline)
-    if sol.status == "optimal" and sol.x is not None and _meets(state, sol.x):
-        x, cost = sol.x, sol.objective
-    else:  # another optimum of the same LP that misses a leaf not held: keep the tree's own plan
-        x, cost = tree.best_x, tree.best_cost
-        state.solution = Solution("optimal", x, cost, 0.0, False)
-    improved = cost < tree.start_cost - CUT_TOL * max(1.0, abs(tree.start_cost))
-    return FaceBound(x, cost, proven, tree.lps, improved)
-
-
-def _meets(state: SearchState, x: np.ndarray) -> bool:
-    return state.evaluate(x).value() >= -ROBUSTNESS_TOL and not state.guard_violations(x)
+    improved = tree.best_x is not tree.start.x
+    # the best plan is feasible for these faces and its cost a lower bound of their LP: it is that LP's optimum
+    state.solution = Solution("optimal", tree.best_x, tree.best_cost, 0.0, False) if improved else tree.start
+    return FaceBound(tree.best_x, tree.best_cost, proven, tree.lps)
