@@ -269,6 +269,8 @@ class Escalation:
         out, stuck = [], []
         movers: set[str] = set()
         keepers: set[str] = set()
+        # the reach sets held, and the faces this round's rules add: a later pair's face must leave room with them
+        holding = {a: {k: list(sets) for k, sets in steps.items()} for a, steps in held.items()}
         for pair, close in by_pair.items():
             level = self.levels.get(pair, 0)
             fixed = any(a in standing for a in pair)
@@ -299,7 +301,11 @@ class Escalation:
             if how == "squares" or self.workspace is None:
                 constraints = {who: self._squares(who, other, close, outputs, hulls, tag)}
             else:
-                constraints = self._faces(who, other, close, outputs, hulls, held, tag, both=swap == 2)
+                constraints = self._faces(who, other, close, outputs, hulls, holding, tag, both=swap == 2)
+            for agent, added in constraints.items():
+                for c in added:
+                    if c.kind == "reach":
+                        holding.setdefault(agent, {}).setdefault(c.step, []).append(c.polytope)
             out.append(Rule(pair, constraints, tag))
         return out, stuck
 

@@ -18,8 +18,9 @@ dynamic programming, minimising
 (``need``: how far the relative motion must move along ``n`` for the face to
 hold; the second term charges a turn of the face by the chord the relative
 position must travel, so faces follow the pass instead of flipping sides),
-over the directions that leave room (every reach set the agent holds at the
-step, and the workspace, shrunk by rho, still reach ``s`` beyond the line).
+over the directions that leave room (the reach sets the agent holds at the
+step -- the hub's and the faces of this round's earlier rules -- and the
+workspace, intersected and shrunk by rho, still reach ``s`` beyond the line).
 """
 from __future__ import annotations
 
@@ -84,18 +85,21 @@ def face_directions(relative: Sequence[np.ndarray], allowed: np.ndarray, separat
 
 def room(held: Sequence[Sequence[Polytope]], lines: Sequence[np.ndarray], gap: float, rho: float,
          directions: np.ndarray) -> np.ndarray:
-    """``(K, D)``: at each step, whether every 2-D reach set in ``held[k]`` shrunk by ``rho`` has a point
-    ``gap`` beyond the line through ``lines[k]`` (its points) along each direction."""
+    """``(K, D)``: at each step, whether the 2-D reach sets in ``held[k]`` together (their intersection, shrunk
+    by ``rho``: the robot holds them all at once) have a point ``gap`` beyond the line through ``lines[k]``
+    (its points) along each direction."""
     out = np.ones((len(lines), len(directions)), dtype=bool)
     for k, (polys, line) in enumerate(zip(held, lines)):
+        planar = [p for p in polys if p.dim == 2]
+        if not planar:
+            continue
         beyond = (np.atleast_2d(line) @ directions.T).max(axis=0) + gap
-        for poly in polys:
-            if poly.dim != 2:
-                continue
-            try:
-                out[k] &= support(poly.shrink(rho), directions) >= beyond
-            except GeometryError:  # shrunk away: no room at all
-                out[k] = False
+        try:
+            together = planar[0] if len(planar) == 1 else Polytope(np.vstack([p.A for p in planar]),
+                                                                   np.concatenate([p.b for p in planar]))
+            out[k] = support(together.shrink(rho), directions) >= beyond
+        except GeometryError:  # empty together, or shrunk away: no room at all
+            out[k] = False
     return out
 
 
