@@ -147,6 +147,9 @@ class HubCore(CollisionRound, AssignmentRound):
         self.outcome: GroupOutcome | None = None
         self.events: list[dict[str, Any]] = []
         self.total_rounds = 0
+        #: cycles begun (the open-loop one, one per executed step, more after a change): the process
+        #: publishes one status per settled cycle
+        self.cycle = 0
         self._usable: dict[str, PlanReport] = {}  # last feasible report per agent
         self.parked: dict[str, np.ndarray] = {}  # robots nobody drives: predicted outputs (H+1, ny), obstacles
         self._pending: dict[str, list] = defaultdict(list)
@@ -313,6 +316,7 @@ class HubCore(CollisionRound, AssignmentRound):
         if self.outcome is not None and self.outcome.status == "infeasible":  # the plans moved on: search afresh
             self._blocked, self._backtracks = set(), 0
         self.step = step
+        self.cycle += 1
         self.outcome = None
         self._cycle_rounds = 0
         self._waiting = set()

@@ -29,6 +29,7 @@ import os
 import queue
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import replace
 from typing import Any, cast
 
 import numpy as np
@@ -114,7 +115,10 @@ class HubProcess:
         self.states: dict[int, dict[str, AgentState]] = {}
         self.executed: dict[str, dict[int, np.ndarray]] = {a: {} for a in scenario.agent_ids}
         self.malformed = 0
-        self._status_sent: set[int] = set()
+        self._status_sent: set[int] = set()  # steps with a status out (lockstep: the next may begin)
+        self._published: tuple[HubCore, int] | None = None  # the core and cycle of the last status
+        self._rounds_at: dict[int, int] = {}  # per step: the rounds its statuses so far counted
+        self._rounds_counted = 0  # of the rounds sent (self.work.rounds), those a status has counted
         self._last_status: bytes | None = None
         self.work = HubWork()
         self.interrupts = Interrupts()  # SIGINT / SIGTERM raised between messages, never inside a call
@@ -168,7 +172,7 @@ class HubProcess:
             kind, item = deferred.pop(0) if deferred else self.interrupts.get(self.inbox)
             self._handle(kind, item)
             while True:
-                if self.core.settled and self.core.step not in self._status_sent:
+                if self.core.settled and self._published != (self.core, self.core.cycle):
                     self._publish_status()
                 if self.clock == "realtime" and not self._complete(next_step):
                     later = [k for k in self.states if k > next_step and self._complete(k)]
@@ -305,8 +309,18 @@ class HubProcess:
             self.transport.publish(self.keys.hub_event, encode(event))
 
     def _publish_status(self) -> None:
+        """The status of the cycle that settled: one per cycle, also a second one at a step (realtime's
+        re-plan from the measured step 0 after the open-loop plan, a new team): its plans are the ones
+        released to the robots. Its rounds are every round sent since the last status (a cycle cut off
+        unsettled included) plus those earlier statuses of its step counted, so that the statuses' rounds
+        (the recorder keeps the newest per step) add up to the rounds sent."""
         status: HubStatus = self.core.status()
-        if status.step == 0:  # the open-loop plan is settled
+        self._published = (self.core, self.core.cycle)
+        rounds = self._rounds_at.get(status.step, 0) + self.work.rounds - self._rounds_counted
+        self._rounds_counted = self.work.rounds
+        self._rounds_at[status.step] = rounds
+        status = replace(status, rounds=rounds)
+        if status.step == 0 and status.step not in self._status_sent:  # the open-loop plan is settled
             self.work.mark("startup_settled_ms")
             self.work.mark("startup_rounds", self.core.total_rounds)
         self._status_sent.add(status.step)

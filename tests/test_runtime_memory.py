@@ -21,7 +21,7 @@ from spec.wire import AgentState, Control, InjectCommand, encode
 SCENARIO = load_scenario(default_scenario_path())
 
 
-def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0, noise=None):
+def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0, noise=None, clock="lockstep"):
     bus = MemoryBus()
     run = "mem"
     processes.clear()
@@ -42,13 +42,13 @@ def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0, n
         threads.append(thread)
 
     transports = [MemoryTransport(bus) for _ in range(len(scenario.agents) + 2)]
-    hub = HubProcess(transports[0], run, scenario)
+    hub = HubProcess(transports[0], run, scenario, clock)
     start(hub.run)
-    agents = [AgentProcess(transport, run, scenario, agent.id, AgentCore.from_scenario(run, scenario, agent.id))
+    agents = [AgentProcess(transport, run, scenario, agent.id, AgentCore.from_scenario(run, scenario, agent.id), clock)
               for transport, agent in zip(transports[2:], scenario.agents)]
     for agent in agents:
         start(agent.run)
-    env = EnvProcess(transports[1], run, scenario)
+    env = EnvProcess(transports[1], run, scenario, clock)
     start(env.run)
     deadline = time.monotonic() + timeout_s
     while threads[-1].is_alive() and time.monotonic() < deadline and not errors:
@@ -65,7 +65,7 @@ def run_in_memory(scenario, inject_at_step=None, inject=None, timeout_s=240.0, n
         thread.join(timeout=10)
     bus.flush()
     assert not any(t.is_alive() for t in threads), "a process did not finish"
-    record = recorder.build([], {"clock": "lockstep"})
+    record = recorder.build([], {"clock": clock})
     for t in transports + [observer]:
         t.close()
     bus.stop()
@@ -98,6 +98,20 @@ def test_default_scenario_end_to_end_satisfies_every_spec_with_the_scripted_chan
     assert all(e["steps_to_feasible"] is not None and e["steps_to_feasible"] >= 0 for e in changes)
     latencies = [v for values in record["latencies"].values() for v in values]
     assert all(v is not None and 0 < v < 30 for v in latencies)
+
+
+def test_realtime_releases_the_replan_from_the_measured_start_and_counts_every_round():
+    """Regression: on the real-time clock the hub re-plans from the measured step 0 after the open-loop plan;
+    that cycle's status was never published (one status per step), so every robot executed step 1 on the
+    open-loop plan, recorded as a missed deadline and a fallback, and its rounds were missing from the record."""
+    scenario = load_scenario(default_scenario_path().parent / "phi1.toml")
+    record, counters = run_in_memory(scenario, clock="realtime")
+    assert record["runtime"]["complete"] and counters.malformed == 0
+    first = [e for e in record["events"] if e["step"] <= 1 and e["kind"] in ("deadline_missed", "fallback")]
+    assert not first, first
+    hub = processes["hub"]
+    assert sum(h["rounds"] for h in record["hub"]) == hub.work.rounds == hub.core.total_rounds
+    assert record["hub"][0]["step"] == 0 and record["hub"][0]["rounds"] >= 2  # open loop and the re-plan
 
 
 def test_an_injected_unsafe_block_is_avoided_from_the_step_it_arrives():
