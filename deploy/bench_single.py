@@ -23,11 +23,12 @@ import dataclasses
 import statistics
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import cast
 
 from agent import AgentPlanner, PlannerOptions, PlanResult
+from agent.full import solve_full
 from deploy.bench_families import FAMILIES, run_families, run_random
 from spec.kinds import Encoding, PlannerMode
 from spec.mtl import compile_spec
@@ -38,6 +39,10 @@ from spec.semantics.dense import DENSE_PER_STEP, dense_outputs, motion_model, sc
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 METHODS = ("fast", "improved", "sampled", "exact", "full")
 DEFAULT_METHODS = ("fast", "sampled", "full")
+#: the full encoding reaches the fast plan's cost at ``J <= cost (1 + REACH_TOL) + REACH_TOL``
+REACH_TOL = 1e-6
+#: ... trying at most this many improving solutions
+REACH_MAX_SOLUTIONS = 4096
 
 
 @dataclass(frozen=True)
@@ -99,38 +104,87 @@ class Sample:
     result: PlanResult
 
 
-def _plan(scenario: Scenario, method: str, seed: int, limit: float) -> Sample:
+def _planner(scenario: Scenario, method: str, seed: int, limit: float, defaults: bool = False) -> AgentPlanner:
+    """A fresh planner for ``method`` (``defaults``: the full encoding at HiGHS's MIP defaults)."""
     agent = scenario.agents[0]
     encoding, mode = ("full", "fast") if method == "full" else ("lazy", "exact" if method == "exact" else "fast")
     encoding, mode = cast(Encoding, encoding), cast(PlannerMode, mode)  # method is one of METHODS
     options = PlannerOptions(encoding=encoding, mode=mode, seed=seed, time_limit_s=limit, sampled=method == "sampled",
                              improve=method == "improved")
-    t0 = time.perf_counter()
     planner = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions,
                            scenario.horizon, scenario.rho, agent.cost_weights, options, workspace=scenario.workspace)
-    result = planner.plan()
+    if defaults:
+        planner._problem.settings = replace(planner._problem.settings, highs_mip_options=())
+    return planner
+
+
+def _plan(scenario: Scenario, method: str, seed: int, limit: float, defaults: bool = False) -> Sample:
+    t0 = time.perf_counter()
+    result = _planner(scenario, method, seed, limit, defaults).plan()
     return Sample(time.perf_counter() - t0, result)
 
 
+def _reach(scenario: Scenario, seed: int, limit: float, cost: float, defaults: bool) -> float | None:
+    """Seconds the full encoding (model build included) takes until its incumbent costs at most ``cost``:
+    the same solve stopped after its k-th improving solution (HiGHS is deterministic for one seed, so it
+    follows the full solve's path), the least such k found by doubling then bisection; None if there is
+    none within the limit."""
+    def stopped_at(k: int) -> tuple[bool, float, bool]:  # (as cheap, seconds, the solve ended by itself)
+        t0 = time.perf_counter()
+        problem = _planner(scenario, "full", seed, limit, defaults)._problem
+        stop = replace(problem, settings=replace(problem.settings, highs_mip_options=(
+            *problem.settings.highs_mip_options, ("mip_max_improving_sols", k))))
+        program, sol = solve_full(stop, [], time.monotonic() + limit)
+        cheap = sol.x is not None and program.input_cost(sol.x) <= cost * (1 + REACH_TOL) + REACH_TOL
+        return cheap, time.perf_counter() - t0, sol.status != "timeout" or sol.x is None
+
+    low, high = 0, 1  # stopped at ``low`` it is not as cheap (0: nothing found yet)
+    while True:
+        cheap, seconds, ended = stopped_at(high)
+        if cheap:
+            break
+        if ended or high >= REACH_MAX_SOLUTIONS:
+            return None
+        low, high = high, 2 * high
+    while high - low > 1:
+        middle = (low + high) // 2
+        cheap, at_middle, _ = stopped_at(middle)
+        low, high, seconds = (low, middle, at_middle) if cheap else (middle, high, seconds)
+    return seconds
+
+
 def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: float) -> dict:
-    """Per method: per-seed median times and the last result; per lazy mode: per-seed ratios."""
+    """Per method: per-seed median times and the last result; per lazy mode: per-seed ratios. The full
+    encoding runs at the tuned options and at HiGHS's defaults (``repeats`` each), the better median counts;
+    with ``fast``, also the time it takes (at that option set) to reach the fast plan's cost."""
     scenario = case.build()
     per_seed: dict[str, list[float]] = {m: [] for m in methods}
     last: dict[str, PlanResult] = {}
+    options: list[str] = []  # per seed: the full encoding's better option set
+    reach: list[float | None] = []
     ok = True
     _plan(scenario, "fast", 0, limit)  # warm-up: first-call costs in numpy and HiGHS are not planning
     for seed in range(seeds):
         for method in methods[seed % len(methods):] + methods[: seed % len(methods)]:
-            samples = [_plan(scenario, method, seed, limit) for _ in range(repeats)]
-            per_seed[method].append(statistics.median(s.seconds for s in samples))
-            result = samples[-1].result
+            variants = (False, True) if method == "full" else (False,)
+            timed = []
+            for defaults in variants:
+                samples = [_plan(scenario, method, seed, limit, defaults) for _ in range(repeats)]
+                timed.append((statistics.median(s.seconds for s in samples), defaults, samples[-1].result))
+            seconds, defaults, result = min(timed, key=lambda t: t[0])
+            per_seed[method].append(seconds)
+            if method == "full":
+                options.append("defaults" if defaults else "tuned")
             last[method] = result
             ok &= result.status == "feasible" and _meets(scenario, result, method != "sampled")
+        if "fast" in methods and "full" in methods and last["fast"].status == "feasible":  # once per seed
+            reach.append(_reach(scenario, seed, limit, last["fast"].cost, options[-1] == "defaults"))
     ratios = {f"full/{m}": [f / t for f, t in zip(per_seed["full"], per_seed[m])]
               for m in methods if m != "full" and "full" in methods}
     if "fast" in methods and "sampled" in methods:
         ratios["fast/sampled"] = [c / s for c, s in zip(per_seed["fast"], per_seed["sampled"])]
-    return {"case": case.name, "times": per_seed, "ratios": ratios, "results": last, "ok": ok}
+    return {"case": case.name, "times": per_seed, "ratios": ratios, "results": last, "ok": ok, "options": options,
+            "reach": reach}
 
 
 def _meets(scenario: Scenario, result: PlanResult, continuous: bool) -> bool:
@@ -155,6 +209,8 @@ def header(methods: list[str]) -> str:
     if "fast" in methods and "sampled" in methods:
         names.append("fast/sampled")
     ratios = "".join(f"{n:>13}" for n in names)
+    if "full" in methods:
+        ratios += f"  {'full opts':>14}" + (f"  {'full to fast ms':>15}" if "fast" in methods else "")
     head = (f"{'case':<11}" + "".join(f"{m + ' ms':>11}" for m in methods) + ratios
             + f"  {'iterations':>10}  {'binaries':>14}  {'objective':>22}  {'gap %':>12}  ok")
     return head + "\n" + "-" * len(head)
@@ -164,6 +220,11 @@ def line(row: dict, methods: list[str]) -> str:
     res = row["results"]
     text = f"{row['case']:<11}" + "".join(f"  {_ms(row['times'][m])}" for m in methods)
     text += "".join(f"{statistics.median(row['ratios'][m]):13.2f}" for m in row["ratios"])
+    if "full" in methods:
+        text += f"  {','.join(o[0] for o in row['options']):>14}"
+        if "fast" in methods:
+            reach = row["reach"]
+            text += f"  {_ms(reach) if reach and None not in reach else 'none':>15}"
     text += "  " + f"{'/'.join(str(res[m].iterations) for m in methods):>10}"
     text += "  " + f"{'/'.join(str(res[m].binaries) for m in methods):>14}"
     text += "  " + f"{'/'.join(f'{res[m].cost:.3f}' for m in methods):>22}"
@@ -188,5 +249,8 @@ def run(args: argparse.Namespace) -> int:
         ok &= row["ok"]
     print(f"(columns per method: {'/'.join(methods)}; fast/exact/full: continuous time, sampled: lazy fast at the "
           "samples only; times are medians over seeds of the per-seed median of one fresh planner each, "
-          "model build and all solves; ratios are medians of per-seed ratios; gap = cost / full optimum - 1)")
+          "model build and all solves; ratios are medians of per-seed ratios; gap = cost / full optimum - 1; full: "
+          "the better per seed of the tuned options (t, RINS/RENS off, chosen on these cases) and HiGHS's "
+          "defaults (d); full to fast: the full encoding's time until its incumbent is as cheap as the fast plan, "
+          "one run per seed)")
     return 0 if ok else 1

@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from deploy import bench_single
 from deploy.cli import main
 from spec.scenario import default_scenario_path, load_scenario
 from spec.semantics import robustness
@@ -80,3 +82,15 @@ def test_bench_single_prints_the_side_by_side_table(capsys: pytest.CaptureFixtur
     row = next(line for line in out.splitlines() if line.startswith("phi1 H=20"))
     # continuous lazy and full agree on the optimum; the sampled plan is cheaper (it may cut corners)
     assert "10.008/9.160/10.008" in row and row.rstrip().endswith("yes")
+    # the full encoding ran at both option sets (the better one is named) and timed to the fast plan's cost
+    head = next(line for line in out.splitlines() if line.startswith("case"))
+    assert "full opts" in head and "full to fast ms" in head
+    assert re.search(r"\s[td]\s+\d+\.\d\s", row), row
+
+
+def test_the_time_to_reach_a_cost_stops_at_the_first_plan_that_cheap_and_says_when_none_is() -> None:
+    scenario = next(c for c in bench_single.CASES if c.name == "phi1 H=20").build()
+    anything = bench_single._reach(scenario, 0, 60.0, math.inf, defaults=False)
+    optimum = bench_single._reach(scenario, 0, 60.0, 10.0076, defaults=False)
+    assert anything is not None and optimum is not None
+    assert bench_single._reach(scenario, 0, 60.0, 9.0, defaults=False) is None  # below the optimum 10.0075
