@@ -70,7 +70,7 @@ class ExactStrategy:
         return None  # NF and backtracking run to the end, as in the dissertation
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float,
-               spent_lps: int) -> Outcome:
+               plan_lps: int) -> Outcome:
         outcome.method = self.name
         return outcome
 

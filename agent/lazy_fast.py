@@ -68,10 +68,11 @@ DECIDE_FLOOR_S = 0.5
 #: up to this many binaries the improvement MILP is the full encoding with the cost cut (one MILP, faster
 #: than the relaxation's rounds on the choice-heavy families and random scenes), above it the relaxation
 IMPROVE_FULL_BINARIES = 400
-#: conjunctive specs: the branch and bound over the faces may solve this many times the search's own LPs
-#: (at H = 20 an LP is ~0.1-0.2 ms here, so the default's time at most doubles; fitted to no case: the phi
-#: speed targets leave about the search's own time, and 1 is the round factor under it)
-PROOF_FACTOR = 0.5
+#: conjunctive specs: the branch and bound over the faces may solve this many times the LPs the search took
+#: to its first plan (before its face moves). Chosen on 108 searched conjunctive random scenes that are not
+#: benchmark cases (seeds 1000-1999): proven optimal in 83 of them (72 with 1 LP, 98 with 2x; half of all
+#: the search's LPs: 73); phi1 at H = 20 pays 0.4 ms for it
+PROOF_FACTOR = 1.0
 #: the improvement MILP may take this many times the search's own time (and at least POLISH_FLOOR_S)
 POLISH_FACTOR = 20.0
 POLISH_FLOOR_S = 0.05
@@ -299,10 +300,10 @@ class FastStrategy:
         return None
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float,
-               spent_lps: int) -> Outcome:
+               plan_lps: int) -> Outcome:
         """A feasible plan of a conjunctive spec (only ``&``, ``G``): the branch and bound over its faces
-        (:mod:`agent.face_bound`), at most ``PROOF_FACTOR`` times the search's own LPs: the optimum, proven
-        when the tree closes (``optimal``), else the best plan it found.
+        (:mod:`agent.face_bound`), with at most ``PROOF_FACTOR`` times the LPs the search took to its first
+        plan: the optimum, proven when the tree closes (``optimal``), else the best plan it found.
 
         A feasible plan of the search: look for a cheaper one with the improvement MILP under the cut
         ``J < J(plan)`` -- the full encoding (up to IMPROVE_FULL_BINARIES binaries), else the relaxed full
@@ -321,7 +322,7 @@ class FastStrategy:
             return self._warm_full(state, outcome, deadline)
         if (outcome.status == "feasible" and conjunctive(state.problem.formula) and not state.open_choice
                 and state.program.model.num_integer == 0):
-            bound = bound_faces(state, max(1, math.ceil(PROOF_FACTOR * spent_lps)), deadline)
+            bound = bound_faces(state, max(1, math.ceil(PROOF_FACTOR * plan_lps)), deadline)
             outcome.x, outcome.optimal = bound.x, bound.proven
             if bound.proven:
                 return outcome

@@ -103,11 +103,15 @@ class LazySearch:
         self.branch_depth = branch_depth
         self.best: Outcome | None = None
         self.best_value = -math.inf
+        #: LPs of this run until its first plan that met the spec (the face tree's budget is counted in them)
+        self.lps_to_plan: int | None = None
+        self._lps_at_start = 0
 
     # ------------------------------------------------------------------ the loop
     def run(self, deadline: float | None) -> Outcome:
         """Algorithm 5 from the current constraint set until feasible, infeasible or the deadline."""
-        t0, lps = time.monotonic(), self.state.counters.lp_solves
+        t0 = time.monotonic()
+        self._lps_at_start, self.lps_to_plan = self.state.counters.lp_solves, None
         self.strategy.begin(t0)
         self.state.open_choice = False
         steps = self.steps(deadline)
@@ -115,8 +119,10 @@ class LazySearch:
             try:
                 next(steps)
             except StopIteration as done:
-                return self.strategy.polish(self.state, done.value, deadline, time.monotonic() - t0,
-                                            self.state.counters.lp_solves - lps)
+                lps = self.lps_to_plan
+                if lps is None:
+                    lps = self.state.counters.lp_solves - self._lps_at_start
+                return self.strategy.polish(self.state, done.value, deadline, time.monotonic() - t0, lps)
 
     def steps(self, deadline: float | None) -> Generator[float, None, Outcome]:
         """:meth:`run` one iteration at a time: yields the LP optimum before each new constraint."""
@@ -151,6 +157,8 @@ class LazySearch:
             if value >= -ROBUSTNESS_TOL:
                 guards = state.guard_violations(x)
                 if not guards:
+                    if self.lps_to_plan is None:  # the first plan that meets the spec: what finding it cost
+                        self.lps_to_plan = state.counters.lp_solves - self._lps_at_start
                     if strategy.improve(state, deadline):
                         sol = state.solution
                         assert sol is not None, "an improved search holds its solution"

@@ -434,6 +434,6 @@ class Strategy(Protocol):
         another way if the search looks stalled; None: the search goes on."""
 
     def polish(self, state: SearchState, outcome: Outcome, deadline: float | None, spent_s: float,
-               spent_lps: int) -> Outcome:
-        """The search's final outcome (``spent_s`` seconds and ``spent_lps`` LPs in): a better plan or a
-        proof, if there is time."""
+               plan_lps: int) -> Outcome:
+        """The search's final outcome (``spent_s`` seconds in; ``plan_lps``: the LPs to its first plan that
+        met the spec): a better plan or a proof, if there is time."""
