@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -46,12 +48,17 @@ class FullEncoder(Visitor[None]):
     """Adds the rows and binaries of a PNF formula to a trajectory program: ``visit(node, k, g, seg)``."""
 
     def __init__(self, program: TrajectoryProgram, requirement, decided, continuous: bool = False,
-                 avoid=add_avoid_binaries) -> None:
+                 avoid=add_avoid_binaries, census: LeafCensus | None = None) -> None:
         """``requirement(leaf) -> Requirement``; ``decided(leaf) -> bool | None`` (executed steps);
         ``continuous``: every leaf the spec needs at two consecutive steps holds over the segment
         between them (DESIGN.md §7, the windows of ``spec.semantics.engine``); ``avoid(program, req,
-        indicator=g)`` encodes an avoid leaf (default: its face binaries)."""
+        indicator=g)`` encodes an avoid leaf (default: its face binaries); ``census``: share each leaf's
+        rows among its occurrences (:meth:`visit_Literal`)."""
         self.program = program
+        self.census = census
+        self._encoded: set[Leaf] = set()  # hard leaves already encoded (census only)
+        self._indicators: dict[Leaf, int] = {}  # a repeated soft leaf's own indicator (census only)
+        self._implied: list[tuple[int, int]] = []  # rows g <= y still to add (census only)
         self.continuous = continuous
         self.model = program.model
         self.requirement = requirement
@@ -126,6 +133,12 @@ class FullEncoder(Visitor[None]):
     def encode(self, node: Formula, k: int, g: Indicator = None, seg: bool = False) -> None:
         """Make ``node`` hold at step k (over segment k if ``seg``) (``g`` None) or whenever ``g = 1``."""
         self.visit(node, k, g, seg)
+        if self._implied:
+            pairs = np.array(self._implied, np.int32).reshape(-1)
+            n = len(self._implied)
+            self.model.add_rows(Rows(np.full(n, -math.inf), np.zeros(n), np.arange(0, 2 * n, 2, dtype=np.int32),
+                                     pairs, np.tile([1.0, -1.0], n)))
+            self._implied = []
 
     def visit_Const(self, node: Const, k: int, g: Indicator, seg: bool) -> None:
         if not node.value:
@@ -138,7 +151,30 @@ class FullEncoder(Visitor[None]):
             if not known:
                 self._fail(g)
             return
+        if self.census is not None:
+            self._shared_leaf(leaf, g, self.census)
+            return
         self._leaf(self.requirement(leaf), g)
+
+    def _shared_leaf(self, leaf: Leaf, g: Indicator, census: LeafCensus) -> None:
+        """Each leaf's rows once: a hard leaf's once however often it is needed; a soft occurrence of a
+        hard leaf none (it holds); a leaf needed softly more than once is encoded under its own ``y`` in
+        [0, 1], and each occurrence adds ``g <= y``. The same plans, the same LP relaxation (``y`` at
+        ``max g`` has the tightest row of the copies), fewer rows and face binaries."""
+        if g is None:
+            if leaf not in self._encoded:
+                self._encoded.add(leaf)
+                self._leaf(self.requirement(leaf), None)
+        elif census.holds(leaf):
+            return
+        elif census.soft[leaf] > 1:
+            y = self._indicators.get(leaf)
+            if y is None:
+                y = self._indicators[leaf] = int(self.model.add_columns(np.zeros(1), np.ones(1), np.zeros(1))[0])
+                self._leaf(self.requirement(leaf), y)
+            self._implied.append((g, y))
+        else:
+            self._leaf(self.requirement(leaf), g)
 
     def visit_And(self, node: And, k: int, g: Indicator, seg: bool) -> None:
         for a in node.args:
@@ -229,17 +265,18 @@ def add_cost_cut(program: TrajectoryProgram, known: np.ndarray) -> None:
 
 
 def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float | None,
-               cheaper_than: np.ndarray | None = None,
-               start: np.ndarray | None = None) -> tuple[TrajectoryProgram, Solution]:
+               cheaper_than: np.ndarray | None = None, start: np.ndarray | None = None,
+               shared: bool = False) -> tuple[TrajectoryProgram, Solution]:
     """The full encoding of the spec, the constraints ``others`` (the hub's) and the guard at every free
     step, solved within the deadline (``cheaper_than``: with :func:`add_cost_cut` below that plan;
-    ``start``: a plan of the same trajectory, the MIP start)."""
+    ``start``: a plan of the same trajectory, the MIP start; ``shared``: each leaf's rows once,
+    :meth:`FullEncoder.visit_Literal`)."""
     p = problem
     program = new_program(p)
     first = _first_free(p)
     if p.formula is not None:
         FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided_leaves(p, first),
-                    p.continuous).encode(p.formula, 0)
+                    p.continuous, census=leaf_census(p) if shared else None).encode(p.formula, 0)
     for req in others:
         (add_reach if req.kind != AVOID else add_avoid_binaries)(program, req)
     if p.guard is not None:
@@ -296,6 +333,8 @@ class _BinaryCounter(FullEncoder):
         self.decided = decided_leaves(problem, _first_free(problem))
         self.last = problem.horizon
         self.hard = 0
+        self.census = None
+        self._implied = []
 
     def _leaf(self, req, g: Indicator) -> None:
         leaf: Leaf = req
@@ -305,6 +344,44 @@ class _BinaryCounter(FullEncoder):
             self.counter.count(faces)
             if g is None:
                 self.hard += faces
+
+
+@dataclass
+class LeafCensus:
+    """How the full encoding needs each leaf: the leaves that must hold, and per leaf its soft occurrences."""
+
+    hard: set[Leaf] = field(default_factory=set)
+    soft: Counter[Leaf] = field(default_factory=Counter)
+
+    def holds(self, leaf: Leaf) -> bool:
+        """Whether ``leaf`` must hold: it is hard, or (a sample) an end of a hard segment (a control point)."""
+        if leaf in self.hard:
+            return True
+        if leaf.segment:
+            return False
+        return any(leaf._replace(step=k, segment=True) in self.hard for k in (leaf.step - 1, leaf.step))
+
+
+class _CensusWalk(_BinaryCounter):
+    """The full encoding's walk, taking the :class:`LeafCensus` instead of counting."""
+
+    def __init__(self, problem: Problem) -> None:
+        super().__init__(problem, math.inf)
+        self.found = LeafCensus()
+
+    def _leaf(self, req, g: Indicator) -> None:
+        if g is None:
+            self.found.hard.add(req)
+        else:
+            self.found.soft[req] += 1
+
+
+def leaf_census(problem: Problem) -> LeafCensus:
+    """The :class:`LeafCensus` of the full encoding of ``problem``'s spec (one walk, no model)."""
+    walk = _CensusWalk(problem)
+    if problem.formula is not None:
+        walk.encode(problem.formula, 0)
+    return walk.found
 
 
 def full_binary_mix(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> tuple[int, int]:

@@ -15,7 +15,16 @@ seeds 0-2, side by side; see the report of the planner issue):
   and RENS off -- 1.6-2.1x faster on phi1/phi2 at H = 20 and 40; a partial MIP
   start from the previous faces made them slower, so there is none;
 * the full encoding's MILP: RINS and RENS off too -- never slower at H = 20,
-  40, 80 (1.0-2.5x faster), so it runs with its best options as well.
+  40, 80 (1.0-2.5x faster), so it runs with its best options as well; and
+  the feasibility-jump heuristic, the analytic centre and restarts off --
+  measured on phi1/phi2 H = 20, 40 and on family instances that are not
+  benchmark instances (``deploy/bench_families.py`` layout seeds 100-109; the
+  benchmark's are 0-2), against RINS/RENS off alone: median CPU time x0.86
+  (phi, H = 20), x0.90 (H = 40), x0.61 (tight, shortest feasible horizon),
+  x0.94 (hold H = 16), x0.90 (stones H = 12), x0.81 (keys H = 20), x0.82
+  (pairs H = 16), x0.99 (tight infeasible), x1.00 (hold H = 14); never above
+  x1.08 on one instance
+  (3-10 instances per family: the medians of instance medians).
 """
 from __future__ import annotations
 
@@ -63,10 +72,13 @@ LAZY_MIP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
     ("mip_heuristic_run_rins", False),
     ("mip_heuristic_run_rens", False),
 )
-#: HiGHS options for the full encoding's MILP
+#: HiGHS options for the full encoding's MILP (``--encoding full`` and fast mode's route to it)
 FULL_MIP_OPTIONS: tuple[tuple[str, bool | int | float | str], ...] = (
     ("mip_heuristic_run_rins", False),
     ("mip_heuristic_run_rens", False),
+    ("mip_heuristic_run_feasibility_jump", False),
+    ("mip_find_analytic_centre", False),
+    ("mip_allow_restart", False),
 )
 
 
@@ -320,8 +332,13 @@ class AgentPlanner:
         return self._first_route
 
     def _plan_full(self, t0: float, deadline: float | None) -> PlanResult:
+        """The full encoding: ``--encoding full`` as it is (the baseline), or fast mode's route to it
+        (agent.search.route) with the full encoding's HiGHS options and each leaf's rows once."""
         hub = self._hub_requirements()
-        program, sol = solve_full(self._problem, hub, deadline)
+        problem, routed = self._problem, self.options.encoding == "lazy"
+        if routed:  # the settings hold the lazy loop's MILP options
+            problem = replace(problem, settings=replace(problem.settings, highs_mip_options=FULL_MIP_OPTIONS))
+        program, sol = solve_full(problem, hub, deadline, shared=routed)
         model, labels = program.model, [req.label for req in hub]
         counters = Counters(iterations=1, milp_solves=1 if sol.integer else 0,
                             lp_solves=0 if sol.integer else 1)

@@ -5,6 +5,8 @@ import numpy as np
 import pytest
 
 from agent import AgentPlanner, PlannerOptions
+from agent.full import solve_full
+from deploy.bench_families import hold
 from spec.mtl import compile_spec
 from spec.scenario import default_scenario_path, load_scenario
 from spec.semantics import robustness
@@ -77,3 +79,35 @@ def test_full_with_a_guard_and_a_receding_past() -> None:
     r = p.plan()
     assert r.status == "feasible" and np.allclose(r.states[:5], first.states[:5])
     assert r.cost == pytest.approx(first.cost, rel=1e-5)
+
+
+@pytest.mark.parametrize("text, fewer_rows", [
+    ("G !unsafe & F[5.5,7.5] G[0,1.5] goal", True),  # goal at a step is in the G window of several F branches
+    ("G !unsafe & F[2,6] !unsafe & F[8.5,10] goal", True),  # !unsafe under F holds anyway (G !unsafe)
+    ("F[4,7] (G[0,1] goal | G[0,1] unsafe) & G[9,10] goal", True),
+    ("G !unsafe & G[1,2] goal", False),  # infeasible, nothing repeated
+])
+def test_sharing_each_leaf_keeps_the_optimum(text: str, fewer_rows: bool) -> None:
+    formula = compile_spec(text, PHI1.dt, REGIONS)
+    a = PHI1.agents[0]
+    p = AgentPlanner(a.id, PHI1.dynamics, a.start, formula, REGIONS, PHI1.horizon, PHI1.rho, a.cost_weights,
+                     PlannerOptions(encoding="full"), workspace=PHI1.workspace)._problem
+    (plain, plain_sol), (shared, shared_sol) = (solve_full(p, [], None, shared=s) for s in (False, True))
+    assert shared_sol.status == plain_sol.status
+    assert (shared.model.num_rows < plain.model.num_rows) == fewer_rows
+    if plain_sol.status == "optimal":
+        assert shared.input_cost(shared_sol.x) == pytest.approx(plain.input_cost(plain_sol.x), rel=1e-4, abs=1e-6)
+        outputs = shared.states(shared_sol.x) @ PHI1.dynamics.C.T
+        assert robustness(formula, outputs, REGIONS) >= PHI1.rho - 1e-6
+
+
+def test_fast_mode_routes_a_choice_heavy_task_to_the_shared_full_encoding() -> None:
+    scene = hold(1, 14)
+    a = scene.agents[0]
+    results = [AgentPlanner(a.id, scene.dynamics, a.start, a.formula, scene.regions, scene.horizon, scene.rho,
+                            a.cost_weights, PlannerOptions(encoding=e), workspace=scene.workspace).plan()
+               for e in ("lazy", "full")]
+    default, full = results
+    assert default.method == full.method == "full" and default.status == full.status
+    if full.status == "feasible":
+        assert default.cost == pytest.approx(full.cost, rel=1e-3)
