@@ -266,17 +266,17 @@ def add_cost_cut(program: TrajectoryProgram, known: np.ndarray) -> None:
 
 def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float | None,
                cheaper_than: np.ndarray | None = None, start: np.ndarray | None = None,
-               shared: bool = False) -> tuple[TrajectoryProgram, Solution]:
+               census: LeafCensus | None = None) -> tuple[TrajectoryProgram, Solution]:
     """The full encoding of the spec, the constraints ``others`` (the hub's) and the guard at every free
     step, solved within the deadline (``cheaper_than``: with :func:`add_cost_cut` below that plan;
-    ``start``: a plan of the same trajectory, the MIP start; ``shared``: each leaf's rows once,
-    :meth:`FullEncoder.visit_Literal`)."""
+    ``start``: a plan of the same trajectory, the MIP start; ``census``: the spec's
+    :func:`full_binary_census`, to encode each leaf's rows once, :meth:`FullEncoder._shared_leaf`)."""
     p = problem
     program = new_program(p)
     first = _first_free(p)
     if p.formula is not None:
         FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided_leaves(p, first),
-                    p.continuous, census=leaf_census(p) if shared else None).encode(p.formula, 0)
+                    p.continuous, census=census).encode(p.formula, 0)
     for req in others:
         (add_reach if req.kind != AVOID else add_avoid_binaries)(program, req)
     if p.guard is not None:
@@ -322,7 +322,8 @@ class _CountingModel:
 
 class _BinaryCounter(FullEncoder):
     """The full encoding's walk without a model: counts its binaries (one per face of an avoided set),
-    and among them the hard avoid faces (of avoid leaves that must hold, not switched by a choice)."""
+    and among them the hard avoid faces (of avoid leaves that must hold, not switched by a choice);
+    takes the :class:`LeafCensus` on the way."""
 
     def __init__(self, problem: Problem, limit: float) -> None:
         self.problem = problem
@@ -335,9 +336,14 @@ class _BinaryCounter(FullEncoder):
         self.hard = 0
         self.census = None
         self._implied = []
+        self.found = LeafCensus()
 
     def _leaf(self, req, g: Indicator) -> None:
         leaf: Leaf = req
+        if g is None:
+            self.found.hard.add(leaf)
+        else:
+            self.found.soft[leaf] += 1
         region = self.problem.regions.get(leaf.prop)
         if leaf.negated:
             faces = 1 if region is None else len(region.b)
@@ -362,48 +368,35 @@ class LeafCensus:
         return any(leaf._replace(step=k, segment=True) in self.hard for k in (leaf.step - 1, leaf.step))
 
 
-class _CensusWalk(_BinaryCounter):
-    """The full encoding's walk, taking the :class:`LeafCensus` instead of counting."""
-
-    def __init__(self, problem: Problem) -> None:
-        super().__init__(problem, math.inf)
-        self.found = LeafCensus()
-
-    def _leaf(self, req, g: Indicator) -> None:
-        if g is None:
-            self.found.hard.add(req)
-        else:
-            self.found.soft[req] += 1
-
-
-def leaf_census(problem: Problem) -> LeafCensus:
-    """The :class:`LeafCensus` of the full encoding of ``problem``'s spec (one walk, no model)."""
-    walk = _CensusWalk(problem)
-    if problem.formula is not None:
-        walk.encode(problem.formula, 0)
-    return walk.found
-
-
-def full_binary_mix(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> tuple[int, int]:
-    """(binaries, choice binaries) of the full encoding of :func:`solve_full`, without building it.
+def full_binary_census(problem: Problem, others: Sequence[Requirement] = (),
+                       limit: float = math.inf) -> tuple[int, int, LeafCensus]:
+    """(binaries, choice binaries, leaf census) of the full encoding of :func:`solve_full`, without
+    building it.
 
     Choice binaries are the ``|``/``F``/``U`` indicators and the faces of
     avoid leaves switched by them; the rest are the faces of avoid leaves
     that must hold (the spec's hard ones, the hub's, the guard's). The walk
-    stops once the count passes ``limit``: then both are counts so far.
+    stops once the count passes ``limit``: then all three are counts so far
+    (a partial census shares less, it is not wrong).
     """
     hard = sum(r.faces for r in others if r.kind == AVOID)
     if problem.guard is not None:
         hard += 2 * problem.dynamics.ny * (problem.horizon - max(_first_free(problem), 1) + 1)
     if problem.formula is None or hard > limit:
-        return hard, 0
+        return hard, 0, LeafCensus()
     counter = _BinaryCounter(problem, limit - hard)
     try:
         counter.encode(problem.formula, 0)
     except _Enough:
         pass
     total = hard + counter.counter.num_integer
-    return total, total - hard - counter.hard
+    return total, total - hard - counter.hard, counter.found
+
+
+def full_binary_mix(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> tuple[int, int]:
+    """(binaries, choice binaries) of :func:`full_binary_census`."""
+    total, choices, _ = full_binary_census(problem, others, limit)
+    return total, choices
 
 
 def full_binaries(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> int:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from agent import AgentPlanner, PlannerOptions
-from agent.full import solve_full
+from agent.full import full_binary_census, solve_full
 from deploy.bench_families import hold
 from spec.mtl import compile_spec
 from spec.scenario import default_scenario_path, load_scenario
@@ -92,7 +92,8 @@ def test_sharing_each_leaf_keeps_the_optimum(text: str, fewer_rows: bool) -> Non
     a = PHI1.agents[0]
     p = AgentPlanner(a.id, PHI1.dynamics, a.start, formula, REGIONS, PHI1.horizon, PHI1.rho, a.cost_weights,
                      PlannerOptions(encoding="full"), workspace=PHI1.workspace)._problem
-    (plain, plain_sol), (shared, shared_sol) = (solve_full(p, [], None, shared=s) for s in (False, True))
+    census = full_binary_census(p)[2]
+    (plain, plain_sol), (shared, shared_sol) = (solve_full(p, [], None, census=c) for c in (None, census))
     assert shared_sol.status == plain_sol.status
     assert (shared.model.num_rows < plain.model.num_rows) == fewer_rows
     if plain_sol.status == "optimal":
