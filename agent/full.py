@@ -42,6 +42,12 @@ from spec.semantics import Leaf, trajectory_leaves
 from spec.semantics.engine import is_reach_avoid
 
 Indicator = int | None  # None: the node must hold
+#: a soft leaf needed at least this often gets its own indicator (:meth:`FullEncoder._shared_leaf`).
+#: Measured on family layout seeds 100-109 (not bench instances), median CPU time against the plain
+#: encoding: from 2 on, hold H = 14 x0.44, H = 16 x0.81, stones H = 12 (whose leaves are needed twice at
+#: most) x1.04 (geometric mean x0.98, one instance x1.21); from 3 on, the same on hold and the stones
+#: model unchanged. A continuous indicator in [0, 1] (the same LP relaxation) was slower: x0.68, x0.82
+SHARED_LEAF_OCCURRENCES = 3
 
 
 class FullEncoder(Visitor[None]):
@@ -158,19 +164,19 @@ class FullEncoder(Visitor[None]):
 
     def _shared_leaf(self, leaf: Leaf, g: Indicator, census: LeafCensus) -> None:
         """Each leaf's rows once: a hard leaf's once however often it is needed; a soft occurrence of a
-        hard leaf none (it holds); a leaf needed softly more than once is encoded under its own ``y`` in
-        [0, 1], and each occurrence adds ``g <= y``. The same plans, the same LP relaxation (``y`` at
-        ``max g`` has the tightest row of the copies), fewer rows and face binaries."""
+        hard leaf none (it holds); a leaf needed softly at least :data:`SHARED_LEAF_OCCURRENCES` times
+        is encoded under its own binary ``y``, and each occurrence adds ``g <= y``. The same plans and the
+        same LP relaxation (``y`` at ``max g`` has the tightest row of the copies), fewer rows."""
         if g is None:
             if leaf not in self._encoded:
                 self._encoded.add(leaf)
                 self._leaf(self.requirement(leaf), None)
         elif census.holds(leaf):
             return
-        elif census.soft[leaf] > 1:
+        elif census.soft[leaf] >= SHARED_LEAF_OCCURRENCES:
             y = self._indicators.get(leaf)
             if y is None:
-                y = self._indicators[leaf] = int(self.model.add_columns(np.zeros(1), np.ones(1), np.zeros(1))[0])
+                y = self._indicators[leaf] = int(self._binaries(1)[0])
                 self._leaf(self.requirement(leaf), y)
             self._implied.append((g, y))
         else:

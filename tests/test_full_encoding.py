@@ -84,7 +84,8 @@ def test_full_with_a_guard_and_a_receding_past() -> None:
 @pytest.mark.parametrize("text, fewer_rows", [
     ("G !unsafe & F[5.5,7.5] G[0,1.5] goal", True),  # goal at a step is in the G window of several F branches
     ("G !unsafe & F[2,6] !unsafe & F[8.5,10] goal", True),  # !unsafe under F holds anyway (G !unsafe)
-    ("F[4,7] (G[0,1] goal | G[0,1] unsafe) & G[9,10] goal", True),
+    ("F[4,7] (G[0,2] goal | G[0,2] unsafe) & G[9,10] goal", True),
+    ("F[4,7] G[0,1] goal & G[9,10] goal", False),  # each goal leaf needed twice at most: left as it is
     ("G !unsafe & G[1,2] goal", False),  # infeasible, nothing repeated
 ])
 def test_sharing_each_leaf_keeps_the_optimum(text: str, fewer_rows: bool) -> None:
