@@ -37,7 +37,21 @@ from agent.backend import Rows, Solution
 from agent.program import TrajectoryProgram
 from agent.requirements import AVOID, REACH, Requirement, add_avoid_binaries, add_reach, add_soft_reach, control_points
 from agent.search_state import Problem, guard_requirement, new_program, spec_requirement
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Literal, Or, Prop, Temporal, Until, Visitor
+from spec.mtl.ast import (
+    Always,
+    And,
+    Const,
+    Eventually,
+    Formula,
+    Literal,
+    Or,
+    Prop,
+    Temporal,
+    Until,
+    Visitor,
+    children,
+    literals,
+)
 from spec.semantics import Leaf, trajectory_leaves
 from spec.semantics.engine import is_reach_avoid
 
@@ -276,7 +290,7 @@ def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float 
     """The full encoding of the spec, the constraints ``others`` (the hub's) and the guard at every free
     step, solved within the deadline (``cheaper_than``: with :func:`add_cost_cut` below that plan;
     ``start``: a plan of the same trajectory, the MIP start; ``census``: the spec's
-    :func:`full_binary_census`, to encode each leaf's rows once, :meth:`FullEncoder._shared_leaf`)."""
+    :func:`leaf_census`, to encode each leaf's rows once, :meth:`FullEncoder._shared_leaf`)."""
     p = problem
     program = new_program(p)
     first = _first_free(p)
@@ -328,8 +342,7 @@ class _CountingModel:
 
 class _BinaryCounter(FullEncoder):
     """The full encoding's walk without a model: counts its binaries (one per face of an avoided set),
-    and among them the hard avoid faces (of avoid leaves that must hold, not switched by a choice);
-    takes the :class:`LeafCensus` on the way."""
+    and among them the hard avoid faces (of avoid leaves that must hold, not switched by a choice)."""
 
     def __init__(self, problem: Problem, limit: float) -> None:
         self.problem = problem
@@ -342,14 +355,9 @@ class _BinaryCounter(FullEncoder):
         self.hard = 0
         self.census = None
         self._implied = []
-        self.found = LeafCensus()
 
     def _leaf(self, req, g: Indicator) -> None:
         leaf: Leaf = req
-        if g is None:
-            self.found.hard.add(leaf)
-        else:
-            self.found.soft[leaf] += 1
         region = self.problem.regions.get(leaf.prop)
         if leaf.negated:
             faces = 1 if region is None else len(region.b)
@@ -364,6 +372,13 @@ class LeafCensus:
 
     hard: set[Leaf] = field(default_factory=set)
     soft: Counter[Leaf] = field(default_factory=Counter)
+    hard_repeats: int = 0  # hard occurrences of a leaf already hard
+
+    @property
+    def changes(self) -> bool:
+        """Whether sharing changes the encoding at all (else the plain walk builds the same model)."""
+        return (self.hard_repeats > 0 or any(n >= SHARED_LEAF_OCCURRENCES for n in self.soft.values())
+                or any(self.holds(leaf) for leaf in self.soft))
 
     def holds(self, leaf: Leaf) -> bool:
         """Whether ``leaf`` must hold: it is hard, or (a sample) an end of a hard segment (a control point)."""
@@ -374,35 +389,64 @@ class LeafCensus:
         return any(leaf._replace(step=k, segment=True) in self.hard for k in (leaf.step - 1, leaf.step))
 
 
-def full_binary_census(problem: Problem, others: Sequence[Requirement] = (),
-                       limit: float = math.inf) -> tuple[int, int, LeafCensus]:
-    """(binaries, choice binaries, leaf census) of the full encoding of :func:`solve_full`, without
-    building it.
+def full_binary_mix(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> tuple[int, int]:
+    """(binaries, choice binaries) of the full encoding of :func:`solve_full`, without building it.
 
     Choice binaries are the ``|``/``F``/``U`` indicators and the faces of
     avoid leaves switched by them; the rest are the faces of avoid leaves
     that must hold (the spec's hard ones, the hub's, the guard's). The walk
-    stops once the count passes ``limit``: then all three are counts so far
-    (a partial census shares less, it is not wrong).
+    stops once the count passes ``limit``: then both are counts so far.
     """
     hard = sum(r.faces for r in others if r.kind == AVOID)
     if problem.guard is not None:
         hard += 2 * problem.dynamics.ny * (problem.horizon - max(_first_free(problem), 1) + 1)
     if problem.formula is None or hard > limit:
-        return hard, 0, LeafCensus()
+        return hard, 0
     counter = _BinaryCounter(problem, limit - hard)
     try:
         counter.encode(problem.formula, 0)
     except _Enough:
         pass
     total = hard + counter.counter.num_integer
-    return total, total - hard - counter.hard, counter.found
+    return total, total - hard - counter.hard
 
 
-def full_binary_mix(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> tuple[int, int]:
-    """(binaries, choice binaries) of :func:`full_binary_census`."""
-    total, choices, _ = full_binary_census(problem, others, limit)
-    return total, choices
+class _CensusWalk(_BinaryCounter):
+    """The full encoding's walk, taking the :class:`LeafCensus` instead of counting."""
+
+    def __init__(self, problem: Problem) -> None:
+        super().__init__(problem, math.inf)
+        self.found = LeafCensus()
+
+    def _leaf(self, req, g: Indicator) -> None:
+        if g is None:
+            self.found.hard_repeats += req in self.found.hard
+            self.found.hard.add(req)
+        else:
+            self.found.soft[req] += 1
+
+
+def may_repeat_leaves(formula: Formula) -> bool:
+    """Whether the full encoding can need one leaf more than once: a literal occurs twice in the formula,
+    or a temporal operator sits under another one (their windows overlap from step to step). Otherwise
+    every leaf is needed once (one step, or one segment, per window)."""
+    found = literals(formula)
+    return len(set(found)) < len(found) or _nested_temporal(formula, False)
+
+
+def _nested_temporal(node: Formula, under: bool) -> bool:
+    temporal = isinstance(node, (Always, Eventually, Until))
+    return (temporal and under) or any(_nested_temporal(c, under or temporal) for c in children(node))
+
+
+def leaf_census(problem: Problem) -> LeafCensus | None:
+    """The :class:`LeafCensus` of the full encoding of ``problem``'s spec (one walk, no model); None when
+    sharing changes nothing (:func:`may_repeat_leaves` tells without the walk)."""
+    if problem.formula is None or not may_repeat_leaves(problem.formula):
+        return None
+    walk = _CensusWalk(problem)
+    walk.encode(problem.formula, 0)
+    return walk.found if walk.found.changes else None
 
 
 def full_binaries(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> int:

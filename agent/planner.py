@@ -37,11 +37,10 @@ from typing import cast
 import numpy as np
 
 from agent.backend import HIGHS, SolverSettings, check_solver
-from agent.full import LeafCensus, full_binary_census, solve_full
+from agent.full import leaf_census, solve_full
 from agent.program import TrajectoryProgram, check_start_and_weights
 from agent.requirements import HUB, control_points, hub_index, is_quadratic
 from agent.search import (
-    COUNT_LIMIT,
     ROBUSTNESS_TOL,
     Counters,
     LazySearch,
@@ -190,7 +189,6 @@ class AgentPlanner:
         self._hub_count = 0
         self._search: LazySearch | None = None
         self._first_route: str | None = None  # fast mode's portfolio for the first plan (agent.search.route)
-        self._census: LeafCensus | None = None  # the full encoding's leaves, from the same count as the route
         self._last_inputs = np.zeros((int(horizon), dynamics.nu))
 
     # ------------------------------------------------------------------ hub and runtime hooks
@@ -250,7 +248,7 @@ class AgentPlanner:
         if same_regions(self._problem.regions, regions):
             return
         self._problem.regions = dict(regions)
-        self._first_route = self._census = None
+        self._first_route = None
         if self._search is None:
             return
         if self._search.strategy.restarts_on_change:
@@ -330,8 +328,7 @@ class AgentPlanner:
         if self.options.mode != "fast" or self._hub:
             return "search"
         if self._first_route is None:
-            total, choices, self._census = full_binary_census(self._problem, limit=COUNT_LIMIT)
-            self._first_route = route(self._problem, (total, choices))
+            self._first_route = route(self._problem)
         return self._first_route
 
     def _plan_full(self, t0: float, deadline: float | None) -> PlanResult:
@@ -341,7 +338,7 @@ class AgentPlanner:
         problem, routed = self._problem, self.options.encoding == "lazy"
         if routed:  # the settings hold the lazy loop's MILP options
             problem = replace(problem, settings=replace(problem.settings, highs_mip_options=FULL_MIP_OPTIONS))
-        program, sol = solve_full(problem, hub, deadline, census=self._census if routed else None)
+        program, sol = solve_full(problem, hub, deadline, census=leaf_census(problem) if routed else None)
         model, labels = program.model, [req.label for req in hub]
         counters = Counters(iterations=1, milp_solves=1 if sol.integer else 0,
                             lp_solves=0 if sol.integer else 1)

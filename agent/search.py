@@ -78,13 +78,12 @@ def choice_heavy(problem: Problem) -> bool:
     return 0 < total <= COUNT_LIMIT and choices >= CHOICE_HEAVY * total
 
 
-def route(problem: Problem, mix: tuple[int, int] | None = None) -> str:
+def route(problem: Problem) -> str:
     """Fast mode's portfolio for a fresh problem: "full" (small, :data:`SMALL_FULL_BINARIES`: plan with the
     full encoding directly), "choices" (choice-heavy with at most :data:`WARM_START_BINARIES`: the same, or,
     under a re-planning budget, as "warm" so that there is a plan to fall back on), "warm" (choice-heavy and
-    larger: search, then the full encoding from the search's plan) or "search". One count of the binaries
-    (``mix``: that count, (binaries, choice binaries) up to :data:`COUNT_LIMIT`, when it is known)."""
-    total, choices = mix if mix is not None else full_binary_mix(problem, limit=COUNT_LIMIT)
+    larger: search, then the full encoding from the search's plan) or "search". One count of the binaries."""
+    total, choices = full_binary_mix(problem, limit=COUNT_LIMIT)
     if total <= SMALL_FULL_BINARIES:
         return "full"
     if total > COUNT_LIMIT or choices < CHOICE_HEAVY * total:

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from agent import AgentPlanner, PlannerOptions
-from agent.full import full_binary_census, solve_full
+from agent.full import FullEncoder, leaf_census, may_repeat_leaves, solve_full
+from agent.search_state import new_program, spec_requirement
 from deploy.bench_families import hold
 from spec.mtl import compile_spec
 from spec.scenario import default_scenario_path, load_scenario
@@ -81,26 +82,44 @@ def test_full_with_a_guard_and_a_receding_past() -> None:
     assert r.cost == pytest.approx(first.cost, rel=1e-5)
 
 
-@pytest.mark.parametrize("text, fewer_rows", [
+def _problem(text: str):
+    formula = compile_spec(text, PHI1.dt, REGIONS)
+    a = PHI1.agents[0]
+    planner = AgentPlanner(a.id, PHI1.dynamics, a.start, formula, REGIONS, PHI1.horizon, PHI1.rho, a.cost_weights,
+                           PlannerOptions(encoding="full"), workspace=PHI1.workspace)
+    return formula, planner._problem
+
+
+@pytest.mark.parametrize("text, changes", [
     ("G !unsafe & F[5.5,7.5] G[0,1.5] goal", True),  # goal at a step is in the G window of several F branches
     ("G !unsafe & F[2,6] !unsafe & F[8.5,10] goal", True),  # !unsafe under F holds anyway (G !unsafe)
     ("F[4,7] (G[0,2] goal | G[0,2] unsafe) & G[9,10] goal", True),
-    ("F[4,7] G[0,1] goal & G[9,10] goal", False),  # each goal leaf needed twice at most: left as it is
-    ("G !unsafe & G[1,2] goal", False),  # infeasible, nothing repeated
+    ("G !unsafe & G[1,2] goal", False),  # infeasible; nothing repeated: the plain model
 ])
-def test_sharing_each_leaf_keeps_the_optimum(text: str, fewer_rows: bool) -> None:
-    formula = compile_spec(text, PHI1.dt, REGIONS)
-    a = PHI1.agents[0]
-    p = AgentPlanner(a.id, PHI1.dynamics, a.start, formula, REGIONS, PHI1.horizon, PHI1.rho, a.cost_weights,
-                     PlannerOptions(encoding="full"), workspace=PHI1.workspace)._problem
-    census = full_binary_census(p)[2]
+def test_the_census_encoding_keeps_the_optimum_with_fewer_rows(text: str, changes: bool) -> None:
+    formula, p = _problem(text)
+    census = leaf_census(p)
+    assert (census is not None) == changes
     (plain, plain_sol), (shared, shared_sol) = (solve_full(p, [], None, census=c) for c in (None, census))
     assert shared_sol.status == plain_sol.status
-    assert (shared.model.num_rows < plain.model.num_rows) == fewer_rows
+    assert (shared.model.num_rows < plain.model.num_rows) == changes
     if plain_sol.status == "optimal":
         assert shared.input_cost(shared_sol.x) == pytest.approx(plain.input_cost(plain_sol.x), rel=1e-4, abs=1e-6)
         outputs = shared.states(shared_sol.x) @ PHI1.dynamics.C.T
         assert robustness(formula, outputs, REGIONS) >= PHI1.rho - 1e-6
+
+
+@pytest.mark.parametrize("text, shared", [
+    ("G !unsafe & F[5.5,7.5] G[0,1.5] goal", True),
+    ("F[4,7] G[0,1] goal & G[9,10] goal", False),  # each goal leaf is needed twice at most
+])
+def test_a_leaf_needed_three_times_or_more_gets_its_own_indicator(text: str, shared: bool) -> None:
+    formula, p = _problem(text)
+    program = new_program(p)
+    encoder = FullEncoder(program, lambda leaf: spec_requirement(p, leaf), lambda leaf: None, p.continuous,
+                          census=leaf_census(p))
+    encoder.encode(formula, 0)
+    assert bool(encoder._indicators) == shared
 
 
 def test_fast_mode_routes_a_choice_heavy_task_to_the_shared_full_encoding() -> None:
@@ -113,3 +132,15 @@ def test_fast_mode_routes_a_choice_heavy_task_to_the_shared_full_encoding() -> N
     assert default.method == full.method == "full" and default.status == full.status
     if full.status == "feasible":
         assert default.cost == pytest.approx(full.cost, rel=1e-3)
+
+
+@pytest.mark.parametrize("text, repeats", [
+    ("G !unsafe & F goal", False),  # one window each: every leaf once
+    ("G !unsafe & (F[0,4] goal | G[8,10] goal)", True),  # goal twice in the formula
+    ("F (G[0,1] goal) & G !unsafe", True),  # G's windows overlap from one F step to the next
+])
+def test_the_census_walk_runs_only_when_a_leaf_can_repeat(text: str, repeats: bool) -> None:
+    formula, p = _problem(text)
+    assert may_repeat_leaves(formula) == repeats
+    if not repeats:
+        assert leaf_census(p) is None

@@ -56,7 +56,7 @@ def plan(scene: dict, **options):
 @settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(scenes)
 def test_lazy_plans_satisfy_the_spec_and_infeasible_only_where_full_agrees(scene: dict) -> None:
-    with patch("agent.planner.route", lambda problem, mix=None: "search"):  # small or choice-heavy: search them anyway
+    with patch("agent.planner.route", lambda problem: "search"):  # small or choice-heavy: search them anyway
         formula, regions, lazy = plan(scene)
     assert lazy.method in ("fast", "full", "improvement-milp")
     assert lazy.status in ("feasible", "infeasible")

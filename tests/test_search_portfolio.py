@@ -94,7 +94,7 @@ def test_random_scenes_are_reproducible() -> None:
 def test_the_improvement_milp_proves_the_optimum_on_random_scenes(seed: int) -> None:
     scene = random_scene(seed)
     # search it (do not hand it to the full encoding); the MILP's cap off: a loaded machine must not time it out
-    with patch("agent.planner.route", lambda problem, mix=None: "search"), patch("agent.lazy_fast.POLISH_FACTOR", 1e6):
+    with patch("agent.planner.route", lambda problem: "search"), patch("agent.lazy_fast.POLISH_FACTOR", 1e6):
         r = planner(scene, improve=True, time_limit_s=60.0).plan()
         plain = planner(scene, time_limit_s=60.0).plan()
     full = planner(scene, encoding="full").plan()
@@ -124,7 +124,7 @@ def test_a_weighed_branch_the_full_encoding_settles_ends_the_search() -> None:
     # hold s0 H=14, searched: a stall in the first branch hands it to the full encoding, whose plan is the
     # optimum of the whole problem; the other branch must not be searched (and decided) again
     scene = hold(0, 14)
-    with patch("agent.planner.route", lambda problem, mix=None: "search"), \
+    with patch("agent.planner.route", lambda problem: "search"), \
             patch("agent.lazy_fast.solve_full", side_effect=solve_full) as solves:
         r = planner(scene, time_limit_s=60.0).plan()
     full = planner(scene, encoding="full", time_limit_s=60.0).plan()
@@ -168,8 +168,7 @@ def test_the_full_encoding_takes_the_search_plan_as_its_mip_start() -> None:
     # HiGHS's first solution here is far worse (9.3 against the search's 6.6)
     scene = hold(1, 16)
     p = planner(scene, time_limit_s=60.0)
-    with patch("agent.planner.route", lambda problem, mix=None: "search"), \
-            patch("agent.lazy_fast.IMPROVE_FULL_BINARIES", 0):
+    with patch("agent.planner.route", lambda problem: "search"), patch("agent.lazy_fast.IMPROVE_FULL_BINARIES", 0):
         lazy = p.plan()
     problem, x = p._problem, p._search.state.solution.x
     first = {}
