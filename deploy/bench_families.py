@@ -181,6 +181,8 @@ def only_and_always(spec: str) -> bool:
 FULL_VARIANTS = ("tuned", "defaults")
 #: the lazy planners measured: the default (fast mode and its portfolio) and fast mode with --improve
 LAZY_VARIANTS = {"fast": False, "improved": True}
+#: the time limit of the untimed warm-up plan of each instance (:func:`compare`)
+WARM_UP_S = 0.2
 
 
 @dataclass
@@ -215,7 +217,11 @@ def _gap(lazy: Run, full: Run) -> float | None:
 
 def compare(scenario: Scenario, seeds: int, repeats: int, limit: float) -> dict:
     """Per HiGHS seed: ``repeats`` runs of each lazy variant and of the full encoding at both option sets
-    (the better median counts); medians over seeds; the gap of the last lazy plans to the full optimum."""
+    (the better median counts); medians over seeds; the gap of the last lazy plans to the full optimum.
+    A short untimed plan first (as ``bench single``'s warm-up): first-call costs (the scene's sets,
+    numpy, HiGHS) fell on the lazy variants, which run first (the first of three default plans: hold
+    H = 14 seed 0 27 ms, then 16 and 15; keys H = 20 800 ms, then 755 and 762)."""
+    plan_once(scenario, "lazy", 0, min(limit, WARM_UP_S))
     times: dict[str, list[float]] = {m: [] for m in (*LAZY_VARIANTS, "full")}
     last: dict[str, Run] = {}
     for seed in range(seeds):
