@@ -358,12 +358,32 @@ class _BinaryCounter(FullEncoder):
 
     def _leaf(self, req, g: Indicator) -> None:
         leaf: Leaf = req
-        region = self.problem.regions.get(leaf.prop)
         if leaf.negated:
-            faces = 1 if region is None else len(region.b)
-            self.counter.count(faces)
-            if g is None:
-                self.hard += faces
+            self._faces(leaf.prop, 1, g)
+
+    def _faces(self, prop: str, leaves: int, g: Indicator) -> None:
+        """The face binaries of ``leaves`` avoid leaves of ``prop`` (one for a set the scene lacks)."""
+        region = self.problem.regions.get(prop)
+        faces = leaves * (1 if region is None else len(region.b))
+        self.counter.count(faces)
+        if g is None:
+            self.hard += faces
+
+    # a window of literals is counted without a visit per step (the route's count is fast mode's overhead)
+    def visit_Always(self, node: Always, k: int, g: Indicator, seg: bool) -> None:
+        if self.problem.frozen is not None or not isinstance(node.arg, Literal):
+            return super().visit_Always(node, k, g, seg)
+        if node.arg.negated:
+            self._faces(node.arg.prop.name, len(self._always_parts(node, k, seg)), g)
+
+    def _choose(self, branches: list[tuple[Formula, int, bool]], g: Indicator) -> None:
+        leaves = [b[0] for b in branches if isinstance(b[0], Literal)]
+        if self.problem.frozen is not None or not branches or len(leaves) < len(branches):
+            return super()._choose(branches, g)
+        self.counter.count(len(branches))
+        for leaf in leaves:
+            if leaf.negated:
+                self._faces(leaf.prop.name, 1, 0)
 
 
 @dataclass
@@ -412,7 +432,10 @@ def full_binary_mix(problem: Problem, others: Sequence[Requirement] = (), limit:
 
 
 class _CensusWalk(_BinaryCounter):
-    """The full encoding's walk, taking the :class:`LeafCensus` instead of counting."""
+    """The full encoding's walk, taking the :class:`LeafCensus` instead of counting (every leaf visited)."""
+
+    visit_Always = FullEncoder.visit_Always
+    _choose = FullEncoder._choose
 
     def __init__(self, problem: Problem) -> None:
         super().__init__(problem, math.inf)

@@ -176,8 +176,9 @@ def only_and_always(spec: str) -> bool:
 
 
 # ---------------------------------------------------------------------- the benchmark (mtlplan bench single)
-#: the full encoding's HiGHS MIP options: the planner's tuned ones (RINS/RENS off, chosen on the phi1/phi2
-#: scenes, which are not family or random cases) and HiGHS's defaults; the better time of the two counts
+#: the full encoding's HiGHS MIP options: the planner's tuned ones (agent.planner FULL_MIP_OPTIONS, chosen on
+#: the phi1/phi2 scenes and on family layout seeds 100-109, not on the cases measured here, seeds 0..N-1) and
+#: HiGHS's defaults; the better time of the two counts
 FULL_VARIANTS = ("tuned", "defaults")
 #: the lazy planners measured: the default (fast mode and its portfolio) and fast mode with --improve
 LAZY_VARIANTS = {"fast": False, "improved": True}
@@ -270,8 +271,9 @@ def run_families(families: list[str], instances: int, seeds: int, repeats: int, 
             print(f"  {family} {which}: median ms fast {medians['fast']:.1f}, improved {medians['improved']:.1f}, "
                   f"full {medians['full']:.1f}; gap max fast {worst['fast']}, improved {worst['improved']}", flush=True)
     print("(CPU ms of this process, medians over HiGHS seeds of the per-seed median of --repeats runs, every method "
-          "the same runs; full: the better of HiGHS defaults and the tuned options, tuned on phi1/phi2, not on these "
-          "cases; gap = cost / full cost - 1, against a full plan that timed out too when it did)")
+          "the same runs, after an untimed warm-up plan; full: the better of HiGHS defaults and the tuned options, "
+          "tuned on phi1/phi2 and family seeds 100-109, not on these cases; gap = cost / full cost - 1, against a "
+          "full plan that timed out too when it did)")
     return 0
 
 

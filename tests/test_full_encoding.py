@@ -1,13 +1,15 @@
 """The full MILP encoding: every operator, checked against the spec semantics and against the lazy planner."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
 from agent import AgentPlanner, PlannerOptions
-from agent.full import FullEncoder, leaf_census, may_repeat_leaves, solve_full
+from agent.full import FullEncoder, full_binary_mix, leaf_census, may_repeat_leaves, solve_full
 from agent.search_state import new_program, spec_requirement
-from deploy.bench_families import hold
+from deploy.bench_families import hold, keys, stones, tight
 from spec.mtl import compile_spec
 from spec.scenario import default_scenario_path, load_scenario
 from spec.semantics import robustness
@@ -144,3 +146,13 @@ def test_the_census_walk_runs_only_when_a_leaf_can_repeat(text: str, repeats: bo
     assert may_repeat_leaves(formula) == repeats
     if not repeats:
         assert leaf_census(p) is None
+
+
+@pytest.mark.parametrize("scene", [hold(1, 14), tight(0, 8), stones(0, 12), keys(0, 20)], ids=lambda s: s.name)
+@pytest.mark.parametrize("sampled", [False, True])
+def test_the_count_of_binaries_is_the_built_models(scene, sampled: bool) -> None:
+    a = scene.agents[0]
+    p = AgentPlanner(a.id, scene.dynamics, a.start, a.formula, scene.regions, scene.horizon, scene.rho,
+                     a.cost_weights, PlannerOptions(sampled=sampled), workspace=scene.workspace)._problem
+    program, _ = solve_full(p, [], time.monotonic())  # built; the solve stops at once
+    assert full_binary_mix(p)[0] == program.model.num_integer
