@@ -307,10 +307,12 @@ class AgentPlanner:
         t0 = time.monotonic()
         budgets = [b for b in (deadline_s, self.options.time_limit_s) if b is not None]
         deadline = t0 + min(budgets) if budgets else None
+        if self.options.encoding == "full":  # the baseline: no portfolio, so no count of its binaries
+            return self._plan_full(t0, deadline)
         way = self._route()
         if way == "choices":  # under a re-planning budget a plan to fall back on first (agent.search.route)
             way = "full" if deadline_s is None else "warm"
-        if self.options.encoding == "full" or (self._search is None and way == "full"):
+        if self._search is None and way == "full":
             return self._plan_full(t0, deadline)
         if self._search is None:
             strategy = make_strategy(self.options.mode, self.options.improve, warm_full=way == "warm")
