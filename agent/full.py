@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -35,23 +37,48 @@ from agent.backend import Rows, Solution
 from agent.program import TrajectoryProgram
 from agent.requirements import AVOID, REACH, Requirement, add_avoid_binaries, add_reach, add_soft_reach, control_points
 from agent.search_state import Problem, guard_requirement, new_program, spec_requirement
-from spec.mtl.ast import Always, And, Const, Eventually, Formula, Literal, Or, Prop, Temporal, Until, Visitor
+from spec.mtl.ast import (
+    Always,
+    And,
+    Const,
+    Eventually,
+    Formula,
+    Literal,
+    Or,
+    Prop,
+    Temporal,
+    Until,
+    Visitor,
+    children,
+    literals,
+)
 from spec.semantics import Leaf, trajectory_leaves
 from spec.semantics.engine import is_reach_avoid
 
 Indicator = int | None  # None: the node must hold
+#: a soft leaf needed at least this often gets its own indicator (:meth:`FullEncoder._shared_leaf`).
+#: Measured on family layout seeds 100-109 (not bench instances), median CPU time against the plain
+#: encoding: from 2 on, hold H = 14 x0.44, H = 16 x0.81, stones H = 12 (whose leaves are needed twice at
+#: most) x1.04 (geometric mean x0.98, one instance x1.21); from 3 on, the same on hold and the stones
+#: model unchanged. A continuous indicator in [0, 1] (the same LP relaxation) was slower: x0.68, x0.82
+SHARED_LEAF_OCCURRENCES = 3
 
 
 class FullEncoder(Visitor[None]):
     """Adds the rows and binaries of a PNF formula to a trajectory program: ``visit(node, k, g, seg)``."""
 
     def __init__(self, program: TrajectoryProgram, requirement, decided, continuous: bool = False,
-                 avoid=add_avoid_binaries) -> None:
+                 avoid=add_avoid_binaries, census: LeafCensus | None = None) -> None:
         """``requirement(leaf) -> Requirement``; ``decided(leaf) -> bool | None`` (executed steps);
         ``continuous``: every leaf the spec needs at two consecutive steps holds over the segment
         between them (DESIGN.md §7, the windows of ``spec.semantics.engine``); ``avoid(program, req,
-        indicator=g)`` encodes an avoid leaf (default: its face binaries)."""
+        indicator=g)`` encodes an avoid leaf (default: its face binaries); ``census``: share each leaf's
+        rows among its occurrences (:meth:`visit_Literal`)."""
         self.program = program
+        self.census = census
+        self._encoded: set[Leaf] = set()  # hard leaves already encoded (census only)
+        self._indicators: dict[Leaf, int] = {}  # a repeated soft leaf's own indicator (census only)
+        self._implied: list[tuple[int, int]] = []  # rows g <= y still to add (census only)
         self.continuous = continuous
         self.model = program.model
         self.requirement = requirement
@@ -126,6 +153,12 @@ class FullEncoder(Visitor[None]):
     def encode(self, node: Formula, k: int, g: Indicator = None, seg: bool = False) -> None:
         """Make ``node`` hold at step k (over segment k if ``seg``) (``g`` None) or whenever ``g = 1``."""
         self.visit(node, k, g, seg)
+        if self._implied:
+            pairs = np.array(self._implied, np.int32).reshape(-1)
+            n = len(self._implied)
+            self.model.add_rows(Rows(np.full(n, -math.inf), np.zeros(n), np.arange(0, 2 * n, 2, dtype=np.int32),
+                                     pairs, np.tile([1.0, -1.0], n)))
+            self._implied = []
 
     def visit_Const(self, node: Const, k: int, g: Indicator, seg: bool) -> None:
         if not node.value:
@@ -138,7 +171,30 @@ class FullEncoder(Visitor[None]):
             if not known:
                 self._fail(g)
             return
+        if self.census is not None:
+            self._shared_leaf(leaf, g, self.census)
+            return
         self._leaf(self.requirement(leaf), g)
+
+    def _shared_leaf(self, leaf: Leaf, g: Indicator, census: LeafCensus) -> None:
+        """Each leaf's rows once: a hard leaf's once however often it is needed; a soft occurrence of a
+        hard leaf none (it holds); a leaf needed softly at least :data:`SHARED_LEAF_OCCURRENCES` times
+        is encoded under its own binary ``y``, and each occurrence adds ``g <= y``. The same plans and the
+        same LP relaxation (``y`` at ``max g`` has the tightest row of the copies), fewer rows."""
+        if g is None:
+            if leaf not in self._encoded:
+                self._encoded.add(leaf)
+                self._leaf(self.requirement(leaf), None)
+        elif census.holds(leaf):
+            return
+        elif census.soft[leaf] >= SHARED_LEAF_OCCURRENCES:
+            y = self._indicators.get(leaf)
+            if y is None:
+                y = self._indicators[leaf] = int(self._binaries(1)[0])
+                self._leaf(self.requirement(leaf), y)
+            self._implied.append((g, y))
+        else:
+            self._leaf(self.requirement(leaf), g)
 
     def visit_And(self, node: And, k: int, g: Indicator, seg: bool) -> None:
         for a in node.args:
@@ -229,17 +285,18 @@ def add_cost_cut(program: TrajectoryProgram, known: np.ndarray) -> None:
 
 
 def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float | None,
-               cheaper_than: np.ndarray | None = None,
-               start: np.ndarray | None = None) -> tuple[TrajectoryProgram, Solution]:
+               cheaper_than: np.ndarray | None = None, start: np.ndarray | None = None,
+               census: LeafCensus | None = None) -> tuple[TrajectoryProgram, Solution]:
     """The full encoding of the spec, the constraints ``others`` (the hub's) and the guard at every free
     step, solved within the deadline (``cheaper_than``: with :func:`add_cost_cut` below that plan;
-    ``start``: a plan of the same trajectory, the MIP start)."""
+    ``start``: a plan of the same trajectory, the MIP start; ``census``: the spec's
+    :func:`leaf_census`, to encode each leaf's rows once, :meth:`FullEncoder._shared_leaf`)."""
     p = problem
     program = new_program(p)
     first = _first_free(p)
     if p.formula is not None:
         FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided_leaves(p, first),
-                    p.continuous).encode(p.formula, 0)
+                    p.continuous, census=census).encode(p.formula, 0)
     for req in others:
         (add_reach if req.kind != AVOID else add_avoid_binaries)(program, req)
     if p.guard is not None:
@@ -296,15 +353,60 @@ class _BinaryCounter(FullEncoder):
         self.decided = decided_leaves(problem, _first_free(problem))
         self.last = problem.horizon
         self.hard = 0
+        self.census = None
+        self._implied = []
 
     def _leaf(self, req, g: Indicator) -> None:
         leaf: Leaf = req
-        region = self.problem.regions.get(leaf.prop)
         if leaf.negated:
-            faces = 1 if region is None else len(region.b)
-            self.counter.count(faces)
-            if g is None:
-                self.hard += faces
+            self._faces(leaf.prop, 1, g)
+
+    def _faces(self, prop: str, leaves: int, g: Indicator) -> None:
+        """The face binaries of ``leaves`` avoid leaves of ``prop`` (one for a set the scene lacks)."""
+        region = self.problem.regions.get(prop)
+        faces = leaves * (1 if region is None else len(region.b))
+        self.counter.count(faces)
+        if g is None:
+            self.hard += faces
+
+    # a window of literals is counted without a visit per step (the route's count is fast mode's overhead)
+    def visit_Always(self, node: Always, k: int, g: Indicator, seg: bool) -> None:
+        if self.problem.frozen is not None or not isinstance(node.arg, Literal):
+            return super().visit_Always(node, k, g, seg)
+        if node.arg.negated:
+            self._faces(node.arg.prop.name, len(self._always_parts(node, k, seg)), g)
+
+    def _choose(self, branches: list[tuple[Formula, int, bool]], g: Indicator) -> None:
+        leaves = [b[0] for b in branches if isinstance(b[0], Literal)]
+        if self.problem.frozen is not None or not branches or len(leaves) < len(branches):
+            return super()._choose(branches, g)
+        self.counter.count(len(branches))
+        for leaf in leaves:
+            if leaf.negated:
+                self._faces(leaf.prop.name, 1, 0)
+
+
+@dataclass
+class LeafCensus:
+    """How the full encoding needs each leaf: the leaves that must hold, and per leaf its soft occurrences."""
+
+    hard: set[Leaf] = field(default_factory=set)
+    soft: Counter[Leaf] = field(default_factory=Counter)
+    hard_repeats: int = 0  # hard occurrences of a leaf already hard
+
+    @property
+    def changes(self) -> bool:
+        """Whether sharing changes the encoding at all (else the plain walk builds the same model)."""
+        return (self.hard_repeats > 0 or any(n >= SHARED_LEAF_OCCURRENCES for n in self.soft.values())
+                or any(self.holds(leaf) for leaf in self.soft))
+
+    def holds(self, leaf: Leaf) -> bool:
+        """Whether ``leaf`` must hold: it is hard, or (a sample) an end of a hard segment (a control point)."""
+        if leaf in self.hard:
+            return True
+        if leaf.segment:
+            return False
+        return any(leaf._replace(step=k, segment=True) in self.hard for k in (leaf.step - 1, leaf.step))
 
 
 def full_binary_mix(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> tuple[int, int]:
@@ -327,6 +429,47 @@ def full_binary_mix(problem: Problem, others: Sequence[Requirement] = (), limit:
         pass
     total = hard + counter.counter.num_integer
     return total, total - hard - counter.hard
+
+
+class _CensusWalk(_BinaryCounter):
+    """The full encoding's walk, taking the :class:`LeafCensus` instead of counting (every leaf visited)."""
+
+    visit_Always = FullEncoder.visit_Always
+    _choose = FullEncoder._choose
+
+    def __init__(self, problem: Problem) -> None:
+        super().__init__(problem, math.inf)
+        self.found = LeafCensus()
+
+    def _leaf(self, req, g: Indicator) -> None:
+        if g is None:
+            self.found.hard_repeats += req in self.found.hard
+            self.found.hard.add(req)
+        else:
+            self.found.soft[req] += 1
+
+
+def may_repeat_leaves(formula: Formula) -> bool:
+    """Whether the full encoding can need one leaf more than once: a literal occurs twice in the formula,
+    or a temporal operator sits under another one (their windows overlap from step to step). Otherwise
+    every leaf is needed once (one step, or one segment, per window)."""
+    found = literals(formula)
+    return len(set(found)) < len(found) or _nested_temporal(formula, False)
+
+
+def _nested_temporal(node: Formula, under: bool) -> bool:
+    temporal = isinstance(node, (Always, Eventually, Until))
+    return (temporal and under) or any(_nested_temporal(c, under or temporal) for c in children(node))
+
+
+def leaf_census(problem: Problem) -> LeafCensus | None:
+    """The :class:`LeafCensus` of the full encoding of ``problem``'s spec (one walk, no model); None when
+    sharing changes nothing (:func:`may_repeat_leaves` tells without the walk)."""
+    if problem.formula is None or not may_repeat_leaves(problem.formula):
+        return None
+    walk = _CensusWalk(problem)
+    walk.encode(problem.formula, 0)
+    return walk.found if walk.found.changes else None
 
 
 def full_binaries(problem: Problem, others: Sequence[Requirement] = (), limit: float = math.inf) -> int:

@@ -176,11 +176,14 @@ def only_and_always(spec: str) -> bool:
 
 
 # ---------------------------------------------------------------------- the benchmark (mtlplan bench single)
-#: the full encoding's HiGHS MIP options: the planner's tuned ones (RINS/RENS off, chosen on the phi1/phi2
-#: scenes, which are not family or random cases) and HiGHS's defaults; the better time of the two counts
+#: the full encoding's HiGHS MIP options: the planner's tuned ones (agent.planner FULL_MIP_OPTIONS, chosen on
+#: the phi1/phi2 scenes and on family layout seeds 100-109, not on the cases measured here, seeds 0..N-1) and
+#: HiGHS's defaults; the better time of the two counts
 FULL_VARIANTS = ("tuned", "defaults")
 #: the lazy planners measured: the default (fast mode and its portfolio) and fast mode with --improve
 LAZY_VARIANTS = {"fast": False, "improved": True}
+#: the time limit of the untimed warm-up plan of each instance (:func:`compare`)
+WARM_UP_S = 0.2
 
 
 @dataclass
@@ -216,7 +219,11 @@ def _gap(lazy: Run, full: Run) -> float | None:
 
 def compare(scenario: Scenario, seeds: int, repeats: int, limit: float) -> dict:
     """Per HiGHS seed: ``repeats`` runs of each lazy variant and of the full encoding at both option sets
-    (the better median counts); medians over seeds; the gap of the last lazy plans to the full optimum."""
+    (the better median counts); medians over seeds; the gap of the last lazy plans to the full optimum.
+    A short untimed plan first (as ``bench single``'s warm-up): first-call costs (the scene's sets,
+    numpy, HiGHS) fell on the lazy variants, which run first (the first of three default plans: hold
+    H = 14 seed 0 27 ms, then 16 and 15; keys H = 20 800 ms, then 755 and 762)."""
+    plan_once(scenario, "lazy", 0, min(limit, WARM_UP_S))
     times: dict[str, list[float]] = {m: [] for m in (*LAZY_VARIANTS, "full")}
     last: dict[str, Run] = {}
     for seed in range(seeds):
@@ -265,8 +272,9 @@ def run_families(families: list[str], instances: int, seeds: int, repeats: int, 
             print(f"  {family} {which}: median ms fast {medians['fast']:.1f}, improved {medians['improved']:.1f}, "
                   f"full {medians['full']:.1f}; gap max fast {worst['fast']}, improved {worst['improved']}", flush=True)
     print("(CPU ms of this process, medians over HiGHS seeds of the per-seed median of --repeats runs, every method "
-          "the same runs; full: the better of HiGHS defaults and the tuned options, tuned on phi1/phi2, not on these "
-          "cases; gap = cost / full cost - 1, against a full plan that timed out too when it did)")
+          "the same runs, after an untimed warm-up plan; full: the better of HiGHS defaults and the tuned options, "
+          "tuned on phi1/phi2 and family seeds 100-109, not on these cases; gap = cost / full cost - 1, against a "
+          "full plan that timed out too when it did)")
     return 0
 
 
