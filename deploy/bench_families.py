@@ -217,25 +217,32 @@ def _gap(lazy: Run, full: Run) -> float | None:
     return 100 * (lazy.cost / full.cost - 1) if full.cost > 1e-9 else 100 * (lazy.cost - full.cost)
 
 
-def compare(scenario: Scenario, seeds: int, repeats: int, limit: float) -> dict:
+def compare(scenario: Scenario, seeds: int, repeats: int, limit: float, turn: int = 0) -> dict:
     """Per HiGHS seed: ``repeats`` runs of each lazy variant and of the full encoding at both option sets
-    (the better median counts); medians over seeds; the gap of the last lazy plans to the full optimum.
+    (the better median counts), in an order rotated per seed and ``turn`` (the instance: as ``bench
+    single``, no method always runs first, also with one seed); medians over seeds; the gap of the last
+    lazy plans to the full optimum.
     A short untimed plan first (as ``bench single``'s warm-up): first-call costs (the scene's sets,
-    numpy, HiGHS) fell on the lazy variants, which run first (the first of three default plans: hold
-    H = 14 seed 0 27 ms, then 16 and 15; keys H = 20 800 ms, then 755 and 762)."""
+    numpy, HiGHS) fell on whichever ran first (the first of three default plans: hold H = 14 seed 0 27 ms,
+    then 16 and 15; keys H = 20 800 ms, then 755 and 762)."""
     plan_once(scenario, "lazy", 0, min(limit, WARM_UP_S))
     times: dict[str, list[float]] = {m: [] for m in (*LAZY_VARIANTS, "full")}
     last: dict[str, Run] = {}
+    runners: list[tuple[str, Callable[[int], Run]]] = [
+        *((name, lambda seed, improve=improve: plan_once(scenario, "lazy", seed, limit, improve=improve))
+          for name, improve in LAZY_VARIANTS.items()),
+        *((variant, lambda seed, variant=variant: plan_once(scenario, "full", seed, limit, variant == "defaults"))
+          for variant in FULL_VARIANTS)]
     for seed in range(seeds):
-        for name, improve in LAZY_VARIANTS.items():
-            runs = [plan_once(scenario, "lazy", seed, limit, improve=improve) for _ in range(repeats)]
-            times[name].append(statistics.median(r.cpu_s for r in runs))
-            last[name] = runs[-1]
-        variants = []
-        for variant in FULL_VARIANTS:
-            vruns = [plan_once(scenario, "full", seed, limit, variant == "defaults") for _ in range(repeats)]
-            variants.append((statistics.median(r.cpu_s for r in vruns), vruns[-1]))
-        best_t, last["full"] = min(variants, key=lambda v: v[0])
+        measured: dict[str, tuple[float, Run]] = {}
+        first = (seed + turn) % len(runners)
+        for name, runner in runners[first:] + runners[:first]:
+            runs = [runner(seed) for _ in range(repeats)]
+            measured[name] = (statistics.median(r.cpu_s for r in runs), runs[-1])
+        for name in LAZY_VARIANTS:
+            times[name].append(measured[name][0])
+            last[name] = measured[name][1]
+        best_t, last["full"] = min((measured[v] for v in FULL_VARIANTS), key=lambda v: v[0])
         times["full"].append(best_t)
     return {"name": scenario.name, "runs": last, "times": {m: statistics.median(t) for m, t in times.items()},
             "gaps": {m: _gap(last[m], last["full"]) for m in LAZY_VARIANTS}}
@@ -257,7 +264,7 @@ def run_families(families: list[str], instances: int, seeds: int, repeats: int, 
     for family in families:
         feasible = (lambda s: plan_once(s, "full", 0, limit).status == "feasible") if family == "tight" else None
         for which, scenes in family_scenes(family, instances, feasible).items():
-            rows = [compare(s, seeds, repeats, limit) for s in scenes]
+            rows = [compare(s, seeds, repeats, limit, turn) for turn, s in enumerate(scenes)]
             for row in rows:
                 runs, t = row["runs"], row["times"]
                 print(f"{row['name']:<20} {1000 * t['fast']:9.1f} {1000 * t['improved']:9.1f} {1000 * t['full']:9.1f} "
