@@ -133,6 +133,8 @@ class SolverSettings:
     #: extra HiGHS options (name, value) for pure LPs and for MILPs, chosen by measurement
     highs_lp_options: tuple[tuple[str, bool | int | float | str], ...] = ()
     highs_mip_options: tuple[tuple[str, bool | int | float | str], ...] = ()
+    #: the MILP options of the full encoding when fast mode hands a problem to it (its routes, its decisions)
+    highs_full_options: tuple[tuple[str, bool | int | float | str], ...] = ()
 
 
 def check_solver(name: str) -> None:

@@ -29,7 +29,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -307,6 +307,16 @@ def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float 
     if start is not None:
         program.model.start_from(start[: len(program.cost)], None if deadline is None else deadline - time.monotonic())
     return program, program.model.solve(None if deadline is None else deadline - time.monotonic())
+
+
+def solve_routed(problem: Problem, others: Sequence[Requirement], deadline: float | None,
+                 cheaper_than: np.ndarray | None = None,
+                 start: np.ndarray | None = None) -> tuple[TrajectoryProgram, Solution]:
+    """:func:`solve_full` as fast mode hands a problem to it (its routes, decisions and improvement MILP):
+    with the full encoding's MILP options (``settings.highs_full_options``, not the lazy loop's) and each
+    leaf's rows once (:func:`leaf_census`)."""
+    routed = replace(problem, settings=replace(problem.settings, highs_mip_options=problem.settings.highs_full_options))
+    return solve_full(routed, others, deadline, cheaper_than, start, census=leaf_census(routed))
 
 
 class _Enough(Exception):

@@ -51,7 +51,7 @@ import numpy as np
 from agent.backend import Solution
 from agent.evaluation import Evaluation
 from agent.face_bound import bound_faces, conjunctive
-from agent.full import full_binaries, solve_full
+from agent.full import full_binaries, solve_routed
 from agent.improve import relaxed_full
 from agent.lazy_exact import elastic, verdict
 from agent.requirements import AVOID, GUARD, HUB, REACH, SPEC, Requirement, RequirementKey, possible_faces
@@ -286,7 +286,7 @@ class FastStrategy:
             now = time.monotonic()
             cap = now + max(DECIDE_FLOOR_S, DECIDE_FACTOR * (now - self._started))
             cap = cap if deadline is None else min(cap, deadline)
-        _, sol = solve_full(state.problem, [e.req for e in state.entries if e.req.source == HUB], cap)
+        _, sol = solve_routed(state.problem, [e.req for e in state.entries if e.req.source == HUB], cap)
         state.counters.milp_solves += 1
         if sol.status == "infeasible":  # explained by the conflicts the search found, if any
             outcome = verdict(state, state.conflicts) if state.conflicts else Outcome(
@@ -337,7 +337,7 @@ class FastStrategy:
         if deadline is not None:  # a budget (the runtime's re-plans): at most half of what is left
             cap = min(cap, now + (deadline - now) / 2)
         if small:
-            _, sol = solve_full(state.problem, hub, cap, cheaper_than=outcome.x)
+            _, sol = solve_routed(state.problem, hub, cap, cheaper_than=outcome.x)
             state.counters.milp_solves += 1
             status, x = {"optimal": "optimal", "infeasible": "no-better"}.get(sol.status, "timeout"), sol.x
         else:
@@ -358,7 +358,7 @@ class FastStrategy:
         assert outcome.x is not None, "a feasible plan has a solution"
         cap = None if deadline is None else time.monotonic() + (deadline - time.monotonic()) / 2
         hub = [e.req for e in state.entries if e.req.source == HUB]
-        _, sol = solve_full(state.problem, hub, cap, start=outcome.x)
+        _, sol = solve_routed(state.problem, hub, cap, start=outcome.x)
         state.counters.milp_solves += 1
         if sol.status == "optimal":
             assert sol.x is not None, "an optimal solve has a solution"

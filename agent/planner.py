@@ -37,7 +37,7 @@ from typing import cast
 import numpy as np
 
 from agent.backend import HIGHS, SolverSettings, check_solver
-from agent.full import leaf_census, solve_full
+from agent.full import solve_full, solve_routed
 from agent.program import TrajectoryProgram, check_start_and_weights
 from agent.requirements import HUB, control_points, hub_index, is_quadratic
 from agent.search import (
@@ -178,7 +178,7 @@ class AgentPlanner:
         self.options = options
         lazy = options.encoding == "lazy"
         settings = SolverSettings(options.solver, options.threads, options.seed, LAZY_LP_OPTIONS,
-                                  LAZY_MIP_OPTIONS if lazy else FULL_MIP_OPTIONS)
+                                  LAZY_MIP_OPTIONS if lazy else FULL_MIP_OPTIONS, FULL_MIP_OPTIONS)
         start, weights = check_start_and_weights(dynamics, x0, cost_weights)
         # the walls are solid: the planned centre keeps rho from them, like from any region it avoids
         held = workspace.shrink(rho) if workspace is not None and rho > 0 else workspace
@@ -337,10 +337,8 @@ class AgentPlanner:
         """The full encoding: ``--encoding full`` as it is (the baseline), or fast mode's route to it
         (agent.search.route) with the full encoding's HiGHS options and each leaf's rows once."""
         hub = self._hub_requirements()
-        problem, routed = self._problem, self.options.encoding == "lazy"
-        if routed:  # the settings hold the lazy loop's MILP options
-            problem = replace(problem, settings=replace(problem.settings, highs_mip_options=FULL_MIP_OPTIONS))
-        program, sol = solve_full(problem, hub, deadline, census=leaf_census(problem) if routed else None)
+        solve = solve_routed if self.options.encoding == "lazy" else solve_full
+        program, sol = solve(self._problem, hub, deadline)
         model, labels = program.model, [req.label for req in hub]
         counters = Counters(iterations=1, milp_solves=1 if sol.integer else 0,
                             lp_solves=0 if sol.integer else 1)

@@ -7,7 +7,7 @@ from unittest.mock import patch
 import pytest
 
 from agent import AgentPlanner, PlannerOptions
-from agent.full import FullEncoder, full_binaries, full_binary_mix, solve_full
+from agent.full import FullEncoder, full_binaries, full_binary_mix, solve_routed
 from agent.improve import relaxed_full
 from agent.search import CHOICE_HEAVY, choice_heavy, route
 from agent.search_state import new_program, spec_requirement
@@ -114,7 +114,7 @@ def test_a_choice_heavy_problem_goes_to_the_full_encoding_and_gets_its_optimum()
     assert r.status == full.status == "feasible" and r.method == "full" and r.optimal
     assert r.cost == pytest.approx(full.cost, rel=1e-4)
     assert not choice_heavy(planner(PHI1)._problem)  # avoid faces only: searched
-    with patch("agent.lazy_fast.solve_full", side_effect=solve_full) as solves:  # a re-planning budget
+    with patch("agent.lazy_fast.solve_routed", side_effect=solve_routed) as solves:  # a re-planning budget
         budgeted = planner(scene, time_limit_s=60.0).plan(deadline_s=60.0)
     assert budgeted.method == "full" and budgeted.cost == pytest.approx(full.cost, rel=1e-4)
     assert solves.call_args.kwargs["start"] is not None  # searched first: a plan to fall back on
@@ -125,7 +125,7 @@ def test_a_weighed_branch_the_full_encoding_settles_ends_the_search() -> None:
     # optimum of the whole problem; the other branch must not be searched (and decided) again
     scene = hold(0, 14)
     with patch("agent.planner.route", lambda problem: "search"), \
-            patch("agent.lazy_fast.solve_full", side_effect=solve_full) as solves:
+            patch("agent.lazy_fast.solve_routed", side_effect=solve_routed) as solves:
         r = planner(scene, time_limit_s=60.0).plan()
     full = planner(scene, encoding="full", time_limit_s=60.0).plan()
     assert r.status == "feasible" and r.method == "full" and r.optimal
@@ -155,7 +155,7 @@ def test_a_larger_choice_heavy_problem_is_searched_then_solved_from_the_search_p
     with patch("agent.search.WARM_START_BINARIES", 100):
         p = planner(scene, time_limit_s=60.0)
         assert route(p._problem) == "warm"
-        with patch("agent.lazy_fast.solve_full", side_effect=solve_full) as solves:
+        with patch("agent.lazy_fast.solve_routed", side_effect=solve_routed) as solves:
             r = p.plan()
     full = planner(scene, encoding="full", time_limit_s=60.0).plan()
     assert r.status == full.status == "feasible" and r.method == "full" and r.optimal
