@@ -36,7 +36,7 @@ import numpy as np
 from agent.backend import Solution
 from agent.requirements import AVOID, REACH, change_face, possible_faces
 from agent.search_state import ROBUSTNESS_TOL, Entry, SearchState, spec_requirement
-from spec.mtl.ast import Always, And, Const, Formula, Literal, children
+from spec.mtl.ast import Always, And, Const, Formula, Literal, Visitor, children
 
 #: a node is cut when its bound is within this relative tolerance of the incumbent's cost
 CUT_TOL = 1e-7
@@ -44,13 +44,26 @@ CUT_TOL = 1e-7
 INSIDE_TOL = 1e-6
 
 
+class _Conjunctive(Visitor[bool]):
+    """Only ``&``, ``G``, constants and literals below a node."""
+
+    def visit_And(self, node: And | Always) -> bool:
+        return all(self.visit(child) for child in children(node))
+
+    visit_Always = visit_And
+
+    def visit_Literal(self, node: Literal | Const) -> bool:
+        return True
+
+    visit_Const = visit_Literal
+
+    def generic_visit(self, node: Formula) -> bool:
+        return False  # |, F, U (and, outside PNF, !, ->, a bare proposition): a choice, or not this form
+
+
 def conjunctive(formula: Formula | None) -> bool:
     """Whether the (PNF) formula has only ``&``, ``G``, constants and literals: no choice anywhere."""
-    if formula is None:
-        return True
-    if not isinstance(formula, (And, Always, Const, Literal)):
-        return False
-    return all(conjunctive(child) for child in children(formula))
+    return formula is None or _Conjunctive().visit(formula)
 
 
 @dataclass
