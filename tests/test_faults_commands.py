@@ -21,6 +21,10 @@ from spec.wire import InjectCommand, RegionsUpdate, decode, encode
 
 pytestmark = pytest.mark.slow
 MTLPLAN = [sys.executable, "-m", "deploy.cli"]
+#: the same with Ctrl-C at its default: a shell starts background jobs (``cmd &``, nohup) with SIGINT
+#: ignored, every child inherits that, and Python keeps an inherited ignore (the test's SIGINT was lost)
+MTLPLAN_WITH_CTRL_C = [sys.executable, "-c", "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+                       "os.execv(sys.argv[1], sys.argv[1:])", *MTLPLAN]
 DEFAULT = default_scenario_path()
 
 
@@ -151,9 +155,9 @@ def _wait_until_caught(pid: int, sig: int, timeout_s: float = 60.0) -> None:
 @pytest.mark.parametrize("sig, code, line", [(signal.SIGINT, 130, "mtlplan: interrupted"),
                                              (signal.SIGTERM, 143, "mtlplan: stopped by SIGTERM")])
 def test_a_signal_during_start_up_ends_the_run_with_one_line(tmp_path, sig, code, line):
-    proc = subprocess.Popen([*MTLPLAN, "run", "--out", str(tmp_path / "out")], cwd=tmp_path,
+    proc = subprocess.Popen([*MTLPLAN_WITH_CTRL_C, "run", "--out", str(tmp_path / "out")], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_until_caught(proc.pid, signal.SIGTERM)  # the CLI's first act; its imports take a second or more
+    _wait_until_caught(proc.pid, signal.SIGTERM)  # the CLI's first act (same pid after the exec); imports follow
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == code, err
