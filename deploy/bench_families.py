@@ -195,6 +195,12 @@ class Run:
     optimal: bool
 
 
+def at_highs_defaults(planner: AgentPlanner) -> None:
+    """The full encoding's MILP of ``planner`` at HiGHS's defaults instead of the tuned options (the bench's
+    second option set)."""
+    planner._problem.settings = replace(planner._problem.settings, highs_mip_options=())
+
+
 def plan_once(scenario: Scenario, encoding: Encoding, seed: int, limit: float, defaults: bool = False,
               improve: bool = False) -> Run:
     """One fresh planner on ``scenario``; CPU seconds of this process (HiGHS runs single-threaded here)."""
@@ -204,7 +210,7 @@ def plan_once(scenario: Scenario, encoding: Encoding, seed: int, limit: float, d
                            PlannerOptions(encoding=encoding, seed=seed, time_limit_s=limit, improve=improve),
                            workspace=scenario.workspace)
     if defaults:
-        planner._problem.settings = replace(planner._problem.settings, highs_mip_options=())
+        at_highs_defaults(planner)
     t0 = time.process_time()
     result = planner.plan()
     return Run(result.status, result.cost, time.process_time() - t0, result.method, result.optimal)

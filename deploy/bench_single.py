@@ -29,7 +29,7 @@ from typing import cast
 
 from agent import AgentPlanner, PlannerOptions, PlanResult
 from agent.full import solve_full
-from deploy.bench_families import FAMILIES, run_families, run_random
+from deploy.bench_families import FAMILIES, at_highs_defaults, run_families, run_random
 from spec.kinds import Encoding, PlannerMode
 from spec.mtl import compile_spec
 from spec.scenario import Scenario, load_scenario
@@ -114,7 +114,7 @@ def _planner(scenario: Scenario, method: str, seed: int, limit: float, defaults:
     planner = AgentPlanner(agent.id, scenario.dynamics, agent.start, agent.formula, scenario.regions,
                            scenario.horizon, scenario.rho, agent.cost_weights, options, workspace=scenario.workspace)
     if defaults:
-        planner._problem.settings = replace(planner._problem.settings, highs_mip_options=())
+        at_highs_defaults(planner)
     return planner
 
 

@@ -320,7 +320,7 @@ class HubProcess:
         self._rounds_counted = self.work.rounds
         self._rounds_at[status.step] = rounds
         status = replace(status, rounds=rounds)
-        if status.step == 0 and status.step not in self._status_sent:  # the open-loop plan is settled
+        if status.step == 0:  # the open-loop plan is settled (a mark keeps its first value)
             self.work.mark("startup_settled_ms")
             self.work.mark("startup_rounds", self.core.total_rounds)
         self._status_sent.add(status.step)
