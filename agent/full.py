@@ -22,6 +22,8 @@ So: a binary for every step and predicate under ``!`` and for every step of
 every ``|``/``F``/``U``; reach rows need none in a hard context. The big-M
 values are the same tight per-face, per-step bounds as the lazy planner's.
 In receding horizon, leaves at executed steps are constants (held or not).
+``strong`` (fast mode's hand-over, :func:`solve_routed`) is the same plans in a
+tighter model: :mod:`agent.tightening`.
 """
 from __future__ import annotations
 
@@ -35,8 +37,18 @@ import numpy as np
 
 from agent.backend import Rows, Solution
 from agent.program import TrajectoryProgram
-from agent.requirements import AVOID, REACH, Requirement, add_avoid_binaries, add_reach, add_soft_reach, control_points
+from agent.requirements import (
+    AVOID,
+    REACH,
+    Requirement,
+    add_avoid_binaries,
+    add_reach,
+    add_soft_reach,
+    box_verdict,
+    control_points,
+)
 from agent.search_state import Problem, guard_requirement, new_program, spec_requirement
+from agent.tightening import add_reach_cost_cuts, decided_or_by_boxes
 from spec.mtl.ast import (
     Always,
     And,
@@ -68,14 +80,19 @@ class FullEncoder(Visitor[None]):
     """Adds the rows and binaries of a PNF formula to a trajectory program: ``visit(node, k, g, seg)``."""
 
     def __init__(self, program: TrajectoryProgram, requirement, decided, continuous: bool = False,
-                 avoid=add_avoid_binaries, census: LeafCensus | None = None) -> None:
+                 avoid=add_avoid_binaries, census: LeafCensus | None = None, strong: bool = False) -> None:
         """``requirement(leaf) -> Requirement``; ``decided(leaf) -> bool | None`` (executed steps);
         ``continuous``: every leaf the spec needs at two consecutive steps holds over the segment
         between them (DESIGN.md §7, the windows of ``spec.semantics.engine``); ``avoid(program, req,
         indicator=g)`` encodes an avoid leaf (default: its face binaries); ``census``: share each leaf's
-        rows among its occurrences (:meth:`visit_Literal`)."""
+        rows among its occurrences (:meth:`visit_Literal`); ``strong``: a choice of choices takes their
+        branches, at most one branch is chosen, ``U``'s lhs indicator is a sum, and the must-hold choices
+        of reach leaves are collected for the cost cuts (``reach_groups``, :mod:`agent.tightening`)."""
         self.program = program
         self.census = census
+        self.strong = strong
+        #: strong: per choice that must hold, (indicator, reach leaf) of its branches that are one reach leaf
+        self.reach_groups: list[list[tuple[int, Leaf]]] = []
         self._encoded: set[Leaf] = set()  # hard leaves already encoded (census only)
         self._indicators: dict[Leaf, int] = {}  # a repeated soft leaf's own indicator (census only)
         self._implied: list[tuple[int, int]] = []  # rows g <= y still to add (census only)
@@ -90,13 +107,29 @@ class FullEncoder(Visitor[None]):
         return self.model.add_columns(np.zeros(n), np.ones(n), np.zeros(n), integer=True)
 
     def _at_least(self, cols: np.ndarray, g: Indicator) -> None:
-        """``sum cols >= 1`` (hard) or ``sum cols - g >= 0``."""
+        """``sum cols >= 1`` (hard) or ``sum cols - g >= 0``; strong: also ``sum cols <= 1`` (one suffices)."""
+        one = 1.0 if self.strong else math.inf
         if g is None:
-            index, value, lower = cols, np.ones(len(cols)), 1.0
-        else:
-            index, value, lower = np.append(cols, g), np.append(np.ones(len(cols)), -1.0), 0.0
-        self.model.add_rows(Rows(np.array([lower]), np.array([math.inf]), np.array([0], np.int32),
+            self.model.add_rows(Rows(np.array([1.0]), np.array([one]), np.array([0], np.int32),
+                                     np.asarray(cols, np.int32), np.ones(len(cols))))
+            return
+        index, value = np.append(cols, g), np.append(np.ones(len(cols)), -1.0)
+        self.model.add_rows(Rows(np.array([0.0]), np.array([math.inf]), np.array([0], np.int32),
                                  np.asarray(index, np.int32), np.asarray(value, float)))
+        if self.strong:
+            self.model.add_rows(Rows(np.array([-math.inf]), np.array([1.0]), np.array([0], np.int32),
+                                     np.asarray(cols, np.int32), np.ones(len(cols))))
+
+    def _reach_group(self, branches: list[tuple[Formula, int, bool]], z: np.ndarray) -> None:
+        """Strong: the branches that are one reach leaf, with their indicators (:func:`add_reach_cost_cuts`)."""
+        group = []
+        for (child, j, part_seg), zj in zip(branches, z):
+            if isinstance(child, Literal) and not child.negated:
+                leaf = Leaf(j, child.prop.name, False, child.prop.agent, part_seg and j < self.last)
+                if self.decided(leaf) is None:
+                    group.append((int(zj), leaf))
+        if group:
+            self.reach_groups.append(group)
 
     def _fail(self, g: Indicator) -> None:
         """The node cannot hold: infeasible when hard, ``g = 0`` when soft."""
@@ -207,21 +240,38 @@ class FullEncoder(Visitor[None]):
     def visit_Or(self, node: Or, k: int, g: Indicator, seg: bool) -> None:
         self._choose([(a, k, seg) for a in node.args], g)
 
-    def visit_Eventually(self, node: Eventually, k: int, g: Indicator, seg: bool) -> None:
+    def _eventually_branches(self, node: Eventually, k: int, seg: bool) -> list[tuple[Formula, int, bool]]:
         if seg and self.continuous:
-            branches = [(node.arg, j, False) for j in self._window(node, k, 1)]
-            branches += [(node.arg, j, True) for j in self._segments(node, k)]
-        else:
-            branches = [(node.arg, j, False) for j in self._window(node, k)]
-        self._choose(branches, g)
+            return ([(node.arg, j, False) for j in self._window(node, k, 1)]
+                    + [(node.arg, j, True) for j in self._segments(node, k)])
+        return [(node.arg, j, False) for j in self._window(node, k)]
+
+    def visit_Eventually(self, node: Eventually, k: int, g: Indicator, seg: bool) -> None:
+        self._choose(self._eventually_branches(node, k, seg), g)
+
+    def _flat(self, branches: list[tuple[Formula, int, bool]]) -> list[tuple[Formula, int, bool]]:
+        """Strong: a branch that is itself a choice (``|``, ``F``) replaced by its branches (the same union)."""
+        out: list[tuple[Formula, int, bool]] = []
+        for child, j, part_seg in branches:
+            if isinstance(child, Or):
+                out += self._flat([(a, j, part_seg) for a in child.args])
+            elif isinstance(child, Eventually):
+                out += self._flat(self._eventually_branches(child, j, part_seg))
+            else:
+                out.append((child, j, part_seg))
+        return out
 
     def _choose(self, branches: list[tuple[Formula, int, bool]], g: Indicator) -> None:
         """At least one of ``branches`` holds (when ``g = 1``): a binary ``z`` per branch, each soft in it."""
+        if self.strong:
+            branches = self._flat(branches)
         if not branches:
             self._fail(g)
             return
         z = self._binaries(len(branches))
         self._at_least(z, g)
+        if self.strong and g is None:
+            self._reach_group(branches, z)
         for (child, j, part_seg), zj in zip(branches, z):
             self.visit(child, j, int(zj), part_seg)
 
@@ -232,6 +282,8 @@ class FullEncoder(Visitor[None]):
             return
         z = self._binaries(len(options))
         self._at_least(z, g)
+        if self.strong and g is None:
+            self._reach_group([rhs for rhs, _ in options], z)
         users: dict[tuple[int, bool], list[int]] = {}
         for ((rhs, j, rhs_seg), lhs_parts), zj in zip(options, z):
             self.visit(rhs, j, int(zj), rhs_seg)
@@ -240,9 +292,14 @@ class FullEncoder(Visitor[None]):
         if users and not (isinstance(node.lhs, Const) and node.lhs.value):
             parts = sorted(users)
             h = self.model.add_columns(np.zeros(len(parts)), np.ones(len(parts)), np.zeros(len(parts)))
-            blocks = [Rows(np.array([0.0]), np.array([math.inf]), np.array([0], np.int32),
-                           np.array([hi, zj], np.int32), np.array([1.0, -1.0]))
-                      for part, hi in zip(parts, h) for zj in users[part]]
+            if self.strong:  # h_i >= sum of the z needing the lhs there (so at most one of them is 1)
+                blocks = [Rows(np.array([0.0]), np.array([math.inf]), np.array([0], np.int32),
+                               np.array([hi, *users[part]], np.int32), np.array([1.0] + [-1.0] * len(users[part])))
+                          for part, hi in zip(parts, h)]
+            else:
+                blocks = [Rows(np.array([0.0]), np.array([math.inf]), np.array([0], np.int32),
+                               np.array([hi, zj], np.int32), np.array([1.0, -1.0]))
+                          for part, hi in zip(parts, h) for zj in users[part]]
             self.model.add_rows(Rows.stack(blocks))
             for (i, part_seg), hi in zip(parts, h):  # h_i = max of the z that need the lhs there
                 self.visit(node.lhs, i, int(hi), part_seg)
@@ -286,22 +343,40 @@ def add_cost_cut(program: TrajectoryProgram, known: np.ndarray) -> None:
 
 def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float | None,
                cheaper_than: np.ndarray | None = None, start: np.ndarray | None = None,
-               census: LeafCensus | None = None) -> tuple[TrajectoryProgram, Solution]:
+               census: LeafCensus | None = None, strong: bool = False) -> tuple[TrajectoryProgram, Solution]:
     """The full encoding of the spec, the constraints ``others`` (the hub's) and the guard at every free
     step, solved within the deadline (``cheaper_than``: with :func:`add_cost_cut` below that plan;
     ``start``: a plan of the same trajectory, the MIP start; ``census``: the spec's
-    :func:`leaf_census`, to encode each leaf's rows once, :meth:`FullEncoder._shared_leaf`)."""
+    :func:`leaf_census`, to encode each leaf's rows once, :meth:`FullEncoder._shared_leaf`;
+    ``strong``: the default's tighter model of the same plans, :mod:`agent.tightening`)."""
     p = problem
     program = new_program(p)
     first = _first_free(p)
+    if strong:
+        program.bound_states_by_boxes()
     if p.formula is not None:
-        FullEncoder(program, lambda leaf: spec_requirement(p, leaf), decided_leaves(p, first),
-                    p.continuous, census=census).encode(p.formula, 0)
+        requirements: dict[Leaf, Requirement] = {}
+
+        def requirement(leaf: Leaf) -> Requirement:
+            req = requirements.get(leaf)
+            if req is None:
+                req = requirements[leaf] = spec_requirement(p, leaf)
+            return req
+
+        decided = decided_leaves(p, first)
+        if strong:
+            decided = decided_or_by_boxes(decided, program, requirement)
+        encoder = FullEncoder(program, requirement, decided, p.continuous, census=census, strong=strong)
+        encoder.encode(p.formula, 0)
+        if strong:
+            add_reach_cost_cuts(p, program, encoder.reach_groups, requirement)
     for req in others:
         (add_reach if req.kind != AVOID else add_avoid_binaries)(program, req)
     if p.guard is not None:
         for k in range(max(first, 1), p.horizon + 1):
-            add_avoid_binaries(program, guard_requirement(p, k))
+            guard = guard_requirement(p, k)
+            if not (strong and box_verdict(program, guard)):
+                add_avoid_binaries(program, guard)
     if cheaper_than is not None:
         add_cost_cut(program, cheaper_than)
     if start is not None:
@@ -313,10 +388,10 @@ def solve_routed(problem: Problem, others: Sequence[Requirement], deadline: floa
                  cheaper_than: np.ndarray | None = None,
                  start: np.ndarray | None = None) -> tuple[TrajectoryProgram, Solution]:
     """:func:`solve_full` as fast mode hands a problem to it (its routes, decisions and improvement MILP):
-    with the full encoding's MILP options (``settings.highs_full_options``, not the lazy loop's) and each
-    leaf's rows once (:func:`leaf_census`)."""
+    with the full encoding's MILP options (``settings.highs_full_options``, not the lazy loop's), each
+    leaf's rows once (:func:`leaf_census`) and the strong model (:mod:`agent.tightening`)."""
     routed = replace(problem, settings=replace(problem.settings, highs_mip_options=problem.settings.highs_full_options))
-    return solve_full(routed, others, deadline, cheaper_than, start, census=leaf_census(routed))
+    return solve_full(routed, others, deadline, cheaper_than, start, census=leaf_census(routed), strong=True)
 
 
 class _Enough(Exception):
@@ -364,6 +439,8 @@ class _BinaryCounter(FullEncoder):
         self.last = problem.horizon
         self.hard = 0
         self.census = None
+        self.strong = False
+        self.reach_groups = []
         self._implied = []
 
     def _leaf(self, req, g: Indicator) -> None:

@@ -133,7 +133,8 @@ class PlanResult:
     iterate so far, not yet feasible). ``robustness`` is the local spec's, from
     ``spec.semantics`` on the original sets. ``binaries``: face binaries the
     lazy MILP holds (fast mode resolves most of them by LPs: see
-    ``lp_solves``/``milp_solves``), or every binary of the full encoding.
+    ``lp_solves``/``milp_solves``), or every binary of the full encoding (in fast mode's route to it,
+    of its strong model, :mod:`agent.tightening`: fewer, the reachable boxes decide some leaves).
     """
 
     status: PlanStatus
@@ -335,7 +336,8 @@ class AgentPlanner:
 
     def _plan_full(self, t0: float, deadline: float | None) -> PlanResult:
         """The full encoding: ``--encoding full`` as it is (the baseline), or fast mode's route to it
-        (agent.search.route) with the full encoding's HiGHS options and each leaf's rows once."""
+        (agent.search.route) with the full encoding's HiGHS options, each leaf's rows once and the strong
+        model (agent.tightening)."""
         hub = self._hub_requirements()
         solve = solve_routed if self.options.encoding == "lazy" else solve_full
         program, sol = solve(self._problem, hub, deadline)

@@ -235,6 +235,20 @@ class TrajectoryProgram:
         self.boxes_finite = bool(np.isfinite(self.box_lo).all() and np.isfinite(self.box_hi).all())
         self.cache.clear()
 
+    def bound_states_by_boxes(self) -> None:
+        """Bound the states of the free steps by their reachable boxes (widened by 1e-9 relative): the
+        dynamics imply these bounds, the solver's presolve cannot derive them. Not when a box is empty
+        (an executed state beyond the state limits): the model stays as it is."""
+        free = slice(self.frozen_until + 1, self.horizon + 1)
+        cols = self.x_cols[free].reshape(-1)
+        if not self.boxes_finite or len(cols) == 0:
+            return
+        lo, hi = self.box_lo[free].reshape(-1), self.box_hi[free].reshape(-1)
+        if np.any(lo > hi):
+            return
+        slack = 1e-9 * np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
+        self.model.set_col_bounds(cols, lo - slack, hi + slack)
+
     def rows_on(self, k: int, selector: np.ndarray, normals: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> Rows:
         """Rows ``lower <= normals @ selector @ x_k <= upper``."""
         return Rows.from_dense(np.asarray(normals) @ selector, self.x_cols[k], lower, upper)

@@ -319,6 +319,22 @@ def possible_faces(program: TrajectoryProgram, req: Requirement) -> list[int]:
     return list(_cached(program, req, "possible faces", make))
 
 
+def box_verdict(program: TrajectoryProgram, req: Requirement) -> bool | None:
+    """What the reachable boxes alone say of ``req``: True if every reachable state meets it (reach: every
+    point inside every face, ``max n_i S_m x <= c_i + d_mi``; avoid: one face clear for every point, ``min
+    n_i S_m x >= c_i + d_mi``), False if none can (reach: a point beyond a face; avoid: no usable face),
+    None otherwise. Its rows are then redundant (True) or infeasible (False): the same plans without them."""
+    low, high = _ranges(program, req)
+    offsets = _offsets(req)
+    if req.kind == REACH:
+        if np.all(high <= offsets):
+            return True
+        return False if np.any(low > offsets + 1e-9) else None
+    if np.any(np.all(low >= offsets, axis=0)):
+        return True
+    return False if not possible_faces(program, req) else None
+
+
 def add_reach(program: TrajectoryProgram, req: Requirement) -> None:
     """``N S_m x <= c + d_m`` for every point."""
     offsets = _offsets(req)

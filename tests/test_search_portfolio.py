@@ -65,7 +65,8 @@ def test_a_small_problem_goes_to_the_full_encoding_and_says_so() -> None:
     p = planner(scene, time_limit_s=60.0)
     assert route(p._problem) == "full" and full_binaries(p._problem) == 26
     r = p.plan()
-    assert r.status == "infeasible" and r.method == "full" and r.binaries == 26
+    # solved in the strong model (agent.tightening): the goal steps the reachable boxes rule out have no binary
+    assert r.status == "infeasible" and r.method == "full" and 0 < r.binaries < 26
     assert planner(scene, mode="exact").plan().method == "exact"  # the portfolio is fast mode's
 
 
