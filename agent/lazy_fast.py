@@ -206,6 +206,8 @@ class FastStrategy:
         improved = False
         work = self._face_moves(state, None)
         tried: set[tuple[RequirementKey, int]] = set()
+        faces = {e.req.key: e.face for e in state.entries if e.face is not None}
+        solved = {frozenset(faces.items())}  # face sets whose LP was solved: none is cheaper than sol
         rescan = False  # something improved since the last scan of every chain
         while work or rescan:
             if deadline is not None and time.monotonic() >= deadline:
@@ -221,6 +223,12 @@ class FastStrategy:
             if face not in possible_faces(state.program, entry.req):
                 continue
             old = entry.face
+            faces[key] = face
+            candidate = frozenset(faces.items())
+            if candidate in solved:  # rejected before, or a set this search already left for a cheaper one
+                faces[key] = old
+                continue
+            solved.add(candidate)
             state.set_faces({key: face})
             trial = state.solve(deadline)
             if trial.status == "optimal" and trial.objective < sol.objective - 1e-7 * max(1.0, abs(sol.objective)):
@@ -228,6 +236,7 @@ class FastStrategy:
                 tried = {(key, old)}
                 work.extend(self._face_moves(state, entry.req))
             else:
+                faces[key] = old
                 state.set_faces({key: old})
                 state.solution = sol
         state.settled = True
