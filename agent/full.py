@@ -369,7 +369,7 @@ def solve_full(problem: Problem, others: Sequence[Requirement], deadline: float 
         encoder = FullEncoder(program, requirement, decided, p.continuous, census=census, strong=strong)
         encoder.encode(p.formula, 0)
         if strong:
-            add_reach_cost_cuts(p, program, encoder.reach_groups, requirement)
+            add_reach_cost_cuts(p, program, encoder.reach_groups, requirement, deadline)
     for req in others:
         (add_reach if req.kind != AVOID else add_avoid_binaries)(program, req)
     if p.guard is not None:

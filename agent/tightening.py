@@ -22,6 +22,7 @@ comparison) is the plain encoding.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -50,23 +51,29 @@ def decided_or_by_boxes(decided: Callable[[Leaf], bool | None], program: Traject
 
 
 def add_reach_cost_cuts(problem: Problem, program: TrajectoryProgram, groups: list[list[tuple[int, Leaf]]],
-                        requirement: Callable[[Leaf], Requirement]) -> None:
+                        requirement: Callable[[Leaf], Requirement], deadline: float | None = None) -> None:
     """Per choice that must hold, over its branches that are one reach leaf (indicator ``z_j``, at most
     one of them 1): ``J >= sum_j c_j z_j``, ``c_j`` the cost of the cheapest plan of the dynamics alone that
     meets leaf j (an LP). Valid: ``z_j = 1`` enforces leaf j, so then ``J >= c_j``. A leaf no plan meets
-    fixes its ``z_j = 0``. Only on models with at least :data:`CUT_MIN_BINARIES` binaries."""
+    fixes its ``z_j = 0``. Only on models with at least :data:`CUT_MIN_BINARIES` binaries; the groups
+    whose LPs the deadline leaves no time for get no cut (the cuts are optional)."""
     if not groups or program.model.num_integer < CUT_MIN_BINARIES:
         return
     lp = new_program(problem)
     cols, rows = lp.model.num_cols, lp.model.num_rows
     costs: dict[Leaf, float] = {}
+    done = []
     for group in groups:
+        if deadline is not None and time.monotonic() >= deadline:
+            break
         for _, leaf in group:
             if leaf not in costs:
                 add_reach(lp, requirement(leaf))
                 sol = lp.model.solve()
                 costs[leaf] = sol.objective if sol.status == "optimal" else math.inf
                 lp.model.truncate(cols, rows)
+        done.append(group)
+    groups = done
     never = [z for group in groups for z, leaf in group if costs[leaf] == math.inf]
     if never:
         program.model.set_col_bounds(np.array(never), np.zeros(len(never)), np.zeros(len(never)))

@@ -1,6 +1,8 @@
 """The default's strong model of the full encoding (agent.tightening): the same plans, a tighter model."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -121,3 +123,19 @@ def test_the_strong_model_keeps_the_optimum_in_receding_horizon() -> None:
     assert first.status == "feasible"
     planner.recede(3, first.states[:4])
     assert_same_plans(planner._problem, scene)
+
+
+def test_a_passed_deadline_builds_no_cut(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr("agent.tightening.CUT_MIN_BINARIES", 0)
+    p = problem(pairs(2, 12))
+    program = new_program(p)
+    encoder = FullEncoder(program, lambda leaf: spec_requirement(p, leaf), lambda leaf: None, p.continuous,
+                          strong=True)
+    encoder.encode(p.formula, 0)
+    assert encoder.reach_groups
+    rows = program.model.num_rows
+    add_reach_cost_cuts(p, program, encoder.reach_groups, lambda leaf: spec_requirement(p, leaf),
+                        deadline=time.monotonic() - 1.0)
+    assert program.model.num_rows == rows
+    add_reach_cost_cuts(p, program, encoder.reach_groups, lambda leaf: spec_requirement(p, leaf))
+    assert program.model.num_rows == rows + len(encoder.reach_groups)
