@@ -301,7 +301,7 @@ class FullEncoder(Visitor[None]):
                                np.array([hi, zj], np.int32), np.array([1.0, -1.0]))
                           for part, hi in zip(parts, h) for zj in users[part]]
             self.model.add_rows(Rows.stack(blocks))
-            for (i, part_seg), hi in zip(parts, h):  # h_i = max of the z that need the lhs there
+            for (i, part_seg), hi in zip(parts, h):  # h_i >= each (strong: the sum of) the z needing the lhs there
                 self.visit(node.lhs, i, int(hi), part_seg)
 
 
