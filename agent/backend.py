@@ -264,8 +264,8 @@ class HighsModel:
         h.run()
         seconds = time.perf_counter() - t0
         status = h.getModelStatus().name
-        info = h.getInfo()
-        has_point = info.primal_solution_status == 2
+        known, point = h.getInfoValue("primal_solution_status")  # one field, not the whole info struct
+        has_point = known.name == "kOk" and point == 2
         if status == "kOptimal":
             kind = "optimal"
         elif status in ("kInfeasible", "kUnboundedOrInfeasible"):
@@ -280,7 +280,7 @@ class HighsModel:
             x = np.array(solution.col_value)
             if not self._integer and solution.dual_valid:
                 duals = np.array(solution.row_dual)
-        objective = info.objective_function_value if x is not None else math.inf
+        objective = h.getInfoValue("objective_function_value")[1] if x is not None else math.inf
         return Solution(kind, x, objective, seconds, bool(self._integer), duals)
 
 

@@ -21,6 +21,10 @@ until branched on) and the node is solved again. Depth first from the
 search's plan as the incumbent; every step is an LP re-solved from the last
 basis (a face assigned is one row changed, a face dropped one row's bounds).
 
+The root (every avoid entry dropped) is the LP the search solved before its
+first avoid constraint, when the other requirements are still those: its
+optimum is taken from there (``TrajectoryProgram.relaxation``), not solved again.
+
 Closing the tree proves the incumbent optimal within the LP tolerance (for
 the problem with the hub's constraints as they are). The tree is cut off
 after ``budget`` LPs: the best plan found stays, unproven.
@@ -92,6 +96,8 @@ class _Tree:
         self.best_x, self.best_cost = sol.x, sol.objective
         self.best_faces = {id(e): e.face for e in state.entries if e.face is not None}
         self.dropped: dict[int, Entry] = {}  # by id: entries compare by value
+        #: the root's LP when the search solved it already (``program.relaxation``): used once, counted in the budget
+        self.root: Solution | None = None
 
     # -------------------------------------------------------------- the model
     def drop(self, e: Entry) -> None:
@@ -111,6 +117,9 @@ class _Tree:
         if self.lps >= self.budget or (self.deadline is not None and time.monotonic() >= self.deadline):
             raise _OutOfBudget
         self.lps += 1
+        if self.root is not None:
+            sol, self.root = self.root, None
+            return sol
         return self.state.solve(self.deadline)
 
     # -------------------------------------------------------------- the search
@@ -173,6 +182,9 @@ def bound_faces(state: SearchState, budget: int, deadline: float | None) -> Face
     tree = _Tree(state, budget, deadline)
     for e in [e for e in state.entries if e.face is not None and e.req.kind == AVOID]:
         tree.drop(e)
+    known = state.program.relaxation
+    if known is not None and known[0] == frozenset(e.req.key for e in state.entries if e.req.kind != AVOID):
+        tree.root = known[1]  # the same LP: dynamics and these rows (the dropped ones are free)
     try:
         tree.node()
         proven = True

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.backend import LinearModel, Rows
+from agent.backend import LinearModel, Rows, Solution
 from spec.dynamics import Dynamics, state_limits
 from spec.errors import UsageError
 from spec.geometry import Polytope
@@ -207,6 +207,9 @@ class TrajectoryProgram:
         self.boxes_finite = layout.boxes_finite
         #: per requirement, what only depends on it and this program (rows of a face, reachable ranges)
         self.cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+        #: the LP optimum with no avoid rows, keyed by the requirements held then (reach and the like): the
+        #: relaxation that the face tree (agent.face_bound) starts from, solved by the search already
+        self.relaxation: tuple[frozenset, Solution] | None = None
 
     def freeze(self, step: int, executed: np.ndarray, inputs: np.ndarray) -> None:
         """Fix the executed past ``x_0..x_step`` and the inputs before it (Alg. 10).
@@ -234,6 +237,7 @@ class TrajectoryProgram:
         self.box_hi = np.vstack([executed[:-1], hi])
         self.boxes_finite = bool(np.isfinite(self.box_lo).all() and np.isfinite(self.box_hi).all())
         self.cache.clear()
+        self.relaxation = None
 
     def bound_states_by_boxes(self) -> None:
         """Bound the states of the free steps by their reachable boxes (widened by 1e-9 relative): the

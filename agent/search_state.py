@@ -317,6 +317,8 @@ class SearchState:
             c.milp_solves += 1
         else:
             c.lp_solves += 1
+            if sol.status == "optimal" and all(e.req.kind != AVOID for e in self.entries):
+                self.program.relaxation = (frozenset(e.req.key for e in self.entries), sol)
         self.solution = sol
         return sol
 

@@ -108,3 +108,30 @@ def test_a_deadline_cuts_the_tree_off_unproven() -> None:
     bound = bound_faces(state, 10_000, deadline=-math.inf)
     assert not bound.proven and bound.lps == 0
     assert bound.cost == pytest.approx(state.solution.objective)
+
+
+@pytest.mark.parametrize("budget", [1, 3, 8])
+def test_the_root_is_the_searchs_relaxation_not_solved_again(budget: int) -> None:
+    """The tree's root (every avoid entry dropped) is the LP the search solved before its first avoid
+    constraint: the same tree with and without it, one LP fewer solved."""
+    results = []
+    for reuse in (True, False):
+        state = searched(PHI1)._search.state
+        assert state.program.relaxation is not None
+        if not reuse:
+            state.program.relaxation = None
+        before = state.counters.lp_solves
+        bound = bound_faces(state, budget, None)
+        results.append((bound, state.counters.lp_solves - before))
+    (reused, solved_reused), (fresh, solved_fresh) = results
+    assert reused.lps == fresh.lps == min(budget, fresh.lps) and not fresh.proven
+    assert reused.cost == pytest.approx(fresh.cost, rel=1e-9)
+    assert solved_reused == solved_fresh - 1
+
+
+def test_a_frozen_past_forgets_the_relaxation() -> None:
+    p = searched(PHI1)
+    program = p._search.state.program
+    states, inputs = program.states(p._search.state.solution.x), program.inputs(p._search.state.solution.x)
+    program.freeze(2, states[:3], inputs[:2])
+    assert program.relaxation is None
