@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.backend import Solution
-from agent.requirements import AVOID, REACH, change_face, possible_faces
+from agent.requirements import AVOID, REACH, Requirement, change_face, possible_faces
 from agent.search_state import ROBUSTNESS_TOL, Entry, SearchState, spec_requirement
 from spec.mtl.ast import Always, And, Const, Formula, Literal, Visitor, children
 
@@ -134,11 +134,13 @@ class _Tree:
                 return
             assert sol.x is not None, "an optimal solve has a solution"
             states = state.program.states(sol.x)
-            inside = [(float(e.req.margins(states).min()), e) for e in self.dropped.values()]
+            dropped = list(self.dropped.values())
+            margins_of = dict(zip(map(id, dropped), Requirement.margins_of([e.req for e in dropped], states)))
+            inside = [(float(margins_of[id(e)].min()), e) for e in dropped]
             violated = [(depth, e) for depth, e in inside if depth > INSIDE_TOL]
             if violated:
                 _, e = max(violated, key=lambda v: v[0])
-                margins = e.req.margins(states)
+                margins = margins_of[id(e)]
                 for face in sorted(possible_faces(state.program, e.req), key=lambda f: margins[f]):
                     self.assign(e, face)
                     self.node()

@@ -164,7 +164,7 @@ class FastStrategy:
         usable = set.intersection(*(set(possible_faces(state.program, r)) for r in run))
         best: tuple[int, Solution] | None = None
         # the face needing the smallest push goes last: when it wins, its rows stay in unsolved again
-        margins = [r.margins(states) for r in run]
+        margins = Requirement.margins_of(run, states)
         push = {f: sum(max(0.0, m[f]) for m in margins) for f in usable}
         for faces in (sorted(usable - deferring, key=lambda f: -push[f]),
                       sorted(usable & deferring, key=lambda f: -push[f])):
@@ -219,6 +219,8 @@ class FastStrategy:
             entry = next((e for e in state.entries if e.req.key == key), None)
             if entry is None or entry.face is None or entry.face == face or (key, face) in tried:
                 continue
+            if not _binds(sol, entry):  # no longer, since the move was listed: it cannot pay now
+                continue
             tried.add((key, face))
             if face not in possible_faces(state.program, entry.req):
                 continue
@@ -247,7 +249,6 @@ class FastStrategy:
         sol = state.solution
         assert sol is not None and sol.x is not None, "the faces are searched from a solved LP"
         states = state.program.states(sol.x)
-        duals = sol.duals
         chains: dict[tuple, dict[int, Entry]] = {}
         for e in state.entries:
             if e.face is not None and e.req.source != GUARD:
@@ -257,8 +258,8 @@ class FastStrategy:
             for k, e in chain.items():
                 if around is not None and (not same_set(e.req, around) or abs(k - around.step) > 1):
                     continue
-                if duals is not None and np.abs(duals[e.rows:e.rows + e.req.size]).max() <= 1e-9:
-                    continue  # a face that does not bind: trading it for another cannot lower the cost
+                if not _binds(sol, e):
+                    continue
                 for j in (k - 1, k + 1):
                     if j in chain:
                         neighbour = chain[j].face
@@ -424,6 +425,14 @@ class FastStrategy:
                 return state.solve(deadline).status == "optimal", None
         released = _release_faces(state, deadline)
         return released is not None and released.status == "optimal", None
+
+
+def _binds(sol: Solution, entry: Entry) -> bool:
+    """Whether the entry's rows bind at the LP optimum ``sol`` (a nonzero dual; True without duals). One that
+    does not can trade its face for no cheaper plan: without its rows the optimum is the same, and another
+    face only adds rows to that LP."""
+    duals = sol.duals
+    return duals is None or float(np.abs(duals[entry.rows:entry.rows + entry.req.size]).max()) > 1e-9
 
 
 def _commit_faces(state: SearchState, x: np.ndarray, keys: set[RequirementKey] | None = None) -> None:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import weakref
-from collections.abc import Hashable
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from functools import cached_property
@@ -244,6 +244,26 @@ class Requirement:
         """Per face, the worst point's margin ``max_m (c + d_m - N S_m x)`` (``<= 0``: every point is
         outside through that face)."""
         return self.point_margins(states, step).max(axis=0)
+
+    @staticmethod
+    def margins_of(reqs: Sequence[Requirement], states: np.ndarray) -> list[np.ndarray]:
+        """``[r.margins(states) for r in reqs]``, the same numbers from one product per number of faces
+        (the chains of a search share their sets)."""
+        out: list[np.ndarray] = [np.empty(0)] * len(reqs)
+        by_faces: dict[int, list[int]] = {}
+        for i, r in enumerate(reqs):
+            by_faces.setdefault(r.faces, []).append(i)
+        last = len(states) - 1
+        for group in by_faces.values():
+            members = [reqs[i] for i in group]
+            steps = np.concatenate([r.point_steps for r in members]).clip(0, last)
+            rows = np.concatenate([r.point_rows for r in members])  # (sum P, F, nx)
+            offsets = np.concatenate([r.point_offsets for r in members])
+            margins = offsets - np.matmul(rows, states[steps][:, :, None])[:, :, 0]
+            starts = np.cumsum([0] + [r.size for r in members[:-1]])
+            for i, worst in zip(group, np.maximum.reduceat(margins, starts, axis=0)):
+                out[i] = worst
+        return out
 
     def best_face(self, states: np.ndarray, step: int | None = None) -> int:
         """The face the trajectory is farthest outside of at this step (or ``step``), all points
