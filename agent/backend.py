@@ -122,6 +122,8 @@ class LinearModel(Protocol):
 
     def start_from(self, values: np.ndarray, time_limit_s: float | None = None) -> bool: ...
 
+    def set_basis(self, basic_cols: np.ndarray, basic_rows: np.ndarray) -> bool: ...
+
 
 @dataclass(frozen=True)
 class SolverSettings:
@@ -303,6 +305,20 @@ class HighsModel:
         all_cols = np.arange(self.num_cols, dtype=np.int32)
         return bool(h.setSolution(len(all_cols), all_cols, completed.x).name == "kOk")
 
+    def set_basis(self, basic_cols: np.ndarray, basic_rows: np.ndarray) -> bool:
+        """The next LP solve starts from this basis: these columns and rows basic, every other one nonbasic at
+        its lower bound (finite there). False if HiGHS rejects it (then it starts as it would have)."""
+        from highspy import HighsBasis, HighsBasisStatus
+
+        basis = HighsBasis()
+        cols = np.full(self.num_cols, HighsBasisStatus.kLower, dtype=object)
+        cols[np.asarray(basic_cols, dtype=np.int64)] = HighsBasisStatus.kBasic
+        rows = np.full(self.num_rows, HighsBasisStatus.kLower, dtype=object)
+        rows[np.asarray(basic_rows, dtype=np.int64)] = HighsBasisStatus.kBasic
+        basis.col_status, basis.row_status = cols.tolist(), rows.tolist()
+        basis.valid = True
+        return self._h.setBasis(basis).name == "kOk"
+
     def conflict_rows(self) -> list[int] | None:
         """After an infeasible LP: the rows of an irreducible infeasible subsystem (HiGHS's elastic IIS)."""
         if self._integer or self._h.getModelStatus().name != "kInfeasible":
@@ -386,6 +402,10 @@ class PulpModel:
 
     def start_from(self, values: np.ndarray, time_limit_s: float | None = None) -> bool:
         """No MIP starts through PuLP here: the next solve starts cold."""
+        return False
+
+    def set_basis(self, basic_cols: np.ndarray, basic_rows: np.ndarray) -> bool:
+        """No starting bases through PuLP: every solve starts cold."""
         return False
 
     def solve(self, time_limit_s: float | None = None) -> Solution:

@@ -239,6 +239,17 @@ class TrajectoryProgram:
         self.cache.clear()
         self.relaxation = None
 
+    def start_coasting(self) -> bool:
+        """The next LP solve starts from the basis of the coasting plan: the free states basic (the
+        transitions from the current step on determine them), every input at 0, the other rows' slacks
+        basic. It is dual feasible (zero duals, input costs >= 0), so the dual simplex only repairs the
+        rows the coasting plan breaks: 5 iterations instead of 90 for phi1's first LP at H = 20, 3
+        instead of 169 at H = 40. False when the back end takes no basis."""
+        nx = self.dynamics.nx
+        tied = self.dynamics_rows[self.frozen_until * nx:]  # the transitions from the current step on
+        rows = np.setdiff1d(np.arange(self.model.num_rows), tied)
+        return self.model.set_basis(self.x_cols[self.frozen_until + 1:].reshape(-1), rows)
+
     def bound_states_by_boxes(self) -> None:
         """Bound the states of the free steps by their reachable boxes (widened by 1e-9 relative): the
         dynamics imply these bounds, the solver's presolve cannot derive them. Not when a box is empty

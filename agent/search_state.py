@@ -180,6 +180,13 @@ def new_program(problem: Problem) -> TrajectoryProgram:
     return program
 
 
+def _search_program(problem: Problem) -> TrajectoryProgram:
+    """:func:`new_program` for a search, its first LP started from the coasting plan's basis."""
+    program = new_program(problem)
+    program.start_coasting()
+    return program
+
+
 def encode(program: TrajectoryProgram, req: Requirement, face: int | None) -> None:
     """Reach: its rows; avoid: the rows of one face, or (None) its face binaries."""
     if req.kind == REACH:
@@ -206,7 +213,7 @@ class SearchState:
         self.pending: list[Requirement] = []
         self.nf: list[frozenset[Hashable]] = []
         self.conflicts: list[tuple[Requirement, ...]] = []
-        self.program = new_program(problem)
+        self.program = _search_program(problem)
         self.solution: Solution | None = None
         #: the faces are at a local optimum since the last change (fast)
         self.settled = False
@@ -290,7 +297,7 @@ class SearchState:
         """A fresh model with the same entries (after the problem changed)."""
         entries = self.entries
         self.entries = []
-        self.program = new_program(self.problem)
+        self.program = _search_program(self.problem)
         self.replay(entries)
 
     @property
