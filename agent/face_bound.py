@@ -178,15 +178,22 @@ class _Tree:
         return True
 
 
+def solved_root(state: SearchState) -> Solution | None:
+    """The tree's root LP (every avoid entry dropped) if the search solved it already: the relaxation
+    its program keeps, when the other requirements held are still those (else None)."""
+    known = state.program.relaxation
+    if known is not None and known[0] == frozenset(e.req.key for e in state.entries if e.req.kind != AVOID):
+        return known[1]  # the same LP: dynamics and these rows (the dropped ones are free)
+    return None
+
+
 def bound_faces(state: SearchState, budget: int, deadline: float | None) -> FaceBound:
     """Branch and bound over the faces of every committed avoid entry from the search's plan (see the
     module docstring); the state ends holding the best plan's faces and the best plan as its solution."""
     tree = _Tree(state, budget, deadline)
     for e in [e for e in state.entries if e.face is not None and e.req.kind == AVOID]:
         tree.drop(e)
-    known = state.program.relaxation
-    if known is not None and known[0] == frozenset(e.req.key for e in state.entries if e.req.kind != AVOID):
-        tree.root = known[1]  # the same LP: dynamics and these rows (the dropped ones are free)
+    tree.root = solved_root(state)
     try:
         tree.node()
         proven = True

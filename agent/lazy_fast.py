@@ -39,7 +39,8 @@ plan locally optimal (no face move and no weighed branch is cheaper); plans
 of the full encoding and of ``--improve`` are optimal (``optimal`` is set).
 On a conjunctive spec (only ``&``, ``G``) the branch and bound over the faces
 (:mod:`agent.face_bound`) follows, with at most ``PROOF_FACTOR`` times the
-search's LPs: optimal (and ``optimal`` set) when its tree closes.
+search's LPs, when its root bound is within ``TREE_ROOT_GAP`` of the plan's
+cost: optimal (and ``optimal`` set) when its tree closes.
 """
 from __future__ import annotations
 
@@ -50,7 +51,7 @@ import numpy as np
 
 from agent.backend import Solution
 from agent.evaluation import Evaluation
-from agent.face_bound import bound_faces, conjunctive
+from agent.face_bound import bound_faces, conjunctive, solved_root
 from agent.full import full_binaries, solve_routed
 from agent.improve import relaxed_full
 from agent.lazy_exact import elastic, verdict
@@ -70,9 +71,14 @@ DECIDE_FLOOR_S = 0.5
 IMPROVE_FULL_BINARIES = 400
 #: conjunctive specs: the branch and bound over the faces may solve this many times the LPs the search took
 #: to its first plan (before its face moves). Chosen on 108 searched conjunctive random scenes that are not
-#: benchmark cases (seeds 1000-1999): proven optimal in 83 of them (72 with 1 LP, 98 with 2x; half of all
-#: the search's LPs: 73); phi1 at H = 20 pays 0.4 ms for it
+#: benchmark cases (seeds 1000-1999): proven optimal in 83 of them (72 with the root alone, which is the
+#: search's own first LP, so no LP at all; 98 with 2x; half of all the search's LPs: 73)
 PROOF_FACTOR = 1.0
+#: ... and only when its root bound (the search's LP before any avoid constraint) is at most this far below the
+#: plan's cost, relatively. Chosen on the same scenes and phi1 at H = 24-56 but 40 (115 trees, none of them a
+#: benchmark case): no tree with its root further below closed (the largest gap of a closed tree: 32 %), and
+#: no tree improved a plan; phi1's root is 55-58 % below at every horizon, so phi1 gets no tree
+TREE_ROOT_GAP = 0.35
 #: the improvement MILP may take this many times the search's own time (and at least POLISH_FLOOR_S)
 POLISH_FACTOR = 20.0
 POLISH_FLOOR_S = 0.05
@@ -313,7 +319,8 @@ class FastStrategy:
                plan_lps: int) -> Outcome:
         """A feasible plan of a conjunctive spec (only ``&``, ``G``): the branch and bound over its faces
         (:mod:`agent.face_bound`), with at most ``PROOF_FACTOR`` times the LPs the search took to its first
-        plan: the optimum, proven when the tree closes (``optimal``), else the best plan it found.
+        plan, unless its root bound is further than ``TREE_ROOT_GAP`` below the plan's cost: the optimum,
+        proven when the tree closes (``optimal``), else the best plan it found.
 
         A feasible plan of the search: look for a cheaper one with the improvement MILP under the cut
         ``J < J(plan)`` -- the full encoding (up to IMPROVE_FULL_BINARIES binaries), else the relaxed full
@@ -331,7 +338,7 @@ class FastStrategy:
         if self.warm_full and outcome.status == "feasible" and outcome.x is not None:
             return self._warm_full(state, outcome, deadline)
         if (outcome.status == "feasible" and conjunctive(state.problem.formula) and not state.open_choice
-                and state.program.model.num_integer == 0):
+                and state.program.model.num_integer == 0 and _worth_a_tree(state)):
             bound = bound_faces(state, max(1, math.ceil(PROOF_FACTOR * plan_lps)), deadline)
             outcome.x, outcome.optimal = bound.x, bound.proven
             if bound.proven:
@@ -425,6 +432,15 @@ class FastStrategy:
                 return state.solve(deadline).status == "optimal", None
         released = _release_faces(state, deadline)
         return released is not None and released.status == "optimal", None
+
+
+def _worth_a_tree(state: SearchState) -> bool:
+    """Whether the face tree may close within its budget: its root bound, when the search solved that LP,
+    within TREE_ROOT_GAP of the plan's cost (unknown: it may)."""
+    root, plan = solved_root(state), state.solution
+    if root is None or plan is None:
+        return True
+    return plan.objective - root.objective <= TREE_ROOT_GAP * max(1e-9, abs(plan.objective))
 
 
 def _binds(sol: Solution, entry: Entry) -> bool:

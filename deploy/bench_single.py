@@ -5,11 +5,11 @@ windows keep their place at the end of the horizon: ``phi1 = G !unsafe &
 G[T-1.5,T] goal``, ``phi2 = G !unsafe & F[T-4.5,T-2.5] G[0,1.5] goal`` with
 ``T = H dt``) and ``scenarios/hard1.toml`` (three obstacles, ``F (goalA |
 goalB)``, H = 40). Every time is one fresh planner, model build and all
-solves included, in this process. Methods: ``fast`` (lazy, fast mode),
+solves included, CPU seconds of this process. Methods: ``fast`` (lazy, fast mode),
 ``exact`` (lazy, exact mode) and ``full`` (the full encoding), all in
 continuous time (DESIGN.md §7), and ``sampled`` (lazy fast mode with
 constraints at the samples only). Per HiGHS seed every method runs
-``--repeats`` times (the same protocol for all; the per-seed median counts);
+``--repeats`` times, one run of each in turn (the same protocol for all; the per-seed median counts);
 the table shows medians over seeds, the medians of the per-seed ratios
 full/lazy and fast/sampled (what continuous time costs the lazy planner),
 iterations, binaries and the objective values. Every plan is checked with
@@ -119,24 +119,25 @@ def _planner(scenario: Scenario, method: str, seed: int, limit: float, defaults:
 
 
 def _plan(scenario: Scenario, method: str, seed: int, limit: float, defaults: bool = False) -> Sample:
-    t0 = time.perf_counter()
+    """One fresh planner's plan and the CPU seconds of this process it took (HiGHS runs single-threaded here)."""
+    t0 = time.process_time()
     result = _planner(scenario, method, seed, limit, defaults).plan()
-    return Sample(time.perf_counter() - t0, result)
+    return Sample(time.process_time() - t0, result)
 
 
 def _reach(scenario: Scenario, seed: int, limit: float, cost: float, defaults: bool) -> float | None:
-    """Seconds the full encoding (model build included) takes until its incumbent costs at most ``cost``:
+    """CPU seconds the full encoding (model build included) takes until its incumbent costs at most ``cost``:
     the same solve stopped after its k-th improving solution (HiGHS is deterministic for one seed, so it
     follows the full solve's path), the least such k found by doubling then bisection; None if there is
     none within the limit."""
     def stopped_at(k: int) -> tuple[bool, float, bool]:  # (as cheap, seconds, the solve ended by itself)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         problem = _planner(scenario, "full", seed, limit, defaults)._problem
         stop = replace(problem, settings=replace(problem.settings, highs_mip_options=(
             *problem.settings.highs_mip_options, ("mip_max_improving_sols", k))))
         program, sol = solve_full(stop, [], time.monotonic() + limit)
         cheap = sol.x is not None and program.input_cost(sol.x) <= cost * (1 + REACH_TOL) + REACH_TOL
-        return cheap, time.perf_counter() - t0, sol.status != "timeout" or sol.x is None
+        return cheap, time.process_time() - t0, sol.status != "timeout" or sol.x is None
 
     low, high = 0, 1  # stopped at ``low`` it is not as cheap (0: nothing found yet)
     while True:
@@ -165,12 +166,15 @@ def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: flo
     ok = True
     _plan(scenario, "fast", 0, limit)  # warm-up: first-call costs in numpy and HiGHS are not planning
     for seed in range(seeds):
-        for method in methods[seed % len(methods):] + methods[: seed % len(methods)]:
-            variants = (False, True) if method == "full" else (False,)
-            timed = []
-            for defaults in variants:
-                samples = [_plan(scenario, method, seed, limit, defaults) for _ in range(repeats)]
-                timed.append((statistics.median(s.seconds for s in samples), defaults, samples[-1].result))
+        order = methods[seed % len(methods):] + methods[: seed % len(methods)]
+        runners = [(m, defaults) for m in order for defaults in ((False, True) if m == "full" else (False,))]
+        samples: dict[tuple[str, bool], list[Sample]] = {r: [] for r in runners}
+        for _ in range(repeats):  # one run of each in turn: slow and fast spells of the machine fall on all alike
+            for method, defaults in runners:
+                samples[method, defaults].append(_plan(scenario, method, seed, limit, defaults))
+        for method in order:
+            timed = [(statistics.median(s.seconds for s in samples[m, d]), d, samples[m, d][-1].result)
+                     for m, d in runners if m == method]
             seconds, defaults, result = min(timed, key=lambda t: t[0])
             per_seed[method].append(seconds)
             if method == "full":
@@ -248,8 +252,9 @@ def run(args: argparse.Namespace) -> int:
         print(line(row, methods), flush=True)
         ok &= row["ok"]
     print(f"(columns per method: {'/'.join(methods)}; fast/exact/full: continuous time, sampled: lazy fast at the "
-          "samples only; times are medians over seeds of the per-seed median of one fresh planner each, "
-          "model build and all solves; ratios are medians of per-seed ratios; gap = cost / full optimum - 1; full: "
+          "samples only; times are CPU ms of this process, medians over seeds of the per-seed median of one fresh "
+          "planner each, model build and all solves, the runs of all methods in turn; ratios are medians of "
+          "per-seed ratios; gap = cost / full optimum - 1; full: "
           "the better per seed of the tuned options (t, RINS/RENS off, chosen on these cases) and HiGHS's "
           "defaults (d); full to fast: the full encoding's time until its incumbent is as cheap as the fast plan, "
           "one run per seed)")

@@ -8,7 +8,8 @@ import pytest
 
 from agent import AgentPlanner, PlannerOptions
 from agent.backend import Solution
-from agent.face_bound import bound_faces, conjunctive
+from agent.face_bound import bound_faces, conjunctive, solved_root
+from agent.lazy_fast import TREE_ROOT_GAP, _worth_a_tree
 from agent.requirements import AVOID
 from deploy.bench_families import random_scene
 from spec.mtl import compile_spec
@@ -135,3 +136,24 @@ def test_a_frozen_past_forgets_the_relaxation() -> None:
     states, inputs = program.states(p._search.state.solution.x), program.inputs(p._search.state.solution.x)
     program.freeze(2, states[:3], inputs[:2])
     assert program.relaxation is None
+
+
+@pytest.mark.parametrize(("scenario", "tree"), [(WRONG_SIDE, True), (PHI1, False)], ids=["wrong-side", "phi1"])
+def test_the_tree_runs_only_when_its_root_bound_is_near_the_plan(scenario: Scenario, tree: bool) -> None:
+    """phi1's root (the path through the obstacle) is about 55 % below its plan: no tree; the wrong-side
+    scene's is 30 % below, and its tree finds the other side of obs."""
+    state = searched(scenario)._search.state
+    root = solved_root(state)
+    assert root is not None
+    gap = (state.solution.objective - root.objective) / state.solution.objective
+    assert (gap <= TREE_ROOT_GAP) is tree and _worth_a_tree(state) is tree
+    calls = []
+    with patch("agent.lazy_fast.bound_faces", side_effect=lambda *a: calls.append(a) or bound_faces(*a)):
+        plan = planner(scenario).plan()
+    assert plan.status == "feasible" and bool(calls) is tree
+
+
+def test_without_the_searchs_root_the_tree_runs() -> None:
+    state = searched(PHI1)._search.state
+    state.program.relaxation = None
+    assert solved_root(state) is None and _worth_a_tree(state)
