@@ -310,13 +310,14 @@ class HighsModel:
         its lower bound (finite there). False if HiGHS rejects it (then it starts as it would have)."""
         from highspy import HighsBasis, HighsBasisStatus
 
+        lower, basic = HighsBasisStatus.kLower, HighsBasisStatus.kBasic
+        cols, rows = [lower] * self.num_cols, [lower] * self.num_rows
+        for c in np.asarray(basic_cols).tolist():
+            cols[c] = basic
+        for r in np.asarray(basic_rows).tolist():
+            rows[r] = basic
         basis = HighsBasis()
-        cols = np.full(self.num_cols, HighsBasisStatus.kLower, dtype=object)
-        cols[np.asarray(basic_cols, dtype=np.int64)] = HighsBasisStatus.kBasic
-        rows = np.full(self.num_rows, HighsBasisStatus.kLower, dtype=object)
-        rows[np.asarray(basic_rows, dtype=np.int64)] = HighsBasisStatus.kBasic
-        basis.col_status, basis.row_status = cols.tolist(), rows.tolist()
-        basis.valid = True
+        basis.col_status, basis.row_status, basis.valid = cols, rows, True
         return self._h.setBasis(basis).name == "kOk"
 
     def conflict_rows(self) -> list[int] | None:

@@ -448,7 +448,7 @@ def _binds(sol: Solution, entry: Entry) -> bool:
     does not can trade its face for no cheaper plan: without its rows the optimum is the same, and another
     face only adds rows to that LP."""
     duals = sol.duals
-    return duals is None or float(np.abs(duals[entry.rows:entry.rows + entry.req.size]).max()) > 1e-9
+    return duals is None or max(map(abs, duals[entry.rows:entry.rows + entry.req.size].tolist())) > 1e-9
 
 
 def _commit_faces(state: SearchState, x: np.ndarray, keys: set[RequirementKey] | None = None) -> None:

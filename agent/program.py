@@ -245,10 +245,9 @@ class TrajectoryProgram:
         basic. It is dual feasible (zero duals, input costs >= 0), so the dual simplex only repairs the
         rows the coasting plan breaks: 5 iterations instead of 90 for phi1's first LP at H = 20, 3
         instead of 169 at H = 40. False when the back end takes no basis."""
-        nx = self.dynamics.nx
-        tied = self.dynamics_rows[self.frozen_until * nx:]  # the transitions from the current step on
-        rows = np.setdiff1d(np.arange(self.model.num_rows), tied)
-        return self.model.set_basis(self.x_cols[self.frozen_until + 1:].reshape(-1), rows)
+        basic_rows = np.ones(self.model.num_rows, dtype=bool)
+        basic_rows[self.dynamics_rows[self.frozen_until * self.dynamics.nx:]] = False  # the transitions from now on
+        return self.model.set_basis(self.x_cols[self.frozen_until + 1:].reshape(-1), np.flatnonzero(basic_rows))
 
     def bound_states_by_boxes(self) -> None:
         """Bound the states of the free steps by their reachable boxes (widened by 1e-9 relative): the

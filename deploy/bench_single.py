@@ -9,10 +9,12 @@ solves included, CPU seconds of this process. Methods: ``fast`` (lazy, fast mode
 ``exact`` (lazy, exact mode) and ``full`` (the full encoding), all in
 continuous time (DESIGN.md §7), and ``sampled`` (lazy fast mode with
 constraints at the samples only). Per HiGHS seed every method runs
-``--repeats`` times, one run of each in turn (the same protocol for all; the per-seed median counts);
-the table shows medians over seeds, the medians of the per-seed ratios
-full/lazy and fast/sampled (what continuous time costs the lazy planner),
-iterations, binaries and the objective values. Every plan is checked with
+``--repeats`` rounds, a round one run of each method (the same protocol for
+all; the per-seed median counts); the table shows medians over seeds, the
+medians of the per-seed ratios full/lazy and fast/sampled (what continuous
+time costs the lazy planner; per seed the median over the rounds of the
+ratio of one round's runs, so that a slow spell of the machine falls on
+both), iterations, binaries and the objective values. Every plan is checked with
 ``spec.semantics`` (robustness >= rho), the continuous ones on their dense
 motion (``spec.semantics.dense``).
 """
@@ -155,14 +157,17 @@ def _reach(scenario: Scenario, seed: int, limit: float, cost: float, defaults: b
 
 
 def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: float) -> dict:
-    """Per method: per-seed median times and the last result; per lazy mode: per-seed ratios. The full
-    encoding runs at the tuned options and at HiGHS's defaults (``repeats`` each), the better median counts;
-    with ``fast``, also the time it takes (at that option set) to reach the fast plan's cost."""
+    """Per method: per-seed median times and the last result; per lazy mode: per-seed ratios, each the median
+    over the ``repeats`` rounds of the ratio of that round's two runs (a round runs every method once, so a slow
+    or fast spell of the machine falls on both sides of a ratio). The full encoding runs at the tuned options
+    and at HiGHS's defaults (``repeats`` each), the set with the better median counts; with ``fast``, also the
+    time it takes (at that option set) to reach the fast plan's cost."""
     scenario = case.build()
     per_seed: dict[str, list[float]] = {m: [] for m in methods}
     last: dict[str, PlanResult] = {}
     options: list[str] = []  # per seed: the full encoding's better option set
     reach: list[float | None] = []
+    per_round: dict[str, list[float]] = {}  # per ratio: per seed, the median of its rounds' ratios
     ok = True
     _plan(scenario, "fast", 0, limit)  # warm-up: first-call costs in numpy and HiGHS are not planning
     for seed in range(seeds):
@@ -172,22 +177,27 @@ def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: flo
         for _ in range(repeats):  # one run of each in turn: slow and fast spells of the machine fall on all alike
             for method, defaults in runners:
                 samples[method, defaults].append(_plan(scenario, method, seed, limit, defaults))
+        chosen: dict[str, list[Sample]] = {}
         for method in order:
-            timed = [(statistics.median(s.seconds for s in samples[m, d]), d, samples[m, d][-1].result)
+            timed = [(statistics.median(s.seconds for s in samples[m, d]), d, samples[m, d])
                      for m, d in runners if m == method]
-            seconds, defaults, result = min(timed, key=lambda t: t[0])
+            seconds, defaults, runs = min(timed, key=lambda t: t[0])
             per_seed[method].append(seconds)
+            chosen[method] = runs
             if method == "full":
                 options.append("defaults" if defaults else "tuned")
-            last[method] = result
+            last[method] = result = runs[-1].result
             ok &= result.status == "feasible" and _meets(scenario, result, method != "sampled")
+        for m in methods:  # per seed, the median over the rounds of the ratio of the runs of one round
+            if m != "full" and "full" in methods:
+                pairs = zip(chosen["full"], chosen[m])
+                per_round.setdefault(f"full/{m}", []).append(statistics.median(f.seconds / t.seconds for f, t in pairs))
+        if "fast" in methods and "sampled" in methods:
+            per_round.setdefault("fast/sampled", []).append(
+                statistics.median(c.seconds / s.seconds for c, s in zip(chosen["fast"], chosen["sampled"])))
         if "fast" in methods and "full" in methods and last["fast"].status == "feasible":  # once per seed
             reach.append(_reach(scenario, seed, limit, last["fast"].cost, options[-1] == "defaults"))
-    ratios = {f"full/{m}": [f / t for f, t in zip(per_seed["full"], per_seed[m])]
-              for m in methods if m != "full" and "full" in methods}
-    if "fast" in methods and "sampled" in methods:
-        ratios["fast/sampled"] = [c / s for c, s in zip(per_seed["fast"], per_seed["sampled"])]
-    return {"case": case.name, "times": per_seed, "ratios": ratios, "results": last, "ok": ok, "options": options,
+    return {"case": case.name, "times": per_seed, "ratios": per_round, "results": last, "ok": ok, "options": options,
             "reach": reach}
 
 
@@ -254,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"(columns per method: {'/'.join(methods)}; fast/exact/full: continuous time, sampled: lazy fast at the "
           "samples only; times are CPU ms of this process, medians over seeds of the per-seed median of one fresh "
           "planner each, model build and all solves, the runs of all methods in turn; ratios are medians of "
-          "per-seed ratios; gap = cost / full optimum - 1; full: "
+          "per-seed ratios, each the median of the ratios of one round's runs; gap = cost / full optimum - 1; full: "
           "the better per seed of the tuned options (t, RINS/RENS off, chosen on these cases) and HiGHS's "
           "defaults (d); full to fast: the full encoding's time until its incumbent is as cheap as the fast plan, "
           "one run per seed)")

@@ -94,3 +94,25 @@ def test_the_time_to_reach_a_cost_stops_at_the_first_plan_that_cheap_and_says_wh
     optimum = bench_single._reach(scenario, 0, 60.0, 10.0076, defaults=False)
     assert anything is not None and optimum is not None
     assert bench_single._reach(scenario, 0, 60.0, 9.0, defaults=False) is None  # below the optimum 10.0075
+
+
+def test_bench_single_ratios_pair_the_runs_of_one_round(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A slow spell in round 0 doubles both methods' times: the per-round ratios are 10, 10, 11 (median 10),
+    while the ratio of the medians would be 11."""
+    case = next(c for c in bench_single.CASES if c.name == "phi1 H=20")
+    real = bench_single._plan
+    seconds = {("fast", False): [2.0, 1.0, 1.0], ("full", False): [20.0, 10.0, 11.0], ("full", True): [99.0] * 3}
+    results: dict = {}
+
+    def scripted(scenario, method, seed, limit, defaults=False):
+        key = (method, defaults)
+        if key not in results:
+            results[key] = real(scenario, method, seed, limit, defaults).result
+        return bench_single.Sample(seconds[key].pop(0), results[key])
+
+    monkeypatch.setattr(bench_single, "_plan", scripted)
+    monkeypatch.setattr(bench_single, "_reach", lambda *a: None)
+    seconds[("fast", False)].insert(0, 0.0)  # the untimed warm-up plan
+    row = bench_single.measure(case, 1, 3, ["fast", "full"], 60.0)
+    assert row["ratios"]["full/fast"] == [pytest.approx(10.0)]
+    assert row["times"]["fast"] == [1.0] and row["times"]["full"] == [11.0] and row["options"] == ["tuned"]
