@@ -135,12 +135,11 @@ class _Tree:
             assert sol.x is not None, "an optimal solve has a solution"
             states = state.program.states(sol.x)
             dropped = list(self.dropped.values())
-            margins_of = dict(zip(map(id, dropped), Requirement.margins_of([e.req for e in dropped], states)))
-            inside = [(float(margins_of[id(e)].min()), e) for e in dropped]
-            violated = [(depth, e) for depth, e in inside if depth > INSIDE_TOL]
+            depths = Requirement.margins_of([e.req for e in dropped], states)
+            violated = [(float(m.min()), i) for i, m in enumerate(depths) if m.min() > INSIDE_TOL]
             if violated:
-                _, e = max(violated, key=lambda v: v[0])
-                margins = margins_of[id(e)]
+                _, i = max(violated, key=lambda v: v[0])
+                e, margins = dropped[i], depths[i]
                 for face in sorted(possible_faces(state.program, e.req), key=lambda f: margins[f]):
                     self.assign(e, face)
                     self.node()

@@ -188,13 +188,12 @@ def measure(case: Case, seeds: int, repeats: int, methods: list[str], limit: flo
                 options.append("defaults" if defaults else "tuned")
             last[method] = result = runs[-1].result
             ok &= result.status == "feasible" and _meets(scenario, result, method != "sampled")
-        for m in methods:  # per seed, the median over the rounds of the ratio of the runs of one round
-            if m != "full" and "full" in methods:
-                pairs = zip(chosen["full"], chosen[m])
-                per_round.setdefault(f"full/{m}", []).append(statistics.median(f.seconds / t.seconds for f, t in pairs))
+        pairs = [("full", m) for m in methods if m != "full" and "full" in methods]
         if "fast" in methods and "sampled" in methods:
-            per_round.setdefault("fast/sampled", []).append(
-                statistics.median(c.seconds / s.seconds for c, s in zip(chosen["fast"], chosen["sampled"])))
+            pairs.append(("fast", "sampled"))
+        for over, under in pairs:  # per seed, the median over the rounds of the ratio of one round's runs
+            per_round.setdefault(f"{over}/{under}", []).append(
+                statistics.median(a.seconds / b.seconds for a, b in zip(chosen[over], chosen[under])))
         if "fast" in methods and "full" in methods and last["fast"].status == "feasible":  # once per seed
             reach.append(_reach(scenario, seed, limit, last["fast"].cost, options[-1] == "defaults"))
     return {"case": case.name, "times": per_seed, "ratios": per_round, "results": last, "ok": ok, "options": options,

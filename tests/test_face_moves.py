@@ -7,7 +7,7 @@ import pytest
 
 from agent import AgentPlanner, PlannerOptions
 from agent.lazy_fast import FastStrategy, _binds
-from agent.requirements import possible_faces
+from agent.requirements import Requirement, possible_faces
 from agent.search_state import SearchState
 from deploy.bench_single import _scaled, phi1, phi2
 from spec.scenario import Scenario
@@ -84,7 +84,7 @@ def test_the_margins_of_many_requirements_are_each_ones_margins(name: str) -> No
     states = state.program.states(state.solution.x)
     for shift in (0.0, 0.5, -3.0):
         moved = states + shift
-        together = type(reqs[0]).margins_of(reqs, moved)
+        together = Requirement.margins_of(reqs, moved)
         assert len(together) == len(reqs)
         for req, margins in zip(reqs, together):
             assert (margins == req.margins(moved)).all()
